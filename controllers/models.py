@@ -1,0 +1,63 @@
+"""PredictiveModel: the discrete model that MPPI rolls out, f_nom (+ f_res) (+ δ(t)) under RK4.
+
+The same object is what a residual is trained through, so the controller predicts exactly what
+was trained (paper Eq. 11 integrated as in Eq. 12).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
+from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.disturbance import Disturbance
+from mjx_vehicle.integrators import rk4_step
+
+
+class PredictiveModel(torch.nn.Module):
+    """``x_{t+1} = clamp_δ(RK4(f_nom + f_res, x_t, u_t, dt))``.
+
+    Args:
+        vehicle: wheelbase, δ_max and dt of the nominal model.
+        residual: optional ``nn.Module`` with ``forward(x [B, 5], u [B, 2]) -> ẋ_res [B, 5]``.
+    """
+
+    def __init__(self, vehicle: VehicleParams, residual: torch.nn.Module | None = None):
+        super().__init__()
+        self.vehicle = vehicle
+        self.residual = residual
+        self._wheelbase = vehicle.wheelbase
+        # Resolved once so that the rollout loop has no branches.
+        self._derivative = self._nominal if residual is None else self._with_residual
+
+    def _nominal(self, x, u, t):
+        return bicycle_derivative(x, u, self._wheelbase)
+
+    def _with_residual(self, x, u, t):
+        return bicycle_derivative(x, u, self._wheelbase) + self.residual(x, u)
+
+    def derivative(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
+        """ẋ ``[B, 5]`` for ``x [B, 5]``, ``u [B, 2]`` at time t (s)."""
+        return self._derivative(x, u, t)
+
+    def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
+        """One control period: ``x [B, 5]``, ``u [B, 2]`` (already within bounds) → ``[B, 5]``."""
+        return clamp_steer(rk4_step(self.derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
+
+
+class OracleModel(PredictiveModel):
+    """The nominal model plus the true δ(t): on the kinematic plant it is the plant itself.
+
+    Args:
+        vehicle: as for :class:`PredictiveModel`.
+        disturbance: the δ(t) the plant applies.
+    """
+
+    def __init__(self, vehicle: VehicleParams, disturbance: Disturbance):
+        super().__init__(vehicle)
+        self.disturbance = disturbance
+        self._derivative = self._oracle
+
+    def _oracle(self, x, u, t):
+        drift = torch.from_numpy(self.disturbance.drift(t)).to(dtype=x.dtype, device=x.device)
+        return bicycle_derivative(x, u, self._wheelbase) + drift

@@ -1,0 +1,187 @@
+"""Batched MPPI (paper Eqs. 5–9) with Savitzky–Golay smoothing, control bounds and warm start.
+
+Noise convention: samples are drawn as ``v = clamp(U + ε)`` and the noise is then *recomputed* as
+``ε ← v − U`` (as pytorch-mppi does). The update ``U + Σ_k w_k ε_k = Σ_k w_k v_k`` is then a convex
+combination of feasible sequences, so it never leaves the bounds, and the control cost
+``λ Σ_t U_tᵀ Σ⁻¹ ε_t`` does not charge for exploration that the bounds cut off.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.signal import savgol_filter
+
+from controllers.cost import TrackingCost
+from controllers.models import PredictiveModel
+from mjx_vehicle.conventions import CONTROL_DIM, VehicleParams
+from mjx_vehicle.errors import UsageError
+
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    """MPPI hyper-parameters (config section ``[mppi]``); defaults are the paper's Table I.
+
+    Attributes:
+        num_samples: K.
+        horizon: H (control periods).
+        temperature: λ.
+        noise_cov: diagonal of Σ, ordered (a, ω).
+        smoothing_window: Savitzky–Golay window (odd, ≤ H); 0 turns smoothing off.
+        smoothing_order: Savitzky–Golay polynomial order (< window).
+        device: torch device for rollouts ("cpu", "cuda").
+        dtype: "float32" or "float64".
+    """
+
+    num_samples: int = 3000
+    horizon: int = 20
+    temperature: float = 0.05
+    noise_cov: tuple[float, float] = (0.1, 0.5)
+    smoothing_window: int = 7
+    smoothing_order: int = 2
+    device: str = "cpu"
+    dtype: str = "float32"
+
+    def __post_init__(self):
+        if self.num_samples < 1:
+            raise UsageError(f"mppi.num_samples must be ≥ 1, got {self.num_samples}")
+        if self.horizon < 1:
+            raise UsageError(f"mppi.horizon must be ≥ 1, got {self.horizon}")
+        if not self.temperature > 0:
+            raise UsageError(f"mppi.temperature must be > 0, got {self.temperature}")
+        if len(self.noise_cov) != CONTROL_DIM or any(not c > 0 for c in self.noise_cov):
+            raise UsageError(f"mppi.noise_cov must be {CONTROL_DIM} positive variances, got {list(self.noise_cov)}")
+        w, p = self.smoothing_window, self.smoothing_order
+        if w != 0 and (w < 3 or w % 2 == 0 or w > self.horizon or not 0 <= p < w):
+            raise UsageError(
+                f"mppi.smoothing_window must be 0 or an odd number in [3, horizon={self.horizon}] "
+                f"with 0 ≤ smoothing_order < window; got window={w}, order={p}"
+            )
+        if self.dtype not in DTYPES:
+            raise UsageError(f"mppi.dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+
+
+def savgol_matrix(horizon: int, window: int, order: int) -> np.ndarray:
+    """The ``[H, H]`` matrix M with ``M @ U == scipy.signal.savgol_filter(U, window, order, axis=0)``.
+
+    The filter is linear, so filtering the identity's columns gives it once; the hot path is then
+    one small matmul.
+    """
+    return savgol_filter(np.eye(horizon), window, order, axis=0, mode="interp")
+
+
+class MPPI:
+    """Model Predictive Path Integral control over a :class:`PredictiveModel`.
+
+    Args:
+        model: the discrete model to roll out, ``step(x [K, 5], u [K, 2], t) -> [K, 5]``.
+        cost: running and terminal tracking cost.
+        config: hyper-parameters.
+        vehicle: control bounds and period.
+        seed: seeds the controller's own ``torch.Generator`` (reset() re-seeds it).
+    """
+
+    def __init__(
+        self, model: PredictiveModel, cost: TrackingCost, config: MPPIConfig, vehicle: VehicleParams, seed: int = 0
+    ):
+        self.model = model
+        self.cost = cost
+        self.config = config
+        self.vehicle = vehicle
+        self.seed = seed
+        self.device = torch.device(config.device)
+        self.dtype = DTYPES[config.dtype]
+        self.K, self.H = config.num_samples, config.horizon
+        self.dt = vehicle.dt
+        self.lam = config.temperature
+        tensor = self._tensor
+        self.sigma_sqrt = tensor(np.sqrt(config.noise_cov))
+        self.sigma_inv = tensor(1.0 / np.asarray(config.noise_cov))
+        self.u_min, self.u_max = tensor(vehicle.u_min), tensor(vehicle.u_max)
+        self.horizon_offsets = vehicle.dt * np.arange(1, self.H + 1)
+        self.smoother = (
+            tensor(savgol_matrix(self.H, config.smoothing_window, config.smoothing_order))
+            if config.smoothing_window
+            else None
+        )
+        self.generator = torch.Generator(device=self.device)
+        self.model.to(device=self.device, dtype=self.dtype)
+        self.last_info: dict = {}
+        self.reset()
+
+    def _tensor(self, value) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(value, dtype=float), dtype=self.dtype, device=self.device)
+
+    def reset(self) -> None:
+        """Zero the nominal sequence U and re-seed the noise generator."""
+        self.U = torch.zeros(self.H, CONTROL_DIM, dtype=self.dtype, device=self.device)
+        self.generator.manual_seed(self.seed)
+        self.last_info = {}
+
+    def sample_noise(self) -> torch.Tensor:
+        """ε ~ N(0, Σ), ``[H, K, 2]`` (time-major so that each horizon step reads contiguous memory)."""
+        z = torch.randn(self.H, self.K, CONTROL_DIM, generator=self.generator, dtype=self.dtype, device=self.device)
+        return z * self.sigma_sqrt
+
+    @torch.no_grad()
+    def optimize(self, x0: torch.Tensor, t: float, ref: torch.Tensor, noise: torch.Tensor) -> dict:
+        """One MPPI update of ``self.U`` (Eqs. 5–9), without shifting.
+
+        Args:
+            x0: current state ``[5]``.
+            t: current time (s).
+            ref: reference ``[H, 4]`` at times t + dt, …, t + H·dt.
+            noise: ε ``[H, K, 2]``.
+
+        Returns:
+            Diagnostics: cost statistics and effective sample size.
+        """
+        U = self.U
+        v = torch.clamp(U[:, None, :] + noise, self.u_min, self.u_max)  # Eq. 5, then the bounds
+        eps = v - U[:, None, :]
+        x = x0.expand(self.K, -1)
+        total = torch.zeros(self.K, dtype=self.dtype, device=self.device)
+        for k in range(self.H):  # all K samples advance together; the loop is over time only
+            x = self.model.step(x, v[k], t + k * self.dt)
+            total += self.cost.running(x, ref[k])
+        total += self.cost.terminal(x, ref[-1])
+        total += self.lam * torch.einsum("hkc,hc->k", eps, U * self.sigma_inv)  # λ Σ_t U_tᵀ Σ⁻¹ ε_t
+        shifted = total - total.min()  # ρ = min_k S (Eq. 7)
+        w = torch.softmax(-shifted / self.lam, dim=0)  # Eqs. 7–8
+        U = U + torch.einsum("k,hkc->hc", w, eps)  # Eq. 9
+        if self.smoother is not None:
+            U = torch.clamp(self.smoother @ U, self.u_min, self.u_max)
+        self.U = U
+        return {
+            "ess": float(1.0 / w.square().sum()),
+            "cost_min": float(total.min()),
+            "cost_mean": float(total.mean()),
+        }
+
+    def reference_horizon(self, t: float, reference) -> torch.Tensor:
+        """``[H, 4]`` reference at t + dt … t + H·dt."""
+        return self._tensor(reference.sample(t + self.horizon_offsets))
+
+    @torch.no_grad()
+    def act(self, state: np.ndarray, t: float, reference) -> np.ndarray:
+        """Optimise, return the first control ``[2]`` (m/s², rad/s), then shift U for the warm start.
+
+        ``last_info`` afterwards holds ``time_ms``, ``ess``, ``cost_min``, ``cost_mean`` and
+        ``predicted_next`` — the model's one-step prediction ``[5]`` under the returned control.
+        """
+        start = time.perf_counter()
+        x0 = self._tensor(state)
+        info = self.optimize(x0, t, self.reference_horizon(t, reference), self.sample_noise())
+        u = self.U[0].clone()
+        predicted = self.model.step(x0[None], u[None], t)[0]
+        self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])))  # warm start for the next call
+        u_np = u.cpu().numpy().astype(float)
+        info["predicted_next"] = predicted.cpu().numpy().astype(float)
+        info["time_ms"] = 1e3 * (time.perf_counter() - start)
+        self.last_info = info
+        return u_np

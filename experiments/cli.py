@@ -1,0 +1,176 @@
+"""The ``mjx-vehicle`` command line: ``list``, ``run``, ``study``, ``bench``.
+
+Exit codes: 0 done, 1 a failure while running, 2 bad usage or bad input (one line on stderr,
+nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path as FilePath
+
+from mjx_vehicle.errors import UsageError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump
+        raise UsageError(message)
+
+
+def _config_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="quick", help="quick (2-core CPU) or paper (Table I)")
+    p.add_argument("--config", action="append", default=[], metavar="FILE.toml", help="config file(s), in order")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config key")
+    p.add_argument("--seed", type=int, help="config seed")
+    p.add_argument("--duration", type=float, help="episode length (s)")
+
+
+def _episode_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plant", help="a registered plant (see `list`)")
+    p.add_argument("--plant-xml", metavar="FILE", help="an MJCF file for an MJCF plant")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--path", help="a registered path (see `list`)")
+    group.add_argument("--path-file", metavar="CSV", help="a CSV path with header t,x,y")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="mjx-vehicle", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub.add_parser("list", help="registered plants, paths, controllers, residuals and presets")
+
+    run = sub.add_parser("run", help="one closed-loop episode")
+    _episode_options(run)
+    run.add_argument("--controller", help="a registered controller (see `list`)")
+    run.add_argument("--model", metavar="CKPT", help="a trained residual checkpoint")
+    _config_options(run)
+    run.add_argument("--video", action="store_true", help="also write video.mp4 (renderable plants)")
+    run.add_argument("--gl", choices=("egl", "osmesa"), help="offscreen GL backend for --video")
+    run.add_argument("--out", required=True, type=FilePath, help="a new directory for the results")
+
+    study = sub.add_parser("study", help="every controller on every path over several seeds")
+    _config_options(study)
+    study.add_argument("--workers", type=int, default=1, help="episodes run in parallel processes")
+    study.add_argument("--out", required=True, type=FilePath, help="study directory (resumed if it exists)")
+
+    bench = sub.add_parser("bench", help="control-step latency of MPPI vs pytorch-mppi")
+    bench.add_argument("--preset", action="append", help="preset(s) to time (default: quick and paper)")
+    bench.add_argument("--steps", type=int, default=100, help="timed control steps per configuration")
+    bench.add_argument("--out", type=FilePath, help="also write the results as JSON to this file")
+    return parser
+
+
+FLAG_KEYS = {
+    "seed": ("seed",),
+    "duration": ("duration",),
+    "plant": ("plant", "name"),
+    "plant_xml": ("plant", "xml"),
+    "path": ("path", "name"),
+    "path_file": ("path", "file"),
+    "controller": ("controller", "name"),
+    "model": ("controller", "model"),
+}
+"""CLI flag → config key. Flags are applied after presets, files and ``--set``."""
+
+
+def _flags(args) -> dict:
+    flags: dict = {}
+    for attr, key in FLAG_KEYS.items():
+        value = getattr(args, attr, None)
+        if value is None:
+            continue
+        if len(key) == 1:
+            flags[key[0]] = value
+        else:
+            flags.setdefault(key[0], {})[key[1]] = value
+    return flags
+
+
+def _resolve(args):
+    from experiments.config import load_config
+
+    return load_config(args.preset, args.config, args.set, flags=_flags(args))
+
+
+def cmd_list(args) -> int:
+    from controllers.registry import CONTROLLERS
+    from experiments.config import RESIDUAL_KINDS, presets
+    from mjx_vehicle.paths import PATHS
+    from mjx_vehicle.plants import PLANTS
+
+    for title, registry in (("plants", PLANTS), ("paths", PATHS), ("controllers", CONTROLLERS)):
+        print(f"{title}:")
+        for name in registry:
+            print(f"  {name:14s} {registry.doc(name)}")
+    print("residuals (config residual.kind, used by `train`):")
+    print("  " + ", ".join(RESIDUAL_KINDS) + "  (training lands with the ICODE issue; none is trainable yet)")
+    print("presets:")
+    print("  " + ", ".join(presets()))
+    return 0
+
+
+def cmd_run(args) -> int:
+    from experiments.runner import build_controller, build_path, build_plant, check_out_dir, run_config, write_run
+
+    cfg = _resolve(args)
+    check_out_dir(args.out)
+    # Build every part once before running, so that bad input fails before anything is written.
+    build_path(cfg)
+    plant = build_plant(cfg)
+    build_controller(cfg)
+    if args.video and getattr(plant, "renderable", None) is None:
+        raise UsageError(f"--video needs a renderable plant; plant {cfg.plant.name} has no scene")
+    log, metrics, path = run_config(cfg)
+    write_run(cfg, args.out, log, metrics, path)
+    status = f"FAILED ({log.failure_reason})" if log.failed else "ok"
+    print(
+        f"{cfg.controller.name} on {path.name} ({cfg.plant.name}, seed {cfg.seed}): {status}; "
+        f"RMSE x {metrics['rmse_x']:.3f} m, y {metrics['rmse_y']:.3f} m, yaw {metrics['rmse_yaw']:.3f} rad, "
+        f"cross-track {metrics['cross_track_rmse']:.3f} m; control {metrics['control_ms_median']:.1f} ms median "
+        f"→ {args.out}"
+    )
+    return 0
+
+
+def cmd_study(args) -> int:
+    from experiments.study import run_study
+
+    cfg = _resolve(args)
+    if args.workers < 1:
+        raise UsageError(f"--workers must be ≥ 1, got {args.workers}")
+    run_study(cfg, args.out, workers=args.workers)
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from experiments.bench import run_bench
+
+    if args.steps < 5:
+        raise UsageError(f"--steps must be ≥ 5, got {args.steps}")
+    run_bench(args.preset or ["quick", "paper"], steps=args.steps, out=args.out)
+    return 0
+
+
+COMMANDS = {"list": cmd_list, "run": cmd_run, "study": cmd_study, "bench": cmd_bench}
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return COMMANDS[args.command](args)
+    except UsageError as exc:
+        print(f"mjx-vehicle: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mjx-vehicle: interrupted", file=sys.stderr)
+        return 1
+    except Exception as exc:  # a failure while running: one line unless debugging
+        if os.environ.get("MJX_VEHICLE_DEBUG"):
+            raise
+        print(f"mjx-vehicle: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

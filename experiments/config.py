@@ -1,0 +1,281 @@
+"""Typed, validated configuration: defaults ← preset ← config files ← ``--set`` ← CLI flags.
+
+Every section is a frozen dataclass owned by the part that reads it; :class:`Config` composes
+them. Unknown keys, wrong types and out-of-range values raise :class:`UsageError` naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path as FilePath
+
+import tomli_w
+
+from controllers.cost import CostWeights
+from controllers.mppi import MPPIConfig
+from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.disturbance import Disturbance
+from mjx_vehicle.episode import EpisodeConfig
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.plants.base import PlantConfig
+
+PRESET_DIR = FilePath(__file__).parent / "configs"
+RESIDUAL_KINDS = ("icode", "node", "mlp")
+ACTIVATIONS = ("softplus", "tanh", "relu", "elu", "silu")
+
+
+@dataclass(frozen=True)
+class PathConfig:
+    """Section ``[path]``: a registered path ``name``, or a CSV ``file`` (``t,x,y``) when not ""."""
+
+    name: str = "figure8"
+    file: str = ""
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Section ``[controller]``: a registered controller and, for learned ones, a checkpoint."""
+
+    name: str = "mppi"
+    model: str = ""
+
+
+@dataclass(frozen=True)
+class ResidualConfig:
+    """Section ``[residual]`` (read by ``train``): network kind, hidden widths, activation.
+    Defaults are Table I: [256, 256] hidden, Softplus."""
+
+    kind: str = "icode"
+    hidden: tuple[int, ...] = (256, 256)
+    activation: str = "softplus"
+
+    def __post_init__(self):
+        if self.kind not in RESIDUAL_KINDS:
+            raise UsageError(f"residual.kind must be one of {', '.join(RESIDUAL_KINDS)}, got {self.kind!r}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise UsageError(f"residual.hidden must be a non-empty list of positive widths, got {list(self.hidden)}")
+        if self.activation not in ACTIVATIONS:
+            raise UsageError(f"residual.activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Section ``[training]`` (read by ``train``): Adam rate (Table I), batch size, epochs, rounds."""
+
+    lr: float = 5e-4
+    batch_size: int = 256
+    epochs: int = 50
+    rounds: int = 3
+
+    def __post_init__(self):
+        if not self.lr > 0:
+            raise UsageError(f"training.lr must be > 0, got {self.lr}")
+        for key in ("batch_size", "epochs"):
+            if getattr(self, key) < 1:
+                raise UsageError(f"training.{key} must be ≥ 1, got {getattr(self, key)}")
+        if self.rounds < 0:
+            raise UsageError(f"training.rounds must be ≥ 0, got {self.rounds}")
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Section ``[render]``: video size (px) and frame rate (frames per simulated second)."""
+
+    width: int = 640
+    height: int = 480
+    fps: int = 20
+
+    def __post_init__(self):
+        for key in ("width", "height", "fps"):
+            if getattr(self, key) < 1:
+                raise UsageError(f"render.{key} must be ≥ 1, got {getattr(self, key)}")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole resolved configuration of a run (saved as ``config.toml`` next to its results).
+
+    Attributes:
+        duration: simulated time of an episode (s).
+        seed: seeds the controller's noise and the plant.
+        threads: torch intra-op threads per process (1 is fastest for K ≤ 10⁴ here).
+    """
+
+    duration: float = 20.0
+    seed: int = 0
+    threads: int = 1
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    mppi: MPPIConfig = field(default_factory=MPPIConfig)
+    cost: CostWeights = field(default_factory=CostWeights)
+    residual: ResidualConfig = field(default_factory=ResidualConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    path: PathConfig = field(default_factory=PathConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+
+    def __post_init__(self):
+        if not self.duration > 0:
+            raise UsageError(f"duration must be > 0, got {self.duration}")
+        if self.seed < 0:
+            raise UsageError(f"seed must be ≥ 0, got {self.seed}")
+        if self.threads < 1:
+            raise UsageError(f"threads must be ≥ 1, got {self.threads}")
+
+
+# ----------------------------------------------------------------------------- building from dicts
+
+
+def _describe(value) -> str:
+    return f"{type(value).__name__} {value!r}"
+
+
+def _convert(value, hint, key: str):
+    """Check ``value`` (from TOML) against the annotation ``hint``; return it in the field's type."""
+    origin = typing.get_origin(hint)
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise UsageError(f"config key {key}: expected true or false, got {_describe(value)}")
+    if hint is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise UsageError(f"config key {key}: expected an integer, got {_describe(value)}")
+    if hint is float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        raise UsageError(f"config key {key}: expected a number, got {_describe(value)}")
+    if hint is str:
+        if isinstance(value, str):
+            return value
+        raise UsageError(f"config key {key}: expected a string, got {_describe(value)}")
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, list | tuple):
+            raise UsageError(f"config key {key}: expected a list, got {_describe(value)}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise UsageError(f"config key {key}: expected a list of {len(args)} values, got {len(value)}")
+        return tuple(_convert(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    raise TypeError(f"unsupported config annotation {hint!r} for {key}")  # a programming error
+
+
+def _build(cls, data: dict, prefix: str = ""):
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = f"section [{prefix.rstrip('.')}]" if prefix else "the top level"
+        raise UsageError(f"unknown config key {prefix}{unknown[0]} (known in {where}: {', '.join(fields)})")
+    kwargs = {}
+    for name, value in data.items():
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint):
+            if not isinstance(value, dict):
+                raise UsageError(f"config key {prefix}{name} must be a table [{prefix}{name}], got {_describe(value)}")
+            kwargs[name] = _build(hint, value, f"{prefix}{name}.")
+        else:
+            if isinstance(value, dict):
+                raise UsageError(f"config key {prefix}{name} is a value, not a table")
+            kwargs[name] = _convert(value, hint, prefix + name)
+    return cls(**kwargs)
+
+
+def _merge(base: dict, update: dict) -> dict:
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def read_toml(file: str | FilePath) -> dict:
+    file = FilePath(file)
+    if not file.is_file():
+        raise UsageError(f"config file not found: {file}")
+    try:
+        return tomllib.loads(file.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"cannot parse {file}: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"cannot read {file}: {exc}") from None
+
+
+def presets() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
+
+
+def parse_override(text: str) -> dict:
+    """``"section.key=value"`` → ``{"section": {"key": value}}``; value is a TOML literal, or a
+    bare string when it does not parse as one (``--set plant.name=kinematic``)."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise UsageError(f"--set expects section.key=value, got {text!r}")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    out: dict = value
+    for part in reversed(key.split(".")):
+        out = {part: out}
+    return out
+
+
+def load_config(
+    preset: str = "quick",
+    files: typing.Sequence[str] = (),
+    overrides: typing.Sequence[str] = (),
+    flags: dict | None = None,
+) -> Config:
+    """Resolve a :class:`Config`.
+
+    Args:
+        preset: a name from :func:`presets`.
+        files: TOML files applied in order.
+        overrides: ``section.key=value`` strings applied after the files.
+        flags: a nested dict from CLI flags (``{"path": {"name": "sine"}}``), applied last.
+    """
+    if preset not in presets():
+        raise UsageError(f"unknown preset {preset!r}; known: {', '.join(presets())}")
+    data = read_toml(PRESET_DIR / f"{preset}.toml")
+    for file in files:
+        data = _merge(data, read_toml(file))
+    for text in overrides:
+        data = _merge(data, parse_override(text))
+    data = _merge(data, flags or {})
+    return _build(Config, data)
+
+
+def to_dict(cfg) -> dict:
+    """Nested plain dict of a config, scalars before tables (TOML needs that order)."""
+    scalars, tables = {}, {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            tables[f.name] = to_dict(value)
+        else:
+            scalars[f.name] = list(value) if isinstance(value, tuple) else value
+    return {**scalars, **tables}
+
+
+def dumps(cfg: Config) -> str:
+    return tomli_w.dumps(to_dict(cfg))
+
+
+def loads(text: str) -> Config:
+    """Parse a resolved ``config.toml`` (as written by :func:`dumps`) back into a Config."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"cannot parse config: {exc}") from None
+    return _build(Config, data)
+

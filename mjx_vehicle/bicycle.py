@@ -1,0 +1,66 @@
+"""The nominal kinematic bicycle f_nom (paper Eq. 4), for numpy arrays and torch tensors.
+
+    ẋ = v cos θ,  ẏ = v sin θ,  θ̇ = v tan δ / L,  v̇ = a,  δ̇ = ω
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from mjx_vehicle.conventions import STEER, VehicleParams
+from mjx_vehicle.integrators import rk4_step
+
+
+def bicycle_derivative(x, u, wheelbase: float):
+    """f_nom(x, u).
+
+    Args:
+        x: state ``[..., 5]`` (m, m, rad, m/s, rad); numpy array or torch tensor.
+        u: control ``[..., 2]`` (m/s², rad/s), same type as ``x``.
+        wheelbase: L (m).
+
+    Returns:
+        ẋ ``[..., 5]`` of the same type as ``x``.
+    """
+    lib = torch if isinstance(x, torch.Tensor) else np
+    yaw, speed, steer = x[..., 2], x[..., 3], x[..., 4]
+    return lib.stack(
+        (
+            speed * lib.cos(yaw),
+            speed * lib.sin(yaw),
+            speed * lib.tan(steer) / wheelbase,
+            u[..., 0].expand_as(speed) if lib is torch else np.broadcast_to(u[..., 0], speed.shape),
+            u[..., 1].expand_as(speed) if lib is torch else np.broadcast_to(u[..., 1], speed.shape),
+        ),
+        -1,
+    )
+
+
+def clamp_steer(x, delta_max: float):
+    """Return ``x`` with δ clamped to [−δ_max, δ_max] (the steering stop). Does not modify ``x``."""
+    if isinstance(x, torch.Tensor):
+        return torch.cat((x[..., :STEER], x[..., STEER:].clamp(-delta_max, delta_max)), -1)
+    out = np.array(x, dtype=float, copy=True)
+    out[..., STEER] = np.clip(out[..., STEER], -delta_max, delta_max)
+    return out
+
+
+def bicycle_step(x, u, params: VehicleParams, t: float = 0.0):
+    """One control period of the nominal model: clamp u, RK4 over dt, clamp δ.
+
+    Args:
+        x: state ``[..., 5]``; numpy or torch.
+        u: control ``[..., 2]``; same type.
+        params: vehicle parameters (L, bounds, dt).
+        t: start time (s); unused by the nominal model, kept for the shared signature.
+    """
+    lib_is_torch = isinstance(x, torch.Tensor)
+    lo, hi = params.u_min, params.u_max
+    if lib_is_torch:
+        u = torch.clamp(u, torch.as_tensor(lo, dtype=x.dtype), torch.as_tensor(hi, dtype=x.dtype))
+    else:
+        u = np.clip(u, lo, hi)
+    L = params.wheelbase
+    x_next = rk4_step(lambda s, a, _t: bicycle_derivative(s, a, L), x, u, t, params.dt)
+    return clamp_steer(x_next, params.delta_max)

@@ -1,0 +1,56 @@
+"""The sinusoidal disturbance δ(t) of the paper (Section IV-A).
+
+    δ(t) = [A_x sin(ω_x t + φ_x), A_y cos(ω_y t + φ_y), A_θ sin(ω_θ t + φ_θ), 0, 0]
+
+On the kinematic plant δ(t) is added to the state derivative (m/s, m/s, rad/s). On a physics
+plant it becomes a chassis wrench: in ``velocity`` mode the wrench is the one that makes a free
+body gain exactly the drift δ(t); in ``force`` mode the amplitudes are read directly as N, N, N·m.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mjx_vehicle.errors import UsageError
+
+MODES = ("velocity", "force")
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """δ(t) with amplitudes ``A`` (m/s, m/s, rad/s in velocity mode), angular frequencies ``ω``
+    (rad/s) and phases ``φ`` (rad), each ordered (x, y, θ)."""
+
+    enabled: bool = True
+    mode: str = "velocity"
+    amplitude: tuple[float, float, float] = (1.0, 1.0, 0.3)
+    omega: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    phase: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise UsageError(f"disturbance.mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if any(w < 0 for w in self.omega):
+            raise UsageError(f"disturbance.omega must be ≥ 0, got {list(self.omega)}")
+
+    def drift(self, t: float) -> np.ndarray:
+        """δ(t) as ``[5]``: added to ẋ = [ẋ, ẏ, θ̇, v̇, δ̇]."""
+        out = np.zeros(5)
+        if self.enabled:
+            out[:3] = self.components(t)
+        return out
+
+    def components(self, t: float) -> np.ndarray:
+        """``[3]``: (δ_x, δ_y, δ_θ) at time t, ignoring ``enabled``."""
+        (ax, ay, ath), (wx, wy, wth), (px, py, pth) = self.amplitude, self.omega, self.phase
+        return np.array([ax * math.sin(wx * t + px), ay * math.cos(wy * t + py), ath * math.sin(wth * t + pth)])
+
+    def components_rate(self, t: float) -> np.ndarray:
+        """``[3]``: d/dt (δ_x, δ_y, δ_θ) at time t — what a velocity-mode wrench must produce."""
+        (ax, ay, ath), (wx, wy, wth), (px, py, pth) = self.amplitude, self.omega, self.phase
+        return np.array(
+            [ax * wx * math.cos(wx * t + px), -ay * wy * math.sin(wy * t + py), ath * wth * math.cos(wth * t + pth)]
+        )

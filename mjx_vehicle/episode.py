@@ -1,0 +1,147 @@
+"""The closed loop, in one place: plant × controller × path → :class:`EpisodeLog`."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path as FilePath
+from typing import Protocol
+
+import numpy as np
+
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.paths import Path
+from mjx_vehicle.plants.base import Plant
+
+
+class Controller(Protocol):
+    """``act(state [5], t, reference) -> u [2]``; ``last_info`` describes the last call
+    (``time_ms`` and, where the controller has a model, ``predicted_next [5]``)."""
+
+    last_info: dict
+
+    def reset(self) -> None: ...
+
+    def act(self, state: np.ndarray, t: float, reference: Path) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """Config section ``[episode]``.
+
+    Attributes:
+        max_deviation: an episode whose car is farther than this from the path (m) ends as failed.
+    """
+
+    max_deviation: float = 5.0
+
+    def __post_init__(self):
+        if not self.max_deviation > 0:
+            raise UsageError(f"episode.max_deviation must be > 0, got {self.max_deviation}")
+
+
+@dataclass
+class EpisodeLog:
+    """Everything an episode produced. N control steps; arrays are float64.
+
+    Attributes:
+        t: ``[N+1]`` times of the states (s).
+        state: ``[N+1, 5]`` plant states.
+        reference: ``[N+1, 4]`` reference (x, y, θ, v) at the same times.
+        control: ``[N, 2]`` controls applied (as returned by the controller).
+        predicted: ``[N, 5]`` the controller's one-step prediction of ``state[i+1]`` (NaN if none).
+        control_ms: ``[N]`` wall time of each controller call (ms).
+        ess: ``[N]`` effective sample size of each call (NaN if not sampling-based).
+        failed: whether the episode ended early.
+        failure_reason: why, or "".
+        meta: plant, path, controller, seed, dt and anything else worth keeping.
+    """
+
+    t: np.ndarray
+    state: np.ndarray
+    reference: np.ndarray
+    control: np.ndarray
+    predicted: np.ndarray
+    control_ms: np.ndarray
+    ess: np.ndarray
+    failed: bool = False
+    failure_reason: str = ""
+    meta: dict = field(default_factory=dict)
+
+    def save(self, file: str | FilePath) -> None:
+        arrays = {k: getattr(self, k) for k in ("t", "state", "reference", "control", "predicted", "control_ms", "ess")}
+        np.savez(
+            file,
+            **arrays,
+            failed=np.array(self.failed),
+            failure_reason=np.array(self.failure_reason),
+            meta=np.array(json.dumps(self.meta)),
+        )
+
+    @classmethod
+    def load(cls, file: str | FilePath) -> EpisodeLog:
+        with np.load(file, allow_pickle=False) as data:
+            return cls(
+                **{k: data[k] for k in ("t", "state", "reference", "control", "predicted", "control_ms", "ess")},
+                failed=bool(data["failed"]),
+                failure_reason=str(data["failure_reason"]),
+                meta=json.loads(str(data["meta"])),
+            )
+
+
+def run_episode(
+    plant: Plant,
+    controller: Controller,
+    path: Path,
+    duration: float,
+    seed: int,
+    episode: EpisodeConfig | None = None,
+    meta: dict | None = None,
+) -> EpisodeLog:
+    """Run the closed loop for ``duration`` seconds from the path's initial state.
+
+    The episode ends early, marked failed, when the state becomes non-finite or the car is
+    farther than ``episode.max_deviation`` from the path.
+    """
+    episode = episode or EpisodeConfig()
+    dt = plant.params.dt
+    steps = int(round(duration / dt))
+    state = plant.reset(seed, path.initial_state(plant.params.wheelbase))
+    controller.reset()
+    distance_to_path = path.projector(0.0, duration + 1.0)
+    states, controls, predicted, times_ms, ess = [state], [], [], [], []
+    failed, reason = False, ""
+    for i in range(steps):
+        t = plant.time
+        u = np.asarray(controller.act(state, t, path), dtype=float)
+        info = controller.last_info
+        state = plant.step(u)
+        controls.append(u)
+        predicted.append(np.asarray(info.get("predicted_next", np.full(5, np.nan)), dtype=float))
+        times_ms.append(float(info.get("time_ms", math.nan)))
+        ess.append(float(info.get("ess", math.nan)))
+        states.append(state)
+        if not np.isfinite(state).all():
+            failed, reason = True, f"non-finite state at t={plant.time:.2f} s"
+            break
+        deviation = float(distance_to_path(state[:2])[0])
+        if deviation > episode.max_deviation:
+            failed, reason = True, (
+                f"left the path by {deviation:.2f} m > episode.max_deviation={episode.max_deviation} at t={plant.time:.2f} s"
+            )
+            break
+    state_arr = np.array(states)
+    t_arr = dt * np.arange(len(state_arr))
+    return EpisodeLog(
+        t=t_arr,
+        state=state_arr,
+        reference=path.sample(t_arr),
+        control=np.array(controls).reshape(-1, 2),
+        predicted=np.array(predicted).reshape(-1, 5),
+        control_ms=np.array(times_ms),
+        ess=np.array(ess),
+        failed=failed,
+        failure_reason=reason,
+        meta={"path": path.name, "seed": seed, "dt": dt, "duration": duration, **(meta or {})},
+    )

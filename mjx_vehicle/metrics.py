@@ -1,0 +1,77 @@
+"""Metrics computed from an :class:`EpisodeLog` only (never inside the loop).
+
+Position and yaw RMSE are against the *time-indexed* reference, as in the paper's Table II; the
+cross-track error is the distance to the nearest point of the path. Control-rate statistics
+describe chattering (paper Fig. 5): the acceleration rate is Δa/Δt of the commanded a (m/s³), the
+steering rate Δδ/Δt of the plant's steering angle (rad/s).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.stats import gaussian_kde, iqr
+
+from mjx_vehicle.conventions import wrap_angle
+from mjx_vehicle.episode import EpisodeLog
+from mjx_vehicle.paths import Path
+
+TIMING_KEYS = ("control_ms_median", "control_ms_p95")
+"""The only keys of :func:`episode_metrics` that are wall-clock measurements, not functions of
+config and seed."""
+
+
+def rmse(err: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(err)))) if len(err) else math.nan
+
+
+def density_at_zero(samples: np.ndarray) -> float:
+    """Gaussian-KDE density at 0 (Scott's bandwidth); NaN when the samples are degenerate."""
+    samples = np.asarray(samples, dtype=float)
+    if len(samples) < 3 or np.ptp(samples) < 1e-12:
+        return math.nan
+    return float(gaussian_kde(samples)(np.zeros(1))[0])
+
+
+def control_rates(log: EpisodeLog) -> tuple[np.ndarray, np.ndarray]:
+    """(Δa/Δt [N−1] in m/s³, Δδ/Δt [N] in rad/s)."""
+    dt = float(log.meta.get("dt", np.diff(log.t).mean()))
+    return np.diff(log.control[:, 0]) / dt, np.diff(log.state[:, 4]) / dt
+
+
+def episode_metrics(log: EpisodeLog, path: Path) -> dict:
+    """The ``metrics.json`` dictionary of one episode.
+
+    Keys: ``rmse_x``, ``rmse_y`` (m), ``rmse_yaw`` (rad), ``rmse_position`` (m),
+    ``cross_track_rmse``, ``cross_track_max`` (m), ``accel_rate_std``, ``accel_rate_iqr``,
+    ``accel_rate_density0`` (m/s³ and s³/m), ``steer_rate_std``, ``steer_rate_iqr``,
+    ``steer_rate_density0`` (rad/s and s/rad), ``control_ms_median``, ``control_ms_p95`` (ms),
+    ``ess_median``, ``steps``, ``sim_time`` (s), ``failed``, ``failure_reason``.
+    """
+    err = log.state[:, :3] - log.reference[:, :3]
+    err[:, 2] = wrap_angle(err[:, 2])
+    cross = path.projector(0.0, float(log.meta.get("duration", log.t[-1])) + 1.0)(log.state[:, :2])
+    accel_rate, steer_rate = control_rates(log)
+    finite_ms = log.control_ms[np.isfinite(log.control_ms)]
+    return {
+        "rmse_x": rmse(err[:, 0]),
+        "rmse_y": rmse(err[:, 1]),
+        "rmse_yaw": rmse(err[:, 2]),
+        "rmse_position": rmse(np.hypot(err[:, 0], err[:, 1])),
+        "cross_track_rmse": rmse(cross),
+        "cross_track_max": float(cross.max()),
+        "accel_rate_std": float(np.std(accel_rate)) if len(accel_rate) else math.nan,
+        "accel_rate_iqr": float(iqr(accel_rate)) if len(accel_rate) else math.nan,
+        "accel_rate_density0": density_at_zero(accel_rate),
+        "steer_rate_std": float(np.std(steer_rate)) if len(steer_rate) else math.nan,
+        "steer_rate_iqr": float(iqr(steer_rate)) if len(steer_rate) else math.nan,
+        "steer_rate_density0": density_at_zero(steer_rate),
+        "control_ms_median": float(np.median(finite_ms)) if len(finite_ms) else math.nan,
+        "control_ms_p95": float(np.percentile(finite_ms, 95)) if len(finite_ms) else math.nan,
+        "ess_median": float(np.nanmedian(log.ess)) if np.isfinite(log.ess).any() else math.nan,
+        "steps": int(len(log.control)),
+        "sim_time": float(log.t[-1]),
+        "failed": bool(log.failed),
+        "failure_reason": log.failure_reason,
+    }

@@ -1,0 +1,208 @@
+"""Time-parameterised reference paths: ellipse, sine-wave, figure-8 (paper Section IV) and CSV files.
+
+A path is a position ``p(t) = (x(t), y(t))`` with its first two time derivatives; heading, speed and
+curvature follow from them. The built-in paths are sized so that the car can follow them within the
+paper's limits (a_max = 2 m/s², L = 2.5 m): every lap lasts 20 s, the speed stays in 2.5–4.5 m/s,
+the tangential acceleration below 1.2 m/s² and the tightest radius of curvature is ≥ 5 m
+(steering ≤ 0.46 rad), gentle enough for the MuJoCo car's tyres as well.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path as FilePath
+
+import numpy as np
+from scipy.interpolate import CubicSpline, make_smoothing_spline
+
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.registry import Registry
+
+Curve = Callable[[np.ndarray], np.ndarray]
+"""``t [N] (s) -> [N, 2]``: position, velocity or acceleration."""
+
+
+class Path:
+    """A reference trajectory ``t ↦ (x, y)`` with derivatives.
+
+    Args:
+        name: a label for logs and plots.
+        position, velocity, acceleration: curves ``t [N] -> [N, 2]`` (m, m/s, m/s²).
+        t_end: the last time at which the path is defined (s); queries beyond it hold the end
+            point at zero speed. ``None`` for paths defined for all t ≥ 0.
+    """
+
+    def __init__(self, name: str, position: Curve, velocity: Curve, acceleration: Curve, t_end: float | None = None):
+        self.name = name
+        self._position = position
+        self._velocity = velocity
+        self._acceleration = acceleration
+        self.t_end = t_end
+
+    def _clip(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float).reshape(-1)
+        if self.t_end is None:
+            return t, np.ones_like(t)
+        inside = (t <= self.t_end).astype(float)
+        return np.clip(t, 0.0, self.t_end), inside
+
+    def position(self, t) -> np.ndarray:
+        """Reference position ``[N, 2]`` (m) at times ``t [N]`` (s)."""
+        tc, _ = self._clip(t)
+        return self._position(tc)
+
+    def sample(self, t) -> np.ndarray:
+        """Reference ``[N, 4] = (x, y, θ, v)`` (m, m, rad, m/s) at times ``t [N]`` (s).
+
+        θ is the direction of travel in (−π, π], v the speed along the path.
+        """
+        tc, inside = self._clip(t)
+        p = self._position(tc)
+        dp = self._velocity(tc)
+        yaw = np.arctan2(dp[:, 1], dp[:, 0])
+        speed = np.hypot(dp[:, 0], dp[:, 1]) * inside
+        return np.column_stack((p, yaw, speed))
+
+    def curvature(self, t) -> np.ndarray:
+        """Signed curvature κ [N] (1/m), positive when turning left."""
+        tc, _ = self._clip(t)
+        d1, d2 = self._velocity(tc), self._acceleration(tc)
+        speed = np.maximum(np.hypot(d1[:, 0], d1[:, 1]), 1e-9)
+        return (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed**3
+
+    def initial_state(self, wheelbase: float) -> np.ndarray:
+        """The state ``[5]`` that starts exactly on the path: position, heading, speed, and the
+        steering angle ``atan(L κ)`` that matches the path's curvature at t = 0."""
+        ref = self.sample(np.zeros(1))[0]
+        steer = math.atan(wheelbase * float(self.curvature(np.zeros(1))[0]))
+        return np.array([ref[0], ref[1], ref[2], ref[3], steer])
+
+    def polyline(self, t0: float, t1: float, step: float = 0.01) -> np.ndarray:
+        """Dense points ``[M, 2]`` of the path between t0 and t1, for nearest-point projection."""
+        if self.t_end is not None:
+            t1 = min(t1, self.t_end)
+        n = max(2, int(math.ceil((t1 - t0) / step)) + 1)
+        return self.position(np.linspace(t0, t1, n))
+
+    def projector(self, t0: float, t1: float) -> Callable[[np.ndarray], np.ndarray]:
+        """A function ``points [N, 2] -> distance [N]`` (m) to the nearest point of the path
+        between t0 and t1: exact point-to-segment distance against a 0.01 s polyline."""
+        line = self.polyline(t0, t1)
+        a, ab = line[:-1], np.diff(line, axis=0)
+        ab2 = np.maximum((ab**2).sum(-1), 1e-18)
+
+        def distance(points: np.ndarray) -> np.ndarray:
+            points = np.asarray(points, dtype=float).reshape(-1, 2)
+            out = np.empty(len(points))
+            for start in range(0, len(points), 256):  # chunks bound the [chunk, M, 2] temporaries
+                p = points[start : start + 256, None, :]
+                s = np.clip(((p - a) * ab).sum(-1) / ab2, 0.0, 1.0)
+                out[start : start + 256] = np.sqrt(((p - a - s[..., None] * ab) ** 2).sum(-1)).min(-1)
+            return out
+
+        return distance
+
+    def cross_track(self, points: np.ndarray, t0: float, t1: float) -> np.ndarray:
+        """Distance [N] (m) from each of ``points [N, 2]`` to the path between t0 and t1."""
+        return self.projector(t0, t1)(points)
+
+
+PATHS: Registry[Callable[[], Path]] = Registry("path")
+LAP_TIME = 20.0  # s, one lap of every built-in path
+
+
+@PATHS.register("ellipse", "ellipse, semi-axes 12 m × 8 m, one lap in 20 s (2.5–3.8 m/s)")
+def ellipse(a: float = 12.0, b: float = 8.0, lap_time: float = LAP_TIME) -> Path:
+    w = 2.0 * math.pi / lap_time
+
+    def pos(t):
+        return np.column_stack((a * np.cos(w * t), b * np.sin(w * t)))
+
+    def vel(t):
+        return np.column_stack((-a * w * np.sin(w * t), b * w * np.cos(w * t)))
+
+    def acc(t):
+        return np.column_stack((-a * w * w * np.cos(w * t), -b * w * w * np.sin(w * t)))
+
+    return Path("ellipse", pos, vel, acc)
+
+
+@PATHS.register("sine", "sine wave, amplitude 3 m, wavelength 30 m, 3 m/s forward")
+def sine(amplitude: float = 3.0, wavelength: float = 30.0, forward_speed: float = 3.0) -> Path:
+    k = 2.0 * math.pi / wavelength
+
+    def pos(t):
+        x = forward_speed * t
+        return np.column_stack((x, amplitude * np.sin(k * x)))
+
+    def vel(t):
+        x = forward_speed * t
+        return np.column_stack((np.full_like(x, forward_speed), amplitude * k * forward_speed * np.cos(k * x)))
+
+    def acc(t):
+        x = forward_speed * t
+        return np.column_stack((np.zeros_like(x), -amplitude * (k * forward_speed) ** 2 * np.sin(k * x)))
+
+    return Path("sine", pos, vel, acc)
+
+
+@PATHS.register("figure8", "figure-8 (lemniscate of Gerono), 20 m × 10 m, one lap in 20 s (3.1–4.4 m/s)")
+def figure8(a: float = 10.0, lap_time: float = LAP_TIME) -> Path:
+    w = 2.0 * math.pi / lap_time
+
+    def pos(t):
+        return np.column_stack((a * np.sin(w * t), 0.5 * a * np.sin(2.0 * w * t)))
+
+    def vel(t):
+        return np.column_stack((a * w * np.cos(w * t), a * w * np.cos(2.0 * w * t)))
+
+    def acc(t):
+        return np.column_stack((-a * w * w * np.sin(w * t), -2.0 * a * w * w * np.sin(2.0 * w * t)))
+
+    return Path("figure8", pos, vel, acc)
+
+
+def load_csv_path(file: str | FilePath) -> Path:
+    """A path from a CSV file with header ``t,x,y`` (s, m, m).
+
+    Heading and speed come from a smoothing spline through the points (a cubic interpolating
+    spline when there are only 4). Raises :class:`UsageError` for a missing file, missing columns,
+    fewer than 4 rows, non-finite values or times that do not increase strictly.
+    """
+    file = FilePath(file)
+    if not file.is_file():
+        raise UsageError(f"path file not found: {file}")
+    try:
+        with file.open() as fh:
+            header = [h.strip() for h in fh.readline().strip().split(",")]
+            rows = [line for line in fh if line.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"cannot read path file {file}: {exc}") from None
+    missing = [c for c in ("t", "x", "y") if c not in header]
+    if missing:
+        raise UsageError(f"path file {file}: header must name columns t,x,y; missing {','.join(missing)}")
+    cols = [header.index(c) for c in ("t", "x", "y")]
+    try:
+        data = np.array([[float(line.split(",")[c]) for c in cols] for line in rows], dtype=float)
+    except (ValueError, IndexError):
+        raise UsageError(f"path file {file}: every row needs numeric t,x,y values") from None
+    if len(data) < 4:
+        raise UsageError(f"path file {file}: needs at least 4 rows, has {len(data)}")
+    if not np.isfinite(data).all():
+        raise UsageError(f"path file {file}: contains NaN or infinite values")
+    t, xy = data[:, 0], data[:, 1:]
+    if not (np.diff(t) > 0).all():
+        raise UsageError(f"path file {file}: column t must increase strictly")
+    if len(t) >= 5:
+        splines = [make_smoothing_spline(t, xy[:, i]) for i in range(2)]
+    else:
+        splines = [CubicSpline(t, xy[:, i]) for i in range(2)]
+    d1 = [s.derivative() for s in splines]
+    d2 = [s.derivative() for s in d1]
+    t0 = float(t[0])
+
+    def curve(fns):
+        return lambda q: np.column_stack([f(q + t0) for f in fns])
+
+    return Path(file.stem, curve(splines), curve(d1), curve(d2), t_end=float(t[-1] - t0))

@@ -1,0 +1,51 @@
+"""The paper's own plant: the kinematic bicycle pushed by δ(t), integrated with RK4 at dt."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
+from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.disturbance import Disturbance
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.integrators import rk4_step
+
+
+class KinematicPlant:
+    """ẋ = f_nom(x, u) + δ(t), RK4 over each control period, a and ω clamped to their bounds,
+    δ clamped to δ_max.
+
+    Args:
+        params: vehicle parameters.
+        disturbance: δ(t); only ``velocity`` mode means anything for a kinematic model.
+    """
+
+    renderable = None
+
+    def __init__(self, params: VehicleParams, disturbance: Disturbance):
+        if disturbance.enabled and disturbance.mode != "velocity":
+            raise UsageError(f"plant kinematic supports disturbance.mode 'velocity' only, got {disturbance.mode!r}")
+        self.params = params
+        self.disturbance = disturbance
+        self._state = np.zeros(5)
+        self._time = 0.0
+
+    @property
+    def time(self) -> float:
+        return self._time
+
+    def derivative(self, x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
+        return bicycle_derivative(x, u, self.params.wheelbase) + self.disturbance.drift(t)
+
+    def reset(self, seed: int, state: np.ndarray) -> np.ndarray:
+        """The plant is deterministic; ``seed`` is accepted for the shared protocol."""
+        self._state = clamp_steer(np.asarray(state, dtype=float), self.params.delta_max)
+        self._time = 0.0
+        return self._state.copy()
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        u = np.clip(np.asarray(u, dtype=float), self.params.u_min, self.params.u_max)
+        x = rk4_step(self.derivative, self._state, u, self._time, self.params.dt)
+        self._state = clamp_steer(x, self.params.delta_max)
+        self._time += self.params.dt
+        return self._state.copy()
