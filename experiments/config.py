@@ -95,6 +95,26 @@ class RenderConfig:
 
 
 @dataclass(frozen=True)
+class StudyConfig:
+    """Section ``[study]``: what ``mjx-vehicle study`` crosses — plants, paths, controllers, seeds."""
+
+    plants: tuple[str, ...] = ("kinematic",)
+    paths: tuple[str, ...] = ("ellipse", "sine", "figure8")
+    controllers: tuple[str, ...] = ("mppi", "oracle-mppi")
+    seeds: tuple[int, ...] = (0, 1, 2)
+
+    def __post_init__(self):
+        for key in ("plants", "paths", "controllers", "seeds"):
+            values = getattr(self, key)
+            if not values:
+                raise UsageError(f"study.{key} must not be empty")
+            if len(set(values)) != len(values):
+                raise UsageError(f"study.{key} has duplicates: {list(values)}")
+        if any(s < 0 for s in self.seeds):
+            raise UsageError(f"study.seeds must be ≥ 0, got {list(self.seeds)}")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole resolved configuration of a run (saved as ``config.toml`` next to its results).
 
@@ -118,6 +138,7 @@ class Config:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    study: StudyConfig = field(default_factory=StudyConfig)
 
     def __post_init__(self):
         if not self.duration > 0:
@@ -278,4 +299,3 @@ def loads(text: str) -> Config:
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"cannot parse config: {exc}") from None
     return _build(Config, data)
-

@@ -1,6 +1,6 @@
 """The nominal kinematic bicycle f_nom (paper Eq. 4), for numpy arrays and torch tensors.
 
-    ẋ = v cos θ,  ẏ = v sin θ,  θ̇ = v tan δ / L,  v̇ = a,  δ̇ = ω
+ẋ = v cos θ,  ẏ = v sin θ,  θ̇ = v tan δ / L,  v̇ = a,  δ̇ = ω
 """
 
 from __future__ import annotations

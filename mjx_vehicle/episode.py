@@ -106,13 +106,13 @@ def run_episode(
     """
     episode = episode or EpisodeConfig()
     dt = plant.params.dt
-    steps = int(round(duration / dt))
+    steps = round(duration / dt)
     state = plant.reset(seed, path.initial_state(plant.params.wheelbase))
     controller.reset()
     distance_to_path = path.projector(0.0, duration + 1.0)
     states, controls, predicted, times_ms, ess = [state], [], [], [], []
     failed, reason = False, ""
-    for i in range(steps):
+    for _i in range(steps):
         t = plant.time
         u = np.asarray(controller.act(state, t, path), dtype=float)
         info = controller.last_info
@@ -127,9 +127,8 @@ def run_episode(
             break
         deviation = float(distance_to_path(state[:2])[0])
         if deviation > episode.max_deviation:
-            failed, reason = True, (
-                f"left the path by {deviation:.2f} m > episode.max_deviation={episode.max_deviation} at t={plant.time:.2f} s"
-            )
+            failed = True
+            reason = f"left the path by {deviation:.2f} m (> episode.max_deviation) at t={plant.time:.2f} s"
             break
     state_arr = np.array(states)
     t_arr = dt * np.arange(len(state_arr))

@@ -70,7 +70,7 @@ def episode_metrics(log: EpisodeLog, path: Path) -> dict:
         "control_ms_median": float(np.median(finite_ms)) if len(finite_ms) else math.nan,
         "control_ms_p95": float(np.percentile(finite_ms, 95)) if len(finite_ms) else math.nan,
         "ess_median": float(np.nanmedian(log.ess)) if np.isfinite(log.ess).any() else math.nan,
-        "steps": int(len(log.control)),
+        "steps": len(log.control),
         "sim_time": float(log.t[-1]),
         "failed": bool(log.failed),
         "failure_reason": log.failure_reason,

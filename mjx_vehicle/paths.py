@@ -82,7 +82,7 @@ class Path:
         """Dense points ``[M, 2]`` of the path between t0 and t1, for nearest-point projection."""
         if self.t_end is not None:
             t1 = min(t1, self.t_end)
-        n = max(2, int(math.ceil((t1 - t0) / step)) + 1)
+        n = max(2, math.ceil((t1 - t0) / step) + 1)
         return self.position(np.linspace(t0, t1, n))
 
     def projector(self, t0: float, t1: float) -> Callable[[np.ndarray], np.ndarray]:

@@ -7,10 +7,10 @@ from pathlib import Path as FilePath
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from mjx_vehicle.episode import EpisodeLog  # noqa: E402
-from mjx_vehicle.paths import Path  # noqa: E402
+from mjx_vehicle.episode import EpisodeLog
+from mjx_vehicle.paths import Path
 
 
 def plot_trajectory(logs: dict[str, EpisodeLog], path: Path, file: str | FilePath, title: str = "") -> None:

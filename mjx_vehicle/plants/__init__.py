@@ -22,4 +22,4 @@ def _kinematic(params: VehicleParams, disturbance: Disturbance, config: PlantCon
     return KinematicPlant(params, disturbance)
 
 
-__all__ = ["PLANTS", "Plant", "PlantConfig", "KinematicPlant"]
+__all__ = ["PLANTS", "KinematicPlant", "Plant", "PlantConfig"]

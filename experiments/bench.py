@@ -1,0 +1,158 @@
+"""``mjx-vehicle bench``: control-step latency of our MPPI and of pytorch-mppi on the same problem.
+
+Both controllers get the same dynamics (our nominal bicycle under RK4, as one callable), the same
+tracking cost against the same time-varying reference, the same K, H, λ, Σ and bounds, and run in
+the same process on the same thread count. Reported: median and p95 of the wall time per control
+step over ``steps`` calls after a warm-up, and the ratio of medians.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path as FilePath
+
+import numpy as np
+import torch
+
+from controllers.cost import TrackingCost
+from controllers.models import PredictiveModel
+from controllers.mppi import DTYPES, MPPI
+from experiments.config import Config, load_config
+from mjx_vehicle.paths import PATHS
+
+WARMUP = 5
+
+
+def _states(cfg: Config, steps: int) -> tuple[list[float], list[np.ndarray]]:
+    """Times and states along the figure-8 at which every controller is timed (the same for all)."""
+    path = PATHS.get("figure8")()
+    times = [cfg.vehicle.dt * i for i in range(steps + WARMUP)]
+    states = []
+    for t in times:
+        ref = path.sample(np.array([t]))[0]
+        states.append(np.array([ref[0], ref[1], ref[2], ref[3], 0.0]))
+    return times, states
+
+
+def time_ours(cfg: Config, steps: int) -> np.ndarray:
+    controller = MPPI(PredictiveModel(cfg.vehicle), TrackingCost(cfg.cost), cfg.mppi, cfg.vehicle, seed=cfg.seed)
+    path = PATHS.get("figure8")()
+    times, states = _states(cfg, steps)
+    out = []
+    for t, x in zip(times, states, strict=True):
+        start = time.perf_counter()
+        controller.act(x, t, path)
+        out.append(time.perf_counter() - start)
+    return 1e3 * np.array(out[WARMUP:])
+
+
+def make_pytorch_mppi(cfg: Config):
+    """pytorch-mppi's MPPI set up on our model, cost and bounds; returns (controller, set_reference)."""
+    from pytorch_mppi import MPPI as TorchMPPI
+
+    dtype = DTYPES[cfg.mppi.dtype]
+    model = PredictiveModel(cfg.vehicle).to(dtype=dtype)
+    cost = TrackingCost(cfg.cost)
+    holder = {}
+
+    def dynamics(x, u, k):
+        return model.step(x, u, holder["t"] + k * cfg.vehicle.dt)
+
+    def running_cost(x, u, k):
+        return cost.running(x, holder["ref"][k])
+
+    def terminal_cost(states, actions):
+        return cost.terminal(states[0, :, -1], holder["ref"][-1])
+
+    ctrl = TorchMPPI(
+        dynamics,
+        running_cost,
+        5,
+        torch.diag(torch.tensor(cfg.mppi.noise_cov, dtype=dtype)),
+        num_samples=cfg.mppi.num_samples,
+        horizon=cfg.mppi.horizon,
+        lambda_=cfg.mppi.temperature,
+        u_min=torch.tensor(cfg.vehicle.u_min, dtype=dtype),
+        u_max=torch.tensor(cfg.vehicle.u_max, dtype=dtype),
+        terminal_state_cost=terminal_cost,
+        step_dependent_dynamics=True,
+        U_init=torch.zeros(cfg.mppi.horizon, 2, dtype=dtype),
+    )
+
+    def set_reference(t: float, ref: torch.Tensor) -> None:
+        holder["t"], holder["ref"] = t, ref
+
+    return ctrl, set_reference
+
+
+def time_pytorch_mppi(cfg: Config, steps: int) -> np.ndarray | None:
+    try:
+        ctrl, set_reference = make_pytorch_mppi(cfg)
+    except ImportError:
+        return None
+    torch.manual_seed(cfg.seed)
+    path = PATHS.get("figure8")()
+    dtype = DTYPES[cfg.mppi.dtype]
+    offsets = cfg.vehicle.dt * np.arange(1, cfg.mppi.horizon + 1)
+    times, states = _states(cfg, steps)
+    out = []
+    for t, x in zip(times, states, strict=True):
+        start = time.perf_counter()
+        set_reference(t, torch.as_tensor(path.sample(t + offsets), dtype=dtype))  # as ours does per call
+        ctrl.command(torch.as_tensor(x, dtype=dtype)).numpy()
+        out.append(time.perf_counter() - start)
+    return 1e3 * np.array(out[WARMUP:])
+
+
+def _summary(ms: np.ndarray | None) -> dict:
+    if ms is None:
+        return {"available": False}
+    return {"available": True, "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95))}
+
+
+def run_bench(presets: list[str], steps: int = 100, out: FilePath | None = None, threads: int | None = None) -> dict:
+    rows = []
+    for preset in presets:
+        cfg = load_config(preset)
+        torch.set_num_threads(threads or cfg.threads)
+        ours, theirs = _summary(time_ours(cfg, steps)), _summary(time_pytorch_mppi(cfg, steps))
+        ratio = ours["median_ms"] / theirs["median_ms"] if theirs["available"] else None
+        rows.append(
+            {
+                "preset": preset,
+                "K": cfg.mppi.num_samples,
+                "H": cfg.mppi.horizon,
+                "dtype": cfg.mppi.dtype,
+                "threads": torch.get_num_threads(),
+                "ours": ours,
+                "pytorch_mppi": theirs,
+                "ratio_ours_over_pytorch_mppi": ratio,
+            }
+        )
+    result = {
+        "steps": steps,
+        "machine": {"cpu": platform.processor() or platform.machine(), "torch": torch.__version__},
+        "rows": rows,
+    }
+    print(
+        f"{'preset':8s} {'K':>6s} {'H':>3s} {'ours median':>12s} {'ours p95':>9s} {'pt-mppi median':>15s} "
+        f"{'pt-mppi p95':>12s} {'ratio':>6s}"
+    )
+    for r in rows:
+        theirs = r["pytorch_mppi"]
+        t_med = f"{theirs['median_ms']:.2f} ms" if theirs["available"] else "n/a"
+        t_p95 = f"{theirs['p95_ms']:.2f} ms" if theirs["available"] else "n/a"
+        ratio = f"{r['ratio_ours_over_pytorch_mppi']:.2f}" if r["ratio_ours_over_pytorch_mppi"] else "n/a"
+        print(
+            f"{r['preset']:8s} {r['K']:6d} {r['H']:3d} {r['ours']['median_ms']:9.2f} ms {r['ours']['p95_ms']:6.2f} ms "
+            f"{t_med:>15s} {t_p95:>12s} {ratio:>6s}"
+        )
+    if out is not None:
+        out = FilePath(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_suffix(out.suffix + ".tmp")
+        tmp.write_text(json.dumps(result, indent=2) + "\n")
+        tmp.replace(out)
+    return result

@@ -1,0 +1,205 @@
+"""``mjx-vehicle study``: every controller on every path (and plant) over several seeds.
+
+Layout of the study directory::
+
+    config.toml            the resolved config (a resumed study must match it)
+    episodes/NAME.npz      one EpisodeLog per (plant, path, controller, seed)
+    episodes/NAME.json     its metrics — written last, so its presence marks the episode done
+    tables/table2.csv|md   Table II layout plus cross-track error: mean ± std over seeds
+    figures/trajectories_PLANT_PATH.png
+    summary.json           every episode's metrics and the aggregated table
+
+An interrupted study resumes: finished episodes are skipped. Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as futures
+import dataclasses
+import json
+import multiprocessing
+import os
+import sys
+import time
+from pathlib import Path as FilePath
+
+import numpy as np
+
+from experiments.config import Config, ControllerConfig, PathConfig, dumps, loads
+from experiments.runner import build_controller, build_path, build_plant, json_dumps, run_config
+from mjx_vehicle.episode import EpisodeLog
+from mjx_vehicle.errors import UsageError
+
+TABLE_METRICS = (
+    ("rmse_x", "X error (m)"),
+    ("rmse_y", "Y error (m)"),
+    ("rmse_yaw", "Yaw error (rad)"),
+    ("cross_track_rmse", "Cross-track RMSE (m)"),
+    ("cross_track_max", "Cross-track max (m)"),
+    ("steer_rate_std", "Steer-rate std (rad/s)"),
+    ("accel_rate_std", "Accel-rate std (m/s³)"),
+)
+
+
+def write_atomic(file: FilePath, text: str) -> None:
+    tmp = file.with_name(f".{file.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    tmp.replace(file)
+
+
+def episode_configs(cfg: Config) -> dict[str, Config]:
+    """Name → config of each episode the study runs."""
+    out = {}
+    for plant in cfg.study.plants:
+        for path in cfg.study.paths:
+            for controller in cfg.study.controllers:
+                for seed in cfg.study.seeds:
+                    name = f"{plant}_{path}_{controller}_s{seed}"
+                    out[name] = dataclasses.replace(
+                        cfg,
+                        seed=seed,
+                        plant=dataclasses.replace(cfg.plant, name=plant),
+                        path=PathConfig(name=path),
+                        controller=ControllerConfig(name=controller, model=""),
+                    )
+    return out
+
+
+def _run_one(name: str, cfg_text: str, episodes_dir: str) -> tuple[str, dict]:
+    cfg = loads(cfg_text)
+    log, metrics, _ = run_config(cfg)
+    folder = FilePath(episodes_dir)
+    tmp = folder / f".{name}.tmp-{os.getpid()}.npz"
+    log.save(tmp)
+    tmp.replace(folder / f"{name}.npz")
+    write_atomic(folder / f"{name}.json", json_dumps(metrics))
+    return name, metrics
+
+
+def aggregate(cfg: Config, metrics: dict[str, dict]) -> list[dict]:
+    """Rows (plant, path, controller) with mean and std over seeds of each table metric."""
+    rows = []
+    for plant in cfg.study.plants:
+        for path in cfg.study.paths:
+            for controller in cfg.study.controllers:
+                runs = [metrics[f"{plant}_{path}_{controller}_s{s}"] for s in cfg.study.seeds]
+                row = {
+                    "plant": plant,
+                    "path": path,
+                    "controller": controller,
+                    "seeds": len(runs),
+                    "failed": sum(bool(r["failed"]) for r in runs),
+                }
+                for key, _ in TABLE_METRICS:
+                    values = np.array([np.nan if r[key] is None else r[key] for r in runs], dtype=float)
+                    row[key] = {"mean": float(np.nanmean(values)), "std": float(np.nanstd(values))}
+                rows.append(row)
+    return rows
+
+
+def table_markdown(rows: list[dict]) -> str:
+    head = ["Plant", "Trajectory", "Method", *[label for _, label in TABLE_METRICS], "Failed"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["plant"], r["path"], r["controller"]]
+        cells += [f"{r[k]['mean']:.3f} ± {r[k]['std']:.3f}" for k, _ in TABLE_METRICS]
+        cells.append(f"{r['failed']}/{r['seeds']}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def table_csv(rows: list[dict]) -> str:
+    head = ["plant", "path", "controller", "seeds", "failed"]
+    for key, _ in TABLE_METRICS:
+        head += [f"{key}_mean", f"{key}_std"]
+    lines = [",".join(head)]
+    for r in rows:
+        cells = [r["plant"], r["path"], r["controller"], str(r["seeds"]), str(r["failed"])]
+        for key, _ in TABLE_METRICS:
+            cells += [f"{r[key]['mean']:.6g}", f"{r[key]['std']:.6g}"]
+        lines.append(",".join(cells))
+    return "\n".join(lines) + "\n"
+
+
+def _prepare(cfg: Config, out: FilePath) -> None:
+    text = dumps(cfg)
+    saved = out / "config.toml"
+    if saved.exists():
+        if saved.read_text() != text:
+            raise UsageError(
+                f"{out} holds a study with a different config; resume with the same options or use a new --out"
+            )
+    elif out.exists() and any(out.iterdir()):
+        raise UsageError(f"--out {out} exists, is not empty and holds no study; choose a new directory")
+    for sub in ("episodes", "tables", "figures"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    if not saved.exists():
+        write_atomic(saved, text)
+
+
+def run_study(cfg: Config, out: FilePath, workers: int = 1) -> dict:
+    out = FilePath(out)
+    configs = episode_configs(cfg)
+    for episode_cfg in configs.values():  # validate every part before anything runs or is written
+        build_path(episode_cfg)
+        build_plant(episode_cfg)
+        build_controller(episode_cfg)
+    _prepare(cfg, out)
+    episodes = out / "episodes"
+    metrics: dict[str, dict] = {}
+    todo = []
+    for name in configs:
+        done = episodes / f"{name}.json"
+        if done.exists() and (episodes / f"{name}.npz").exists():
+            metrics[name] = json.loads(done.read_text())
+        else:
+            todo.append(name)
+    total, start = len(configs), time.perf_counter()
+    if len(metrics):
+        print(f"resuming: {len(metrics)}/{total} episodes already done", file=sys.stderr)
+
+    def report(name: str, m: dict) -> None:
+        metrics[name] = m
+        flag = " FAILED" if m["failed"] else ""
+        print(
+            f"[{len(metrics)}/{total}] {name}: x {m['rmse_x']:.3f} y {m['rmse_y']:.3f} yaw {m['rmse_yaw']:.3f}"
+            f"{flag} ({time.perf_counter() - start:.0f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    if workers == 1:
+        for name in todo:
+            report(*_run_one(name, dumps(configs[name]), str(episodes)))
+    else:
+        ctx = multiprocessing.get_context("spawn")  # no fork after torch has started its threads
+        with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            jobs = [pool.submit(_run_one, name, dumps(configs[name]), str(episodes)) for name in todo]
+            for job in futures.as_completed(jobs):
+                report(*job.result())
+
+    rows = aggregate(cfg, metrics)
+    write_atomic(out / "tables" / "table2.md", table_markdown(rows))
+    write_atomic(out / "tables" / "table2.csv", table_csv(rows))
+    _figures(cfg, out)
+    summary = {"episodes": {k: metrics[k] for k in configs}, "table": rows}
+    write_atomic(out / "summary.json", json_dumps(summary))
+    print(table_markdown(rows))
+    return summary
+
+
+def _figures(cfg: Config, out: FilePath) -> None:
+    from mjx_vehicle.plotting import plot_trajectory
+
+    seed = cfg.study.seeds[0]
+    for plant in cfg.study.plants:
+        for path_name in cfg.study.paths:
+            path = build_path(dataclasses.replace(cfg, path=PathConfig(name=path_name)))
+            logs = {
+                c: EpisodeLog.load(out / "episodes" / f"{plant}_{path_name}_{c}_s{seed}.npz")
+                for c in cfg.study.controllers
+            }
+            file = out / "figures" / f"trajectories_{plant}_{path_name}.png"
+            tmp = file.with_name(f".{file.stem}.tmp-{os.getpid()}.png")
+            plot_trajectory(logs, path, tmp, title=f"{path_name} on {plant} (seed {seed})")
+            tmp.replace(file)
