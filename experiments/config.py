@@ -124,7 +124,7 @@ class Config:
         threads: torch intra-op threads per process (1 is fastest for K ≤ 10⁴ here).
     """
 
-    duration: float = 20.0
+    duration: float = 30.0
     seed: int = 0
     threads: int = 1
     vehicle: VehicleParams = field(default_factory=VehicleParams)

@@ -2,9 +2,9 @@
 
 A path is a position ``p(t) = (x(t), y(t))`` with its first two time derivatives; heading, speed and
 curvature follow from them. The built-in paths are sized so that the car can follow them within the
-paper's limits (a_max = 2 m/s², L = 2.5 m): every lap lasts 20 s, the speed stays in 2.5–4.5 m/s,
-the tangential acceleration below 1.2 m/s² and the tightest radius of curvature is ≥ 5 m
-(steering ≤ 0.46 rad), gentle enough for the MuJoCo car's tyres as well.
+paper's limits (a_max = 2 m/s², L = 2.5 m): a lap lasts 30 s, the speed stays in 2–5 m/s, the
+tangential acceleration below 0.8 m/s² and the tightest radius of curvature is ≥ 5 m (steering
+≤ 0.46 rad), gentle enough for the MuJoCo car's tyres as well.
 """
 
 from __future__ import annotations
@@ -109,11 +109,11 @@ class Path:
 
 
 PATHS: Registry[Callable[[], Path]] = Registry("path")
-LAP_TIME = 20.0  # s, one lap of every built-in path
+LAP_TIME = 30.0  # s, one lap of the ellipse and the figure-8; three wavelengths of the sine
 
 
-@PATHS.register("ellipse", "ellipse, semi-axes 12 m × 8 m, one lap in 20 s (2.5–3.8 m/s)")
-def ellipse(a: float = 12.0, b: float = 8.0, lap_time: float = LAP_TIME) -> Path:
+@PATHS.register("ellipse", "ellipse, semi-axes 15 m × 10 m, one lap in 30 s (2.1–3.1 m/s, radius ≥ 6.7 m)")
+def ellipse(a: float = 15.0, b: float = 10.0, lap_time: float = LAP_TIME) -> Path:
     w = 2.0 * math.pi / lap_time
 
     def pos(t):
@@ -128,7 +128,7 @@ def ellipse(a: float = 12.0, b: float = 8.0, lap_time: float = LAP_TIME) -> Path
     return Path("ellipse", pos, vel, acc)
 
 
-@PATHS.register("sine", "sine wave, amplitude 3 m, wavelength 30 m, 3 m/s forward")
+@PATHS.register("sine", "sine wave, amplitude 3 m, wavelength 30 m, 3 m/s forward (radius ≥ 7.6 m)")
 def sine(amplitude: float = 3.0, wavelength: float = 30.0, forward_speed: float = 3.0) -> Path:
     k = 2.0 * math.pi / wavelength
 
@@ -147,18 +147,18 @@ def sine(amplitude: float = 3.0, wavelength: float = 30.0, forward_speed: float 
     return Path("sine", pos, vel, acc)
 
 
-@PATHS.register("figure8", "figure-8 (lemniscate of Gerono), 20 m × 10 m, one lap in 20 s (3.1–4.4 m/s)")
-def figure8(a: float = 10.0, lap_time: float = LAP_TIME) -> Path:
+@PATHS.register("figure8", "figure-8 x=20 sin(ωt), y=6 sin(2ωt), one lap in 30 s (2.4–4.9 m/s, radius ≥ 5 m)")
+def figure8(a: float = 20.0, b: float = 6.0, lap_time: float = LAP_TIME) -> Path:
     w = 2.0 * math.pi / lap_time
 
     def pos(t):
-        return np.column_stack((a * np.sin(w * t), 0.5 * a * np.sin(2.0 * w * t)))
+        return np.column_stack((a * np.sin(w * t), b * np.sin(2.0 * w * t)))
 
     def vel(t):
-        return np.column_stack((a * w * np.cos(w * t), a * w * np.cos(2.0 * w * t)))
+        return np.column_stack((a * w * np.cos(w * t), 2.0 * b * w * np.cos(2.0 * w * t)))
 
     def acc(t):
-        return np.column_stack((-a * w * w * np.sin(w * t), -2.0 * a * w * w * np.sin(2.0 * w * t)))
+        return np.column_stack((-a * w * w * np.sin(w * t), -4.0 * b * w * w * np.sin(2.0 * w * t)))
 
     return Path("figure8", pos, vel, acc)
 

@@ -1,0 +1,117 @@
+"""Reference paths: geometry against finite differences, feasibility at the paper's limits,
+nearest-point projection, and CSV loading with its errors."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mjx_vehicle.conventions import VehicleParams, wrap_angle
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.paths import PATHS, load_csv_path
+
+P = VehicleParams()
+T = np.linspace(0.0, 30.0, 6001)
+
+
+@pytest.mark.parametrize("name", PATHS.names())
+def test_heading_and_speed_match_finite_differences(name):
+    path = PATHS.get(name)()
+    ref = path.sample(T)
+    assert ref.shape == (len(T), 4)
+    d = np.gradient(path.position(T), T, axis=0)
+    np.testing.assert_allclose(ref[1:-1, 3], np.hypot(d[1:-1, 0], d[1:-1, 1]), rtol=1e-3)
+    np.testing.assert_allclose(wrap_angle(ref[1:-1, 2] - np.arctan2(d[1:-1, 1], d[1:-1, 0])), 0.0, atol=1e-3)
+
+
+@pytest.mark.parametrize("name", PATHS.names())
+def test_builtin_paths_are_feasible_at_the_papers_limits(name):
+    path = PATHS.get(name)()
+    ref = path.sample(T)
+    tangential_accel = np.gradient(ref[:, 3], T)
+    steer = np.arctan(P.wheelbase * path.curvature(T))
+    assert np.abs(tangential_accel).max() < 0.4 * P.a_max
+    assert np.abs(steer).max() < 0.5  # far inside δ_max, gentle for tyres
+    assert 2.0 < ref[:, 3].min() and ref[:, 3].max() < 5.0
+    # curvature agrees with the heading's rate of change: κ = θ̇ / v
+    yaw_rate = np.gradient(np.unwrap(ref[:, 2]), T)
+    np.testing.assert_allclose(path.curvature(T)[5:-5], (yaw_rate / ref[:, 3])[5:-5], atol=2e-3)
+
+
+@pytest.mark.parametrize("name", PATHS.names())
+def test_initial_state_starts_on_the_path_with_matching_steering(name):
+    path = PATHS.get(name)()
+    x0 = path.initial_state(P.wheelbase)
+    ref = path.sample([0.0])[0]
+    np.testing.assert_allclose(x0[:4], ref)
+    assert x0[4] == pytest.approx(math.atan(P.wheelbase * path.curvature([0.0])[0]))
+
+
+def test_cross_track_distance_along_the_normal():
+    path = PATHS.get("ellipse")()
+    t = np.linspace(0.0, 19.0, 50)
+    ref = path.sample(t)
+    normal = np.column_stack((-np.sin(ref[:, 2]), np.cos(ref[:, 2])))
+    for offset in (0.0, 0.1, -0.3):
+        dist = path.cross_track(ref[:, :2] + offset * normal, 0.0, 20.0)
+        np.testing.assert_allclose(dist, abs(offset), atol=2e-3)
+
+
+def test_cross_track_of_a_far_point_on_the_sine():
+    path = PATHS.get("sine")()
+    # the sine's centre line y=0 at x=15 is on the path (sin(2π·15/30)=0): the distance from (15, 2) is < 2
+    assert path.cross_track(np.array([[15.0, 2.0]]), 0.0, 20.0)[0] < 2.0
+    assert path.cross_track(np.array([[15.0, 0.0]]), 0.0, 20.0)[0] == pytest.approx(0.0, abs=1e-6)
+
+
+def write_csv(tmp_path, text, name="p.csv"):
+    f = tmp_path / name
+    f.write_text(text)
+    return f
+
+
+def test_csv_circle_derives_heading_and_speed(tmp_path):
+    t = np.linspace(0.0, 10.0, 101)
+    r, w = 10.0, 0.3
+    rows = "\n".join(f"{a},{r * math.cos(w * a)},{r * math.sin(w * a)}" for a in t)
+    path = load_csv_path(write_csv(tmp_path, "t,x,y\n" + rows + "\n"))
+    q = np.linspace(1.0, 9.0, 50)
+    ref = path.sample(q)
+    np.testing.assert_allclose(ref[:, 3], r * w, rtol=2e-3)
+    np.testing.assert_allclose(wrap_angle(ref[:, 2] - (w * q + math.pi / 2)), 0.0, atol=2e-3)
+    np.testing.assert_allclose(path.curvature(q), 1.0 / r, rtol=2e-2)
+    # past the last row the path holds its end point at zero speed
+    end = path.sample([50.0])[0]
+    np.testing.assert_allclose(end[:2], [r * math.cos(3.0), r * math.sin(3.0)], atol=1e-3)
+    assert end[3] == 0.0
+
+
+def test_csv_with_four_rows_and_extra_columns_loads(tmp_path):
+    path = load_csv_path(write_csv(tmp_path, "x,t,y,note\n0,0,0,1\n1,1,0,1\n2,2,0,1\n3,3,0,1\n"))
+    np.testing.assert_allclose(path.sample([1.5])[0], [1.5, 0.0, 0.0, 1.0], atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("t,x\n0,0\n1,1\n2,2\n3,3\n", "missing y"),
+        ("t,x,y\n0,0,0\n1,1,0\n2,2,0\n", "at least 4 rows"),
+        ("t,x,y\n0,0,0\n1,1,0\n1,2,0\n3,3,0\n", "increase strictly"),
+        ("t,x,y\n0,0,0\n1,nan,0\n2,2,0\n3,3,0\n", "NaN"),
+        ("t,x,y\n0,0,0\n1,a,0\n2,2,0\n3,3,0\n", "numeric"),
+        ("", "missing t,x,y"),
+    ],
+)
+def test_malformed_csv_is_refused_with_a_reason(tmp_path, text, message):
+    with pytest.raises(UsageError, match=message):
+        load_csv_path(write_csv(tmp_path, text))
+
+
+def test_missing_csv_file(tmp_path):
+    with pytest.raises(UsageError, match="not found"):
+        load_csv_path(tmp_path / "nope.csv")
+
+
+def test_unknown_path_lists_known_ones():
+    with pytest.raises(UsageError, match="known: ellipse, figure8, sine"):
+        PATHS.get("circle")
