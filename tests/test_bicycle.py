@@ -27,8 +27,11 @@ def test_straight_line_with_constant_acceleration_is_exact():
     xs = roll(x0, [0.5, 0.0], 40)
     T = 40 * P.dt
     s = 2.0 * T + 0.5 * 0.5 * T**2
-    np.testing.assert_allclose(xs[-1], [1.0 + s * math.cos(math.pi / 6), -2.0 + s * math.sin(math.pi / 6),
-                                        math.pi / 6, 2.0 + 0.5 * T, 0.0], atol=1e-10)
+    np.testing.assert_allclose(
+        xs[-1],
+        [1.0 + s * math.cos(math.pi / 6), -2.0 + s * math.sin(math.pi / 6), math.pi / 6, 2.0 + 0.5 * T, 0.0],
+        atol=1e-10,
+    )
 
 
 @pytest.mark.parametrize("steer", [0.1, 0.3, -0.5])
@@ -50,8 +53,14 @@ def test_rk4_matches_torchdiffeq_dopri5():
     for k in range(len(controls)):
         u = controls[k]
         ours = rk4_step(lambda s, a, t: bicycle_derivative(s, a, P.wheelbase), ours, u, k * P.dt, P.dt)
-        sol = odeint(lambda t, s, u=u: bicycle_derivative(s, u, P.wheelbase), ref,
-                     torch.tensor([0.0, P.dt], dtype=torch.float64), method="dopri5", rtol=1e-12, atol=1e-12)
+        sol = odeint(
+            lambda t, s, u=u: bicycle_derivative(s, u, P.wheelbase),
+            ref,
+            torch.tensor([0.0, P.dt], dtype=torch.float64),
+            method="dopri5",
+            rtol=1e-12,
+            atol=1e-12,
+        )
         ref = sol[-1]
     np.testing.assert_allclose(ours.numpy(), ref.numpy(), atol=1e-6)
 

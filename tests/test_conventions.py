@@ -10,8 +10,15 @@ from mjx_vehicle.errors import UsageError
 
 @pytest.mark.parametrize(
     ("angle", "expected"),
-    [(0.0, 0.0), (math.pi, math.pi), (-math.pi, math.pi), (3 * math.pi, math.pi), (2 * math.pi + 0.1, 0.1),
-     (-2 * math.pi - 0.1, -0.1), (1.5 * math.pi, -0.5 * math.pi)],
+    [
+        (0.0, 0.0),
+        (math.pi, math.pi),
+        (-math.pi, math.pi),
+        (3 * math.pi, math.pi),
+        (2 * math.pi + 0.1, 0.1),
+        (-2 * math.pi - 0.1, -0.1),
+        (1.5 * math.pi, -0.5 * math.pi),
+    ],
 )
 def test_wrap_angle_float_numpy_torch_agree(angle, expected):
     assert wrap_angle(angle) == pytest.approx(expected, abs=1e-12)

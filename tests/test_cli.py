@@ -1,0 +1,163 @@
+"""`mjx-vehicle run` and `list`: outputs, determinism, and every kind of bad input → exit 2."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from experiments.config import loads
+from mjx_vehicle.metrics import TIMING_KEYS
+
+FAST = ("--duration", "1.0", "--set", "mppi.num_samples=64", "--set", "mppi.horizon=10")
+REQUIRED_KEYS = {
+    "rmse_x",
+    "rmse_y",
+    "rmse_yaw",
+    "cross_track_rmse",
+    "cross_track_max",
+    "accel_rate_std",
+    "steer_rate_std",
+    "control_ms_median",
+    "control_ms_p95",
+    "failed",
+    "failure_reason",
+}
+
+
+def test_list_names_every_registry(cli):
+    code, out, _ = cli("list")
+    assert code == 0
+    for name in ("kinematic", "ellipse", "sine", "figure8", "mppi", "oracle-mppi", "icode", "quick", "paper"):
+        assert name in out
+
+
+def test_run_writes_the_documented_files(cli, tmp_path):
+    out = tmp_path / "run"
+    code, stdout, err = cli("run", "--path", "ellipse", "--controller", "oracle-mppi", *FAST, "--out", out)
+    assert code == 0, err
+    assert sorted(p.name for p in out.iterdir()) == ["config.toml", "episode.npz", "metrics.json", "trajectory.png"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert REQUIRED_KEYS <= set(metrics)
+    cfg = loads((out / "config.toml").read_text())
+    assert (cfg.path.name, cfg.controller.name, cfg.mppi.num_samples, cfg.duration) == (
+        "ellipse",
+        "oracle-mppi",
+        64,
+        1.0,
+    )
+    assert "RMSE x" in stdout
+    assert not list(tmp_path.glob(".*tmp*"))  # no temporary left behind
+
+
+def test_same_config_and_seed_give_identical_results(cli, tmp_path):
+    runs = []
+    for name in ("a", "b"):
+        code, _, err = cli(
+            "run", "--path", "figure8", "--controller", "mppi", *FAST, "--seed", "7", "--out", tmp_path / name
+        )
+        assert code == 0, err
+        runs.append(json.loads((tmp_path / name / "metrics.json").read_text()))
+    a, b = ({k: v for k, v in r.items() if k not in TIMING_KEYS} for r in runs)
+    assert a == b
+    ea, eb = (np.load(tmp_path / n / "episode.npz") for n in ("a", "b"))
+    np.testing.assert_array_equal(ea["state"], eb["state"])
+    np.testing.assert_array_equal(ea["control"], eb["control"])
+    code, _, _ = cli("run", "--path", "figure8", "--controller", "mppi", *FAST, "--seed", "8", "--out", tmp_path / "c")
+    other = np.load(tmp_path / "c" / "episode.npz")
+    assert not np.array_equal(other["control"], ea["control"])  # the seed matters
+
+
+def test_run_from_a_csv_path(cli, tmp_path):
+    f = tmp_path / "line.csv"
+    f.write_text("t,x,y\n" + "".join(f"{t},{2.0 * t},{0.5 * t}\n" for t in range(0, 11)))
+    code, _, err = cli(
+        "run",
+        "--path-file",
+        f,
+        "--controller",
+        "mppi",
+        *FAST,
+        "--set",
+        "disturbance.enabled=false",
+        "--out",
+        tmp_path / "run",
+    )
+    assert code == 0, err
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["cross_track_max"] < 0.2
+
+
+def bad_toml(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text("[mppi\nnum_samples = 3\n")
+    return ["--config", f]
+
+
+def bad_csv(tmp_path):
+    f = tmp_path / "bad.csv"
+    f.write_text("t,x,y\n0,0,0\n1,1,1\n")
+    return ["--path-file", f]
+
+
+BAD_INPUTS = {
+    "unknown plant": (["--plant", "hovercraft"], "unknown plant 'hovercraft'; known: kinematic"),
+    "unknown path": (["--path", "circle"], "unknown path 'circle'"),
+    "unknown controller": (["--controller", "pid"], "unknown controller 'pid'"),
+    "unknown key": (["--set", "mppi.num_sample=5"], "unknown config key mppi.num_sample"),
+    "unknown section": (["--set", "mpc.horizon=5"], "unknown config key mpc"),
+    "wrong type": (["--set", "mppi.num_samples=abc"], "mppi.num_samples: expected an integer"),
+    "float for int": (["--set", "mppi.horizon=2.5"], "mppi.horizon: expected an integer"),
+    "K < 1": (["--set", "mppi.num_samples=0"], "mppi.num_samples must be ≥ 1"),
+    "H < 1": (["--set", "mppi.horizon=0"], "mppi.horizon must be ≥ 1"),
+    "dt <= 0": (["--set", "vehicle.dt=0"], "vehicle.dt must be > 0"),
+    "lambda <= 0": (["--set", "mppi.temperature=-1"], "mppi.temperature must be > 0"),
+    "negative covariance": (["--set", "mppi.noise_cov=[-0.1,0.5]"], "mppi.noise_cov must be 2 positive"),
+    "wrong list length": (["--set", "disturbance.amplitude=[1,2]"], "expected a list of 3 values"),
+    "bad --set": (["--set", "mppi"], "--set expects section.key=value"),
+    "missing config": (["--config", "/nonexistent.toml"], "config file not found"),
+    "unknown preset": (["--preset", "huge"], "unknown preset 'huge'"),
+    "video on kinematic": (["--video"], "--video needs a renderable plant"),
+    "model for mppi": (["--model", "m.pt"], "controller mppi takes no --model"),
+    "bad seed": (["--seed", "x"], "invalid int value"),
+    "negative seed": (["--seed", "-1"], "seed must be ≥ 0"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUTS))
+def test_bad_input_is_one_line_exit_2_nothing_written(cli, tmp_path, case):
+    args, message = BAD_INPUTS[case]
+    out = tmp_path / "run"
+    code, _, err = cli("run", "--duration", "0.5", *args, "--out", out)
+    assert code == 2
+    assert message in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("make_args", [bad_toml, bad_csv])
+def test_bad_files_are_one_line_exit_2(cli, tmp_path, make_args):
+    args = make_args(tmp_path)
+    code, _, err = cli("run", *args, "--out", tmp_path / "run")
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_out_dir_holding_a_run_is_not_overwritten(cli, tmp_path):
+    out = tmp_path / "run"
+    assert cli("run", *FAST, "--out", out)[0] == 0
+    before = (out / "metrics.json").read_bytes()
+    code, _, err = cli("run", *FAST, "--seed", "3", "--out", out)
+    assert code == 2 and "already exists and is not empty" in err
+    assert (out / "metrics.json").read_bytes() == before
+
+
+def test_console_script_bad_input_has_no_traceback(tmp_path):
+    exe = [sys.executable, "-m", "experiments.cli"]
+    proc = subprocess.run(
+        [*exe, "run", "--path", "nowhere", "--out", str(tmp_path / "r")], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "mjx-vehicle: error: unknown path 'nowhere'; known: ellipse, figure8, sine"
+    proc = subprocess.run([*exe, "run"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--out" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

@@ -1,0 +1,66 @@
+"""Contract tests over every registered plant, and the kinematic plant against analytic answers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mjx_vehicle.bicycle import bicycle_step
+from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.disturbance import Disturbance
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.plants import PLANTS, KinematicPlant, PlantConfig
+
+P = VehicleParams()
+
+
+@pytest.mark.parametrize("name", PLANTS.names())
+def test_plant_contract(name):
+    plant = PLANTS.get(name)(P, Disturbance(), PlantConfig(name=name))
+    x0 = np.array([1.0, 2.0, 0.3, 2.0, 0.05])
+    x = plant.reset(0, x0)
+    assert x.shape == (5,) and plant.time == 0.0
+    np.testing.assert_allclose(x[:2], x0[:2], atol=0.05)
+    traj = [x]
+    for _ in range(40):
+        traj.append(plant.step(np.array([0.2, 0.1])))
+    traj = np.array(traj)
+    assert np.isfinite(traj).all()
+    assert plant.time == pytest.approx(40 * P.dt)
+    assert np.all(np.abs(traj[:, 4]) <= P.delta_max + 1e-9)
+    # same seed, same trajectory
+    again = [plant.reset(0, x0)] + [plant.step(np.array([0.2, 0.1])) for _ in range(40)]
+    np.testing.assert_array_equal(np.array(again), traj)
+
+
+def test_undisturbed_kinematic_plant_is_the_nominal_model():
+    plant = KinematicPlant(P, Disturbance(enabled=False))
+    x = plant.reset(0, np.array([0.0, 0.0, 0.0, 3.0, 0.1]))
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        u = rng.normal(size=2)
+        x_next = plant.step(u)
+        np.testing.assert_allclose(x_next, bicycle_step(x, u, P), atol=1e-12)
+        x = x_next
+
+
+def test_disturbance_drift_integrates_to_its_analytic_displacement():
+    # At rest with zero steering the bicycle does not move; only δ(t) does: Δx = A(1 − cos ωT)/ω.
+    d = Disturbance(amplitude=(0.8, 0.6, 0.2), omega=(0.5, 0.4, 0.3))
+    plant = KinematicPlant(P, d)
+    plant.reset(0, np.zeros(5))
+    for _ in range(200):
+        x = plant.step(np.zeros(2))
+    T = 200 * P.dt
+    np.testing.assert_allclose(
+        x[:3],
+        [0.8 * (1 - math.cos(0.5 * T)) / 0.5, 0.6 * math.sin(0.4 * T) / 0.4, 0.2 * (1 - math.cos(0.3 * T)) / 0.3],
+        atol=1e-7,
+    )
+
+
+def test_kinematic_plant_refuses_force_mode_and_xml():
+    with pytest.raises(UsageError, match="velocity"):
+        KinematicPlant(P, Disturbance(mode="force"))
+    with pytest.raises(UsageError, match="plant.xml"):
+        PLANTS.get("kinematic")(P, Disturbance(), PlantConfig(xml="car.xml"))

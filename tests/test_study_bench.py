@@ -1,0 +1,71 @@
+"""The study runner (tables, resume, refusal of a mismatched directory) and the bench command."""
+
+import json
+
+import pytest
+
+from experiments.bench import run_bench
+
+SMALL = (
+    "--duration",
+    "1.0",
+    "--set",
+    "mppi.num_samples=64",
+    "--set",
+    "mppi.horizon=10",
+    "--set",
+    "study.paths=['ellipse','sine']",
+    "--set",
+    "study.seeds=[0,1]",
+)
+
+
+def test_study_writes_tables_and_resumes(cli, tmp_path):
+    out = tmp_path / "study"
+    code, _, err = cli("study", *SMALL, "--out", out)
+    assert code == 0, err
+    assert (out / "config.toml").exists() and (out / "summary.json").exists()
+    assert len(list((out / "episodes").glob("*.npz"))) == 2 * 2 * 2
+    table = (out / "tables" / "table2.md").read_text()
+    assert "oracle-mppi" in table and "±" in table
+    assert (out / "tables" / "table2.csv").read_text().startswith("plant,path,controller,seeds,failed")
+    assert len(list((out / "figures").glob("trajectories_*.png"))) == 2
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["episodes"]) == 8 and len(summary["table"]) == 4
+
+    done = out / "episodes" / "kinematic_ellipse_mppi_s0.npz"
+    stamp = done.stat().st_mtime_ns
+    (out / "episodes" / "kinematic_sine_mppi_s1.json").unlink()  # as if interrupted before this one finished
+    code, _, err = cli("study", *SMALL, "--out", out)
+    assert code == 0 and "resuming: 7/8" in err
+    assert done.stat().st_mtime_ns == stamp  # finished episodes were not rerun
+
+
+def test_study_refuses_a_directory_with_another_config(cli, tmp_path):
+    out = tmp_path / "study"
+    assert cli("study", *SMALL, "--out", out)[0] == 0
+    code, _, err = cli("study", *SMALL, "--seed", "5", "--out", out)
+    assert code == 2 and "different config" in err
+
+
+def test_study_validates_before_writing(cli, tmp_path):
+    code, _, err = cli("study", "--set", "study.controllers=['mppi','nope']", "--out", tmp_path / "s")
+    assert code == 2 and "unknown controller 'nope'" in err
+    assert not (tmp_path / "s").exists()
+
+
+def test_bench_times_both_controllers(tmp_path):
+    result = run_bench(["quick"], steps=5, out=tmp_path / "bench.json")
+    row = result["rows"][0]
+    assert row["K"] == 1000 and row["ours"]["median_ms"] > 0
+    assert row["pytorch_mppi"]["available"] and row["pytorch_mppi"]["median_ms"] > 0
+    assert json.loads((tmp_path / "bench.json").read_text())["rows"][0]["preset"] == "quick"
+
+
+@pytest.mark.slow
+def test_bench_meets_the_latency_targets():
+    """Issue targets: paper preset (K=3000, H=20) ≤ 20 ms per control step on a 2-core CPU, and
+    no slower than pytorch-mppi at equal K, H and dynamics."""
+    row = run_bench(["paper"], steps=60)["rows"][0]
+    assert row["ours"]["median_ms"] <= 20.0
+    assert row["ratio_ours_over_pytorch_mppi"] <= 1.0
