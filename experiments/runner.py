@@ -26,7 +26,7 @@ def build_path(cfg: Config) -> Path:
 
 
 def build_plant(cfg: Config):
-    return PLANTS.get(cfg.plant.name)(cfg.vehicle, cfg.disturbance, cfg.plant)
+    return PLANTS.get(cfg.plant.name)(cfg.vehicle, cfg.disturbance.realize(cfg.seed), cfg.plant)
 
 
 def build_controller(cfg: Config):
@@ -34,7 +34,7 @@ def build_controller(cfg: Config):
         vehicle=cfg.vehicle,
         mppi=cfg.mppi,
         cost=cfg.cost,
-        disturbance=cfg.disturbance,
+        disturbance=cfg.disturbance.realize(cfg.seed),
         seed=cfg.seed,
         model=cfg.controller.model,
     )

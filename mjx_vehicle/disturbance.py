@@ -9,6 +9,7 @@ body gain exactly the drift δ(t); in ``force`` mode the amplitudes are read dir
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -22,19 +23,31 @@ MODES = ("velocity", "force")
 @dataclass(frozen=True)
 class Disturbance:
     """δ(t) with amplitudes ``A`` (m/s, m/s, rad/s in velocity mode), angular frequencies ``ω``
-    (rad/s) and phases ``φ`` (rad), each ordered (x, y, θ)."""
+    (rad/s) and phases ``φ`` (rad), each ordered (x, y, θ). ``random_phase`` adds a seeded random
+    offset to each phase (see :meth:`realize`)."""
 
     enabled: bool = True
     mode: str = "velocity"
     amplitude: tuple[float, float, float] = (1.0, 1.0, 0.3)
     omega: tuple[float, float, float] = (0.5, 0.5, 0.5)
     phase: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    random_phase: bool = False
 
     def __post_init__(self):
         if self.mode not in MODES:
             raise UsageError(f"disturbance.mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if any(w < 0 for w in self.omega):
             raise UsageError(f"disturbance.omega must be ≥ 0, got {list(self.omega)}")
+
+    def realize(self, seed: int) -> Disturbance:
+        """The δ(t) an episode with this seed sees. With ``random_phase`` each phase gets an
+        offset drawn uniformly from [0, 2π) by a generator seeded with ``seed`` (so seeds are
+        different disturbance realisations, and the oracle sees the same one as the plant)."""
+        if not self.random_phase:
+            return self
+        offsets = np.random.default_rng([seed, 0x5EED]).uniform(0.0, 2.0 * math.pi, size=3)
+        phase = tuple(float(p + o) for p, o in zip(self.phase, offsets, strict=True))
+        return dataclasses.replace(self, phase=phase, random_phase=False)
 
     def drift(self, t: float) -> np.ndarray:
         """δ(t) as ``[5]``: added to ẋ = [ẋ, ẏ, θ̇, v̇, δ̇]."""

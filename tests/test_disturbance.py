@@ -32,3 +32,11 @@ def test_bad_mode_and_negative_frequency_are_refused():
         Disturbance(mode="wind")
     with pytest.raises(UsageError, match="disturbance.omega"):
         Disturbance(omega=(-1.0, 0.0, 0.0))
+
+
+def test_random_phase_is_a_seeded_realisation():
+    d = Disturbance(random_phase=True, phase=(0.5, 0.0, 0.0))
+    a, b, c = d.realize(1), d.realize(1), d.realize(2)
+    assert a == b and a != c and not a.random_phase
+    assert all(0.5 <= p < 0.5 + 2 * math.pi for p in a.phase[:1])
+    assert Disturbance().realize(4) == Disturbance()  # fixed phases by default (the paper's setting)
