@@ -17,9 +17,19 @@ PLANTS: Registry[PlantFactory] = Registry("plant")
 
 @PLANTS.register("kinematic", "kinematic bicycle + δ(t) added to ẋ, RK4 at dt (the paper's setting)")
 def _kinematic(params: VehicleParams, disturbance: Disturbance, config: PlantConfig) -> Plant:
-    if config.xml:
-        raise UsageError("plant kinematic takes no plant.xml / --plant-xml")
+    if config.xml or config.is_variant:
+        raise UsageError(
+            "plant kinematic has no MJCF model: plant.xml / --plant-xml and the variant keys "
+            "(mass_scale, friction, wheelbase, steer_kp) apply to mujoco-car"
+        )
     return KinematicPlant(params, disturbance)
+
+
+@PLANTS.register("mujoco-car", "MuJoCo multibody car (models/xml/car.xml or --plant-xml), δ(t) as a chassis wrench")
+def _mujoco_car(params: VehicleParams, disturbance: Disturbance, config: PlantConfig) -> Plant:
+    from mjx_vehicle.plants.mujoco_car import MujocoCarPlant  # imports mujoco only when asked for
+
+    return MujocoCarPlant(params, disturbance, config)
 
 
 __all__ = ["PLANTS", "KinematicPlant", "Plant", "PlantConfig"]

@@ -8,6 +8,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.errors import UsageError
 
 
 @dataclass(frozen=True)
@@ -17,10 +18,29 @@ class PlantConfig:
     Attributes:
         name: a registered plant (``mjx-vehicle list``).
         xml: an MJCF file for plants built from one; "" means the plant's default model.
+        mass_scale: multiplies every mass and inertia of an MJCF plant.
+        friction: tyre–ground sliding friction of an MJCF plant (0: as in the file).
+        wheelbase: moves an MJCF plant's steered axle to this distance (m) (0: as in the file).
+        steer_kp: stiffness of an MJCF plant's steering servos (N·m/rad) (0: as in the file).
     """
 
     name: str = "kinematic"
     xml: str = ""
+    mass_scale: float = 1.0
+    friction: float = 0.0
+    wheelbase: float = 0.0
+    steer_kp: float = 0.0
+
+    def __post_init__(self):
+        if not self.mass_scale > 0:
+            raise UsageError(f"plant.mass_scale must be > 0, got {self.mass_scale}")
+        for key in ("friction", "wheelbase", "steer_kp"):
+            if getattr(self, key) < 0:
+                raise UsageError(f"plant.{key} must be ≥ 0 (0 keeps the file's value), got {getattr(self, key)}")
+
+    @property
+    def is_variant(self) -> bool:
+        return (self.mass_scale, self.friction, self.wheelbase, self.steer_kp) != (1.0, 0.0, 0.0, 0.0)
 
 
 @runtime_checkable
