@@ -112,6 +112,7 @@ class MPPI:
         self.generator = torch.Generator(device=self.device)
         self.model.to(device=self.device, dtype=self.dtype)
         self.last_info: dict = {}
+        self.record_horizon = False  # set to log the predicted trajectory (for videos); costs one rollout
         self.reset()
 
     def _tensor(self, value) -> torch.Tensor:
@@ -163,6 +164,14 @@ class MPPI:
             "cost_mean": float(total.mean()),
         }
 
+    @torch.no_grad()
+    def predict(self, x0: torch.Tensor, t: float, U: torch.Tensor) -> torch.Tensor:
+        """The model's trajectory ``[H+1, 5]`` from ``x0 [5]`` under the sequence ``U [H, 2]``."""
+        xs = [x0[None]]
+        for k in range(len(U)):
+            xs.append(self.model.step(xs[-1], U[k][None], t + k * self.dt))
+        return torch.cat(xs)
+
     def reference_horizon(self, t: float, reference) -> torch.Tensor:
         """``[H, 4]`` reference at t + dt … t + H·dt."""
         return self._tensor(reference.sample(t + self.horizon_offsets))
@@ -179,6 +188,8 @@ class MPPI:
         info = self.optimize(x0, t, self.reference_horizon(t, reference), self.sample_noise())
         u = self.U[0].clone()
         predicted = self.model.step(x0[None], u[None], t)[0]
+        if self.record_horizon:
+            info["horizon"] = self.predict(x0, t, self.U).cpu().numpy().astype(float)
         self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])))  # warm start for the next call
         u_np = u.cpu().numpy().astype(float)
         info["predicted_next"] = predicted.cpu().numpy().astype(float)

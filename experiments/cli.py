@@ -1,4 +1,4 @@
-"""The ``mjx-vehicle`` command line: ``list``, ``run``, ``study``, ``bench``.
+"""The ``mjx-vehicle`` command line: ``list``, ``run``, ``render``, ``study``, ``bench``.
 
 Exit codes: 0 done, 1 a failure while running, 2 bad usage or bad input (one line on stderr,
 nothing written).
@@ -46,8 +46,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--model", metavar="CKPT", help="a trained residual checkpoint")
     _config_options(run)
     run.add_argument("--video", action="store_true", help="also write video.mp4 (renderable plants)")
-    run.add_argument("--gl", choices=("egl", "osmesa"), help="offscreen GL backend for --video")
+    run.add_argument("--gl", choices=("egl", "osmesa"), help="offscreen GL backend for --video (default egl)")
+    run.add_argument("--camera", default="chase", help="camera for --video (chase or top)")
     run.add_argument("--out", required=True, type=FilePath, help="a new directory for the results")
+
+    render = sub.add_parser("render", help="re-render a saved MuJoCo episode to DIR/video.mp4")
+    render.add_argument("dir", type=FilePath, help="a run directory written by `run`")
+    render.add_argument("--gl", choices=("egl", "osmesa"), help="offscreen GL backend (default egl)")
+    render.add_argument("--camera", default="chase", help="camera (chase or top)")
 
     study = sub.add_parser("study", help="every controller on every path over several seeds")
     _config_options(study)
@@ -111,6 +117,10 @@ def cmd_list(args) -> int:
 
 
 def cmd_run(args) -> int:
+    if args.video:
+        from mjx_vehicle.render import select_gl
+
+        select_gl(args.gl)  # before anything imports mujoco
     from experiments.runner import build_controller, build_path, build_plant, check_out_dir, run_config, write_run
 
     cfg = _resolve(args)
@@ -121,8 +131,9 @@ def cmd_run(args) -> int:
     build_controller(cfg)
     if args.video and getattr(plant, "renderable", None) is None:
         raise UsageError(f"--video needs a renderable plant; plant {cfg.plant.name} has no scene")
-    log, metrics, path = run_config(cfg)
-    write_run(cfg, args.out, log, metrics, path)
+    log, metrics, path, plant = run_config(cfg, record_horizon=args.video)
+    model = plant.renderable[0] if args.video else None
+    write_run(cfg, args.out, log, metrics, path, video_model=model, camera=args.camera)
     status = f"FAILED ({log.failure_reason})" if log.failed else "ok"
     print(
         f"{cfg.controller.name} on {path.name} ({cfg.plant.name}, seed {cfg.seed}): {status}; "
@@ -130,6 +141,17 @@ def cmd_run(args) -> int:
         f"cross-track {metrics['cross_track_rmse']:.3f} m; control {metrics['control_ms_median']:.1f} ms median "
         f"→ {args.out}"
     )
+    return 0
+
+
+def cmd_render(args) -> int:
+    from mjx_vehicle.render import select_gl
+
+    select_gl(args.gl)
+    from experiments.runner import render_dir
+
+    out = render_dir(args.dir, camera=args.camera)
+    print(f"wrote {out}")
     return 0
 
 
@@ -152,7 +174,7 @@ def cmd_bench(args) -> int:
     return 0
 
 
-COMMANDS = {"list": cmd_list, "run": cmd_run, "study": cmd_study, "bench": cmd_bench}
+COMMANDS = {"list": cmd_list, "run": cmd_run, "render": cmd_render, "study": cmd_study, "bench": cmd_bench}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -41,13 +41,19 @@ def build_controller(cfg: Config):
     return CONTROLLERS.get(cfg.controller.name)(ctx)
 
 
-def run_config(cfg: Config) -> tuple[EpisodeLog, dict, Path]:
-    """Build everything from ``cfg``, run one episode, and compute its metrics."""
+def run_config(cfg: Config, record_horizon: bool = False) -> tuple[EpisodeLog, dict, Path, object]:
+    """Build everything from ``cfg``, run one episode, and compute its metrics.
+
+    Returns ``(log, metrics, path, plant)``. ``record_horizon`` asks a sampling controller to log
+    its predicted trajectory at every step (for videos).
+    """
     torch.set_num_threads(cfg.threads)
     path, plant, controller = build_path(cfg), build_plant(cfg), build_controller(cfg)
+    if record_horizon and hasattr(controller, "record_horizon"):
+        controller.record_horizon = True
     meta = {"plant": cfg.plant.name, "controller": cfg.controller.name}
     log = run_episode(plant, controller, path, cfg.duration, cfg.seed, cfg.episode, meta)
-    return log, episode_metrics(log, path), path
+    return log, episode_metrics(log, path), path, plant
 
 
 def json_dumps(data) -> str:
@@ -91,8 +97,11 @@ def atomic_dir(out: FilePath):
     os.replace(tmp, out)
 
 
-def write_run(cfg: Config, out: FilePath, log: EpisodeLog, metrics: dict, path: Path) -> None:
-    """Write ``config.toml``, ``episode.npz``, ``metrics.json`` and ``trajectory.png`` atomically."""
+def write_run(
+    cfg: Config, out: FilePath, log: EpisodeLog, metrics: dict, path: Path, video_model=None, camera: str = "chase"
+) -> None:
+    """Write ``config.toml``, ``episode.npz``, ``metrics.json``, ``trajectory.png`` (and
+    ``video.mp4`` when ``video_model`` is given) — all or nothing."""
     from mjx_vehicle.plotting import plot_trajectory
 
     with atomic_dir(out) as tmp:
@@ -101,3 +110,30 @@ def write_run(cfg: Config, out: FilePath, log: EpisodeLog, metrics: dict, path: 
         (tmp / "metrics.json").write_text(json_dumps(metrics))
         title = f"{cfg.controller.name} on {path.name} ({cfg.plant.name})"
         plot_trajectory({cfg.controller.name: log}, path, tmp / "trajectory.png", title=title)
+        if video_model is not None:
+            from mjx_vehicle.render import render_video
+
+            r = cfg.render
+            render_video(video_model, log, path, tmp / "video.mp4", r.width, r.height, r.fps, camera=camera)
+
+
+def render_dir(run_dir: FilePath, camera: str = "chase") -> FilePath:
+    """Re-render ``run_dir/video.mp4`` from the saved config and episode log of a MuJoCo run."""
+    from experiments.config import loads
+    from mjx_vehicle.render import render_video
+
+    cfg_file, log_file = run_dir / "config.toml", run_dir / "episode.npz"
+    if not cfg_file.is_file() or not log_file.is_file():
+        raise UsageError(f"{run_dir} holds no run (needs config.toml and episode.npz)")
+    cfg = loads(cfg_file.read_text())
+    try:
+        log = EpisodeLog.load(log_file)
+    except (OSError, ValueError, KeyError) as exc:
+        raise UsageError(f"cannot read {log_file}: {exc}") from None
+    plant = build_plant(cfg)
+    if getattr(plant, "renderable", None) is None:
+        raise UsageError(f"plant {cfg.plant.name} has no scene to render")
+    r = cfg.render
+    out = run_dir / "video.mp4"
+    render_video(plant.renderable[0], log, build_path(cfg), out, r.width, r.height, r.fps, camera=camera)
+    return out

@@ -67,7 +67,7 @@ def episode_configs(cfg: Config) -> dict[str, Config]:
 
 def _run_one(name: str, cfg_text: str, episodes_dir: str) -> tuple[str, dict]:
     cfg = loads(cfg_text)
-    log, metrics, _ = run_config(cfg)
+    log, metrics, _, _ = run_config(cfg)
     folder = FilePath(episodes_dir)
     tmp = folder / f".{name}.tmp-{os.getpid()}.npz"
     log.save(tmp)

@@ -56,6 +56,8 @@ class EpisodeLog:
         failed: whether the episode ended early.
         failure_reason: why, or "".
         meta: plant, path, controller, seed, dt and anything else worth keeping.
+        extras: per-step arrays that a plant's ``record()`` (e.g. ``qpos [N+1, nq]``) or a
+            controller's ``last_info["horizon"]`` (``[N, H+1, 5]``, the predicted trajectory) provide.
     """
 
     t: np.ndarray
@@ -68,6 +70,7 @@ class EpisodeLog:
     failed: bool = False
     failure_reason: str = ""
     meta: dict = field(default_factory=dict)
+    extras: dict = field(default_factory=dict)
 
     def save(self, file: str | FilePath) -> None:
         arrays = {k: getattr(self, k) for k in ("t", "state", "reference", "control", "predicted", "control_ms", "ess")}
@@ -77,6 +80,7 @@ class EpisodeLog:
             failed=np.array(self.failed),
             failure_reason=np.array(self.failure_reason),
             meta=np.array(json.dumps(self.meta)),
+            **{f"extra_{k}": v for k, v in self.extras.items()},
         )
 
     @classmethod
@@ -87,6 +91,7 @@ class EpisodeLog:
                 failed=bool(data["failed"]),
                 failure_reason=str(data["failure_reason"]),
                 meta=json.loads(str(data["meta"])),
+                extras={k[len("extra_") :]: data[k] for k in data.files if k.startswith("extra_")},
             )
 
 
@@ -111,12 +116,25 @@ def run_episode(
     controller.reset()
     distance_to_path = path.projector(0.0, duration + 1.0)
     states, controls, predicted, times_ms, ess = [state], [], [], [], []
+    extras: dict[str, list] = {}
+    record = getattr(plant, "record", None)
+
+    def collect(items: dict) -> None:
+        for key, value in items.items():
+            extras.setdefault(key, []).append(np.asarray(value))
+
+    if record is not None:
+        collect(record())
     failed, reason = False, ""
     for _i in range(steps):
         t = plant.time
         u = np.asarray(controller.act(state, t, path), dtype=float)
         info = controller.last_info
         state = plant.step(u)
+        if record is not None:
+            collect(record())
+        if "horizon" in info:
+            collect({"horizon": info["horizon"]})
         controls.append(u)
         predicted.append(np.asarray(info.get("predicted_next", np.full(5, np.nan)), dtype=float))
         times_ms.append(float(info.get("time_ms", math.nan)))
@@ -143,4 +161,5 @@ def run_episode(
         failed=failed,
         failure_reason=reason,
         meta={"path": path.name, "seed": seed, "dt": dt, "duration": duration, **(meta or {})},
+        extras={k: np.array(v) for k, v in extras.items()},
     )

@@ -17,7 +17,7 @@ BASE = load_config("quick")
 
 def run(path: str, controller: str, **changes):
     cfg = dataclasses.replace(BASE, path=PathConfig(name=path), controller=ControllerConfig(name=controller), **changes)
-    log, metrics, _ = run_config(cfg)
+    log, metrics, _, _ = run_config(cfg)
     assert not log.failed, log.failure_reason
     return metrics
 

@@ -178,6 +178,14 @@ def inspect_car(model: mujoco.MjModel, dt: float, file: str) -> CarGeometry:
         problems.append(f"steer actuators {', '.join(bad_steer)} must be position actuators on hinge joints")
     if steer and not all(_name(model, mujoco.mjtObj.mjOBJ_JOINT, j).startswith("steer") for j, _ in steer):
         problems.append("steer* actuators must drive hinge joints named steer*")
+    servoed = {j for j, _ in steer}
+    unservoed = [
+        _name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
+        for j in range(model.njnt)
+        if _name(model, mujoco.mjtObj.mjOBJ_JOINT, j).startswith("steer") and j not in servoed
+    ]
+    if unservoed:
+        problems.append(f"a steer* position actuator on steering joint(s) {', '.join(unservoed)}")
     if not drive:
         problems.append("velocity actuators named drive* on wheel hinge joints")
     if bad_drive:

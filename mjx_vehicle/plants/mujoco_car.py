@@ -62,6 +62,11 @@ class MujocoCarPlant:
         self._steer_act = np.array(g.steer_actuators)
         self._drive_act = np.array(g.drive_actuators)
         self._subtree = [b for b in range(self.model.nbody) if self._in_subtree(b, g.chassis)]
+        self._site_offset = (
+            tuple(self.model.site_pos[g.rear_axle][:2])
+            if self.model.site_bodyid[g.rear_axle] == g.chassis
+            else (0.0, 0.0)
+        )
         self._time = 0.0
         self._yaw = 0.0
         self.yaw_inertia = 0.0
@@ -104,11 +109,19 @@ class MujocoCarPlant:
         x, y, yaw, v, delta = (float(s) for s in state)
         mujoco.mj_resetData(m, d)
         delta = max(-self.delta_limit, min(self.delta_limit, delta))
-        d.qpos[g.qpos_adr : g.qpos_adr + 3] = [x, y, m.qpos0[g.qpos_adr + 2]]
+        c, s = math.cos(yaw), math.sin(yaw)
+        ox, oy = self._site_offset  # rear_axle in the chassis frame: place the *site* at (x, y)
+        d.qpos[g.qpos_adr : g.qpos_adr + 3] = [x - (c * ox - s * oy), y - (s * ox + c * oy), m.qpos0[g.qpos_adr + 2]]
         d.qpos[g.qpos_adr + 3 : g.qpos_adr + 7] = quat_from_yaw(yaw)
         d.qpos[self._steer_qpos] = g.wheel_angles(delta)
-        d.qvel[g.dof_adr : g.dof_adr + 3] = [v * math.cos(yaw), v * math.sin(yaw), 0.0]
-        d.qvel[g.dof_adr + 5] = v * math.tan(delta) / g.wheelbase  # body-frame z = world z (level)
+        yaw_rate = v * math.tan(delta) / g.wheelbase
+        # chassis-origin velocity = site velocity − ω × (site − origin), for a car turning at yaw_rate
+        d.qvel[g.dof_adr : g.dof_adr + 3] = [
+            v * c + yaw_rate * (s * ox + c * oy),
+            v * s - yaw_rate * (c * ox - s * oy),
+            0.0,
+        ]
+        d.qvel[g.dof_adr + 5] = yaw_rate  # body-frame z = world z (level)
         d.qvel[self._drive_dof] = v / g.wheel_radius
         self.speed_cmd, self.steer_cmd = v, delta
         self._apply_setpoints()

@@ -19,13 +19,12 @@
 
   <visual>
     <global offwidth="1280" offheight="720"/>
-    <quality shadowsize="2048"/>
   </visual>
 
   <asset>
     <texture name="grid" type="2d" builtin="checker" rgb1="0.32 0.34 0.36" rgb2="0.26 0.28 0.30"
              width="512" height="512" mark="edge" markrgb="0.45 0.47 0.5"/>
-    <material name="grid" texture="grid" texrepeat="40 40" reflectance="0.05"/>
+    <material name="grid" texture="grid" texrepeat="40 40"/>
     <material name="paint" rgba="0.75 0.12 0.1 1"/>
     <material name="glass" rgba="0.2 0.3 0.4 1"/>
     <material name="tyre" rgba="0.08 0.08 0.08 1"/>
@@ -46,8 +45,9 @@
       <joint type="hinge" axis="0 1 0" damping="0.5" armature="0.05"/>
     </default>
     <default class="steer">
-      <!-- Steering knuckles turn about the vertical; ±0.65 rad is a production car's lock. -->
-      <joint type="hinge" axis="0 0 1" range="-0.65 0.65" damping="20" armature="0.5"/>
+      <!-- Steering knuckles turn about the vertical; ±0.65 rad is a production car's lock. The armature
+           stands for the steering rack's inertia and keeps the stiff servo stable at a 5 ms step. -->
+      <joint type="hinge" axis="0 0 1" range="-0.65 0.65" damping="20" armature="2"/>
     </default>
     <default class="visual">
       <geom contype="0" conaffinity="0" group="1" mass="0"/>
@@ -55,7 +55,7 @@
   </default>
 
   <worldbody>
-    <light name="sun" directional="true" pos="0 0 50" dir="-0.3 -0.2 -1" diffuse="0.8 0.8 0.8" castshadow="true"/>
+    <light name="sun" directional="true" pos="0 0 50" dir="-0.3 -0.2 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
     <!-- The floor collides with tyres (contype bit 1) and with the chassis box (bit 2, for rollovers). -->
     <geom name="floor" type="plane" size="200 200 0.1" material="grid" contype="0" conaffinity="3"/>
     <camera name="top" pos="0 0 55" xyaxes="1 0 0 0 1 0" fovy="45"/>
@@ -111,10 +111,12 @@
   </worldbody>
 
   <actuator>
-    <!-- Steering servos: position control of each knuckle. kp 5000 N m/rad with kv 150 N m s/rad is
-         close to critically damped for the knuckle + wheel inertia (≈ 0.6 kg m² about z plus armature). -->
-    <position name="steer_left" joint="steer_left" kp="5000" kv="150" ctrlrange="-0.65 0.65" forcerange="-3000 3000"/>
-    <position name="steer_right" joint="steer_right" kp="5000" kv="150" ctrlrange="-0.65 0.65" forcerange="-3000 3000"/>
+    <!-- Steering servos: position control of each knuckle, stiff like power steering. The tyre's
+         cylinder contact scrubs (≈ 200 N m about the kingpin in a steady turn); kp 30000 N m/rad holds
+         the angle within ≈ 0.007 rad against it (kp 5000 lost 25% of a 0.15 rad command). kv 600 damps
+         the knuckle + wheel + armature (≈ 2.6 kg m² about z) near critically; ω_n·h ≈ 0.5 stays stable. -->
+    <position name="steer_left" joint="steer_left" kp="30000" kv="600" ctrlrange="-0.65 0.65" forcerange="-5000 5000"/>
+    <position name="steer_right" joint="steer_right" kp="30000" kv="600" ctrlrange="-0.65 0.65" forcerange="-5000 5000"/>
     <!-- Rear-wheel drive: velocity servos on the wheel spin (ctrl = target wheel speed, rad/s).
          kv 1000 N m s/rad tracks a 2 m/s² ramp within ~0.2 m/s; the torque limit of 1200 N m per
          wheel is about the traction limit of a rear wheel (μ·m·g/4·r ≈ 1.0 · 1290 kg · 9.81 / 4 · 0.33 ≈ 1050 N m). -->

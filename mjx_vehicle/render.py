@@ -1,0 +1,154 @@
+"""Offscreen videos of MuJoCo episodes: ``mujoco.Renderer`` under ``MUJOCO_GL=egl|osmesa`` → MP4.
+
+A video is drawn from an :class:`EpisodeLog` (the plant's recorded ``qpos``), so ``run --video``
+and ``render DIR`` share one code path. The reference path is drawn on the ground (green) and,
+when the controller logged it, the MPPI predicted horizon (orange, drawn above the roof so the car does not hide it). The video plays in real time:
+``fps`` frames per simulated second, its length the episode's simulated time.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+from pathlib import Path as FilePath
+
+import numpy as np
+
+from mjx_vehicle.episode import EpisodeLog
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.paths import Path
+
+GL_BACKENDS = ("egl", "osmesa")
+GL_PACKAGES = {"egl": "libegl1 libegl-mesa0 libgl1-mesa-dri", "osmesa": "libosmesa6"}
+PATH_RGBA = (0.1, 0.85, 0.25, 1.0)
+HORIZON_RGBA = (1.0, 0.55, 0.0, 1.0)
+
+
+class RenderError(RuntimeError):
+    """Rendering cannot run here (no GL context, no ffmpeg); the message says what to install."""
+
+
+def select_gl(gl: str | None) -> str:
+    """Choose the offscreen GL backend. Takes effect only before ``mujoco`` is imported (it reads
+    ``MUJOCO_GL`` once), which the CLI guarantees. ``None`` keeps ``MUJOCO_GL`` if set, else ``egl``."""
+    chosen = gl or os.environ.get("MUJOCO_GL") or "egl"
+    os.environ["MUJOCO_GL"] = chosen
+    if chosen in GL_BACKENDS:
+        os.environ["PYOPENGL_PLATFORM"] = chosen  # PyOpenGL must agree with MuJoCo's context
+    return chosen
+
+
+def _add_polyline(scene, points: np.ndarray, z: float, width: float, rgba) -> None:
+    import mujoco
+
+    for a, b in zip(points[:-1], points[1:], strict=True):
+        if scene.ngeom >= scene.maxgeom:
+            return
+        geom = scene.geoms[scene.ngeom]
+        mujoco.mjv_initGeom(
+            geom,
+            mujoco.mjtGeom.mjGEOM_CAPSULE,
+            np.zeros(3),
+            np.zeros(3),
+            np.eye(3).ravel(),
+            np.asarray(rgba, dtype=np.float32),
+        )
+        mujoco.mjv_connector(
+            geom, mujoco.mjtGeom.mjGEOM_CAPSULE, width, np.array([a[0], a[1], z]), np.array([b[0], b[1], z])
+        )
+        scene.ngeom += 1
+
+
+def frame_indices(log: EpisodeLog, fps: int) -> np.ndarray:
+    """Index into the log for each video frame: frame k shows simulated time k / fps."""
+    dt = float(log.meta.get("dt", np.diff(log.t).mean()))
+    n_frames = int(math.floor(log.t[-1] * fps + 1e-9)) + 1
+    return np.minimum(np.rint(np.arange(n_frames) / fps / dt).astype(int), len(log.t) - 1)
+
+
+def render_video(
+    model, log: EpisodeLog, path: Path, file: str | FilePath, width: int, height: int, fps: int, camera: str = "chase"
+) -> int:
+    """Write ``file`` (MP4, H.264) from ``log``; returns the number of frames. Written atomically."""
+    import mujoco
+
+    if "qpos" not in log.extras:
+        raise UsageError("this episode has no recorded qpos (only MuJoCo plants can be rendered)")
+    if width % 2 or height % 2:
+        raise UsageError(f"render.width and render.height must be even for H.264, got {width}×{height}")
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
+        # the contract does not require cameras: follow the chassis instead
+        view = mujoco.MjvCamera()
+        view.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        view.trackbodyid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "chassis")
+        view.distance, view.elevation, view.azimuth = 12.0, -25.0, 180.0
+        camera = view
+    ffmpeg = shutil.which("ffmpeg")
+    if ffmpeg is None:
+        raise RenderError("ffmpeg not found: install it (apt-get install ffmpeg)")
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+    gl = os.environ.get("MUJOCO_GL", "")
+    try:
+        renderer = mujoco.Renderer(model, height, width, max_geom=4000)
+    except Exception as exc:
+        packages = GL_PACKAGES.get(gl, " ".join(GL_PACKAGES.values()))
+        raise RenderError(
+            f"cannot create an offscreen OpenGL context with MUJOCO_GL={gl or '(unset)'} "
+            f"({type(exc).__name__}: {' '.join(str(exc).split())}); use --gl egl or --gl osmesa and install: "
+            f"apt-get install {packages}"
+        ) from None
+    file = FilePath(file)
+    tmp = file.with_name(f".{file.stem}.tmp-{os.getpid()}.mp4")
+    data = mujoco.MjData(model)
+    qpos, horizon = log.extras["qpos"], log.extras.get("horizon")
+    duration = float(log.meta.get("duration", log.t[-1]))
+    line = path.polyline(0.0, duration, step=0.1)
+    indices = frame_indices(log, fps)
+    cmd = [
+        ffmpeg,
+        "-y",
+        "-loglevel",
+        "error",
+        "-f",
+        "rawvideo",
+        "-pix_fmt",
+        "rgb24",
+        "-s",
+        f"{width}x{height}",
+        "-r",
+        str(fps),
+        "-i",
+        "-",
+        "-c:v",
+        "libx264",
+        "-pix_fmt",
+        "yuv420p",
+        "-r",
+        str(fps),
+        str(tmp),
+    ]
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        for i in indices:
+            data.qpos[:] = qpos[i]
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera=camera)
+            _add_polyline(renderer.scene, line, z=0.03, width=0.06, rgba=PATH_RGBA)
+            if horizon is not None and len(horizon):
+                _add_polyline(
+                    renderer.scene, horizon[min(i, len(horizon) - 1)][:, :2], z=1.7, width=0.05, rgba=HORIZON_RGBA
+                )
+            proc.stdin.write(renderer.render().tobytes())
+    finally:
+        renderer.close()
+        proc.stdin.close()
+        err = proc.stderr.read().decode(errors="replace")
+        code = proc.wait()
+    if code != 0:
+        tmp.unlink(missing_ok=True)
+        raise RenderError(f"ffmpeg failed: {' '.join(err.split())[:300]}")
+    tmp.replace(file)
+    return len(indices)

@@ -1,0 +1,220 @@
+"""The MuJoCo car against analytic answers: speed tracking, turn radius, rest, free-body drift,
+real-time factor; the naming contract; plant variants (MjSpec, cross-checked with dm_control.mjcf)."""
+
+import math
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.disturbance import Disturbance
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.plants import PLANTS, PlantConfig
+from mjx_vehicle.plants.mjcf import DEFAULT_XML
+from mjx_vehicle.plants.mujoco_car import MujocoCarPlant
+
+P = VehicleParams()
+CALM = Disturbance(enabled=False)
+OTHER_CAR = Path(__file__).parent / "data" / "other_car.xml"
+
+
+def plant(disturbance=CALM, **config):
+    return MujocoCarPlant(P, disturbance, PlantConfig(name="mujoco-car", **config))
+
+
+def drive(car, u, seconds):
+    return np.array([car.step(np.asarray(u, dtype=float)) for _ in range(round(seconds / P.dt))])
+
+
+@pytest.mark.parametrize("xml", ["", str(OTHER_CAR)])
+def test_straight_line_speed_tracking(xml):
+    car = plant(xml=xml)
+    car.reset(0, np.zeros(5))
+    drive(car, [1.0, 0.0], 3.0)  # commanded speed ramps to 3 m/s
+    states = drive(car, [0.0, 0.0], 8.0)
+    steady = states[-40:, 3]
+    assert abs(steady.mean() - 3.0) / 3.0 < 0.02
+    assert np.abs(states[-40:, 1]).max() < 0.05 and np.abs(states[-40:, 2]).max() < 0.01  # straight
+
+
+def fit_circle(xy):
+    """Algebraic least-squares circle (Kåsa): x² + y² + D x + E y + F = 0."""
+    A = np.column_stack((xy[:, 0], xy[:, 1], np.ones(len(xy))))
+    b = -(xy[:, 0] ** 2 + xy[:, 1] ** 2)
+    D, E, F = np.linalg.lstsq(A, b, rcond=None)[0]
+    return math.sqrt(D * D / 4 + E * E / 4 - F)
+
+
+@pytest.mark.parametrize("steer", [0.15, -0.25])
+def test_low_speed_steady_turn_radius_matches_the_bicycle(steer):
+    car = plant()
+    car.reset(0, np.array([0.0, 0.0, 0.0, 2.0, steer]))
+    states = drive(car, [0.0, 0.0], 20.0)
+    radius = fit_circle(states[-200:, :2])
+    expected = car.geometry.wheelbase / math.tan(abs(steer))
+    assert abs(radius - expected) / expected < 0.10
+    assert states[-1, 4] == pytest.approx(steer, rel=0.05)  # the servo holds the commanded angle
+    # the geometry is exact for the angle the wheels actually have (tyre scrub costs a little angle)
+    measured = car.geometry.wheelbase / math.tan(abs(states[-1, 4]))
+    assert abs(radius - measured) / measured < 0.05
+
+
+def test_a_car_at_rest_stays_put_for_a_minute():
+    car = plant()
+    x0 = car.reset(0, np.array([3.0, -2.0, 0.7, 0.0, 0.0]))
+    states = drive(car, [0.0, 0.0], 60.0)
+    assert np.abs(states[:, :2] - x0[:2]).max() < 0.01
+    assert np.abs(states[:, 2] - x0[2]).max() < 1e-3 and np.abs(states[:, 3]).max() < 0.01
+
+
+def test_the_plant_steps_at_least_fifty_times_faster_than_real_time():
+    car = plant(disturbance=Disturbance())
+    car.reset(0, np.array([0.0, 0.0, 0.0, 3.0, 0.0]))
+    start = time.perf_counter()
+    drive(car, [0.1, 0.05], 20.0)
+    assert 20.0 / (time.perf_counter() - start) >= 50.0
+
+
+def free_floating(disturbance):
+    car = plant(disturbance=disturbance)
+    car.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_GRAVITY
+    car.reset(0, np.zeros(5))
+    return car
+
+
+def com_velocity(car):
+    mujoco.mj_subtreeVel(car.model, car.data)
+    return car.data.subtree_linvel[car.geometry.chassis].copy(), car.data.qvel[car.geometry.dof_adr + 5]
+
+
+def test_velocity_mode_wrench_gives_a_free_body_exactly_the_drift():
+    d = Disturbance(amplitude=(1.0, 0.6, 0.3), omega=(0.5, 0.8, 0.6), phase=(0.3, -0.4, 0.2))
+    car = free_floating(d)
+    start = d.components(0.0)
+    for _ in range(4):
+        drive(car, [0.0, 0.0], 1.5)
+        lin, yaw_rate = com_velocity(car)
+        expected = d.components(car.time) - start
+        assert np.abs(lin[:2] - expected[:2]).max() <= 0.02 * max(d.amplitude[:2])
+        assert abs(yaw_rate - expected[2]) <= 0.02 * d.amplitude[2]
+
+
+def test_force_mode_reads_amplitudes_as_newtons():
+    d = Disturbance(mode="force", amplitude=(500.0, 300.0, 0.0), omega=(0.5, 0.5, 0.5))
+    car = free_floating(d)
+    drive(car, [0.0, 0.0], 4.0)
+    lin, _ = com_velocity(car)
+    T, M = car.time, car.mass
+    expected = np.array([500.0 * (1 - math.cos(0.5 * T)) / 0.5, 300.0 * math.sin(0.5 * T) / 0.5]) / M
+    np.testing.assert_allclose(lin[:2], expected, rtol=0.02, atol=2e-3)
+
+
+# ---------------------------------------------------------------------------------- the contract
+
+
+def broken(tmp_path, old, new):
+    text = DEFAULT_XML.read_text()
+    assert old in text
+    f = tmp_path / "broken.xml"
+    f.write_text(text.replace(old, new))  # every occurrence
+    return str(f)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "missing"),
+    [
+        ('<site name="rear_axle"', '<site name="axle"', "site 'rear_axle'"),
+        ('<body name="chassis"', '<body name="car"', "body 'chassis'"),
+        ('<freejoint name="root"/>', "", "a free joint on body 'chassis'"),
+        ('<numeric name="wheelbase" data="2.5"/>', "", "numeric name='wheelbase'"),
+        ('name="drive_rear', 'name="motor_rear', "velocity actuators named drive*"),
+        ('<position name="steer_left"', '<position name="servo_left"', "actuator on steering joint(s) steer_left"),
+        ('timestep="0.005"', 'timestep="0.007"', "timestep that divides"),
+    ],
+)
+def test_a_file_that_breaks_the_contract_is_refused_naming_what_is_missing(tmp_path, old, new, missing):
+    with pytest.raises(UsageError, match="breaks the naming contract") as info:
+        plant(xml=broken(tmp_path, old, new))
+    assert missing in str(info.value) and len(str(info.value).splitlines()) == 1
+
+
+def test_unreadable_xml_is_refused(tmp_path):
+    with pytest.raises(UsageError, match="not found"):
+        plant(xml=str(tmp_path / "none.xml"))
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<mujoco><worldbody><body></mujoco>")
+    with pytest.raises(UsageError, match="cannot parse plant xml"):
+        plant(xml=str(bad))
+
+
+def test_someone_elses_car_reads_its_own_geometry():
+    car = plant(xml=str(OTHER_CAR))
+    g = car.geometry
+    assert (g.wheelbase, g.wheel_radius, g.substeps) == (2.7, 0.3, 20)
+    assert sorted(g.steer_offsets) == pytest.approx([-0.75, 0.75])
+    assert len(g.drive_actuators) == 4
+    x = car.reset(0, np.array([1.0, 2.0, 0.5, 0.0, 0.0]))
+    np.testing.assert_allclose(x[:3], [1.0, 2.0, 0.5], atol=1e-9)  # the site, not the chassis origin
+
+
+def test_ackermann_maps_round_trip_and_the_inner_wheel_turns_more():
+    g = plant().geometry
+    for delta in (-0.4, -0.1, 0.0, 0.2, 0.45):
+        angles = g.wheel_angles(delta)
+        assert g.bicycle_angle(angles) == pytest.approx(delta, abs=1e-12)
+        if delta > 0:  # turning left: the left wheel (y > 0) is the inner one
+            left = int(np.argmax(g.steer_offsets))
+            assert abs(angles[left]) > abs(angles[1 - left])
+    assert g.steer_limit(P.delta_max) < 0.65  # the inner wheel's lock binds first
+
+
+# ---------------------------------------------------------------------------------- variants
+
+
+def test_variants_change_mass_friction_wheelbase_and_steering_stiffness():
+    base, var = plant(), plant(mass_scale=2.0, friction=0.5, wheelbase=3.0, steer_kp=8000.0)
+    c = base.geometry.chassis
+    assert var.model.body_subtreemass[c] == pytest.approx(2 * base.model.body_subtreemass[c])
+    np.testing.assert_allclose(var.model.body_inertia, 2 * base.model.body_inertia)
+    tyre = mujoco.mj_name2id(var.model, mujoco.mjtObj.mjOBJ_GEOM, "rear_left_tyre")
+    assert var.model.geom_friction[tyre, 0] == 0.5
+    assert var.geometry.wheelbase == 3.0
+    for j in var.geometry.steer_joints:
+        assert var.model.body_pos[var.model.jnt_bodyid[j], 0] == 3.0
+    a = var.geometry.steer_actuators[0]
+    assert var.model.actuator_gainprm[a, 0] == 8000.0 and var.model.actuator_biasprm[a, 1] == -8000.0
+    # a longer wheelbase turns wider at the same bicycle angle
+    var_radius = fit_circle(_turn(plant(wheelbase=3.0), 0.2))
+    base_radius = fit_circle(_turn(base, 0.2))
+    assert var_radius / base_radius == pytest.approx(3.0 / 2.5, rel=0.08)
+
+
+def _turn(car, steer):
+    car.reset(0, np.array([0.0, 0.0, 0.0, 2.0, steer]))
+    return drive(car, [0.0, 0.0], 15.0)[-150:, :2]
+
+
+def test_wheelbase_variant_agrees_with_dm_control_mjcf():
+    from dm_control import mjcf
+
+    root = mjcf.from_path(str(DEFAULT_XML))
+    for joint in root.find_all("joint"):
+        if joint.name.startswith("steer"):
+            body = joint.parent
+            body.pos = [3.0, body.pos[1], body.pos[2]]
+    theirs = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
+    ours = plant(wheelbase=3.0).model
+    for name in ("front_left_knuckle", "front_right_knuckle", "rear_left_wheel"):
+        i = mujoco.mj_name2id(ours, mujoco.mjtObj.mjOBJ_BODY, name)
+        j = mujoco.mj_name2id(theirs, mujoco.mjtObj.mjOBJ_BODY, name)
+        np.testing.assert_allclose(ours.body_pos[i], theirs.body_pos[j], atol=1e-12)
+        assert ours.body_mass[i] == pytest.approx(theirs.body_mass[j])
+
+
+def test_plant_is_registered_and_kinematic_refuses_variant_keys():
+    assert "mujoco-car" in PLANTS
+    with pytest.raises(UsageError, match="apply to mujoco-car"):
+        PLANTS.get("kinematic")(P, CALM, PlantConfig(mass_scale=2.0))
