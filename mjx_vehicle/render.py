@@ -2,12 +2,14 @@
 
 A video is drawn from an :class:`EpisodeLog` (the plant's recorded ``qpos``), so ``run --video``
 and ``render DIR`` share one code path. The reference path is drawn on the ground (green) and,
-when the controller logged it, the MPPI predicted horizon (orange, drawn above the roof so the car does not hide it). The video plays in real time:
+when the controller logged it, the MPPI predicted horizon (orange, drawn above the roof so
+the car does not hide it). The video plays in real time:
 ``fps`` frames per simulated second, its length the episode's simulated time.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import shutil
@@ -43,7 +45,7 @@ def select_gl(gl: str | None) -> str:
 def _add_polyline(scene, points: np.ndarray, z: float, width: float, rgba) -> None:
     import mujoco
 
-    for a, b in zip(points[:-1], points[1:], strict=True):
+    for a, b in itertools.pairwise(points):
         if scene.ngeom >= scene.maxgeom:
             return
         geom = scene.geoms[scene.ngeom]
@@ -64,7 +66,7 @@ def _add_polyline(scene, points: np.ndarray, z: float, width: float, rgba) -> No
 def frame_indices(log: EpisodeLog, fps: int) -> np.ndarray:
     """Index into the log for each video frame: frame k shows simulated time k / fps."""
     dt = float(log.meta.get("dt", np.diff(log.t).mean()))
-    n_frames = int(math.floor(log.t[-1] * fps + 1e-9)) + 1
+    n_frames = math.floor(log.t[-1] * fps + 1e-9) + 1
     return np.minimum(np.rint(np.arange(n_frames) / fps / dt).astype(int), len(log.t) - 1)
 
 
