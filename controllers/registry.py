@@ -51,7 +51,9 @@ def nominal_mppi(ctx: ControllerContext) -> MPPI:
     return MPPI(PredictiveModel(ctx.vehicle), TrackingCost(ctx.cost), ctx.mppi, ctx.vehicle, seed=ctx.seed)
 
 
-@CONTROLLERS.register("oracle-mppi", "MPPI whose model adds the true δ(t): the ceiling for learned models")
+@CONTROLLERS.register(
+    "oracle-mppi", "MPPI whose model adds the paper's δ(t): the plant itself on kinematic, the ceiling there"
+)
 def oracle_mppi(ctx: ControllerContext) -> MPPI:
     _no_model(ctx, "oracle-mppi")
     model = OracleModel(ctx.vehicle, ctx.disturbance)

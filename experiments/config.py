@@ -98,7 +98,7 @@ class RenderConfig:
 class StudyConfig:
     """Section ``[study]``: what ``mjx-vehicle study`` crosses — plants, paths, controllers, seeds."""
 
-    plants: tuple[str, ...] = ("kinematic",)
+    plants: tuple[str, ...] = ("kinematic", "mujoco-car")
     paths: tuple[str, ...] = ("ellipse", "sine", "figure8")
     controllers: tuple[str, ...] = ("mppi", "oracle-mppi")
     seeds: tuple[int, ...] = (0, 1, 2)

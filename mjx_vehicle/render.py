@@ -10,10 +10,10 @@ the car does not hide it). The video plays in real time:
 from __future__ import annotations
 
 import itertools
-import math
 import os
 import shutil
 import subprocess
+import warnings
 from pathlib import Path as FilePath
 
 import numpy as np
@@ -36,6 +36,8 @@ def select_gl(gl: str | None) -> str:
     """Choose the offscreen GL backend. Takes effect only before ``mujoco`` is imported (it reads
     ``MUJOCO_GL`` once), which the CLI guarantees. ``None`` keeps ``MUJOCO_GL`` if set, else ``egl``."""
     chosen = gl or os.environ.get("MUJOCO_GL") or "egl"
+    if chosen not in (*GL_BACKENDS, "glfw"):
+        raise UsageError(f"MUJOCO_GL must be egl or osmesa (or glfw with a display), got {chosen!r}")
     os.environ["MUJOCO_GL"] = chosen
     if chosen in GL_BACKENDS:
         os.environ["PYOPENGL_PLATFORM"] = chosen  # PyOpenGL must agree with MuJoCo's context
@@ -66,7 +68,7 @@ def _add_polyline(scene, points: np.ndarray, z: float, width: float, rgba) -> No
 def frame_indices(log: EpisodeLog, fps: int) -> np.ndarray:
     """Index into the log for each video frame: frame k shows simulated time k / fps."""
     dt = float(log.meta.get("dt", np.diff(log.t).mean()))
-    n_frames = math.floor(log.t[-1] * fps + 1e-9) + 1
+    n_frames = max(1, round(log.t[-1] * fps))  # frames at 0, 1/fps, …: the clip lasts the simulated time
     return np.minimum(np.rint(np.arange(n_frames) / fps / dt).astype(int), len(log.t) - 1)
 
 
@@ -94,7 +96,9 @@ def render_video(
     model.vis.global_.offheight = max(model.vis.global_.offheight, height)
     gl = os.environ.get("MUJOCO_GL", "")
     try:
-        renderer = mujoco.Renderer(model, height, width, max_geom=4000)
+        with warnings.catch_warnings():  # glfw warns before it fails; the error below says it all
+            warnings.simplefilter("ignore")
+            renderer = mujoco.Renderer(model, height, width, max_geom=4000)
     except Exception as exc:
         packages = GL_PACKAGES.get(gl, " ".join(GL_PACKAGES.values()))
         raise RenderError(

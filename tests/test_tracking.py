@@ -34,3 +34,12 @@ def test_default_disturbance_puts_nominal_mppi_in_the_papers_range_and_the_oracl
     for axis in ("rmse_x", "rmse_y"):
         assert 0.3 <= nominal[axis] <= 0.7, (axis, nominal[axis])
         assert oracle[axis] * 3.0 <= nominal[axis], (axis, oracle[axis], nominal[axis])
+
+
+@pytest.mark.parametrize("path", PATHS.names())
+def test_mppi_tracks_every_path_on_the_mujoco_car_and_the_oracle_runs(path):
+    car = dataclasses.replace(BASE.plant, name="mujoco-car")
+    calm = dataclasses.replace(BASE.disturbance, enabled=False)
+    m = run(path, "mppi", plant=car, disturbance=calm)
+    assert m["rmse_x"] < 0.3 and m["rmse_y"] < 0.3
+    run(path, "oracle-mppi", plant=car)  # completes without leaving the path

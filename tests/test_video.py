@@ -1,0 +1,100 @@
+"""Headless videos: each GL backend in its own process (MUJOCO_GL is read once at import)."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+W, H = 160, 120
+pytestmark = pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs ffmpeg (make setup installs it)")
+
+
+def cli(*args, env_extra=None):
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY")}
+    env.update(env_extra or {})
+    return subprocess.run(
+        [sys.executable, "-m", "experiments.cli", *map(str, args)], env=env, capture_output=True, text=True, timeout=300
+    )
+
+
+def decode(file, width=W, height=H):
+    raw = subprocess.run(
+        ["ffmpeg", "-v", "error", "-i", str(file), "-f", "rawvideo", "-pix_fmt", "rgb24", "-"],
+        capture_output=True,
+        check=True,
+    ).stdout
+    return np.frombuffer(raw, dtype=np.uint8).reshape(-1, height, width, 3)
+
+
+def probe_duration(file):
+    out = subprocess.run(
+        ["ffprobe", "-v", "error", "-show_entries", "format=duration", "-of", "json", str(file)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    return float(json.loads(out)["format"]["duration"])
+
+
+SMALL = (
+    "--set",
+    f"render.width={W}",
+    "--set",
+    f"render.height={H}",
+    "--set",
+    "mppi.num_samples=64",
+    "--duration",
+    "1.5",
+)
+
+
+@pytest.mark.parametrize("gl", ["egl", "osmesa"])
+def test_run_video_with_each_backend_then_rerender(tmp_path, gl):
+    out = tmp_path / "run"
+    proc = cli(
+        "run",
+        "--plant",
+        "mujoco-car",
+        "--path",
+        "figure8",
+        "--controller",
+        "mppi",
+        "--video",
+        "--gl",
+        gl,
+        *SMALL,
+        "--out",
+        out,
+    )
+    assert proc.returncode == 0, proc.stderr
+    frames = decode(out / "video.mp4")
+    assert frames.shape == (30, H, W, 3)  # 1.5 s at 20 fps: real time
+    assert probe_duration(out / "video.mp4") == pytest.approx(1.5, abs=0.06)
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1.0  # the scene moves
+    assert frames.mean() > 20  # not a black frame
+    log = np.load(out / "episode.npz")
+    assert log["extra_qpos"].shape[0] == 31 and log["extra_horizon"].shape == (30, 21, 5)
+
+    (out / "video.mp4").unlink()
+    proc = cli("render", out, "--gl", gl, "--camera", "top")
+    assert proc.returncode == 0, proc.stderr
+    assert decode(out / "video.mp4").shape == (30, H, W, 3)
+
+
+def test_render_refuses_a_kinematic_run_and_reports_a_missing_gl_context(tmp_path):
+    out = tmp_path / "kin"
+    assert (
+        cli("run", "--path", "sine", "--duration", "0.5", "--set", "mppi.num_samples=32", "--out", out).returncode == 0
+    )
+    proc = cli("render", out, "--gl", "egl")
+    assert proc.returncode == 2 and "no scene to render" in proc.stderr
+    car = tmp_path / "car"
+    assert cli("run", "--plant", "mujoco-car", "--path", "sine", *SMALL, "--out", car).returncode == 0
+    proc = cli("render", car, env_extra={"MUJOCO_GL": "glfw"})  # no display here: no context
+    assert proc.returncode == 1
+    assert "cannot create an offscreen OpenGL context" in proc.stderr and "apt-get install" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (car / "video.mp4").exists()
