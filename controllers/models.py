@@ -61,3 +61,32 @@ class OracleModel(PredictiveModel):
     def _oracle(self, x, u, t):
         drift = torch.from_numpy(self.disturbance.drift(t)).to(dtype=x.dtype, device=x.device)
         return bicycle_derivative(x, u, self._wheelbase) + drift
+
+
+class DiscreteResidualModel(PredictiveModel):
+    """``x_{t+1} = clamp_δ(RK4(f_nom) + Δ_θ(x_t, u_t))``: a discrete-time residual on the next state
+    (the ``mlp`` baseline, as in Nagabandi et al. 2018)."""
+
+    def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
+        nominal = rk4_step(self._nominal, x, u, t, self.vehicle.dt)
+        return clamp_steer(nominal + self.residual(x, u), self.vehicle.delta_max)
+
+
+class DriftModel(PredictiveModel):
+    """The nominal model plus a constant drift d ``[5]`` held over the horizon (the
+    disturbance-observer baseline sets ``drift`` before each optimisation)."""
+
+    def __init__(self, vehicle: VehicleParams):
+        super().__init__(vehicle)
+        self.register_buffer("drift", torch.zeros(5))
+        self._derivative = self._drifting
+
+    def _drifting(self, x, u, t):
+        return bicycle_derivative(x, u, self._wheelbase) + self.drift
+
+
+def learned_model(vehicle: VehicleParams, residual: torch.nn.Module) -> PredictiveModel:
+    """The predictive model a residual of this kind belongs in."""
+    if getattr(residual, "kind", "") == "mlp":
+        return DiscreteResidualModel(vehicle, residual)
+    return PredictiveModel(vehicle, residual)

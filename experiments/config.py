@@ -15,6 +15,7 @@ from pathlib import Path as FilePath
 import tomli_w
 
 from controllers.cost import CostWeights
+from controllers.guarded import GuardConfig, ObserverConfig
 from controllers.mppi import MPPIConfig
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
@@ -51,8 +52,22 @@ class ResidualConfig:
     kind: str = "icode"
     hidden: tuple[int, ...] = (256, 256)
     activation: str = "softplus"
+    features: tuple[str, ...] = ("xy", "heading", "speed", "steer")
+    clip: float = 4.0
 
     def __post_init__(self):
+        from controllers.residuals import FEATURES
+
+        if (
+            not self.features
+            or any(f not in FEATURES for f in self.features)
+            or len(set(self.features)) != len(self.features)
+        ):
+            raise UsageError(
+                f"residual.features must be distinct names from {', '.join(FEATURES)}, got {list(self.features)}"
+            )
+        if not self.clip > 0:
+            raise UsageError(f"residual.clip must be > 0, got {self.clip}")
         if self.kind not in RESIDUAL_KINDS:
             raise UsageError(f"residual.kind must be one of {', '.join(RESIDUAL_KINDS)}, got {self.kind!r}")
         if not self.hidden or any(h < 1 for h in self.hidden):
@@ -63,12 +78,27 @@ class ResidualConfig:
 
 @dataclass(frozen=True)
 class TrainingConfig:
-    """Section ``[training]`` (read by ``train``): Adam rate (Table I), batch size, epochs, rounds."""
+    """Section ``[training]`` (read by ``train``).
+
+    Attributes:
+        lr: Adam learning rate (Table I). batch_size, epochs: mini-batch size and the most epochs.
+        rounds: data-aggregation rounds after the first fit on D_rand (paper Fig. 3).
+        val_fraction: held-out share of the data; patience: epochs without a better validation
+            loss before stopping; rollout_steps: k of the k-step loss (1 = the paper's Eq. 12);
+            weight_decay: Adam's L2 penalty.
+        rand_episodes, rand_duration: size of D_rand (random-excitation episodes of that many seconds).
+    """
 
     lr: float = 5e-4
     batch_size: int = 256
     epochs: int = 50
     rounds: int = 3
+    val_fraction: float = 0.2
+    patience: int = 10
+    rollout_steps: int = 1
+    weight_decay: float = 0.0
+    rand_episodes: int = 20
+    rand_duration: float = 10.0
 
     def __post_init__(self):
         if not self.lr > 0:
@@ -78,6 +108,13 @@ class TrainingConfig:
                 raise UsageError(f"training.{key} must be ≥ 1, got {getattr(self, key)}")
         if self.rounds < 0:
             raise UsageError(f"training.rounds must be ≥ 0, got {self.rounds}")
+        if not 0 <= self.val_fraction < 1:
+            raise UsageError(f"training.val_fraction must be in [0, 1), got {self.val_fraction}")
+        for key in ("patience", "rollout_steps", "rand_episodes"):
+            if getattr(self, key) < 1:
+                raise UsageError(f"training.{key} must be ≥ 1, got {getattr(self, key)}")
+        if self.weight_decay < 0 or not self.rand_duration > 0:
+            raise UsageError("training.weight_decay must be ≥ 0 and training.rand_duration > 0")
 
 
 @dataclass(frozen=True)
@@ -100,7 +137,7 @@ class StudyConfig:
 
     plants: tuple[str, ...] = ("kinematic", "mujoco-car")
     paths: tuple[str, ...] = ("ellipse", "sine", "figure8")
-    controllers: tuple[str, ...] = ("mppi", "oracle-mppi")
+    controllers: tuple[str, ...] = ("mppi", "dob-mppi", "oracle-mppi")
     seeds: tuple[int, ...] = (0, 1, 2)
 
     def __post_init__(self):
@@ -138,6 +175,8 @@ class Config:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    guard: GuardConfig = field(default_factory=GuardConfig)
+    observer: ObserverConfig = field(default_factory=ObserverConfig)
     study: StudyConfig = field(default_factory=StudyConfig)
 
     def __post_init__(self):

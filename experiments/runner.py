@@ -37,6 +37,8 @@ def build_controller(cfg: Config):
         disturbance=cfg.disturbance.realize(cfg.seed),
         seed=cfg.seed,
         model=cfg.controller.model,
+        guard=cfg.guard,
+        observer=cfg.observer,
     )
     return CONTROLLERS.get(cfg.controller.name)(ctx)
 

@@ -57,7 +57,8 @@ class EpisodeLog:
         failure_reason: why, or "".
         meta: plant, path, controller, seed, dt and anything else worth keeping.
         extras: per-step arrays that a plant's ``record()`` (e.g. ``qpos [N+1, nq]``) or a
-            controller's ``last_info["horizon"]`` (``[N, H+1, 5]``, the predicted trajectory) provide.
+            controller's ``last_info`` provide: ``horizon`` (``[N, H+1, 5]``, the predicted
+            trajectory) and whatever it puts in ``last_info["extras"]`` (e.g. ``fallback [N]``).
     """
 
     t: np.ndarray
@@ -135,6 +136,7 @@ def run_episode(
             collect(record())
         if "horizon" in info:
             collect({"horizon": info["horizon"]})
+        collect(info.get("extras", {}))
         controls.append(u)
         predicted.append(np.asarray(info.get("predicted_next", np.full(5, np.nan)), dtype=float))
         times_ms.append(float(info.get("time_ms", math.nan)))

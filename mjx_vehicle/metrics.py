@@ -47,7 +47,9 @@ def episode_metrics(log: EpisodeLog, path: Path) -> dict:
     ``cross_track_rmse``, ``cross_track_max`` (m), ``accel_rate_std``, ``accel_rate_iqr``,
     ``accel_rate_density0`` (m/s³ and s³/m), ``steer_rate_std``, ``steer_rate_iqr``,
     ``steer_rate_density0`` (rad/s and s/rad), ``control_ms_median``, ``control_ms_p95`` (ms),
-    ``ess_median``, ``steps``, ``sim_time`` (s), ``failed``, ``failure_reason``.
+    ``ess_median``, ``steps``, ``sim_time`` (s), ``fallback_steps`` and ``fallback_fraction`` (steps on
+    which a guarded learned-model controller used the nominal model), ``one_step_rmse`` ([5], the
+    controller model's one-step prediction error), ``failed``, ``failure_reason``.
     """
     err = log.state[:, :3] - log.reference[:, :3]
     err[:, 2] = wrap_angle(err[:, 2])
@@ -72,6 +74,20 @@ def episode_metrics(log: EpisodeLog, path: Path) -> dict:
         "ess_median": float(np.nanmedian(log.ess)) if np.isfinite(log.ess).any() else math.nan,
         "steps": len(log.control),
         "sim_time": float(log.t[-1]),
+        "fallback_steps": int(np.sum(log.extras["fallback"])) if "fallback" in log.extras else 0,
+        "fallback_fraction": float(np.mean(log.extras["fallback"]))
+        if "fallback" in log.extras and len(log.extras["fallback"])
+        else 0.0,
+        "one_step_rmse": one_step_rmse(log),
         "failed": bool(log.failed),
         "failure_reason": log.failure_reason,
     }
+
+
+def one_step_rmse(log: EpisodeLog) -> list | None:
+    """RMSE ``[5]`` of the controller's one-step predictions against the states reached (None when
+    the controller predicts nothing) — how wrong its model was on this episode."""
+    n = len(log.predicted)
+    if n == 0 or not np.isfinite(log.predicted).all():
+        return None
+    return [float(v) for v in np.sqrt(np.mean((log.state[1 : n + 1] - log.predicted) ** 2, axis=0))]

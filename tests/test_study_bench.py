@@ -17,6 +17,10 @@ SMALL = (
     "study.paths=['ellipse','sine']",
     "--set",
     "study.seeds=[0,1]",
+    "--set",
+    "study.plants=['kinematic']",
+    "--set",
+    "study.controllers=['mppi','oracle-mppi']",
 )
 
 

@@ -17,18 +17,20 @@ PLANTS: Registry[PlantFactory] = Registry("plant")
 
 @PLANTS.register("kinematic", "kinematic bicycle + δ(t) added to ẋ, RK4 at dt (the paper's setting)")
 def _kinematic(params: VehicleParams, disturbance: Disturbance, config: PlantConfig) -> Plant:
-    if config.xml or config.is_variant:
+    if config.xml or config.is_mjcf_variant:
         raise UsageError(
             "plant kinematic has no MJCF model: plant.xml / --plant-xml and the variant keys "
             "(mass_scale, friction, wheelbase, steer_kp) apply to mujoco-car"
         )
-    return KinematicPlant(params, disturbance)
+    return KinematicPlant(params, disturbance, drag=config.drag, steer_gain=config.steer_gain)
 
 
 @PLANTS.register("mujoco-car", "MuJoCo multibody car (models/xml/car.xml or --plant-xml), δ(t) as a chassis wrench")
 def _mujoco_car(params: VehicleParams, disturbance: Disturbance, config: PlantConfig) -> Plant:
     from mjx_vehicle.plants.mujoco_car import MujocoCarPlant  # imports mujoco only when asked for
 
+    if config.is_kinematic_variant:
+        raise UsageError("plant.drag and plant.steer_gain apply to the kinematic plant only")
     return MujocoCarPlant(params, disturbance, config)
 
 

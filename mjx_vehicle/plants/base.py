@@ -22,6 +22,8 @@ class PlantConfig:
         friction: tyre–ground sliding friction of an MJCF plant (0: as in the file).
         wheelbase: moves an MJCF plant's steered axle to this distance (m) (0: as in the file).
         steer_kp: stiffness of an MJCF plant's steering servos (N·m/rad) (0: as in the file).
+        drag: kinematic plant only: quadratic drag, v̇ = a − drag·v·|v| (1/m).
+        steer_gain: kinematic plant only: the wheels turn by steer_gain·δ, θ̇ = v tan(steer_gain·δ)/L.
     """
 
     name: str = "kinematic"
@@ -30,8 +32,12 @@ class PlantConfig:
     friction: float = 0.0
     wheelbase: float = 0.0
     steer_kp: float = 0.0
+    drag: float = 0.0
+    steer_gain: float = 1.0
 
     def __post_init__(self):
+        if self.drag < 0 or not self.steer_gain > 0:
+            raise UsageError(f"plant.drag must be ≥ 0 and plant.steer_gain > 0, got {self.drag}, {self.steer_gain}")
         if not self.mass_scale > 0:
             raise UsageError(f"plant.mass_scale must be > 0, got {self.mass_scale}")
         for key in ("friction", "wheelbase", "steer_kp"):
@@ -39,8 +45,12 @@ class PlantConfig:
                 raise UsageError(f"plant.{key} must be ≥ 0 (0 keeps the file's value), got {getattr(self, key)}")
 
     @property
-    def is_variant(self) -> bool:
+    def is_mjcf_variant(self) -> bool:
         return (self.mass_scale, self.friction, self.wheelbase, self.steer_kp) != (1.0, 0.0, 0.0, 0.0)
+
+    @property
+    def is_kinematic_variant(self) -> bool:
+        return (self.drag, self.steer_gain) != (0.0, 1.0)
 
 
 @runtime_checkable

@@ -18,15 +18,18 @@ class KinematicPlant:
     Args:
         params: vehicle parameters.
         disturbance: δ(t); only ``velocity`` mode means anything for a kinematic model.
+        drag: quadratic drag coefficient, v̇ = a − drag·v·|v| (1/m); 0 for the paper's plant.
+        steer_gain: the wheels turn by steer_gain·δ (a steering-gain error); 1 for the paper's plant.
     """
 
     renderable = None
 
-    def __init__(self, params: VehicleParams, disturbance: Disturbance):
+    def __init__(self, params: VehicleParams, disturbance: Disturbance, drag: float = 0.0, steer_gain: float = 1.0):
         if disturbance.enabled and disturbance.mode != "velocity":
             raise UsageError(f"plant kinematic supports disturbance.mode 'velocity' only, got {disturbance.mode!r}")
         self.params = params
         self.disturbance = disturbance
+        self.drag, self.steer_gain = drag, steer_gain
         self._state = np.zeros(5)
         self._time = 0.0
 
@@ -35,7 +38,11 @@ class KinematicPlant:
         return self._time
 
     def derivative(self, x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
-        return bicycle_derivative(x, u, self.params.wheelbase) + self.disturbance.drift(t)
+        if self.steer_gain != 1.0:
+            x = np.concatenate((x[:4], [self.steer_gain * x[4]]))
+        dx = bicycle_derivative(x, u, self.params.wheelbase) + self.disturbance.drift(t)
+        dx[3] -= self.drag * x[3] * abs(x[3])
+        return dx
 
     def reset(self, seed: int, state: np.ndarray) -> np.ndarray:
         """The plant is deterministic; ``seed`` is accepted for the shared protocol."""

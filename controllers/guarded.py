@@ -1,0 +1,165 @@
+"""Controllers around MPPI that adapt their model online: the learned-model guard and the
+disturbance-observer baseline."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from controllers.cost import TrackingCost
+from controllers.models import DriftModel, PredictiveModel
+from controllers.mppi import MPPI, MPPIConfig
+from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.errors import UsageError
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """Section ``[guard]``: the learned-model guard (see :class:`GuardedMPPI`)."""
+
+    enabled: bool = True
+    window: int = 20
+    margin: float = 0.0
+
+    def __post_init__(self):
+        if self.window < 2:
+            raise UsageError(f"guard.window must be ≥ 2, got {self.window}")
+        if self.margin < 0:
+            raise UsageError(f"guard.margin must be ≥ 0, got {self.margin}")
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    """Section ``[observer]``: the disturbance observer's filter gain α ∈ (0, 1]."""
+
+    alpha: float = 0.3
+
+    def __post_init__(self):
+        if not 0 < self.alpha <= 1:
+            raise UsageError(f"observer.alpha must be in (0, 1], got {self.alpha}")
+
+
+class GuardedMPPI:
+    """MPPI over a learned model that falls back to the nominal model while the learned model's
+    recent one-step prediction error is larger than the nominal model's.
+
+    After every step both models' predictions of the state just reached are scored (weighted
+    squared error, weights 1/``scale``); over the last ``window`` steps, if the learned model's mean
+    error exceeds the nominal's by more than ``margin`` (relative), MPPI rolls out the nominal model
+    until the learned one is better again. ``last_info["fallback"]`` says which model was used; the
+    episode log keeps it and ``metrics.json`` counts it.
+    """
+
+    def __init__(
+        self,
+        learned: PredictiveModel,
+        nominal: PredictiveModel,
+        cost: TrackingCost,
+        config: MPPIConfig,
+        vehicle: VehicleParams,
+        seed: int,
+        scale: np.ndarray,
+        window: int = 20,
+        margin: float = 0.0,
+        enabled: bool = True,
+    ):
+        self.learned, self.nominal = learned, nominal
+        self.mppi = MPPI(learned, cost, config, vehicle, seed)
+        self.nominal.to(dtype=self.mppi.dtype)
+        self.weights = 1.0 / np.maximum(np.asarray(scale, dtype=float), 1e-6)
+        self.window, self.margin, self.enabled = window, margin, enabled
+        self.last_info: dict = {}
+        self.reset()
+
+    @property
+    def record_horizon(self) -> bool:
+        return self.mppi.record_horizon
+
+    @record_horizon.setter
+    def record_horizon(self, value: bool) -> None:
+        self.mppi.record_horizon = value
+
+    def reset(self) -> None:
+        self.mppi.reset()
+        self.mppi.model = self.learned
+        self.fallback = False
+        self.errors_learned: deque = deque(maxlen=self.window)
+        self.errors_nominal: deque = deque(maxlen=self.window)
+        self.pending: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _score(self, state: np.ndarray) -> None:
+        if self.pending is None:
+            return
+        pred_l, pred_n = self.pending
+        self.errors_learned.append(float((((state - pred_l) * self.weights) ** 2).sum()))
+        self.errors_nominal.append(float((((state - pred_n) * self.weights) ** 2).sum()))
+        if not self.enabled or len(self.errors_learned) < max(2, self.window // 2):
+            return
+        worse = np.mean(self.errors_learned) > (1.0 + self.margin) * np.mean(self.errors_nominal)
+        if worse != self.fallback:
+            self.fallback = worse
+            self.mppi.model = self.nominal if worse else self.learned
+
+    @torch.no_grad()
+    def act(self, state: np.ndarray, t: float, reference) -> np.ndarray:
+        self._score(state)
+        u = self.mppi.act(state, t, reference)
+        x0 = self.mppi._tensor(state)[None]
+        u_t = self.mppi._tensor(u)[None]
+        self.pending = (
+            self.learned.step(x0, u_t, t)[0].double().numpy(),
+            self.nominal.step(x0, u_t, t)[0].double().numpy(),
+        )
+        info = dict(self.mppi.last_info)
+        info["predicted_next"] = self.pending[0]  # the learned model's prediction, also while falling back
+        info["fallback"] = self.fallback
+        info.setdefault("extras", {})["fallback"] = float(self.fallback)
+        self.last_info = info
+        return u
+
+
+class DisturbanceObserverMPPI:
+    """MPPI with a disturbance observer: an online, filtered estimate of the residual held constant
+    over the horizon.
+
+    After each step the residual ``r = (x_t − F_nom(x_{t−1}, u_{t−1})) / dt`` is low-pass filtered,
+    ``d ← (1 − α) d + α r``, and MPPI rolls out ``f_nom + d``.
+    """
+
+    def __init__(self, vehicle: VehicleParams, cost: TrackingCost, config: MPPIConfig, seed: int, alpha: float):
+        self.model = DriftModel(vehicle)
+        self.mppi = MPPI(self.model, cost, config, vehicle, seed)
+        self.nominal = PredictiveModel(vehicle).to(dtype=self.mppi.dtype)
+        self.alpha, self.dt = alpha, vehicle.dt
+        self.last_info: dict = {}
+        self.reset()
+
+    @property
+    def record_horizon(self) -> bool:
+        return self.mppi.record_horizon
+
+    @record_horizon.setter
+    def record_horizon(self, value: bool) -> None:
+        self.mppi.record_horizon = value
+
+    def reset(self) -> None:
+        self.mppi.reset()
+        self.model.drift.zero_()
+        self.previous: tuple[torch.Tensor, torch.Tensor, float] | None = None
+
+    @torch.no_grad()
+    def act(self, state: np.ndarray, t: float, reference) -> np.ndarray:
+        x = self.mppi._tensor(state)
+        if self.previous is not None:
+            x_prev, u_prev, t_prev = self.previous
+            residual = (x - self.nominal.step(x_prev[None], u_prev[None], t_prev)[0]) / self.dt
+            self.model.drift.mul_(1.0 - self.alpha).add_(self.alpha * residual)
+        u = self.mppi.act(state, t, reference)
+        self.previous = (x, self.mppi._tensor(u), t)
+        info = dict(self.mppi.last_info)
+        info.setdefault("extras", {})["drift_estimate"] = self.model.drift.double().numpy().copy()
+        self.last_info = info
+        return u

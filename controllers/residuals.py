@@ -1,0 +1,170 @@
+"""Learned residuals: ICODE (paper Eq. 10), a black-box neural ODE, and a discrete MLP.
+
+All are ``torch.nn.Module`` with ``forward(x [B, 5], u [B, 2])``:
+
+- ``icode``: ẋ_res = f_θ(φ(x)) + Σ_j g_θ,j(φ(x)) u_j — input-affine by construction.
+- ``node``: ẋ_res = h_θ(φ(x), u) — a black-box continuous-time residual.
+- ``mlp``: Δx = h_θ(φ(x), u) — a discrete-time residual on the next state (Nagabandi et al. 2018).
+
+φ(x) are the features the config names (``residual.features``): ``xy`` (position), ``heading``
+(sin θ, cos θ — never the raw, unbounded yaw), ``speed``, ``steer``. Normalisation statistics come
+from the training data and live in the module's buffers (saved with its weights). Normalised
+inputs are clamped to ±``clip`` standard deviations, so a network queried far outside its data (as
+MPPI will do) sees the edge of its data, not an extrapolation; the control u enters ICODE linearly
+and is not clamped, which keeps ICODE exactly affine in u.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import torch
+from torch import nn
+
+from mjx_vehicle.errors import UsageError
+
+FEATURES = {"xy": 2, "heading": 2, "speed": 1, "steer": 1}
+ACTIVATIONS = {"softplus": nn.Softplus, "tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
+KINDS = ("icode", "node", "mlp")
+CONTINUOUS = ("icode", "node")
+
+
+def mlp(sizes: list[int], activation: str) -> nn.Sequential:
+    """Linear layers with ``activation`` between them (none after the last)."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(itertools.pairwise(sizes)):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            layers.append(ACTIVATIONS[activation]())
+    return nn.Sequential(*layers)
+
+
+def state_features(x: torch.Tensor, features: tuple[str, ...]) -> torch.Tensor:
+    """φ(x): ``[B, 5] → [B, F]`` in the order of ``features``."""
+    parts = []
+    for name in features:
+        if name == "xy":
+            parts.append(x[:, 0:2])
+        elif name == "heading":
+            parts.append(torch.stack((torch.sin(x[:, 2]), torch.cos(x[:, 2])), -1))
+        elif name == "speed":
+            parts.append(x[:, 3:4])
+        elif name == "steer":
+            parts.append(x[:, 4:5])
+    return torch.cat(parts, -1)
+
+
+class Residual(nn.Module):
+    """Shared machinery: features, input normalisation with clamping, output scaling.
+
+    Args:
+        kind: one of ``KINDS``.
+        hidden: hidden widths, e.g. [256, 256] (Table I: 3 linear layers).
+        activation: a name from ``ACTIVATIONS``.
+        features: names from ``FEATURES``.
+        clip: clamp on normalised inputs (standard deviations).
+    """
+
+    def __init__(
+        self, kind: str, hidden: tuple[int, ...], activation: str, features: tuple[str, ...], clip: float = 4.0
+    ):
+        super().__init__()
+        if kind not in KINDS:
+            raise UsageError(f"unknown residual kind {kind!r}; known: {', '.join(KINDS)}")
+        unknown = [f for f in features if f not in FEATURES]
+        if unknown or not features:
+            raise UsageError(
+                f"residual.features must be a non-empty subset of {', '.join(FEATURES)}, got {list(features)}"
+            )
+        self.kind, self.hidden, self.activation = kind, tuple(hidden), activation
+        self.features, self.clip = tuple(features), float(clip)
+        n_in = sum(FEATURES[f] for f in self.features)
+        self.register_buffer("x_mean", torch.zeros(n_in))
+        self.register_buffer("x_std", torch.ones(n_in))
+        self.register_buffer("u_mean", torch.zeros(2))
+        self.register_buffer("u_std", torch.ones(2))
+        self.register_buffer("y_scale", torch.ones(5))  # output units: the residual's spread in the data
+        self.n_in = n_in
+
+    def normalised_state(self, x: torch.Tensor) -> torch.Tensor:
+        z = (state_features(x, self.features) - self.x_mean) / self.x_std
+        return z.clamp(-self.clip, self.clip)
+
+    def normalised_control(self, u: torch.Tensor) -> torch.Tensor:
+        return ((u - self.u_mean) / self.u_std).clamp(-self.clip, self.clip)
+
+    @torch.no_grad()
+    def fit_normalisation(self, x: torch.Tensor, u: torch.Tensor, target: torch.Tensor) -> None:
+        """Set the buffers from training data: inputs ``x [N, 5]``, ``u [N, 2]`` and the residual
+        the network must produce, ``target [N, 5]`` (ẋ_res for continuous kinds, Δx for ``mlp``)."""
+        feats = state_features(x, self.features)
+        self.x_mean.copy_(feats.mean(0))
+        self.x_std.copy_(feats.std(0).clamp_min(1e-6))
+        self.u_mean.copy_(u.mean(0))
+        self.u_std.copy_(u.std(0).clamp_min(1e-6))
+        self.y_scale.copy_(target.std(0).clamp_min(1e-6))
+
+    def header(self) -> dict:
+        return {
+            "kind": self.kind,
+            "hidden": list(self.hidden),
+            "activation": self.activation,
+            "features": list(self.features),
+            "clip": self.clip,
+        }
+
+
+class ICODE(Residual):
+    """ẋ_res = f_θ(x) + Σ_j g_θ,j(x) u_j (paper Eq. 10) with one trunk and two heads.
+
+    A shared trunk (rather than separate f and g networks) halves the rollout cost — the hidden
+    layers dominate — at the same accuracy on the tests' synthetic residuals; the input-affine
+    structure is in the heads, so it is exact either way.
+    """
+
+    def __init__(
+        self, hidden=(256, 256), activation="softplus", features=("xy", "heading", "speed", "steer"), clip=4.0
+    ):
+        super().__init__("icode", hidden, activation, features, clip)
+        self.trunk = mlp([self.n_in, *hidden], activation)
+        self.trunk.append(ACTIVATIONS[activation]())
+        self.f_head = nn.Linear(hidden[-1], 5)
+        self.g_head = nn.Linear(hidden[-1], 5 * 2)
+
+    def drift_and_gain(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """f(x) ``[B, 5]`` and g(x) ``[B, 5, 2]`` in physical units (per unit of *normalised* u)."""
+        h = self.trunk(self.normalised_state(x))
+        return self.f_head(h) * self.y_scale, self.g_head(h).view(-1, 5, 2) * self.y_scale[:, None]
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        f, g = self.drift_and_gain(x)
+        un = (u - self.u_mean) / self.u_std  # affine in u: no clamp here
+        return f + torch.einsum("bij,bj->bi", g, un)
+
+
+class BlackBox(Residual):
+    """``node``: ẋ_res = h(x, u); ``mlp``: Δx = h(x, u). One MLP on concat(φ(x), u)."""
+
+    def __init__(
+        self,
+        kind: str,
+        hidden=(256, 256),
+        activation="softplus",
+        features=("xy", "heading", "speed", "steer"),
+        clip=4.0,
+    ):
+        super().__init__(kind, hidden, activation, features, clip)
+        self.net = mlp([self.n_in + 2, *hidden, 5], activation)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        z = torch.cat((self.normalised_state(x), self.normalised_control(u)), -1)
+        return self.net(z) * self.y_scale
+
+
+def make_residual(kind: str, hidden, activation: str, features, clip: float = 4.0) -> Residual:
+    """Build a residual by name; an unknown name lists the known ones."""
+    if kind == "icode":
+        return ICODE(tuple(hidden), activation, tuple(features), clip)
+    if kind in ("node", "mlp"):
+        return BlackBox(kind, tuple(hidden), activation, tuple(features), clip)
+    raise UsageError(f"unknown residual kind {kind!r}; known: {', '.join(KINDS)}")

@@ -1,0 +1,278 @@
+"""Transitions, the replay buffer D = D_rand ∪ D_task, the RK4 one-/k-step loss (paper Eq. 12),
+the trainer, and checkpoints.
+
+The trainer sees transitions ``(x_t, u_t, x_{t+1})`` only; which plant produced them does not matter.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path as FilePath
+
+import numpy as np
+import torch
+
+from controllers.models import PredictiveModel, learned_model
+from controllers.residuals import CONTINUOUS, Residual, make_residual
+from mjx_vehicle import __version__
+from mjx_vehicle.conventions import STATE_NAMES, VehicleParams
+from mjx_vehicle.errors import UsageError
+
+RANDOM, TASK = 0, 1  # transition sources
+
+
+@dataclass
+class Transitions:
+    """N transitions. ``episode`` and ``step`` locate each one, so k-step windows can be cut.
+
+    Attributes:
+        x, x_next: ``[N, 5]``; u: ``[N, 2]``; t: ``[N]`` time of x (s);
+        source: ``[N]`` RANDOM or TASK; episode: ``[N]`` episode index; step: ``[N]`` step in it.
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    x_next: np.ndarray
+    t: np.ndarray
+    source: np.ndarray
+    episode: np.ndarray
+    step: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    @classmethod
+    def from_trajectory(cls, states, controls, times, source: int, episode: int) -> Transitions:
+        n = len(controls)
+        return cls(
+            np.asarray(states[:n], float),
+            np.asarray(controls, float),
+            np.asarray(states[1 : n + 1], float),
+            np.asarray(times[:n], float),
+            np.full(n, source),
+            np.full(n, episode),
+            np.arange(n),
+        )
+
+    @classmethod
+    def concat(cls, parts: list[Transitions]) -> Transitions:
+        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in cls.__dataclass_fields__))
+
+    def select(self, mask: np.ndarray) -> Transitions:
+        return Transitions(*(getattr(self, k)[mask] for k in self.__dataclass_fields__))
+
+    def save(self, file: str | FilePath, meta: dict) -> None:
+        np.savez(file, **{k: getattr(self, k) for k in self.__dataclass_fields__}, meta=np.array(json.dumps(meta)))
+
+    @classmethod
+    def load(cls, file: str | FilePath) -> tuple[Transitions, dict]:
+        with np.load(file, allow_pickle=False) as d:
+            return cls(*(d[k] for k in cls.__dataclass_fields__)), json.loads(str(d["meta"]))
+
+
+@dataclass(frozen=True)
+class TrainerConfig:
+    """What the trainer needs from ``[training]``."""
+
+    lr: float = 5e-4
+    batch_size: int = 256
+    epochs: int = 50
+    val_fraction: float = 0.2
+    patience: int = 10
+    rollout_steps: int = 1
+    weight_decay: float = 0.0
+
+
+def _tensor(a, dtype=torch.float32) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(a), dtype=dtype)
+
+
+def one_step_errors(model: PredictiveModel, data: Transitions, dt: float) -> np.ndarray:
+    """``[N, 5]`` errors x_{t+1} − model(x_t, u_t) (yaw continuous, as in the logs)."""
+    with torch.no_grad():
+        pred = model.step(_tensor(data.x), _tensor(data.u), 0.0).double().numpy()
+    return data.x_next - pred
+
+
+def error_report(model: PredictiveModel, nominal: PredictiveModel, data: Transitions, dt: float) -> dict:
+    """One-step RMSE per state component, learned vs nominal, and the relative reduction."""
+    if len(data) == 0:
+        return {}
+    e_l, e_n = one_step_errors(model, data, dt), one_step_errors(nominal, data, dt)
+    rl, rn = np.sqrt((e_l**2).mean(0)), np.sqrt((e_n**2).mean(0))
+    out = {name: {"learned": float(a), "nominal": float(b)} for name, a, b in zip(STATE_NAMES, rl, rn, strict=True)}
+    scale = np.maximum(rn, 1e-9)
+    out["normalised_reduction"] = float(
+        1.0 - np.sqrt(((e_l / scale) ** 2).mean()) / np.sqrt(((e_n / scale) ** 2).mean())
+    )
+    return out
+
+
+class Trainer:
+    """Fits a residual through its predictive model with the RK4 one-step (or k-step) loss.
+
+    ``L(θ) = mean_i Σ_c ((x_{t+1} − Φ_RK4(x_t, u_t; f_nom, f_res))_c / s_c)²`` with ``s_c`` the
+    spread of the nominal model's one-step error in component c (so metres, radians and m/s count
+    alike). Mini-batches with Adam; a held-out validation split; early stopping on it; the best
+    weights are kept. Deterministic given ``seed`` on CPU.
+    """
+
+    def __init__(self, vehicle: VehicleParams, config: TrainerConfig, seed: int = 0, progress: bool = True):
+        self.vehicle, self.config, self.seed, self.progress = vehicle, config, seed, progress
+
+    def split(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        rng = np.random.default_rng([self.seed, 1])
+        order = rng.permutation(n)
+        n_val = max(1, round(self.config.val_fraction * n)) if n > 4 else 0
+        return order[n_val:], order[:n_val]
+
+    def windows(self, data: Transitions, idx: np.ndarray, k: int) -> np.ndarray:
+        """Those of ``idx`` that start k consecutive steps of one episode in consecutive rows."""
+        if k == 1:
+            return idx
+        n = len(data)
+        ok = [
+            i
+            for i in idx
+            if i + k <= n
+            and (data.episode[i : i + k] == data.episode[i]).all()
+            and (np.diff(data.step[i : i + k]) == 1).all()
+        ]
+        return np.array(ok, dtype=int)
+
+    def fit(self, residual: Residual, data: Transitions) -> dict:
+        """Train ``residual`` in place from fresh normalisation. Returns the loss history."""
+        torch.manual_seed(self.seed)
+        cfg, dt = self.config, self.vehicle.dt
+        train_idx, val_idx = self.split(len(data))
+        nominal = PredictiveModel(self.vehicle)
+        x, u, xn = _tensor(data.x), _tensor(data.u), _tensor(data.x_next)
+        with torch.no_grad():
+            nominal_next = nominal.step(x, u, 0.0)
+        nominal_err = (xn - nominal_next)[train_idx]
+        target = nominal_err / dt if residual.kind in CONTINUOUS else nominal_err
+        residual.fit_normalisation(x[train_idx], u[train_idx], target)
+        for p in residual.parameters():  # fresh weights each (re)training, seeded
+            if p.dim() > 1:
+                torch.nn.init.xavier_uniform_(p)
+            else:
+                torch.nn.init.zeros_(p)
+        scale = nominal_err.std(0).clamp_min(1e-6)
+        model = learned_model(self.vehicle, residual)
+        k = max(1, cfg.rollout_steps)
+        train_starts, val_starts = self.windows(data, train_idx, k), self.windows(data, val_idx, k)
+        opt = torch.optim.Adam(residual.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        gen = torch.Generator().manual_seed(self.seed)
+
+        # consecutive transitions in `data` are consecutive steps of an episode (windows() checks it)
+        def loss_on(starts: np.ndarray) -> torch.Tensor:
+            s = torch.as_tensor(starts)
+            state = x[s]
+            total = 0.0
+            for j in range(k):
+                state = model.step(state, u[s + j], 0.0)
+                total = total + (((xn[s + j] - state) / scale) ** 2).sum(-1).mean()
+            return total / k
+
+        history = {"train_loss": [], "val_loss": [], "epochs": 0}
+        best, best_state, stale = math.inf, copy.deepcopy(residual.state_dict()), 0
+        start = time.perf_counter()
+        for epoch in range(cfg.epochs):
+            perm = train_starts[torch.randperm(len(train_starts), generator=gen).numpy()]
+            running, batches = 0.0, 0
+            for b in range(0, len(perm), cfg.batch_size):
+                loss = loss_on(perm[b : b + cfg.batch_size])
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                running, batches = running + float(loss), batches + 1
+            with torch.no_grad():
+                val = float(loss_on(val_starts)) if len(val_starts) else running / max(batches, 1)
+            history["train_loss"].append(running / max(batches, 1))
+            history["val_loss"].append(val)
+            history["epochs"] = epoch + 1
+            if self.progress:
+                print(
+                    f"\r  epoch {epoch + 1:3d}/{cfg.epochs}  train {running / max(batches, 1):.4f}  val {val:.4f}"
+                    f"  ({time.perf_counter() - start:.0f} s)",
+                    end="",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            if val < best - 1e-6:
+                best, best_state, stale = val, copy.deepcopy(residual.state_dict()), 0
+            else:
+                stale += 1
+                if stale >= cfg.patience:
+                    break
+        if self.progress:
+            print(file=sys.stderr)
+        residual.load_state_dict(best_state)
+        history["best_val_loss"] = best
+        history["nominal_val_loss"] = (
+            float(((((xn - nominal_next) / scale) ** 2).sum(-1))[val_idx].mean()) if len(val_idx) else math.nan
+        )
+        history["wall_s"] = time.perf_counter() - start
+        history["val_errors"] = error_report(model, nominal, data.select(val_idx), dt) if len(val_idx) else {}
+        return history
+
+
+# ------------------------------------------------------------------------------------ checkpoints
+
+CHECKPOINT_FORMAT = 1
+
+
+def save_checkpoint(file: str | FilePath, residual: Residual, vehicle: VehicleParams, plant: str, extra: dict) -> None:
+    header = {
+        "format": CHECKPOINT_FORMAT,
+        **residual.header(),
+        "plant": plant,
+        "dt": vehicle.dt,
+        "wheelbase": vehicle.wheelbase,
+        "code_version": __version__,
+        **extra,
+    }
+    file = FilePath(file)
+    tmp = file.with_name(f".{file.name}.tmp")
+    torch.save({"header": json.dumps(header), "state_dict": residual.state_dict()}, tmp)
+    tmp.replace(file)
+
+
+def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, kind: str | None = None):
+    """``(residual, header)`` from a checkpoint; a corrupt or mismatched one raises UsageError."""
+    file = FilePath(file)
+    if not file.is_file():
+        raise UsageError(f"checkpoint not found: {file}")
+    try:
+        blob = torch.load(file, map_location="cpu", weights_only=True)
+        header = json.loads(blob["header"])
+        state = blob["state_dict"]
+    except Exception as exc:
+        raise UsageError(
+            f"cannot read checkpoint {file}: {type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+        ) from None
+    if header.get("format") != CHECKPOINT_FORMAT:
+        raise UsageError(f"checkpoint {file} has format {header.get('format')!r}, expected {CHECKPOINT_FORMAT}")
+    if kind is not None and header.get("kind") != kind:
+        raise UsageError(f"checkpoint {file} holds a {header.get('kind')!r} residual; this controller needs {kind!r}")
+    if vehicle is not None:
+        for key in ("dt", "wheelbase"):
+            if abs(float(header.get(key, math.nan)) - getattr(vehicle, key)) > 1e-12:
+                raise UsageError(
+                    f"checkpoint {file} was trained with vehicle.{key}={header.get(key)}, "
+                    f"config has {getattr(vehicle, key)}"
+                )
+    try:
+        residual = make_residual(
+            header["kind"], header["hidden"], header["activation"], header["features"], header.get("clip", 4.0)
+        )
+        residual.load_state_dict(state)
+    except (KeyError, RuntimeError, TypeError) as exc:
+        raise UsageError(f"checkpoint {file} does not match its header: {' '.join(str(exc).split())[:200]}") from None
+    residual.eval()
+    return residual, header
