@@ -150,6 +150,7 @@ class Trainer:
         torch.manual_seed(self.seed)
         cfg, dt = self.config, self.vehicle.dt
         train_idx, val_idx = self.split(len(data))
+        self.last_val_idx = val_idx
         nominal = PredictiveModel(self.vehicle)
         x, u, xn = _tensor(data.x), _tensor(data.u), _tensor(data.x_next)
         with torch.no_grad():
@@ -190,17 +191,18 @@ class Trainer:
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
-                running, batches = running + float(loss), batches + 1
+                running, batches = running + float(loss.detach()), batches + 1
             with torch.no_grad():
                 val = float(loss_on(val_starts)) if len(val_starts) else running / max(batches, 1)
             history["train_loss"].append(running / max(batches, 1))
             history["val_loss"].append(val)
             history["epochs"] = epoch + 1
-            if self.progress:
+            if self.progress and (sys.stderr.isatty() or (epoch + 1) % 25 == 0):
+                tty = sys.stderr.isatty()
                 print(
-                    f"\r  epoch {epoch + 1:3d}/{cfg.epochs}  train {running / max(batches, 1):.4f}  val {val:.4f}"
-                    f"  ({time.perf_counter() - start:.0f} s)",
-                    end="",
+                    f"{chr(13) if tty else ''}  epoch {epoch + 1:3d}/{cfg.epochs}  "
+                    f"train {history['train_loss'][-1]:.4f}  val {val:.4f}  ({time.perf_counter() - start:.0f} s)",
+                    end="" if tty else "\n",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -210,7 +212,7 @@ class Trainer:
                 stale += 1
                 if stale >= cfg.patience:
                     break
-        if self.progress:
+        if self.progress and sys.stderr.isatty():
             print(file=sys.stderr)
         residual.load_state_dict(best_state)
         history["best_val_loss"] = best

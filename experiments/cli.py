@@ -1,4 +1,4 @@
-"""The ``mjx-vehicle`` command line: ``list``, ``run``, ``render``, ``study``, ``bench``.
+"""The ``mjx-vehicle`` command line: ``list``, ``run``, ``train``, ``render``, ``study``, ``bench``.
 
 Exit codes: 0 done, 1 a failure while running, 2 bad usage or bad input (one line on stderr,
 nothing written).
@@ -50,6 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--camera", default="chase", help="camera for --video (chase or top)")
     run.add_argument("--out", required=True, type=FilePath, help="a new directory for the results")
 
+    train = sub.add_parser("train", help="learn a residual with data aggregation → DIR/model.pt")
+    _episode_options(train)
+    train.add_argument("--residual", choices=("icode", "node", "mlp"), help="residual kind (config residual.kind)")
+    _config_options(train)
+    train.add_argument("--out", required=True, type=FilePath, help="a new directory for the model and data")
+
     render = sub.add_parser("render", help="re-render a saved MuJoCo episode to DIR/video.mp4")
     render.add_argument("dir", type=FilePath, help="a run directory written by `run`")
     render.add_argument("--gl", choices=("egl", "osmesa"), help="offscreen GL backend (default egl)")
@@ -76,6 +82,7 @@ FLAG_KEYS = {
     "path_file": ("path", "file"),
     "controller": ("controller", "name"),
     "model": ("controller", "model"),
+    "residual": ("residual", "kind"),
 }
 """CLI flag → config key. Flags are applied after presets, files and ``--set``."""
 
@@ -101,7 +108,7 @@ def _resolve(args):
 
 def cmd_list(args) -> int:
     from controllers.registry import CONTROLLERS
-    from experiments.config import RESIDUAL_KINDS, presets
+    from experiments.config import presets
     from mjx_vehicle.paths import PATHS
     from mjx_vehicle.plants import PLANTS
 
@@ -109,8 +116,10 @@ def cmd_list(args) -> int:
         print(f"{title}:")
         for name in registry:
             print(f"  {name:14s} {registry.doc(name)}")
-    print("residuals (config residual.kind, used by `train`):")
-    print("  " + ", ".join(RESIDUAL_KINDS) + "  (training lands with the ICODE issue; none is trainable yet)")
+    print("residuals (config residual.kind / train --residual):")
+    print("  icode          f(x) + Σ g_j(x) u_j, input-affine neural ODE (paper Eq. 10)")
+    print("  node           black-box neural ODE h(x, u)")
+    print("  mlp            discrete-time residual on the next state (Nagabandi et al. 2018)")
     print("presets:")
     print("  " + ", ".join(presets()))
     return 0
@@ -140,6 +149,24 @@ def cmd_run(args) -> int:
         f"RMSE x {metrics['rmse_x']:.3f} m, y {metrics['rmse_y']:.3f} m, yaw {metrics['rmse_yaw']:.3f} rad, "
         f"cross-track {metrics['cross_track_rmse']:.3f} m; control {metrics['control_ms_median']:.1f} ms median "
         f"→ {args.out}"
+    )
+    return 0
+
+
+def cmd_train(args) -> int:
+    from experiments.runner import build_path, build_plant, check_out_dir
+    from experiments.train import write_training
+
+    cfg = _resolve(args)
+    check_out_dir(args.out)
+    build_path(cfg)
+    build_plant(cfg)
+    report = write_training(cfg, args.out)
+    held = report["held_out"]
+    parts = [f"{k}: one-step error −{v['normalised_reduction']:.0%} vs nominal" for k, v in held.items()]
+    print(
+        f"{report['kind']} on {report['plant']}/{report['path']}: {'; '.join(parts)} "
+        f"({report['wall_s']:.0f} s) → {args.out / 'model.pt'}"
     )
     return 0
 
@@ -174,7 +201,14 @@ def cmd_bench(args) -> int:
     return 0
 
 
-COMMANDS = {"list": cmd_list, "run": cmd_run, "render": cmd_render, "study": cmd_study, "bench": cmd_bench}
+COMMANDS = {
+    "list": cmd_list,
+    "run": cmd_run,
+    "train": cmd_train,
+    "render": cmd_render,
+    "study": cmd_study,
+    "bench": cmd_bench,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
