@@ -163,7 +163,7 @@ def cmd_train(args) -> int:
     build_plant(cfg)
     report = write_training(cfg, args.out)
     held = report["held_out"]
-    parts = [f"{k}: one-step error −{v['normalised_reduction']:.0%} vs nominal" for k, v in held.items()]
+    parts = [f"{k}: one-step error {-v['normalised_reduction']:+.0%} vs nominal" for k, v in held.items()]
     print(
         f"{report['kind']} on {report['plant']}/{report['path']}: {'; '.join(parts)} "
         f"({report['wall_s']:.0f} s) → {args.out / 'model.pt'}"

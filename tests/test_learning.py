@@ -1,0 +1,299 @@
+"""Residual learning: structure, recovery of known residuals, checkpoints, the guard, the
+disturbance observer, and `train` → `run --controller icode-mppi` end to end."""
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from controllers.cost import CostWeights
+from controllers.guarded import GuardConfig
+from controllers.models import PredictiveModel, learned_model
+from controllers.mppi import MPPIConfig
+from controllers.registry import ControllerContext, learned_mppi
+from controllers.residuals import ICODE, make_residual
+from controllers.training import RANDOM, Trainer, TrainerConfig, Transitions, load_checkpoint, save_checkpoint
+from experiments.config import load_config
+from experiments.runner import run_config
+from experiments.train import collect_random
+from mjx_vehicle.bicycle import bicycle_derivative
+from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.disturbance import Disturbance
+from mjx_vehicle.episode import run_episode
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.integrators import rk4_step
+from mjx_vehicle.paths import PATHS
+from mjx_vehicle.plants import KinematicPlant
+
+P = VehicleParams()
+SMALL_MPPI = MPPIConfig(num_samples=128, horizon=10)
+
+
+def fitted(kind, n=64, features=("xy", "heading", "speed", "steer")):
+    """A residual of ``kind`` with normalisation fitted to random states (weights random)."""
+    torch.manual_seed(0)
+    r = make_residual(kind, (32, 32), "softplus", features)
+    x = torch.randn(n, 5) * torch.tensor([10.0, 10.0, 2.0, 2.0, 0.3])
+    r.fit_normalisation(x, torch.randn(n, 2), torch.randn(n, 5))
+    return r.double()
+
+
+def test_icode_is_exactly_affine_in_u():
+    r = fitted("icode")
+    x = torch.randn(50, 5, dtype=torch.float64) * 3
+    u1, u2 = torch.randn(50, 2, dtype=torch.float64) * 5, torch.randn(50, 2, dtype=torch.float64) * 5
+    for a in (0.3, -1.7, 4.0):  # also far outside the data: u is not clamped
+        torch.testing.assert_close(r(x, a * u1 + (1 - a) * u2), a * r(x, u1) + (1 - a) * r(x, u2), atol=1e-10, rtol=0)
+
+
+def test_node_is_not_affine_in_u_and_yaw_enters_as_sin_cos():
+    r = fitted("node")
+    x = torch.randn(50, 5, dtype=torch.float64)
+    u1, u2 = torch.randn(50, 2, dtype=torch.float64), torch.randn(50, 2, dtype=torch.float64)
+    assert (r(x, 0.5 * u1 + 0.5 * u2) - 0.5 * (r(x, u1) + r(x, u2))).abs().max() > 1e-6
+    turned = x.clone()
+    turned[:, 2] += 2 * math.pi
+    torch.testing.assert_close(r(turned, u1), r(x, u1))
+
+
+def test_bad_residual_settings_are_refused():
+    with pytest.raises(UsageError, match="known: icode, node, mlp"):
+        make_residual("gp", (8,), "softplus", ("speed",))
+    with pytest.raises(UsageError, match="features"):
+        make_residual("icode", (8,), "softplus", ("yaw",))
+    with pytest.raises(UsageError, match="residual.features"):
+        load_config("quick", overrides=["residual.features=['xy','xy']"])
+
+
+def synthetic(n, rng, residual):
+    """Transitions of ẋ = f_nom + residual(x, u) integrated by RK4 from random states and controls."""
+    x = np.column_stack(
+        (
+            rng.uniform(-10, 10, n),
+            rng.uniform(-10, 10, n),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(0.5, 5.0, n),
+            rng.uniform(-0.5, 0.5, n),
+        )
+    )
+    u = rng.uniform(P.u_min, P.u_max, size=(n, 2))
+
+    def f(s, a, t):
+        return bicycle_derivative(s, a, P.wheelbase) + residual(s, a)
+
+    xn = rk4_step(f, x, u, 0.0, P.dt)
+    return Transitions(x, u, xn, np.zeros(n), np.full(n, RANDOM), np.arange(n), np.zeros(n, dtype=int))
+
+
+def held_out_ratio(residual, data, trainer):
+    """‖x_{t+1} − learned‖ / ‖x_{t+1} − nominal‖ on the trainer's validation split."""
+    val = data.select(trainer.last_val_idx)
+    model, nominal = learned_model(P, residual), PredictiveModel(P)
+    with torch.no_grad():
+        xs, us = torch.tensor(val.x, dtype=torch.float32), torch.tensor(val.u, dtype=torch.float32)
+        e_l = val.x_next - model.step(xs, us, 0.0).double().numpy()
+        e_n = val.x_next - nominal.step(xs, us, 0.0).double().numpy()
+    return np.linalg.norm(e_l) / np.linalg.norm(e_n)
+
+
+def test_icode_recovers_a_known_input_affine_residual():
+    def truth(x, u):  # f*(x) + g*(x) u: drift in the heading direction, an actuator-gain error, a yaw bias
+        out = np.zeros_like(x)
+        out[:, 0] = 0.4 * np.cos(x[:, 2]) * np.tanh(x[:, 3] / 3) + 0.2 * u[:, 0]
+        out[:, 1] = -0.3 * np.sin(x[:, 2])
+        out[:, 2] = 0.1 * x[:, 4] * u[:, 1] + 0.05
+        out[:, 3] = -0.25 * u[:, 0]
+        return out
+
+    data = synthetic(4000, np.random.default_rng(0), truth)
+    residual = ICODE((64, 64), "softplus", ("heading", "speed", "steer"))
+    trainer = Trainer(P, TrainerConfig(lr=3e-3, epochs=150, batch_size=256, patience=20), seed=0, progress=False)
+    trainer.fit(residual, data)
+    assert held_out_ratio(residual, data, trainer) < 0.05  # one-step error < 5% of the residual's effect
+
+
+def test_training_cuts_the_one_step_error_on_a_drag_and_steering_gain_plant():
+    cfg = load_config(
+        "quick",
+        overrides=[
+            "disturbance.enabled=false",
+            "path.name='ellipse'",
+            "training.rand_episodes=12",
+            "training.rand_duration=8.0",
+        ],
+    )
+    plant = KinematicPlant(cfg.vehicle, cfg.disturbance, drag=0.06, steer_gain=0.8)
+    data = collect_random(plant, PATHS.get("ellipse")(), cfg)
+    assert np.abs(data.u[:, 1]).max() > 1.5 and np.abs(data.x[:, 4]).max() > 0.6  # the envelope MPPI explores
+    residual = ICODE((64, 64), "softplus", ("heading", "speed", "steer"))
+    trainer = Trainer(P, TrainerConfig(lr=3e-3, epochs=150, batch_size=256, patience=20), seed=0, progress=False)
+    trainer.fit(residual, data)
+    assert held_out_ratio(residual, data, trainer) < 0.2  # ≥ 80% lower one-step error than the nominal model
+
+
+def test_training_is_deterministic():
+    data = synthetic(600, np.random.default_rng(1), lambda x, u: 0.1 * np.ones_like(x))
+    outs = []
+    for _ in range(2):
+        r = ICODE((16, 16), "softplus", ("heading", "speed"))
+        Trainer(P, TrainerConfig(epochs=3), seed=5, progress=False).fit(r, data)
+        outs.append(r(torch.zeros(3, 5), torch.ones(3, 2)).detach())
+    torch.testing.assert_close(outs[0], outs[1], atol=0, rtol=0)
+
+
+def test_k_step_windows_stay_inside_episodes():
+    states = np.cumsum(np.ones((11, 5)), axis=0)
+    a = Transitions.from_trajectory(states, np.zeros((10, 2)), np.arange(11.0), RANDOM, 0)
+    b = Transitions.from_trajectory(states, np.zeros((10, 2)), np.arange(11.0), RANDOM, 1)
+    data = Transitions.concat([a, b])
+    starts = Trainer(P, TrainerConfig(rollout_steps=3), progress=False).windows(data, np.arange(20), 3)
+    assert list(starts) == [*range(0, 8), *range(10, 18)]
+
+
+@pytest.mark.parametrize("kind", ["icode", "node", "mlp"])
+def test_every_residual_kind_runs_inside_mppi(kind):
+    ctx = ControllerContext(P, SMALL_MPPI, CostWeights(), Disturbance(), seed=0)
+    ctrl = learned_mppi(ctx, kind, fitted(kind).float())
+    path = PATHS.get("sine")()
+    log = run_episode(KinematicPlant(P, Disturbance()), ctrl, path, 1.0, 0)
+    assert not log.failed and np.isfinite(log.state).all()
+    assert np.all(np.abs(log.control) <= P.u_max + 1e-9)
+    assert log.extras["fallback"].shape == (20,)
+
+
+def test_checkpoint_round_trip_and_refusals(tmp_path):
+    r = fitted("icode").float()
+    f = tmp_path / "model.pt"
+    save_checkpoint(f, r, P, "kinematic", {"path": "sine"})
+    back, header = load_checkpoint(f, P, kind="icode")
+    x, u = torch.randn(7, 5), torch.randn(7, 2)
+    torch.testing.assert_close(back(x, u), r(x, u), atol=0, rtol=0)
+    assert header["kind"] == "icode" and header["plant"] == "kinematic" and header["features"] == list(r.features)
+    with pytest.raises(UsageError, match="holds a 'icode' residual; this controller needs 'node'"):
+        load_checkpoint(f, P, kind="node")
+    with pytest.raises(UsageError, match="vehicle.dt"):
+        load_checkpoint(f, dataclasses.replace(P, dt=0.1), kind="icode")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(UsageError, match="cannot read checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+    (tmp_path / "cut.pt").write_bytes(f.read_bytes()[:200])
+    with pytest.raises(UsageError, match="cannot read checkpoint"):
+        load_checkpoint(tmp_path / "cut.pt")
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    torch.save({"header": "{}", "state_dict": Evil()}, tmp_path / "evil.pt")
+    with pytest.raises(UsageError, match="cannot read checkpoint"):  # weights_only refuses arbitrary objects
+        load_checkpoint(tmp_path / "evil.pt")
+    blob = torch.load(f, weights_only=True)
+    blob["header"] = json.dumps({**json.loads(blob["header"]), "hidden": [8, 8]})
+    torch.save(blob, tmp_path / "mismatch.pt")
+    with pytest.raises(UsageError, match="does not match its header"):
+        load_checkpoint(tmp_path / "mismatch.pt")
+
+
+def test_the_guard_falls_back_from_a_wrong_model_and_not_from_a_right_one():
+    path = PATHS.get("ellipse")()
+    plant = KinematicPlant(P, Disturbance(enabled=False))
+    ctx = ControllerContext(P, SMALL_MPPI, CostWeights(), Disturbance(enabled=False), seed=0)
+    wrong = fitted("icode").float()
+    with torch.no_grad():
+        for p in wrong.parameters():
+            p.zero_()
+        wrong.f_head.bias.copy_(torch.tensor([3.0, -3.0, 2.0, 0.0, 0.0]))  # a large drift that is not there
+        wrong.y_scale.fill_(1.0)
+    log = run_episode(plant, learned_mppi(ctx, "icode", wrong), path, 6.0, 0)
+    assert log.extras["fallback"].mean() > 0.6
+    from mjx_vehicle.metrics import episode_metrics
+
+    m = episode_metrics(log, path)
+    assert m["fallback_steps"] == int(log.extras["fallback"].sum()) and m["fallback_fraction"] > 0.6
+    unguarded_ctx = dataclasses.replace(ctx, guard=GuardConfig(enabled=False))
+    unguarded = episode_metrics(run_episode(plant, learned_mppi(unguarded_ctx, "icode", wrong), path, 6.0, 0), path)
+    assert unguarded["fallback_steps"] == 0
+    assert m["rmse_position"] < 0.5 * unguarded["rmse_position"]  # the fallback is what kept it near the path
+
+    right = fitted("icode").float()
+    with torch.no_grad():
+        for p in right.parameters():
+            p.zero_()  # a residual of zero: exactly the nominal model, never worse
+    log = run_episode(plant, learned_mppi(ctx, "icode", right), path, 3.0, 0)
+    assert log.extras["fallback"].sum() == 0
+
+
+def test_disturbance_observer_beats_nominal_mppi_on_the_kinematic_plant():
+    base = ["duration=15.0", "path.name='figure8'"]
+    nominal = run_config(load_config("quick", overrides=[*base, "controller.name='mppi'"]))[1]
+    dob = run_config(load_config("quick", overrides=[*base, "controller.name='dob-mppi'"]))[1]
+    for axis in ("rmse_x", "rmse_y"):
+        assert dob[axis] < 0.5 * nominal[axis]
+
+
+TINY = (
+    "--duration",
+    "3.0",
+    "--set",
+    "training.rand_episodes=2",
+    "--set",
+    "training.rand_duration=2.0",
+    "--set",
+    "training.epochs=3",
+    "--set",
+    "training.rounds=1",
+    "--set",
+    "mppi.num_samples=64",
+    "--set",
+    "residual.hidden=[16,16]",
+)
+
+
+@pytest.mark.parametrize("plant", ["kinematic", "mujoco-car"])
+def test_train_then_run_end_to_end(cli, tmp_path, plant):
+    out = tmp_path / "train"
+    code, _, err = cli("train", "--plant", plant, "--path", "sine", "--residual", "icode", *TINY, "--out", out)
+    assert code == 0, err
+    assert sorted(p.name for p in out.iterdir()) == [
+        "config.toml",
+        "dataset.npz",
+        "model.pt",
+        "training.json",
+        "training.png",
+    ]
+    report = json.loads((out / "training.json").read_text())
+    assert [r["round"] for r in report["rounds"]] == [0, 1] and "D_rand" in report["held_out"]
+    assert report["rounds"][1]["task_transitions"] == 60
+    data, meta = Transitions.load(out / "dataset.npz")
+    assert meta["plant"] == plant and len(data) == report["rounds"][1]["transitions"]
+    code, _, err = cli(
+        "run",
+        "--plant",
+        plant,
+        "--path",
+        "sine",
+        "--controller",
+        "icode-mppi",
+        "--model",
+        out / "model.pt",
+        "--duration",
+        "1.0",
+        "--set",
+        "mppi.num_samples=64",
+        "--out",
+        tmp_path / "run",
+    )
+    assert code == 0, err
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert "fallback_fraction" in metrics and len(metrics["one_step_rmse"]) == 5
+
+
+def test_learned_controllers_need_a_matching_model(cli, tmp_path):
+    code, _, err = cli("run", "--controller", "icode-mppi", "--duration", "0.5", "--out", tmp_path / "a")
+    assert code == 2 and "needs a trained residual" in err
+    (tmp_path / "bad.pt").write_text("garbage")
+    code, _, err = cli("run", "--controller", "node-mppi", "--model", tmp_path / "bad.pt", "--out", tmp_path / "b")
+    assert code == 2 and "cannot read checkpoint" in err and not (tmp_path / "b").exists()
