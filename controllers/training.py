@@ -106,10 +106,13 @@ def error_report(model: PredictiveModel, nominal: PredictiveModel, data: Transit
     e_l, e_n = one_step_errors(model, data, dt), one_step_errors(nominal, data, dt)
     rl, rn = np.sqrt((e_l**2).mean(0)), np.sqrt((e_n**2).mean(0))
     out = {name: {"learned": float(a), "nominal": float(b)} for name, a, b in zip(STATE_NAMES, rl, rn, strict=True)}
-    scale = np.maximum(rn, 1e-9)
-    out["normalised_reduction"] = float(
-        1.0 - np.sqrt(((e_l / scale) ** 2).mean()) / np.sqrt(((e_n / scale) ** 2).mean())
-    )
+    # components the nominal model already predicts to float precision (v, δ on the kinematic plant)
+    # carry no information; the reduction is taken over the others, each in units of its nominal RMSE
+    active = rn > 1e-5 * max(float(rn.max()), 1e-12)
+    scale = rn[active]
+    learned = np.sqrt(((e_l[:, active] / scale) ** 2).mean())
+    out["normalised_reduction"] = float(1.0 - learned / np.sqrt(((e_n[:, active] / scale) ** 2).mean()))
+    out["components"] = [name for name, a in zip(STATE_NAMES, active, strict=True) if a]
     return out
 
 
