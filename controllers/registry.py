@@ -7,9 +7,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from controllers.cost import CostWeights, TrackingCost
-from controllers.guarded import DisturbanceObserverMPPI, GuardConfig, GuardedMPPI, ObserverConfig
+from controllers.guard import GuardConfig, GuardedMPPI
 from controllers.models import OracleModel, PredictiveModel, learned_model
 from controllers.mppi import MPPI, MPPIConfig
+from controllers.observers import DisturbanceObserverMPPI, ObserverConfig
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError

@@ -115,26 +115,46 @@ class Residual(nn.Module):
 
 
 class ICODE(Residual):
-    """ẋ_res = f_θ(x) + Σ_j g_θ,j(x) u_j (paper Eq. 10) with one trunk and two heads.
+    """ẋ_res = f_θ(x) + Σ_j g_θ,j(x) u_j (paper Eq. 10).
 
-    A shared trunk (rather than separate f and g networks) halves the rollout cost — the hidden
-    layers dominate — at the same accuracy on the tests' synthetic residuals; the input-affine
-    structure is in the heads, so it is exact either way.
+    ``shared=True`` (default): one trunk, two linear heads for f and g. ``shared=False``: two
+    separate networks, as drawn in the paper's Fig. 1. Either way each output passes three linear
+    layers and the input-affine structure is exact. Why shared is the default, measured with
+    ``python -m experiments.icode_heads`` (numbers in docs/results.md): it halves the cost of a
+    rollout, where the hidden layers dominate, at the same accuracy on a known residual.
     """
 
     def __init__(
-        self, hidden=(256, 256), activation="softplus", features=("xy", "heading", "speed", "steer"), clip=4.0
+        self,
+        hidden=(256, 256),
+        activation="softplus",
+        features=("xy", "heading", "speed", "steer"),
+        clip=4.0,
+        shared: bool = True,
     ):
         super().__init__("icode", hidden, activation, features, clip)
-        self.trunk = mlp([self.n_in, *hidden], activation)
-        self.trunk.append(ACTIVATIONS[activation]())
-        self.f_head = nn.Linear(hidden[-1], 5)
-        self.g_head = nn.Linear(hidden[-1], 5 * 2)
+        self.shared = shared
+        if shared:
+            self.trunk = mlp([self.n_in, *hidden], activation)
+            self.trunk.append(ACTIVATIONS[activation]())
+            self.f_head = nn.Linear(hidden[-1], 5)
+            self.g_head = nn.Linear(hidden[-1], 5 * 2)
+        else:
+            self.f_net = mlp([self.n_in, *hidden, 5], activation)
+            self.g_net = mlp([self.n_in, *hidden, 5 * 2], activation)
+
+    def header(self) -> dict:
+        return {**super().header(), "shared": self.shared}
 
     def drift_and_gain(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """f(x) ``[B, 5]`` and g(x) ``[B, 5, 2]`` in physical units (per unit of *normalised* u)."""
-        h = self.trunk(self.normalised_state(x))
-        return self.f_head(h) * self.y_scale, self.g_head(h).view(-1, 5, 2) * self.y_scale[:, None]
+        z = self.normalised_state(x)
+        if self.shared:
+            h = self.trunk(z)
+            f, g = self.f_head(h), self.g_head(h)
+        else:
+            f, g = self.f_net(z), self.g_net(z)
+        return f * self.y_scale, g.view(-1, 5, 2) * self.y_scale[:, None]
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         f, g = self.drift_and_gain(x)
@@ -161,10 +181,10 @@ class BlackBox(Residual):
         return self.net(z) * self.y_scale
 
 
-def make_residual(kind: str, hidden, activation: str, features, clip: float = 4.0) -> Residual:
+def make_residual(kind: str, hidden, activation: str, features, clip: float = 4.0, shared: bool = True) -> Residual:
     """Build a residual by name; an unknown name lists the known ones."""
     if kind == "icode":
-        return ICODE(tuple(hidden), activation, tuple(features), clip)
+        return ICODE(tuple(hidden), activation, tuple(features), clip, shared)
     if kind in ("node", "mlp"):
         return BlackBox(kind, tuple(hidden), activation, tuple(features), clip)
     raise UsageError(f"unknown residual kind {kind!r}; known: {', '.join(KINDS)}")

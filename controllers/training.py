@@ -274,7 +274,12 @@ def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, 
                 )
     try:
         residual = make_residual(
-            header["kind"], header["hidden"], header["activation"], header["features"], header.get("clip", 4.0)
+            header["kind"],
+            header["hidden"],
+            header["activation"],
+            header["features"],
+            header.get("clip", 4.0),
+            header.get("shared", True),
         )
         residual.load_state_dict(state)
     except (KeyError, RuntimeError, TypeError) as exc:

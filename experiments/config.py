@@ -15,8 +15,9 @@ from pathlib import Path as FilePath
 import tomli_w
 
 from controllers.cost import CostWeights
-from controllers.guarded import GuardConfig, ObserverConfig
+from controllers.guard import GuardConfig
 from controllers.mppi import MPPIConfig
+from controllers.observers import ObserverConfig
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import EpisodeConfig
@@ -46,14 +47,22 @@ class ControllerConfig:
 
 @dataclass(frozen=True)
 class ResidualConfig:
-    """Section ``[residual]`` (read by ``train``): network kind, hidden widths, activation.
-    Defaults are Table I: [256, 256] hidden, Softplus."""
+    """Section ``[residual]`` (read by ``train``).
+
+    Attributes:
+        kind: icode, node or mlp. hidden, activation: Table I ([256, 256], Softplus; 3 linear layers).
+        features: what the networks see of the state — ``xy`` (position), ``heading`` (sin θ, cos θ),
+            ``speed``, ``steer``. The default is the whole state, as in the paper's f(x).
+        clip: normalised inputs are clamped to ±clip standard deviations of the training data.
+        shared: ICODE with one trunk and two heads (True) or separate f and g networks (False).
+    """
 
     kind: str = "icode"
     hidden: tuple[int, ...] = (256, 256)
     activation: str = "softplus"
     features: tuple[str, ...] = ("xy", "heading", "speed", "steer")
     clip: float = 4.0
+    shared: bool = True
 
     def __post_init__(self):
         from controllers.residuals import FEATURES

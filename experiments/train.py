@@ -126,9 +126,8 @@ def train(cfg: Config, progress: bool = True):
         f"on {cfg.plant.name}"
     )
     data = collect_random(plant, path, cfg)
-    residual = make_residual(
-        kind, cfg.residual.hidden, cfg.residual.activation, cfg.residual.features, cfg.residual.clip
-    )
+    r = cfg.residual
+    residual = make_residual(kind, r.hidden, r.activation, r.features, r.clip, r.shared)
     trainer = Trainer(cfg.vehicle, trainer_config(cfg), seed=cfg.seed, progress=progress)
     rounds = []
     for r in range(cfg.training.rounds + 1):

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from controllers.cost import CostWeights
-from controllers.guarded import GuardConfig
+from controllers.guard import GuardConfig
 from controllers.models import PredictiveModel, learned_model
 from controllers.mppi import MPPIConfig
 from controllers.registry import ControllerContext, learned_mppi
