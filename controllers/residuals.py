@@ -119,9 +119,11 @@ class ICODE(Residual):
 
     ``shared=True`` (default): one trunk, two linear heads for f and g. ``shared=False``: two
     separate networks, as drawn in the paper's Fig. 1. Either way each output passes three linear
-    layers and the input-affine structure is exact. Why shared is the default, measured with
-    ``python -m experiments.icode_heads`` (numbers in docs/results.md): it halves the cost of a
-    rollout, where the hidden layers dominate, at the same accuracy on a known residual.
+    layers and the input-affine structure is exact. Measured with ``python -m
+    experiments.icode_heads`` (docs/results.md): separate networks fit a known input-affine residual
+    about 3× more accurately, but cost 1.4× ([64, 64]) to 1.8× ([256, 256]) more per MPPI rollout.
+    Shared is the default because the rollout is MPPI's real-time budget and, on the study's tasks,
+    what limits a state-only residual is what the state can tell about δ(t), not capacity.
     """
 
     def __init__(

@@ -41,5 +41,41 @@ def summarize(root: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def held_out(root: Path) -> str:
+    """Held-out one-step error of every ``model.pt`` under ``root`` (same split as its training),
+    learned vs nominal, on D_rand and on D_task separately."""
+    from controllers.models import PredictiveModel, learned_model
+    from controllers.training import TASK, Trainer, Transitions, error_report, load_checkpoint
+    from experiments.train import trainer_config
+
+    lines = [
+        "| plant | path | residual | D_rand: one-step error vs nominal | D_task: one-step error vs nominal |",
+        "|---|---|---|---|---|",
+    ]
+    for model_file in sorted(root.rglob("model.pt")):
+        cfg = loads((model_file.parent / "config.toml").read_text())
+        residual, header = load_checkpoint(model_file)
+        data, _ = Transitions.load(model_file.parent / "dataset.npz")
+        _, val = Trainer(
+            cfg.vehicle, __import__("experiments.train").train.trainer_config(cfg), cfg.seed, progress=False
+        ).split(len(data))
+        held = np.zeros(len(data), dtype=bool)
+        held[val] = True
+        cells = []
+        for source in (0, TASK):
+            rep = error_report(
+                learned_model(cfg.vehicle, residual),
+                PredictiveModel(cfg.vehicle),
+                data.select(held & (data.source == source)),
+                cfg.vehicle.dt,
+            )
+            cells.append(f"{-rep['normalised_reduction']:+.0%}" if rep else "—")
+        lines.append(f"| {cfg.plant.name} | {cfg.path.name} | {header['kind']} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines) + "\n"
+
+
 if __name__ == "__main__":
-    print(summarize(Path(sys.argv[1])), end="")
+    if sys.argv[1] == "--models":
+        print(held_out(Path(sys.argv[2])), end="")
+    else:
+        print(summarize(Path(sys.argv[1])), end="")
