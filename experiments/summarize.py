@@ -46,7 +46,6 @@ def held_out(root: Path) -> str:
     learned vs nominal, on D_rand and on D_task separately."""
     from controllers.models import PredictiveModel, learned_model
     from controllers.training import TASK, Trainer, Transitions, error_report, load_checkpoint
-    from experiments.train import trainer_config
 
     lines = [
         "| plant | path | residual | D_rand: one-step error vs nominal | D_task: one-step error vs nominal |",
