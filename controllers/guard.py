@@ -10,7 +10,7 @@ import torch
 
 from controllers.cost import TrackingCost
 from controllers.models import PredictiveModel
-from controllers.mppi import MPPI, MPPIConfig
+from controllers.mppi import MPPI, MPPIConfig, MPPIWrapper
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
 
@@ -30,7 +30,7 @@ class GuardConfig:
             raise UsageError(f"guard.margin must be ≥ 0, got {self.margin}")
 
 
-class GuardedMPPI:
+class GuardedMPPI(MPPIWrapper):
     """MPPI over a learned model that falls back to the nominal model while the learned model's
     recent one-step prediction error is larger than the nominal model's.
 
@@ -61,14 +61,6 @@ class GuardedMPPI:
         self.window, self.margin, self.enabled = window, margin, enabled
         self.last_info: dict = {}
         self.reset()
-
-    @property
-    def record_horizon(self) -> bool:
-        return self.mppi.record_horizon
-
-    @record_horizon.setter
-    def record_horizon(self, value: bool) -> None:
-        self.mppi.record_horizon = value
 
     def reset(self) -> None:
         self.mppi.reset()

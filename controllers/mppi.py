@@ -196,3 +196,18 @@ class MPPI:
         info["time_ms"] = 1e3 * (time.perf_counter() - start)
         self.last_info = info
         return u_np
+
+
+class MPPIWrapper:
+    """Base of controllers that adapt the model of an inner :class:`MPPI` (``self.mppi``) online;
+    options meant for MPPI (``record_horizon``) reach it through here."""
+
+    mppi: MPPI
+
+    @property
+    def record_horizon(self) -> bool:
+        return self.mppi.record_horizon
+
+    @record_horizon.setter
+    def record_horizon(self, value: bool) -> None:
+        self.mppi.record_horizon = value

@@ -9,7 +9,7 @@ import torch
 
 from controllers.cost import TrackingCost
 from controllers.models import DriftModel, PredictiveModel
-from controllers.mppi import MPPI, MPPIConfig
+from controllers.mppi import MPPI, MPPIConfig, MPPIWrapper
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
 
@@ -25,7 +25,7 @@ class ObserverConfig:
             raise UsageError(f"observer.alpha must be in (0, 1], got {self.alpha}")
 
 
-class DisturbanceObserverMPPI:
+class DisturbanceObserverMPPI(MPPIWrapper):
     """MPPI with a disturbance observer: an online, filtered estimate of the residual held constant
     over the horizon.
 
@@ -40,14 +40,6 @@ class DisturbanceObserverMPPI:
         self.alpha, self.dt = alpha, vehicle.dt
         self.last_info: dict = {}
         self.reset()
-
-    @property
-    def record_horizon(self) -> bool:
-        return self.mppi.record_horizon
-
-    @record_horizon.setter
-    def record_horizon(self, value: bool) -> None:
-        self.mppi.record_horizon = value
 
     def reset(self) -> None:
         self.mppi.reset()
