@@ -89,10 +89,10 @@ class GuardedMPPI(MPPIWrapper):
         u = self.mppi.act(state, t, reference)
         x0 = self.mppi._tensor(state)[None]
         u_t = self.mppi._tensor(u)[None]
-        self.pending = (
-            self.learned.step(x0, u_t, t)[0].double().numpy(),
-            self.nominal.step(x0, u_t, t)[0].double().numpy(),
-        )
+        # MPPI already predicted with the model it used; compute only the other one
+        active = self.mppi.last_info["predicted_next"]
+        other = (self.learned if self.fallback else self.nominal).step(x0, u_t, t)[0].double().numpy()
+        self.pending = (other, active) if self.fallback else (active, other)
         info = dict(self.mppi.last_info)
         info["predicted_next"] = self.pending[0]  # the learned model's prediction, also while falling back
         info["fallback"] = self.fallback

@@ -10,7 +10,10 @@ import numpy as np
 import pytest
 
 W, H = 160, 120
-pytestmark = pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs ffmpeg (make setup installs it)")
+
+
+def test_ffmpeg_is_installed():
+    assert shutil.which("ffmpeg") and shutil.which("ffprobe"), "make setup installs ffmpeg; videos need it"
 
 
 def cli(*args, env_extra=None):
