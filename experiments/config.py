@@ -18,6 +18,7 @@ from controllers.cost import CostWeights
 from controllers.guard import GuardConfig
 from controllers.mppi import MPPIConfig
 from controllers.observers import ObserverConfig
+from controllers.training import TrainingConfig
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import EpisodeConfig
@@ -83,47 +84,6 @@ class ResidualConfig:
             raise UsageError(f"residual.hidden must be a non-empty list of positive widths, got {list(self.hidden)}")
         if self.activation not in ACTIVATIONS:
             raise UsageError(f"residual.activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
-
-
-@dataclass(frozen=True)
-class TrainingConfig:
-    """Section ``[training]`` (read by ``train``).
-
-    Attributes:
-        lr: Adam learning rate (Table I). batch_size, epochs: mini-batch size and the most epochs.
-        rounds: data-aggregation rounds after the first fit on D_rand (paper Fig. 3).
-        val_fraction: held-out share of the data; patience: epochs without a better validation
-            loss before stopping; rollout_steps: k of the k-step loss (1 = the paper's Eq. 12);
-            weight_decay: Adam's L2 penalty.
-        rand_episodes, rand_duration: size of D_rand (random-excitation episodes of that many seconds).
-    """
-
-    lr: float = 5e-4
-    batch_size: int = 256
-    epochs: int = 50
-    rounds: int = 3
-    val_fraction: float = 0.2
-    patience: int = 10
-    rollout_steps: int = 1
-    weight_decay: float = 0.0
-    rand_episodes: int = 20
-    rand_duration: float = 10.0
-
-    def __post_init__(self):
-        if not self.lr > 0:
-            raise UsageError(f"training.lr must be > 0, got {self.lr}")
-        for key in ("batch_size", "epochs"):
-            if getattr(self, key) < 1:
-                raise UsageError(f"training.{key} must be ≥ 1, got {getattr(self, key)}")
-        if self.rounds < 0:
-            raise UsageError(f"training.rounds must be ≥ 0, got {self.rounds}")
-        if not 0 <= self.val_fraction < 1:
-            raise UsageError(f"training.val_fraction must be in [0, 1), got {self.val_fraction}")
-        for key in ("patience", "rollout_steps", "rand_episodes"):
-            if getattr(self, key) < 1:
-                raise UsageError(f"training.{key} must be ≥ 1, got {getattr(self, key)}")
-        if self.weight_decay < 0 or not self.rand_duration > 0:
-            raise UsageError("training.weight_decay must be ≥ 0 and training.rand_duration > 0")
 
 
 @dataclass(frozen=True)

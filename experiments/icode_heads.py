@@ -10,7 +10,7 @@ import torch
 
 from controllers.models import PredictiveModel, learned_model
 from controllers.residuals import ICODE
-from controllers.training import RANDOM, Trainer, TrainerConfig, Transitions
+from controllers.training import RANDOM, Trainer, TrainingConfig, Transitions
 from mjx_vehicle.bicycle import bicycle_derivative
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.integrators import rk4_step
@@ -27,7 +27,8 @@ def truth(x, u):
     return out
 
 
-def data(n: int, seed: int) -> Transitions:
+def data(n: int, seed: int, residual=truth) -> Transitions:
+    """Transitions of ẋ = f_nom + residual(x, u) (RK4) from random states and controls."""
     rng = np.random.default_rng(seed)
     x = np.column_stack(
         (
@@ -39,7 +40,7 @@ def data(n: int, seed: int) -> Transitions:
         )
     )
     u = rng.uniform(P.u_min, P.u_max, size=(n, 2))
-    xn = rk4_step(lambda s, a, t: bicycle_derivative(s, a, P.wheelbase) + truth(s, a), x, u, 0.0, P.dt)
+    xn = rk4_step(lambda s, a, t: bicycle_derivative(s, a, P.wheelbase) + residual(s, a), x, u, 0.0, P.dt)
     return Transitions(x, u, xn, np.zeros(n), np.full(n, RANDOM), np.arange(n), np.zeros(n, dtype=int))
 
 
@@ -64,7 +65,7 @@ def main() -> None:
     for hidden in ((64, 64), (256, 256)):
         for shared in (True, False):
             r = ICODE(hidden, "softplus", ("heading", "speed", "steer"), shared=shared)
-            trainer = Trainer(P, TrainerConfig(lr=3e-3, epochs=150, patience=20), seed=0, progress=False)
+            trainer = Trainer(P, TrainingConfig(lr=3e-3, epochs=150, patience=20), seed=0, progress=False)
             trainer.fit(r, d)
             val = d.select(trainer.last_val_idx)
             m, n = learned_model(P, r), PredictiveModel(P)

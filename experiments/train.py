@@ -14,7 +14,7 @@ import torch
 from controllers.models import PredictiveModel, learned_model
 from controllers.registry import ControllerContext, learned_mppi
 from controllers.residuals import make_residual
-from controllers.training import RANDOM, TASK, Trainer, TrainerConfig, Transitions, error_report, save_checkpoint
+from controllers.training import RANDOM, TASK, Trainer, Transitions, error_report, save_checkpoint
 from experiments.config import Config, dumps
 from experiments.runner import atomic_dir, build_path, build_plant, json_dumps
 from mjx_vehicle.episode import run_episode
@@ -73,19 +73,6 @@ def collect_random(plant, path: Path, cfg: Config) -> Transitions:
     return Transitions.concat(parts)
 
 
-def trainer_config(cfg: Config) -> TrainerConfig:
-    t = cfg.training
-    return TrainerConfig(
-        lr=t.lr,
-        batch_size=t.batch_size,
-        epochs=t.epochs,
-        val_fraction=t.val_fraction,
-        patience=t.patience,
-        rollout_steps=t.rollout_steps,
-        weight_decay=t.weight_decay,
-    )
-
-
 def _context(cfg: Config, seed: int) -> ControllerContext:
     return ControllerContext(
         vehicle=cfg.vehicle,
@@ -128,7 +115,7 @@ def train(cfg: Config, progress: bool = True):
     data = collect_random(plant, path, cfg)
     r = cfg.residual
     residual = make_residual(kind, r.hidden, r.activation, r.features, r.clip, r.shared)
-    trainer = Trainer(cfg.vehicle, trainer_config(cfg), seed=cfg.seed, progress=progress)
+    trainer = Trainer(cfg.vehicle, cfg.training, seed=cfg.seed, progress=progress)
     rounds = []
     for r in range(cfg.training.rounds + 1):
         if r > 0:

@@ -15,16 +15,16 @@ from controllers.models import PredictiveModel, learned_model
 from controllers.mppi import MPPIConfig
 from controllers.registry import ControllerContext, learned_mppi
 from controllers.residuals import ICODE, make_residual
-from controllers.training import RANDOM, Trainer, TrainerConfig, Transitions, load_checkpoint, save_checkpoint
+from controllers.training import RANDOM, Trainer, TrainingConfig, Transitions, load_checkpoint, save_checkpoint
 from experiments.config import load_config
+from experiments.icode_heads import data as synthetic_data
+from experiments.icode_heads import truth
 from experiments.runner import run_config
 from experiments.train import collect_random
-from mjx_vehicle.bicycle import bicycle_derivative
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import run_episode
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.integrators import rk4_step
 from mjx_vehicle.paths import PATHS
 from mjx_vehicle.plants import KinematicPlant
 
@@ -68,26 +68,6 @@ def test_bad_residual_settings_are_refused():
         load_config("quick", overrides=["residual.features=['xy','xy']"])
 
 
-def synthetic(n, rng, residual):
-    """Transitions of ẋ = f_nom + residual(x, u) integrated by RK4 from random states and controls."""
-    x = np.column_stack(
-        (
-            rng.uniform(-10, 10, n),
-            rng.uniform(-10, 10, n),
-            rng.uniform(-np.pi, np.pi, n),
-            rng.uniform(0.5, 5.0, n),
-            rng.uniform(-0.5, 0.5, n),
-        )
-    )
-    u = rng.uniform(P.u_min, P.u_max, size=(n, 2))
-
-    def f(s, a, t):
-        return bicycle_derivative(s, a, P.wheelbase) + residual(s, a)
-
-    xn = rk4_step(f, x, u, 0.0, P.dt)
-    return Transitions(x, u, xn, np.zeros(n), np.full(n, RANDOM), np.arange(n), np.zeros(n, dtype=int))
-
-
 def held_out_ratio(residual, data, trainer):
     """‖x_{t+1} − learned‖ / ‖x_{t+1} − nominal‖ on the trainer's validation split."""
     val = data.select(trainer.last_val_idx)
@@ -100,17 +80,10 @@ def held_out_ratio(residual, data, trainer):
 
 
 def test_icode_recovers_a_known_input_affine_residual():
-    def truth(x, u):  # f*(x) + g*(x) u: drift in the heading direction, an actuator-gain error, a yaw bias
-        out = np.zeros_like(x)
-        out[:, 0] = 0.4 * np.cos(x[:, 2]) * np.tanh(x[:, 3] / 3) + 0.2 * u[:, 0]
-        out[:, 1] = -0.3 * np.sin(x[:, 2])
-        out[:, 2] = 0.1 * x[:, 4] * u[:, 1] + 0.05
-        out[:, 3] = -0.25 * u[:, 0]
-        return out
-
-    data = synthetic(4000, np.random.default_rng(0), truth)
+    # truth: drift in the heading direction, an actuator-gain error, a yaw bias (experiments/icode_heads.py)
+    data = synthetic_data(4000, 0, truth)
     residual = ICODE((64, 64), "softplus", ("heading", "speed", "steer"))
-    trainer = Trainer(P, TrainerConfig(lr=3e-3, epochs=150, batch_size=256, patience=20), seed=0, progress=False)
+    trainer = Trainer(P, TrainingConfig(lr=3e-3, epochs=150, batch_size=256, patience=20), seed=0, progress=False)
     trainer.fit(residual, data)
     assert held_out_ratio(residual, data, trainer) < 0.05  # one-step error < 5% of the residual's effect
 
@@ -129,17 +102,17 @@ def test_training_cuts_the_one_step_error_on_a_drag_and_steering_gain_plant():
     data = collect_random(plant, PATHS.get("ellipse")(), cfg)
     assert np.abs(data.u[:, 1]).max() > 1.5 and np.abs(data.x[:, 4]).max() > 0.6  # the envelope MPPI explores
     residual = ICODE((64, 64), "softplus", ("heading", "speed", "steer"))
-    trainer = Trainer(P, TrainerConfig(lr=3e-3, epochs=150, batch_size=256, patience=20), seed=0, progress=False)
+    trainer = Trainer(P, TrainingConfig(lr=3e-3, epochs=150, batch_size=256, patience=20), seed=0, progress=False)
     trainer.fit(residual, data)
     assert held_out_ratio(residual, data, trainer) < 0.2  # ≥ 80% lower one-step error than the nominal model
 
 
 def test_training_is_deterministic():
-    data = synthetic(600, np.random.default_rng(1), lambda x, u: 0.1 * np.ones_like(x))
+    data = synthetic_data(600, 1, lambda x, u: 0.1 * np.ones_like(x))
     outs = []
     for _ in range(2):
         r = ICODE((16, 16), "softplus", ("heading", "speed"))
-        Trainer(P, TrainerConfig(epochs=3), seed=5, progress=False).fit(r, data)
+        Trainer(P, TrainingConfig(epochs=3), seed=5, progress=False).fit(r, data)
         outs.append(r(torch.zeros(3, 5), torch.ones(3, 2)).detach())
     torch.testing.assert_close(outs[0], outs[1], atol=0, rtol=0)
 
@@ -149,7 +122,7 @@ def test_k_step_windows_stay_inside_episodes():
     a = Transitions.from_trajectory(states, np.zeros((10, 2)), np.arange(11.0), RANDOM, 0)
     b = Transitions.from_trajectory(states, np.zeros((10, 2)), np.arange(11.0), RANDOM, 1)
     data = Transitions.concat([a, b])
-    starts = Trainer(P, TrainerConfig(rollout_steps=3), progress=False).windows(data, np.arange(20), 3)
+    starts = Trainer(P, TrainingConfig(rollout_steps=3), progress=False).windows(data, np.arange(20), 3)
     assert list(starts) == [*range(0, 8), *range(10, 18)]
 
 
