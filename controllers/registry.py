@@ -97,10 +97,10 @@ def learned_mppi(ctx: ControllerContext, kind: str, residual=None) -> GuardedMPP
 
 
 for _kind, _doc in (
-    ("icode", "ICODE residual (input-affine neural ODE, paper Eq. 10)"),
-    ("node", "black-box neural-ODE residual"),
-    ("mlp", "discrete-time MLP residual on the next state"),
+    ("icode", "an ICODE residual (input-affine neural ODE, paper Eq. 10)"),
+    ("node", "a black-box neural-ODE residual"),
+    ("mlp", "a discrete-time MLP residual on the next state"),
 ):
-    CONTROLLERS.register(f"{_kind}-mppi", f"MPPI on f_nom + a {_doc}; guarded, needs --model")(
+    CONTROLLERS.register(f"{_kind}-mppi", f"MPPI on f_nom + {_doc}; guarded, needs --model")(
         lambda ctx, _k=_kind: learned_mppi(ctx, _k)
     )
