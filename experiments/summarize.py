@@ -45,7 +45,7 @@ def held_out(root: Path) -> str:
     """Held-out one-step error of every ``model.pt`` under ``root`` (same split as its training),
     learned vs nominal, on D_rand and on D_task separately."""
     from controllers.models import PredictiveModel, learned_model
-    from controllers.training import TASK, Trainer, Transitions, error_report, load_checkpoint
+    from controllers.training import RANDOM, TASK, Trainer, Transitions, error_report, load_checkpoint
 
     lines = [
         "| plant | path | residual | D_rand: one-step error vs nominal | D_task: one-step error vs nominal |",
@@ -55,13 +55,11 @@ def held_out(root: Path) -> str:
         cfg = loads((model_file.parent / "config.toml").read_text())
         residual, header = load_checkpoint(model_file)
         data, _ = Transitions.load(model_file.parent / "dataset.npz")
-        _, val = Trainer(
-            cfg.vehicle, __import__("experiments.train").train.trainer_config(cfg), cfg.seed, progress=False
-        ).split(len(data))
+        _, val = Trainer(cfg.vehicle, cfg.training, cfg.seed, progress=False).split(len(data))
         held = np.zeros(len(data), dtype=bool)
         held[val] = True
         cells = []
-        for source in (0, TASK):
+        for source in (RANDOM, TASK):
             rep = error_report(
                 learned_model(cfg.vehicle, residual),
                 PredictiveModel(cfg.vehicle),

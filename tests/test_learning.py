@@ -262,6 +262,10 @@ def test_train_then_run_end_to_end(cli, tmp_path, plant):
     assert code == 0, err
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert "fallback_fraction" in metrics and len(metrics["one_step_rmse"]) == 5
+    from experiments.summarize import held_out, summarize
+
+    assert f"| {plant} | sine | icode-mppi | 1 |" in summarize(tmp_path)
+    assert f"| {plant} | sine | icode |" in held_out(tmp_path)
 
 
 def test_learned_controllers_need_a_matching_model(cli, tmp_path):
