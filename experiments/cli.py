@@ -130,17 +130,14 @@ def cmd_run(args) -> int:
         from mjx_vehicle.render import select_gl
 
         select_gl(args.gl)  # before anything imports mujoco
-    from experiments.runner import build_controller, build_path, build_plant, check_out_dir, run_config, write_run
+    from experiments.runner import build_parts, check_out_dir, run_config, write_run
 
     cfg = _resolve(args)
     check_out_dir(args.out)
-    # Build every part once before running, so that bad input fails before anything is written.
-    build_path(cfg)
-    plant = build_plant(cfg)
-    build_controller(cfg)
-    if args.video and getattr(plant, "renderable", None) is None:
+    parts = build_parts(cfg)  # bad input fails here, before anything runs or is written
+    if args.video and getattr(parts[1], "renderable", None) is None:
         raise UsageError(f"--video needs a renderable plant; plant {cfg.plant.name} has no scene")
-    log, metrics, path, plant = run_config(cfg, record_horizon=args.video)
+    log, metrics, path, plant = run_config(cfg, record_horizon=args.video, parts=parts)
     model = plant.renderable[0] if args.video else None
     write_run(cfg, args.out, log, metrics, path, video_model=model, camera=args.camera)
     status = f"FAILED ({log.failure_reason})" if log.failed else "ok"

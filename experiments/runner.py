@@ -43,14 +43,20 @@ def build_controller(cfg: Config):
     return CONTROLLERS.get(cfg.controller.name)(ctx)
 
 
-def run_config(cfg: Config, record_horizon: bool = False) -> tuple[EpisodeLog, dict, Path, object]:
-    """Build everything from ``cfg``, run one episode, and compute its metrics.
+def build_parts(cfg: Config) -> tuple[Path, object, object]:
+    """``(path, plant, controller)`` from ``cfg``; bad input raises UsageError before anything runs."""
+    return build_path(cfg), build_plant(cfg), build_controller(cfg)
+
+
+def run_config(cfg: Config, record_horizon: bool = False, parts=None) -> tuple[EpisodeLog, dict, Path, object]:
+    """Run one episode of ``cfg`` (with ``parts`` from :func:`build_parts`, or built here) and
+    compute its metrics.
 
     Returns ``(log, metrics, path, plant)``. ``record_horizon`` asks a sampling controller to log
     its predicted trajectory at every step (for videos).
     """
     torch.set_num_threads(cfg.threads)
-    path, plant, controller = build_path(cfg), build_plant(cfg), build_controller(cfg)
+    path, plant, controller = parts or build_parts(cfg)
     if record_horizon and hasattr(controller, "record_horizon"):
         controller.record_horizon = True
     meta = {"plant": cfg.plant.name, "controller": cfg.controller.name}

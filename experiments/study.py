@@ -26,7 +26,7 @@ from pathlib import Path as FilePath
 import numpy as np
 
 from experiments.config import Config, ControllerConfig, PathConfig, dumps, loads
-from experiments.runner import build_controller, build_path, build_plant, json_dumps, run_config
+from experiments.runner import build_parts, build_path, json_dumps, run_config
 from mjx_vehicle.episode import EpisodeLog
 from mjx_vehicle.errors import UsageError
 
@@ -141,9 +141,7 @@ def run_study(cfg: Config, out: FilePath, workers: int = 1) -> dict:
     out = FilePath(out)
     configs = episode_configs(cfg)
     for episode_cfg in configs.values():  # validate every part before anything runs or is written
-        build_path(episode_cfg)
-        build_plant(episode_cfg)
-        build_controller(episode_cfg)
+        build_parts(episode_cfg)
     _prepare(cfg, out)
     episodes = out / "episodes"
     metrics: dict[str, dict] = {}
