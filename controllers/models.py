@@ -28,7 +28,12 @@ class PredictiveModel(torch.nn.Module):
         self.residual = residual
         self._wheelbase = vehicle.wheelbase
         # Resolved once so that the rollout loop has no branches.
-        self._derivative = self._nominal if residual is None else self._with_residual
+        if residual is None:
+            self._derivative = self._nominal
+        elif getattr(residual, "uses_time", False):
+            self._derivative = self._with_timed_residual
+        else:
+            self._derivative = self._with_residual
 
     def _nominal(self, x, u, t):
         return bicycle_derivative(x, u, self._wheelbase)
@@ -36,8 +41,11 @@ class PredictiveModel(torch.nn.Module):
     def _with_residual(self, x, u, t):
         return bicycle_derivative(x, u, self._wheelbase) + self.residual(x, u)
 
+    def _with_timed_residual(self, x, u, t):
+        return bicycle_derivative(x, u, self._wheelbase) + self.residual(x, u, t)
+
     def derivative(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
-        """ẋ ``[B, 5]`` for ``x [B, 5]``, ``u [B, 2]`` at time t (s)."""
+        """ẋ ``[B, 5]`` for ``x [B, 5]``, ``u [B, 2]`` at time t (s; a float, or ``[B]`` per sample)."""
         return self._derivative(x, u, t)
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:

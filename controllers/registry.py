@@ -100,6 +100,7 @@ for _kind, _doc in (
     ("icode", "an ICODE residual (input-affine neural ODE, paper Eq. 10)"),
     ("node", "a black-box neural-ODE residual"),
     ("mlp", "a discrete-time MLP residual on the next state"),
+    ("icode-time", "an ICODE residual that also sees the episode time (not the paper's method)"),
 ):
     CONTROLLERS.register(f"{_kind}-mppi", f"MPPI on f_nom + {_doc}; guarded, needs --model")(
         lambda ctx, _k=_kind: learned_mppi(ctx, _k)

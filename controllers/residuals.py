@@ -5,6 +5,8 @@ All are ``torch.nn.Module`` with ``forward(x [B, 5], u [B, 2])``:
 - ``icode``: ẋ_res = f_θ(φ(x)) + Σ_j g_θ,j(φ(x)) u_j — input-affine by construction.
 - ``node``: ẋ_res = h_θ(φ(x), u) — a black-box continuous-time residual.
 - ``mlp``: Δx = h_θ(φ(x), u) — a discrete-time residual on the next state (Nagabandi et al. 2018).
+- ``icode-time``: ICODE whose f and g also see the episode time t — *not* the paper's ICODE,
+  which is autonomous; a separate kind that measures how much of δ(t) a time input recovers.
 
 φ(x) are the features the config names (``residual.features``): ``xy`` (position), ``heading``
 (sin θ, cos θ — never the raw, unbounded yaw), ``speed``, ``steer``. Normalisation statistics come
@@ -25,8 +27,8 @@ from mjx_vehicle.errors import UsageError
 
 FEATURES = {"xy": 2, "heading": 2, "speed": 1, "steer": 1}
 ACTIVATIONS = {"softplus": nn.Softplus, "tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
-KINDS = ("icode", "node", "mlp")
-CONTINUOUS = ("icode", "node")
+KINDS = ("icode", "node", "mlp", "icode-time")
+CONTINUOUS = ("icode", "node", "icode-time")
 
 
 def mlp(sizes: list[int], activation: str) -> nn.Sequential:
@@ -183,10 +185,60 @@ class BlackBox(Residual):
         return self.net(z) * self.y_scale
 
 
+class TimeICODE(ICODE):
+    """``icode-time``: ẋ_res = f_θ(x, t) + Σ_j g_θ,j(x, t) u_j — ICODE with the episode time t as
+    one more (normalised, clamped) input. Still exactly affine in u. ``forward(x, u, t)``; t is a
+    float (one time for the batch, as in MPPI) or a tensor ``[B]`` (training on transitions)."""
+
+    uses_time = True
+
+    def __init__(
+        self,
+        hidden=(256, 256),
+        activation="softplus",
+        features=("xy", "heading", "speed", "steer"),
+        clip=4.0,
+        shared: bool = True,
+    ):
+        Residual.__init__(self, "icode", hidden, activation, features, clip)  # ICODE's layers are sized below
+        self.kind = "icode-time"
+        self.n_in += 1
+        self.register_buffer("t_mean", torch.zeros(1))
+        self.register_buffer("t_std", torch.ones(1))
+        self.shared = shared
+        if shared:
+            self.trunk = mlp([self.n_in, *hidden], activation)
+            self.trunk.append(ACTIVATIONS[activation]())
+            self.f_head = nn.Linear(hidden[-1], 5)
+            self.g_head = nn.Linear(hidden[-1], 5 * 2)
+        else:
+            self.f_net = mlp([self.n_in, *hidden, 5], activation)
+            self.g_net = mlp([self.n_in, *hidden, 5 * 2], activation)
+
+    @torch.no_grad()
+    def fit_times(self, t: torch.Tensor) -> None:
+        self.t_mean.copy_(t.mean().reshape(1))
+        self.t_std.copy_(t.std().clamp_min(1e-6).reshape(1))
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor, t=0.0) -> torch.Tensor:
+        t = torch.as_tensor(t, dtype=x.dtype, device=x.device).expand(x.shape[0])
+        tz = ((t - self.t_mean) / self.t_std).clamp(-self.clip, self.clip)[:, None]
+        z = torch.cat((self.normalised_state(x), tz), -1)
+        if self.shared:
+            h = self.trunk(z)
+            f, g = self.f_head(h), self.g_head(h)
+        else:
+            f, g = self.f_net(z), self.g_net(z)
+        f, g = f * self.y_scale, g.view(-1, 5, 2) * self.y_scale[:, None]
+        return f + torch.einsum("bij,bj->bi", g, (u - self.u_mean) / self.u_std)
+
+
 def make_residual(kind: str, hidden, activation: str, features, clip: float = 4.0, shared: bool = True) -> Residual:
     """Build a residual by name; an unknown name lists the known ones."""
     if kind == "icode":
         return ICODE(tuple(hidden), activation, tuple(features), clip, shared)
+    if kind == "icode-time":
+        return TimeICODE(tuple(hidden), activation, tuple(features), clip, shared)
     if kind in ("node", "mlp"):
         return BlackBox(kind, tuple(hidden), activation, tuple(features), clip)
     raise UsageError(f"unknown residual kind {kind!r}; known: {', '.join(KINDS)}")

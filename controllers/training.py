@@ -123,7 +123,7 @@ def _tensor(a, dtype=torch.float32) -> torch.Tensor:
 def one_step_errors(model: PredictiveModel, data: Transitions, dt: float) -> np.ndarray:
     """``[N, 5]`` errors x_{t+1} − model(x_t, u_t) (yaw continuous, as in the logs)."""
     with torch.no_grad():
-        pred = model.step(_tensor(data.x), _tensor(data.u), 0.0).double().numpy()
+        pred = model.step(_tensor(data.x), _tensor(data.u), _tensor(data.t)).double().numpy()
     return data.x_next - pred
 
 
@@ -183,12 +183,14 @@ class Trainer:
         train_idx, val_idx = self.split(len(data))
         self.last_val_idx = val_idx
         nominal = PredictiveModel(self.vehicle)
-        x, u, xn = _tensor(data.x), _tensor(data.u), _tensor(data.x_next)
+        x, u, xn, tt = _tensor(data.x), _tensor(data.u), _tensor(data.x_next), _tensor(data.t)
         with torch.no_grad():
             nominal_next = nominal.step(x, u, 0.0)
         nominal_err = (xn - nominal_next)[train_idx]
         target = nominal_err / dt if residual.kind in CONTINUOUS else nominal_err
         residual.fit_normalisation(x[train_idx], u[train_idx], target)
+        if hasattr(residual, "fit_times"):
+            residual.fit_times(tt[train_idx])
         for p in residual.parameters():  # fresh weights each (re)training, seeded
             if p.dim() > 1:
                 torch.nn.init.xavier_uniform_(p)
@@ -207,7 +209,7 @@ class Trainer:
             state = x[s]
             total = 0.0
             for j in range(k):
-                state = model.step(state, u[s + j], 0.0)
+                state = model.step(state, u[s + j], tt[s + j])
                 total = total + (((xn[s + j] - state) / scale) ** 2).sum(-1).mean()
             return total / k
 

@@ -52,7 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="learn a residual with data aggregation → DIR/model.pt")
     _episode_options(train)
-    train.add_argument("--residual", choices=("icode", "node", "mlp"), help="residual kind (config residual.kind)")
+    train.add_argument(
+        "--residual", choices=("icode", "node", "mlp", "icode-time"), help="residual kind (config residual.kind)"
+    )
     _config_options(train)
     train.add_argument("--out", required=True, type=FilePath, help="a new directory for the model and data")
 
@@ -120,6 +122,7 @@ def cmd_list(args) -> int:
     print("  icode          f(x) + Σ g_j(x) u_j, input-affine neural ODE (paper Eq. 10)")
     print("  node           black-box neural ODE h(x, u)")
     print("  mlp            discrete-time residual on the next state (Nagabandi et al. 2018)")
+    print("  icode-time     ICODE that also sees the episode time (not the paper's method; a probe of δ(t))")
     print("presets:")
     print("  " + ", ".join(presets()))
     return 0

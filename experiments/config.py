@@ -26,7 +26,7 @@ from mjx_vehicle.errors import UsageError
 from mjx_vehicle.plants.base import PlantConfig
 
 PRESET_DIR = FilePath(__file__).parent / "configs"
-RESIDUAL_KINDS = ("icode", "node", "mlp")
+RESIDUAL_KINDS = ("icode", "node", "mlp", "icode-time")
 ACTIVATIONS = ("softplus", "tanh", "relu", "elu", "silu")
 
 
@@ -51,7 +51,8 @@ class ResidualConfig:
     """Section ``[residual]`` (read by ``train``).
 
     Attributes:
-        kind: icode, node or mlp. hidden, activation: Table I ([256, 256], Softplus; 3 linear layers).
+        kind: icode, node, mlp, or icode-time (ICODE with a time input: not the paper's method).
+        hidden, activation: Table I ([256, 256], Softplus; 3 linear layers).
         features: what the networks see of the state — ``xy`` (position), ``heading`` (sin θ, cos θ),
             ``speed``, ``steer``. The default is the whole state, as in the paper's f(x).
         clip: normalised inputs are clamped to ±clip standard deviations of the training data.

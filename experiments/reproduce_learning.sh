@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Reproduces docs/results.md: on the kinematic plant with the default disturbance, train each
 # residual kind on each path (quick preset), then run every controller for seeds 0-2.
+# (icode-time is not the paper's method: ICODE with a time input, a probe of how much of δ(t)
+# a state-only residual misses.)
 # Usage: bash experiments/reproduce_learning.sh [OUT=runs/learning] [PLANT=kinematic]
 set -euo pipefail
 OUT=${1:-runs/learning}
@@ -8,7 +10,7 @@ PLANT=${2:-kinematic}
 MJX=${MJX:-.venv/bin/mjx-vehicle}
 mkdir -p "$OUT"
 for path in ellipse sine figure8; do
-  for kind in icode node mlp; do
+  for kind in icode node mlp icode-time; do
     [ -f "$OUT/train/$PLANT-$path-$kind/model.pt" ] || \
       "$MJX" train --plant "$PLANT" --path "$path" --residual "$kind" --out "$OUT/train/$PLANT-$path-$kind" \
         2> "$OUT/train-$PLANT-$path-$kind.log" &
@@ -17,11 +19,11 @@ for path in ellipse sine figure8; do
 done
 for path in ellipse sine figure8; do
   for seed in 0 1 2; do
-    for ctrl in mppi dob-mppi oracle-mppi icode-mppi node-mppi mlp-mppi; do
+    for ctrl in mppi dob-mppi oracle-mppi icode-mppi node-mppi mlp-mppi icode-time-mppi; do
       dir="$OUT/runs/$PLANT-$path-$ctrl-s$seed"
       [ -f "$dir/metrics.json" ] && continue
       model=()
-      case "$ctrl" in icode-mppi|node-mppi|mlp-mppi) model=(--model "$OUT/train/$PLANT-$path-${ctrl%-mppi}/model.pt");; esac
+      case "$ctrl" in icode-mppi|node-mppi|mlp-mppi|icode-time-mppi) model=(--model "$OUT/train/$PLANT-$path-${ctrl%-mppi}/model.pt");; esac
       "$MJX" run --plant "$PLANT" --path "$path" --controller "$ctrl" "${model[@]}" --seed "$seed" --out "$dir" &
       [ "$(jobs -r | wc -l)" -ge 2 ] && wait -n
     done

@@ -21,10 +21,12 @@ from experiments.icode_heads import data as synthetic_data
 from experiments.icode_heads import truth
 from experiments.runner import run_config
 from experiments.train import collect_random
+from mjx_vehicle.bicycle import bicycle_derivative
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import run_episode
 from mjx_vehicle.errors import UsageError
+from mjx_vehicle.integrators import rk4_step
 from mjx_vehicle.paths import PATHS
 from mjx_vehicle.plants import KinematicPlant
 
@@ -274,3 +276,45 @@ def test_learned_controllers_need_a_matching_model(cli, tmp_path):
     (tmp_path / "bad.pt").write_text("garbage")
     code, _, err = cli("run", "--controller", "node-mppi", "--model", tmp_path / "bad.pt", "--out", tmp_path / "b")
     assert code == 2 and "cannot read checkpoint" in err and not (tmp_path / "b").exists()
+
+
+def test_a_time_input_recovers_a_purely_time_varying_drift_that_autonomous_icode_cannot():
+    """The core of the study's finding, on synthetic data: δ(t) is not a function of the state."""
+    rng = np.random.default_rng(3)
+    n = 3000
+    x = np.column_stack(
+        (
+            rng.uniform(-10, 10, n),
+            rng.uniform(-10, 10, n),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(0.5, 4.0, n),
+            rng.uniform(-0.4, 0.4, n),
+        )
+    )
+    u = rng.uniform(P.u_min, P.u_max, size=(n, 2))
+    t = rng.uniform(0.0, 20.0, n)
+
+    def f(s, a, tt):
+        drift = np.zeros_like(s)
+        drift[:, 0], drift[:, 1] = np.sin(0.5 * tt), np.cos(0.5 * tt)
+        return bicycle_derivative(s, a, P.wheelbase) + drift
+
+    data = Transitions(x, u, rk4_step(f, x, u, t, P.dt), t, np.full(n, RANDOM), np.arange(n), np.zeros(n, int))
+    ratios = {}
+    for kind in ("icode", "icode-time"):
+        residual = make_residual(kind, (64, 64), "softplus", ("heading", "speed", "steer"))
+        trainer = Trainer(P, TrainingConfig(lr=3e-3, epochs=100, patience=20), seed=0, progress=False)
+        trainer.fit(residual, data)
+        val = data.select(trainer.last_val_idx)
+        model, nominal = learned_model(P, residual), PredictiveModel(P)
+        with torch.no_grad():
+            args = (
+                torch.tensor(val.x, dtype=torch.float32),
+                torch.tensor(val.u, dtype=torch.float32),
+                torch.tensor(val.t, dtype=torch.float32),
+            )
+            e_l = val.x_next - model.step(*args).double().numpy()
+            e_n = val.x_next - nominal.step(*args).double().numpy()
+        ratios[kind] = np.linalg.norm(e_l) / np.linalg.norm(e_n)
+    assert ratios["icode"] > 0.9  # a function of the state cannot represent δ(t)
+    assert ratios["icode-time"] < 0.2
