@@ -135,9 +135,11 @@ class ICODE(Residual):
         features=("xy", "heading", "speed", "steer"),
         clip=4.0,
         shared: bool = True,
+        extra_inputs: int = 0,
     ):
         super().__init__("icode", hidden, activation, features, clip)
         self.shared = shared
+        self.n_in += extra_inputs  # inputs beyond φ(x) that a subclass appends (icode-time: t)
         if shared:
             self.trunk = mlp([self.n_in, *hidden], activation)
             self.trunk.append(ACTIVATIONS[activation]())
@@ -150,9 +152,7 @@ class ICODE(Residual):
     def header(self) -> dict:
         return {**super().header(), "shared": self.shared}
 
-    def drift_and_gain(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """f(x) ``[B, 5]`` and g(x) ``[B, 5, 2]`` in physical units (per unit of *normalised* u)."""
-        z = self.normalised_state(x)
+    def _drift_and_gain(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.shared:
             h = self.trunk(z)
             f, g = self.f_head(h), self.g_head(h)
@@ -160,10 +160,17 @@ class ICODE(Residual):
             f, g = self.f_net(z), self.g_net(z)
         return f * self.y_scale, g.view(-1, 5, 2) * self.y_scale[:, None]
 
-    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        f, g = self.drift_and_gain(x)
+    def _affine(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        f, g = self._drift_and_gain(z)
         un = (u - self.u_mean) / self.u_std  # affine in u: no clamp here
         return f + torch.einsum("bij,bj->bi", g, un)
+
+    def drift_and_gain(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """f(x) ``[B, 5]`` and g(x) ``[B, 5, 2]`` in physical units (per unit of *normalised* u)."""
+        return self._drift_and_gain(self.normalised_state(x))
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self._affine(self.normalised_state(x), u)
 
 
 class BlackBox(Residual):
@@ -200,20 +207,10 @@ class TimeICODE(ICODE):
         clip=4.0,
         shared: bool = True,
     ):
-        Residual.__init__(self, "icode", hidden, activation, features, clip)  # ICODE's layers are sized below
+        super().__init__(hidden, activation, features, clip, shared, extra_inputs=1)
         self.kind = "icode-time"
-        self.n_in += 1
         self.register_buffer("t_mean", torch.zeros(1))
         self.register_buffer("t_std", torch.ones(1))
-        self.shared = shared
-        if shared:
-            self.trunk = mlp([self.n_in, *hidden], activation)
-            self.trunk.append(ACTIVATIONS[activation]())
-            self.f_head = nn.Linear(hidden[-1], 5)
-            self.g_head = nn.Linear(hidden[-1], 5 * 2)
-        else:
-            self.f_net = mlp([self.n_in, *hidden, 5], activation)
-            self.g_net = mlp([self.n_in, *hidden, 5 * 2], activation)
 
     @torch.no_grad()
     def fit_times(self, t: torch.Tensor) -> None:
@@ -223,14 +220,7 @@ class TimeICODE(ICODE):
     def forward(self, x: torch.Tensor, u: torch.Tensor, t=0.0) -> torch.Tensor:
         t = torch.as_tensor(t, dtype=x.dtype, device=x.device).expand(x.shape[0])
         tz = ((t - self.t_mean) / self.t_std).clamp(-self.clip, self.clip)[:, None]
-        z = torch.cat((self.normalised_state(x), tz), -1)
-        if self.shared:
-            h = self.trunk(z)
-            f, g = self.f_head(h), self.g_head(h)
-        else:
-            f, g = self.f_net(z), self.g_net(z)
-        f, g = f * self.y_scale, g.view(-1, 5, 2) * self.y_scale[:, None]
-        return f + torch.einsum("bij,bj->bi", g, (u - self.u_mean) / self.u_std)
+        return self._affine(torch.cat((self.normalised_state(x), tz), -1), u)
 
 
 def make_residual(kind: str, hidden, activation: str, features, clip: float = 4.0, shared: bool = True) -> Residual:
