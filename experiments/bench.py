@@ -2,8 +2,8 @@
 
 Both controllers get the same dynamics (our nominal bicycle under RK4, as one callable), the same
 tracking cost against the same time-varying reference, the same K, H, λ, Σ and bounds, and run in
-the same process on the same thread count. Reported: median and p95 of the wall time per control
-step over ``steps`` calls after a warm-up, and the ratio of medians.
+the same process on the same thread count, alternating step by step. Reported: median and p95 of
+the wall time per control step over ``steps`` calls after a warm-up, and the ratio of medians.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from controllers.mppi import DTYPES, MPPI
 from experiments.config import Config, load_config
 from mjx_vehicle.paths import PATHS
 
-WARMUP = 5
+WARMUP = 20
 
 
 def _states(cfg: Config, steps: int) -> tuple[list[float], list[np.ndarray]]:
@@ -36,16 +36,44 @@ def _states(cfg: Config, steps: int) -> tuple[list[float], list[np.ndarray]]:
     return times, states
 
 
-def time_ours(cfg: Config, steps: int) -> np.ndarray:
+def _ours_step(cfg: Config):
     controller = MPPI(PredictiveModel(cfg.vehicle), TrackingCost(cfg.cost), cfg.mppi, cfg.vehicle, seed=cfg.seed)
     path = PATHS.get("figure8")()
+    return lambda t, x: controller.act(x, t, path)
+
+
+def _pytorch_mppi_step(cfg: Config):
+    try:
+        ctrl, set_reference = make_pytorch_mppi(cfg)
+    except ImportError:
+        return None
+    torch.manual_seed(cfg.seed)
+    path = PATHS.get("figure8")()
+    dtype = DTYPES[cfg.mppi.dtype]
+    offsets = cfg.vehicle.dt * np.arange(1, cfg.mppi.horizon + 1)
+
+    def step(t, x):
+        set_reference(t, torch.as_tensor(path.sample(t + offsets), dtype=dtype))  # as ours does per call
+        ctrl.command(torch.as_tensor(x, dtype=dtype)).numpy()
+
+    return step
+
+
+def time_both(cfg: Config, steps: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """Per-step wall times (ms) of ours and of pytorch-mppi, measured alternately step by step so
+    that a change in the machine's load affects both alike; the first WARMUP steps are dropped."""
+    controllers = [_ours_step(cfg), _pytorch_mppi_step(cfg)]
     times, states = _states(cfg, steps)
-    out = []
+    out: list[list[float]] = [[], []]
     for t, x in zip(times, states, strict=True):
-        start = time.perf_counter()
-        controller.act(x, t, path)
-        out.append(time.perf_counter() - start)
-    return 1e3 * np.array(out[WARMUP:])
+        for c, step in enumerate(controllers):
+            if step is None:
+                continue
+            start = time.perf_counter()
+            step(t, x)
+            out[c].append(time.perf_counter() - start)
+    ours = 1e3 * np.array(out[0][WARMUP:])
+    return ours, (1e3 * np.array(out[1][WARMUP:]) if controllers[1] is not None else None)
 
 
 def make_pytorch_mppi(cfg: Config):
@@ -87,25 +115,6 @@ def make_pytorch_mppi(cfg: Config):
     return ctrl, set_reference
 
 
-def time_pytorch_mppi(cfg: Config, steps: int) -> np.ndarray | None:
-    try:
-        ctrl, set_reference = make_pytorch_mppi(cfg)
-    except ImportError:
-        return None
-    torch.manual_seed(cfg.seed)
-    path = PATHS.get("figure8")()
-    dtype = DTYPES[cfg.mppi.dtype]
-    offsets = cfg.vehicle.dt * np.arange(1, cfg.mppi.horizon + 1)
-    times, states = _states(cfg, steps)
-    out = []
-    for t, x in zip(times, states, strict=True):
-        start = time.perf_counter()
-        set_reference(t, torch.as_tensor(path.sample(t + offsets), dtype=dtype))  # as ours does per call
-        ctrl.command(torch.as_tensor(x, dtype=dtype)).numpy()
-        out.append(time.perf_counter() - start)
-    return 1e3 * np.array(out[WARMUP:])
-
-
 def _summary(ms: np.ndarray | None) -> dict:
     if ms is None:
         return {"available": False}
@@ -117,7 +126,8 @@ def run_bench(presets: list[str], steps: int = 100, out: FilePath | None = None,
     for preset in presets:
         cfg = load_config(preset)
         torch.set_num_threads(threads or cfg.threads)
-        ours, theirs = _summary(time_ours(cfg, steps)), _summary(time_pytorch_mppi(cfg, steps))
+        ours_ms, theirs_ms = time_both(cfg, steps)
+        ours, theirs = _summary(ours_ms), _summary(theirs_ms)
         ratio = ours["median_ms"] / theirs["median_ms"] if theirs["available"] else None
         rows.append(
             {
