@@ -3,23 +3,28 @@
 # residual kind on each path (quick preset), then run every controller for seeds 0-2.
 # (icode-time is not the paper's method: ICODE with a time input, a probe of how much of δ(t)
 # a state-only residual misses.)
-# Usage: bash experiments/reproduce_learning.sh [OUT=runs/learning] [PLANT=kinematic]
+# Usage: bash experiments/reproduce_learning.sh [OUT=runs/learning] [PLANT=kinematic] [TRAIN-FLAGS...]
+# TRAIN-FLAGS go to every `train` (e.g. --set 'residual.features=["xy","heading"]'); the runs take
+# the residual from the checkpoint. KINDS and CONTROLLERS (space-separated) narrow an ablation.
 set -euo pipefail
 OUT=${1:-runs/learning}
 PLANT=${2:-kinematic}
+shift $(( $# < 2 ? $# : 2 ))
 MJX=${MJX:-.venv/bin/mjx-vehicle}
+KINDS=${KINDS:-icode node mlp icode-time}
+CONTROLLERS=${CONTROLLERS:-mppi dob-mppi oracle-mppi icode-mppi node-mppi mlp-mppi icode-time-mppi}
 mkdir -p "$OUT"
 for path in ellipse sine figure8; do
-  for kind in icode node mlp icode-time; do
+  for kind in $KINDS; do
     [ -f "$OUT/train/$PLANT-$path-$kind/model.pt" ] || \
-      "$MJX" train --plant "$PLANT" --path "$path" --residual "$kind" --out "$OUT/train/$PLANT-$path-$kind" \
+      "$MJX" train --plant "$PLANT" --path "$path" --residual "$kind" --out "$OUT/train/$PLANT-$path-$kind" "$@" \
         2> "$OUT/train-$PLANT-$path-$kind.log" &
   done
   wait
 done
 for path in ellipse sine figure8; do
   for seed in 0 1 2; do
-    for ctrl in mppi dob-mppi oracle-mppi icode-mppi node-mppi mlp-mppi icode-time-mppi; do
+    for ctrl in $CONTROLLERS; do
       dir="$OUT/runs/$PLANT-$path-$ctrl-s$seed"
       [ -f "$dir/metrics.json" ] && continue
       model=()

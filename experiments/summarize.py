@@ -9,6 +9,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from experiments.config import loads
 
@@ -22,11 +23,16 @@ COLUMNS = (
 )
 
 
-def summarize(root: Path) -> str:
+def _groups(root: Path) -> dict[tuple, list[dict]]:
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for metrics_file in sorted(root.rglob("metrics.json")):
         cfg = loads((metrics_file.parent / "config.toml").read_text())
         groups[(cfg.plant.name, cfg.path.name, cfg.controller.name)].append(json.loads(metrics_file.read_text()))
+    return groups
+
+
+def summarize(root: Path) -> str:
+    groups = _groups(root)
     lines = [
         "| plant | path | controller | seeds | " + " | ".join(c for _, c in COLUMNS) + " | failed |",
         "|" + "---|" * (len(COLUMNS) + 5),
@@ -38,6 +44,30 @@ def summarize(root: Path) -> str:
             cells.append(f"{np.nanmean(v):.3f} ± {np.nanstd(v):.3f}")
         failed = sum(bool(r["failed"]) for r in runs)
         lines.append(f"| {plant} | {path} | {ctrl} | {len(runs)} | " + " | ".join(cells) + f" | {failed} |")
+    return "\n".join(lines) + "\n"
+
+
+def ratios(root: Path, baseline: Path | None = None) -> str:
+    """Mean X and Y RMSE of each controller over the mean of nominal ``mppi`` on the same plant and
+    path (from ``baseline`` when given, else from ``root``), as ``X / Y``."""
+    groups = _groups(root)
+    base = _groups(baseline) if baseline is not None else groups
+    ctrls = sorted({c for (_, _, c) in groups if c != "mppi"})
+    lines = ["| plant | path | " + " | ".join(ctrls) + " |", "|" + "---|" * (len(ctrls) + 2)]
+    for plant, path in sorted({(p, q) for (p, q, _) in groups}):
+        nominal = base.get((plant, path, "mppi"))
+        if not nominal:
+            continue
+        nx, ny = (np.mean([r[k] for r in nominal]) for k in ("rmse_x", "rmse_y"))
+        cells = []
+        for c in ctrls:
+            runs = groups.get((plant, path, c))
+            cells.append(
+                f"{np.mean([r['rmse_x'] for r in runs]) / nx:.2f} / {np.mean([r['rmse_y'] for r in runs]) / ny:.2f}"
+                if runs
+                else "—"
+            )
+        lines.append(f"| {plant} | {path} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -71,8 +101,85 @@ def held_out(root: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+# A typical excursion of one MPPI sample from the task trajectory: speed, steering, and one noise
+# standard deviation of each control (Σ = diag(0.1, 0.5), Table I).
+EXCURSIONS = (("speed", 3, 0.5), ("steer", 4, 0.1))
+CONTROL_EXCURSION = (0.1**0.5, 0.5**0.5)
+
+
+def input_sensitivity(residual, kind: str, data) -> dict[str, float]:
+    """How far ``residual``'s pose output (x, y, θ) moves on ``data``'s transitions when speed,
+    steering or the control moves by a typical MPPI-sample excursion (:data:`EXCURSIONS`,
+    :data:`CONTROL_EXCURSION`, each ±), in units of the residual's own RMS there (mean over x, y, θ
+    and over + and −)."""
+    x, u = torch.as_tensor(data.x, dtype=torch.float32), torch.as_tensor(data.u, dtype=torch.float32)
+    t = torch.as_tensor(data.t, dtype=torch.float32)
+
+    def pose(xx, uu):
+        with torch.no_grad():
+            out = residual(xx, uu, t) if kind == "icode-time" else residual(xx, uu)
+        return out[:, :3].double().numpy()
+
+    base = pose(x, u)
+    size = np.sqrt((base**2).mean(0)).clip(min=1e-12)
+
+    def moved(pairs) -> float:
+        return float(np.mean([np.sqrt(((pose(xx, uu) - base) ** 2).mean(0)) / size for xx, uu in pairs]))
+
+    out = {}
+    for name, i, d in EXCURSIONS:
+        up, down = x.clone(), x.clone()
+        up[:, i] += d
+        down[:, i] -= d
+        out[name] = moved(((up, u), (down, u)))
+    du = torch.tensor(CONTROL_EXCURSION, dtype=torch.float32)
+    out["control"] = moved(((x, u + du), (x, u - du)))
+    return out
+
+
+def sensitivity(root: Path) -> str:
+    """:func:`input_sensitivity` of every ``model.pt`` under ``root`` on its own task transitions.
+    With the kinematic plant and an additive δ(t) the true residual does not depend on speed,
+    steering or control at all: anything above 0 was learned from correlations along the task, and
+    it is what MPPI's samples can exploit."""
+    from controllers.training import TASK, Transitions, load_checkpoint
+
+    lines = [
+        "| plant | path | residual | features | speed ±0.5 m/s | steer ±0.1 rad | control ±1σ |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for model_file in sorted(root.rglob("model.pt")):
+        cfg = loads((model_file.parent / "config.toml").read_text())
+        residual, header = load_checkpoint(model_file)
+        data, _ = Transitions.load(model_file.parent / "dataset.npz")
+        task = data.select(data.source == TASK)
+        if len(task) == 0:
+            continue
+        s = input_sensitivity(residual, header["kind"], task)
+        lines.append(
+            f"| {cfg.plant.name} | {cfg.path.name} | {header['kind']} | {', '.join(header['features'])} | "
+            + " | ".join(f"{s[k]:.0%}" for k in ("speed", "steer", "control"))
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+USAGE = (
+    "usage: python -m experiments.summarize RUNS_DIR | --ratios RUNS_DIR [NOMINAL_RUNS_DIR] "
+    "| --models TRAIN_DIR | --sensitivity TRAIN_DIR"
+)
+
+
+def main(argv: list[str]) -> int:
+    modes = {"--models": held_out, "--sensitivity": sensitivity, "--ratios": ratios}
+    mode, dirs = (argv[0], argv[1:]) if argv[:1] and argv[0] in modes else (None, argv)
+    most = 2 if mode == "--ratios" else 1
+    if not 1 <= len(dirs) <= most or not all(Path(d).is_dir() for d in dirs):
+        print(USAGE, file=sys.stderr)
+        return 2
+    print((modes[mode] if mode else summarize)(*map(Path, dirs)), end="")
+    return 0
+
+
 if __name__ == "__main__":
-    if sys.argv[1] == "--models":
-        print(held_out(Path(sys.argv[2])), end="")
-    else:
-        print(summarize(Path(sys.argv[1])), end="")
+    sys.exit(main(sys.argv[1:]))

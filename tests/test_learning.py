@@ -264,10 +264,22 @@ def test_train_then_run_end_to_end(cli, tmp_path, plant):
     assert code == 0, err
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert "fallback_fraction" in metrics and len(metrics["one_step_rmse"]) == 5
-    from experiments.summarize import held_out, summarize
+    code, _, err = cli(
+        "run", "--plant", plant, "--path", "sine", "--duration", "1.0", "--set", "mppi.num_samples=64",
+        "--out", tmp_path / "nominal",
+    )  # fmt: skip
+    assert code == 0, err
+    from experiments.summarize import held_out, main, ratios, sensitivity, summarize
 
     assert f"| {plant} | sine | icode-mppi | 1 |" in summarize(tmp_path)
     assert f"| {plant} | sine | icode |" in held_out(tmp_path)
+    assert f"| {plant} | sine | icode | xy, heading, speed, steer |" in sensitivity(tmp_path)
+    nominal = json.loads((tmp_path / "nominal" / "metrics.json").read_text())
+    row = ratios(tmp_path).splitlines()[-1]
+    rx, ry = (metrics[k] / nominal[k] for k in ("rmse_x", "rmse_y"))
+    assert row == f"| {plant} | sine | {rx:.2f} / {ry:.2f} |"
+    assert main(["--ratios", str(tmp_path)]) == 0
+    assert main([]) == main(["--models"]) == main([str(tmp_path / "missing")]) == 2
 
 
 def test_learned_controllers_need_a_matching_model(cli, tmp_path):
@@ -318,3 +330,15 @@ def test_a_time_input_recovers_a_purely_time_varying_drift_that_autonomous_icode
         ratios[kind] = np.linalg.norm(e_l) / np.linalg.norm(e_n)
     assert ratios["icode"] > 0.9  # a function of the state cannot represent δ(t)
     assert ratios["icode-time"] < 0.2
+
+
+def test_input_sensitivity_sees_exactly_the_inputs_a_residual_is_given():
+    from experiments.summarize import input_sensitivity
+
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(41, 5)) * [10.0, 10.0, 2.0, 2.0, 0.3]
+    data = Transitions.from_trajectory(states, rng.normal(size=(40, 2)), np.arange(41) * 0.05, RANDOM, 0)
+    full = input_sensitivity(fitted("icode").float(), "icode", data)
+    pose = input_sensitivity(fitted("icode", features=("xy", "heading")).float(), "icode", data)
+    assert min(full.values()) > 0.01
+    assert pose["speed"] == 0.0 and pose["steer"] == 0.0 and pose["control"] > 0.01
