@@ -164,14 +164,34 @@ def sensitivity(root: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def rounds(root: Path) -> str:
+    """The task episode of every aggregation round of each ``training.json`` under ``root``: X / Y
+    RMSE (m) and the guard's fallback share, and the training's wall time."""
+    reports = [json.loads(f.read_text()) for f in sorted(root.rglob("training.json"))]
+    n = max((len(r["rounds"]) - 1 for r in reports), default=0)
+    lines = [
+        "| plant | path | residual | " + " | ".join(f"round {i}" for i in range(1, n + 1)) + " | train wall time (s) |",
+        "|" + "---|" * (n + 4),
+    ]
+    for r in reports:
+        cells = []
+        for entry in r["rounds"][1:]:
+            ep = entry["task_episode"]
+            fail = " FAILED" if ep["failed"] else ""
+            cells.append(f"{ep['rmse_x']:.2f} / {ep['rmse_y']:.2f} ({ep['fallback_fraction']:.0%}){fail}")
+        cells += ["—"] * (n - len(cells))
+        lines.append(f"| {r['plant']} | {r['path']} | {r['kind']} | " + " | ".join(cells) + f" | {r['wall_s']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
 USAGE = (
     "usage: python -m experiments.summarize RUNS_DIR | --ratios RUNS_DIR [NOMINAL_RUNS_DIR] "
-    "| --models TRAIN_DIR | --sensitivity TRAIN_DIR"
+    "| --models TRAIN_DIR | --sensitivity TRAIN_DIR | --rounds TRAIN_DIR"
 )
 
 
 def main(argv: list[str]) -> int:
-    modes = {"--models": held_out, "--sensitivity": sensitivity, "--ratios": ratios}
+    modes = {"--models": held_out, "--sensitivity": sensitivity, "--ratios": ratios, "--rounds": rounds}
     mode, dirs = (argv[0], argv[1:]) if argv[:1] and argv[0] in modes else (None, argv)
     most = 2 if mode == "--ratios" else 1
     if not 1 <= len(dirs) <= most or not all(Path(d).is_dir() for d in dirs):

@@ -269,7 +269,7 @@ def test_train_then_run_end_to_end(cli, tmp_path, plant):
         "--out", tmp_path / "nominal",
     )  # fmt: skip
     assert code == 0, err
-    from experiments.summarize import held_out, main, ratios, sensitivity, summarize
+    from experiments.summarize import held_out, main, ratios, rounds, sensitivity, summarize
 
     assert f"| {plant} | sine | icode-mppi | 1 |" in summarize(tmp_path)
     assert f"| {plant} | sine | icode |" in held_out(tmp_path)
@@ -279,6 +279,8 @@ def test_train_then_run_end_to_end(cli, tmp_path, plant):
     rx, ry = (metrics[k] / nominal[k] for k in ("rmse_x", "rmse_y"))
     assert row == f"| {plant} | sine | {rx:.2f} / {ry:.2f} |"
     assert main(["--ratios", str(tmp_path)]) == 0
+    m1 = report["rounds"][1]["task_episode"]
+    assert f"| {plant} | sine | icode | {m1['rmse_x']:.2f} / {m1['rmse_y']:.2f} (" in rounds(tmp_path)
     assert main([]) == main(["--models"]) == main([str(tmp_path / "missing")]) == 2
 
 
