@@ -119,13 +119,12 @@ class Residual(nn.Module):
 class ICODE(Residual):
     """ẋ_res = f_θ(x) + Σ_j g_θ,j(x) u_j (paper Eq. 10).
 
-    ``shared=True`` (default): one trunk, two linear heads for f and g. ``shared=False``: two
-    separate networks, as drawn in the paper's Fig. 1. Either way each output passes three linear
-    layers and the input-affine structure is exact. Measured with ``python -m
-    experiments.icode_heads`` (docs/results.md): separate networks fit a known input-affine residual
-    about 3× more accurately, but cost 1.4× ([64, 64]) to 1.8× ([256, 256]) more per MPPI rollout.
-    Shared is the default because the rollout is MPPI's real-time budget and, on the study's tasks,
-    what limits a state-only residual is what the state can tell about δ(t), not capacity.
+    ``shared=False`` (default): two separate networks, as drawn in the paper's Fig. 1.
+    ``shared=True``: one trunk, two linear heads for f and g. Either way each output passes three
+    linear layers and the input-affine structure is exact. Measured (docs/results.md): separate
+    networks fit a known input-affine residual about 3× more accurately (``python -m
+    experiments.icode_heads``) and track better inside MPPI on all three kinematic paths, at 1.4×
+    ([64, 64]) to 1.8× ([256, 256]) the cost per MPPI rollout.
     """
 
     def __init__(
@@ -134,7 +133,7 @@ class ICODE(Residual):
         activation="softplus",
         features=("xy", "heading", "speed", "steer"),
         clip=4.0,
-        shared: bool = True,
+        shared: bool = False,
         extra_inputs: int = 0,
     ):
         super().__init__("icode", hidden, activation, features, clip)
@@ -205,7 +204,7 @@ class TimeICODE(ICODE):
         activation="softplus",
         features=("xy", "heading", "speed", "steer"),
         clip=4.0,
-        shared: bool = True,
+        shared: bool = False,
     ):
         super().__init__(hidden, activation, features, clip, shared, extra_inputs=1)
         self.kind = "icode-time"
@@ -223,7 +222,7 @@ class TimeICODE(ICODE):
         return self._affine(torch.cat((self.normalised_state(x), tz), -1), u)
 
 
-def make_residual(kind: str, hidden, activation: str, features, clip: float = 4.0, shared: bool = True) -> Residual:
+def make_residual(kind: str, hidden, activation: str, features, clip: float = 4.0, shared: bool = False) -> Residual:
     """Build a residual by name; an unknown name lists the known ones."""
     if kind == "icode":
         return ICODE(tuple(hidden), activation, tuple(features), clip, shared)

@@ -56,7 +56,8 @@ class ResidualConfig:
         features: what the networks see of the state — ``xy`` (position), ``heading`` (sin θ, cos θ),
             ``speed``, ``steer``. The default is the whole state, as in the paper's f(x).
         clip: normalised inputs are clamped to ±clip standard deviations of the training data.
-        shared: ICODE with one trunk and two heads (True) or separate f and g networks (False).
+        shared: ICODE with separate f and g networks (False, the paper's Fig. 1) or one trunk with
+            two heads (True; cheaper, less accurate — docs/results.md).
     """
 
     kind: str = "icode"
@@ -64,7 +65,7 @@ class ResidualConfig:
     activation: str = "softplus"
     features: tuple[str, ...] = ("xy", "heading", "speed", "steer")
     clip: float = 4.0
-    shared: bool = True
+    shared: bool = False
 
     def __post_init__(self):
         from controllers.residuals import FEATURES

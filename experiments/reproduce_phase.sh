@@ -2,14 +2,15 @@
 # The transfer check of docs/results.md: the models trained by reproduce_learning.sh (under δ(t) with
 # phase 0) run against *other* disturbance realisations — seed s draws a random phase for each
 # component (disturbance.random_phase = true) — beside the controllers that learn nothing.
-# Usage: bash experiments/reproduce_phase.sh [OUT=runs/learning] [PLANT=kinematic]
+# Usage: bash experiments/reproduce_phase.sh [OUT=runs/learning] [PLANT=kinematic]  (CONTROLLERS narrows it)
 set -euo pipefail
 OUT=${1:-runs/learning}
 PLANT=${2:-kinematic}
 MJX=${MJX:-.venv/bin/mjx-vehicle}
+CONTROLLERS=${CONTROLLERS:-mppi dob-mppi oracle-mppi icode-mppi node-mppi mlp-mppi icode-time-mppi}
 for path in ellipse sine figure8; do
   for seed in 0 1 2; do
-    for ctrl in mppi dob-mppi oracle-mppi icode-mppi node-mppi mlp-mppi icode-time-mppi; do
+    for ctrl in $CONTROLLERS; do
       dir="$OUT/runs-phase/$PLANT-$path-$ctrl-s$seed"
       [ -f "$dir/metrics.json" ] && continue
       model=()

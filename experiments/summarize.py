@@ -78,8 +78,9 @@ def held_out(root: Path) -> str:
     from controllers.training import RANDOM, TASK, Trainer, Transitions, error_report, load_checkpoint
 
     lines = [
-        "| plant | path | residual | D_rand: one-step error vs nominal | D_task: one-step error vs nominal |",
-        "|---|---|---|---|---|",
+        "| plant | path | residual | D_rand: one-step error vs nominal | D_task: one-step error vs nominal "
+        "| training seed |",
+        "|---|---|---|---|---|---|",
     ]
     for model_file in sorted(root.rglob("model.pt")):
         cfg = loads((model_file.parent / "config.toml").read_text())
@@ -97,7 +98,9 @@ def held_out(root: Path) -> str:
                 cfg.vehicle.dt,
             )
             cells.append(f"{-rep['normalised_reduction']:+.0%}" if rep else "—")
-        lines.append(f"| {cfg.plant.name} | {cfg.path.name} | {header['kind']} | {cells[0]} | {cells[1]} |")
+        lines.append(
+            f"| {cfg.plant.name} | {cfg.path.name} | {header['kind']} | {cells[0]} | {cells[1]} | {cfg.seed} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -145,8 +148,8 @@ def sensitivity(root: Path) -> str:
     from controllers.training import TASK, Transitions, load_checkpoint
 
     lines = [
-        "| plant | path | residual | features | speed ±0.5 m/s | steer ±0.1 rad | control ±1σ |",
-        "|---|---|---|---|---|---|---|",
+        "| plant | path | residual | features | speed ±0.5 m/s | steer ±0.1 rad | control ±1σ | training seed |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for model_file in sorted(root.rglob("model.pt")):
         cfg = loads((model_file.parent / "config.toml").read_text())
@@ -159,28 +162,34 @@ def sensitivity(root: Path) -> str:
         lines.append(
             f"| {cfg.plant.name} | {cfg.path.name} | {header['kind']} | {', '.join(header['features'])} | "
             + " | ".join(f"{s[k]:.0%}" for k in ("speed", "steer", "control"))
-            + " |"
+            + f" | {cfg.seed} |"
         )
     return "\n".join(lines) + "\n"
 
 
 def rounds(root: Path) -> str:
     """The task episode of every aggregation round of each ``training.json`` under ``root``: X / Y
-    RMSE (m) and the guard's fallback share, and the training's wall time."""
-    reports = [json.loads(f.read_text()) for f in sorted(root.rglob("training.json"))]
+    RMSE (m) and the guard's fallback share, the training seed, and the training's wall time."""
+    files = sorted(root.rglob("training.json"))
+    reports = [json.loads(f.read_text()) for f in files]
+    seeds = [loads((f.parent / "config.toml").read_text()).seed for f in files]
     n = max((len(r["rounds"]) - 1 for r in reports), default=0)
     lines = [
-        "| plant | path | residual | " + " | ".join(f"round {i}" for i in range(1, n + 1)) + " | train wall time (s) |",
-        "|" + "---|" * (n + 4),
+        "| plant | path | residual | training seed | "
+        + " | ".join(f"round {i}" for i in range(1, n + 1))
+        + " | train wall time (s) |",
+        "|" + "---|" * (n + 5),
     ]
-    for r in reports:
+    for r, seed in zip(reports, seeds, strict=True):
         cells = []
         for entry in r["rounds"][1:]:
             ep = entry["task_episode"]
             fail = " FAILED" if ep["failed"] else ""
             cells.append(f"{ep['rmse_x']:.2f} / {ep['rmse_y']:.2f} ({ep['fallback_fraction']:.0%}){fail}")
         cells += ["—"] * (n - len(cells))
-        lines.append(f"| {r['plant']} | {r['path']} | {r['kind']} | " + " | ".join(cells) + f" | {r['wall_s']:.0f} |")
+        lines.append(
+            f"| {r['plant']} | {r['path']} | {r['kind']} | {seed} | " + " | ".join(cells) + f" | {r['wall_s']:.0f} |"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -180,7 +180,8 @@ def test_the_guard_falls_back_from_a_wrong_model_and_not_from_a_right_one():
     with torch.no_grad():
         for p in wrong.parameters():
             p.zero_()
-        wrong.f_head.bias.copy_(torch.tensor([3.0, -3.0, 2.0, 0.0, 0.0]))  # a large drift that is not there
+        f_out = wrong.f_head if wrong.shared else wrong.f_net[-1]
+        f_out.bias.copy_(torch.tensor([3.0, -3.0, 2.0, 0.0, 0.0]))  # a large drift that is not there
         wrong.y_scale.fill_(1.0)
     log = run_episode(plant, learned_mppi(ctx, "icode", wrong), path, 6.0, 0)
     assert log.extras["fallback"].mean() > 0.6
@@ -280,7 +281,7 @@ def test_train_then_run_end_to_end(cli, tmp_path, plant):
     assert row == f"| {plant} | sine | {rx:.2f} / {ry:.2f} |"
     assert main(["--ratios", str(tmp_path)]) == 0
     m1 = report["rounds"][1]["task_episode"]
-    assert f"| {plant} | sine | icode | {m1['rmse_x']:.2f} / {m1['rmse_y']:.2f} (" in rounds(tmp_path)
+    assert f"| {plant} | sine | icode | 0 | {m1['rmse_x']:.2f} / {m1['rmse_y']:.2f} (" in rounds(tmp_path)
     assert main([]) == main(["--models"]) == main([str(tmp_path / "missing")]) == 2
 
 
