@@ -71,21 +71,30 @@ def ratios(root: Path, baseline: Path | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _trained(root: Path):
+    """``(cfg, residual, header, data)`` of every ``train`` output (model.pt, config.toml,
+    dataset.npz) under ``root``, in path order."""
+    from controllers.training import Transitions, load_checkpoint
+
+    for model_file in sorted(root.rglob("model.pt")):
+        cfg = loads((model_file.parent / "config.toml").read_text())
+        residual, header = load_checkpoint(model_file)
+        data, _ = Transitions.load(model_file.parent / "dataset.npz")
+        yield cfg, residual, header, data
+
+
 def held_out(root: Path) -> str:
     """Held-out one-step error of every ``model.pt`` under ``root`` (same split as its training),
     learned vs nominal, on D_rand and on D_task separately."""
     from controllers.models import PredictiveModel, learned_model
-    from controllers.training import RANDOM, TASK, Trainer, Transitions, error_report, load_checkpoint
+    from controllers.training import RANDOM, TASK, Trainer, error_report
 
     lines = [
         "| plant | path | residual | D_rand: one-step error vs nominal | D_task: one-step error vs nominal "
         "| training seed |",
         "|---|---|---|---|---|---|",
     ]
-    for model_file in sorted(root.rglob("model.pt")):
-        cfg = loads((model_file.parent / "config.toml").read_text())
-        residual, header = load_checkpoint(model_file)
-        data, _ = Transitions.load(model_file.parent / "dataset.npz")
+    for cfg, residual, header, data in _trained(root):
         _, val = Trainer(cfg.vehicle, cfg.training, cfg.seed, progress=False).split(len(data))
         held = np.zeros(len(data), dtype=bool)
         held[val] = True
@@ -145,16 +154,13 @@ def sensitivity(root: Path) -> str:
     With the kinematic plant and an additive δ(t) the true residual does not depend on speed,
     steering or control at all: anything above 0 was learned from correlations along the task, and
     it is what MPPI's samples can exploit."""
-    from controllers.training import TASK, Transitions, load_checkpoint
+    from controllers.training import TASK
 
     lines = [
         "| plant | path | residual | features | speed ±0.5 m/s | steer ±0.1 rad | control ±1σ | training seed |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for model_file in sorted(root.rglob("model.pt")):
-        cfg = loads((model_file.parent / "config.toml").read_text())
-        residual, header = load_checkpoint(model_file)
-        data, _ = Transitions.load(model_file.parent / "dataset.npz")
+    for cfg, residual, header, data in _trained(root):
         task = data.select(data.source == TASK)
         if len(task) == 0:
             continue
