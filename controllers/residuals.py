@@ -198,15 +198,8 @@ class TimeICODE(ICODE):
 
     uses_time = True
 
-    def __init__(
-        self,
-        hidden=(256, 256),
-        activation="softplus",
-        features=("xy", "heading", "speed", "steer"),
-        clip=4.0,
-        shared: bool = False,
-    ):
-        super().__init__(hidden, activation, features, clip, shared, extra_inputs=1)
+    def __init__(self, *args, **kwargs):  # ICODE's arguments; the time is one extra input
+        super().__init__(*args, **kwargs, extra_inputs=1)
         self.kind = "icode-time"
         self.register_buffer("t_mean", torch.zeros(1))
         self.register_buffer("t_std", torch.ones(1))

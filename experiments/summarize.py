@@ -119,7 +119,7 @@ EXCURSIONS = (("speed", 3, 0.5), ("steer", 4, 0.1))
 CONTROL_EXCURSION = (0.1**0.5, 0.5**0.5)
 
 
-def input_sensitivity(residual, kind: str, data) -> dict[str, float]:
+def input_sensitivity(residual, data) -> dict[str, float]:
     """How far ``residual``'s pose output (x, y, θ) moves on ``data``'s transitions when speed,
     steering or the control moves by a typical MPPI-sample excursion (:data:`EXCURSIONS`,
     :data:`CONTROL_EXCURSION`, each ±), in units of the residual's own RMS there (mean over x, y, θ
@@ -129,7 +129,7 @@ def input_sensitivity(residual, kind: str, data) -> dict[str, float]:
 
     def pose(xx, uu):
         with torch.no_grad():
-            out = residual(xx, uu, t) if kind == "icode-time" else residual(xx, uu)
+            out = residual(xx, uu, t) if getattr(residual, "uses_time", False) else residual(xx, uu)
         return out[:, :3].double().numpy()
 
     base = pose(x, u)
@@ -164,7 +164,7 @@ def sensitivity(root: Path) -> str:
         task = data.select(data.source == TASK)
         if len(task) == 0:
             continue
-        s = input_sensitivity(residual, header["kind"], task)
+        s = input_sensitivity(residual, task)
         lines.append(
             f"| {cfg.plant.name} | {cfg.path.name} | {header['kind']} | {', '.join(header['features'])} | "
             + " | ".join(f"{s[k]:.0%}" for k in ("speed", "steer", "control"))

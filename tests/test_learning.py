@@ -341,7 +341,7 @@ def test_input_sensitivity_sees_exactly_the_inputs_a_residual_is_given():
     rng = np.random.default_rng(0)
     states = rng.normal(size=(41, 5)) * [10.0, 10.0, 2.0, 2.0, 0.3]
     data = Transitions.from_trajectory(states, rng.normal(size=(40, 2)), np.arange(41) * 0.05, RANDOM, 0)
-    full = input_sensitivity(fitted("icode").float(), "icode", data)
-    pose = input_sensitivity(fitted("icode", features=("xy", "heading")).float(), "icode", data)
+    full = input_sensitivity(fitted("icode").float(), data)
+    pose = input_sensitivity(fitted("icode", features=("xy", "heading")).float(), data)
     assert min(full.values()) > 0.01
     assert pose["speed"] == 0.0 and pose["steer"] == 0.0 and pose["control"] > 0.01
