@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 
-from mjx_vehicle.conventions import wrap_angle
+from mjx_vehicle.conventions import SPEED, YAW, X, Y, wrap_angle
 from mjx_vehicle.errors import UsageError
 
 
@@ -42,8 +42,9 @@ class TrackingCost:
     def running(self, x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """q(x, r) for ``x [K, 5]`` and one reference ``ref [4] = (x, y, θ, v)``; returns ``[K]``."""
         wp, wy, wv = self._w
-        d = x[:, :4] - ref
-        return wp * (d[:, 0].square() + d[:, 1].square()) + wy * wrap_angle(d[:, 2]).square() + wv * d[:, 3].square()
+        d = x[:, : SPEED + 1] - ref  # the reference (x, y, θ, v) shares the state's first four indices
+        position = d[:, X].square() + d[:, Y].square()
+        return wp * position + wy * wrap_angle(d[:, YAW]).square() + wv * d[:, SPEED].square()
 
     def terminal(self, x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """φ(x_H) for ``x [K, 5]`` against the last reference ``ref [4]``; returns ``[K]``."""

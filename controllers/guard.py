@@ -12,6 +12,7 @@ from controllers.cost import TrackingCost
 from controllers.models import PredictiveModel
 from controllers.mppi import MPPI, MPPIConfig, MPPIWrapper
 from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.episode import StepInfo
 from mjx_vehicle.errors import UsageError
 
 
@@ -37,8 +38,8 @@ class GuardedMPPI(MPPIWrapper):
     After every step both models' predictions of the state just reached are scored (weighted
     squared error, weights 1/``scale``); over the last ``window`` steps, if the learned model's mean
     error exceeds the nominal's by more than ``margin`` (relative), MPPI rolls out the nominal model
-    until the learned one is better again. ``last_info["fallback"]`` says which model was used; the
-    episode log keeps it and ``metrics.json`` counts it.
+    until the learned one is better again. ``last_info.extras["fallback"]`` says which model was
+    used; the episode log keeps it and ``metrics.json`` counts it.
     """
 
     def __init__(
@@ -59,7 +60,7 @@ class GuardedMPPI(MPPIWrapper):
         self.nominal.to(dtype=self.mppi.dtype)
         self.weights = 1.0 / np.maximum(np.asarray(scale, dtype=float), 1e-6)
         self.window, self.margin, self.enabled = window, margin, enabled
-        self.last_info: dict = {}
+        self.last_info = StepInfo()
         self.reset()
 
     def reset(self) -> None:
@@ -87,15 +88,13 @@ class GuardedMPPI(MPPIWrapper):
     def act(self, state: np.ndarray, t: float, reference) -> np.ndarray:
         self._score(state)
         u = self.mppi.act(state, t, reference)
-        x0 = self.mppi._tensor(state)[None]
-        u_t = self.mppi._tensor(u)[None]
+        x0 = self.mppi.as_tensor(state)[None]
+        u_t = self.mppi.as_tensor(u)[None]
         # MPPI already predicted with the model it used; compute only the other one
-        active = self.mppi.last_info["predicted_next"]
-        other = (self.learned if self.fallback else self.nominal).step(x0, u_t, t)[0].double().numpy()
-        self.pending = (other, active) if self.fallback else (active, other)
-        info = dict(self.mppi.last_info)
-        info["predicted_next"] = self.pending[0]  # the learned model's prediction, also while falling back
-        info["fallback"] = self.fallback
-        info.setdefault("extras", {})["fallback"] = float(self.fallback)
+        info = self.mppi.last_info
+        other = (self.learned if self.fallback else self.nominal).step(x0, u_t, t)[0].double().cpu().numpy()
+        self.pending = (other, info.predicted_next) if self.fallback else (info.predicted_next, other)
+        info.predicted_next = self.pending[0]  # the learned model's prediction, also while falling back
+        info.extras["fallback"] = float(self.fallback)
         self.last_info = info
         return u

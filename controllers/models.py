@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import torch
 
+from controllers.residuals import Residual
 from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
-from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.conventions import STATE_DIM, VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.integrators import rk4_step
 
@@ -19,10 +20,11 @@ class PredictiveModel(torch.nn.Module):
 
     Args:
         vehicle: wheelbase, δ_max and dt of the nominal model.
-        residual: optional ``nn.Module`` with ``forward(x [B, 5], u [B, 2]) -> ẋ_res [B, 5]``.
+        residual: optional continuous-time residual, ``forward(x [B, 5], u [B, 2]) -> ẋ_res [B, 5]``
+            (and a time argument when its kind ``uses_time``).
     """
 
-    def __init__(self, vehicle: VehicleParams, residual: torch.nn.Module | None = None):
+    def __init__(self, vehicle: VehicleParams, residual: Residual | None = None):
         super().__init__()
         self.vehicle = vehicle
         self.residual = residual
@@ -30,7 +32,7 @@ class PredictiveModel(torch.nn.Module):
         # Resolved once so that the rollout loop has no branches.
         if residual is None:
             self._derivative = self._nominal
-        elif getattr(residual, "uses_time", False):
+        elif residual.uses_time:
             self._derivative = self._with_timed_residual
         else:
             self._derivative = self._with_residual
@@ -67,7 +69,7 @@ class OracleModel(PredictiveModel):
         self._derivative = self._oracle
 
     def _oracle(self, x, u, t):
-        drift = torch.from_numpy(self.disturbance.drift(t)).to(dtype=x.dtype, device=x.device)
+        drift = torch.as_tensor(self.disturbance.drift(t), dtype=x.dtype, device=x.device)
         return bicycle_derivative(x, u, self._wheelbase) + drift
 
 
@@ -86,15 +88,13 @@ class DriftModel(PredictiveModel):
 
     def __init__(self, vehicle: VehicleParams):
         super().__init__(vehicle)
-        self.register_buffer("drift", torch.zeros(5))
+        self.register_buffer("drift", torch.zeros(STATE_DIM))
         self._derivative = self._drifting
 
     def _drifting(self, x, u, t):
         return bicycle_derivative(x, u, self._wheelbase) + self.drift
 
 
-def learned_model(vehicle: VehicleParams, residual: torch.nn.Module) -> PredictiveModel:
-    """The predictive model a residual of this kind belongs in."""
-    if getattr(residual, "kind", "") == "mlp":
-        return DiscreteResidualModel(vehicle, residual)
-    return PredictiveModel(vehicle, residual)
+def learned_model(vehicle: VehicleParams, residual: Residual) -> PredictiveModel:
+    """The predictive model a residual of this kind belongs in (discrete kinds correct the next state)."""
+    return (DiscreteResidualModel if residual.discrete else PredictiveModel)(vehicle, residual)

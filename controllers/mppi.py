@@ -18,6 +18,7 @@ from scipy.signal import savgol_filter
 from controllers.cost import TrackingCost
 from controllers.models import PredictiveModel
 from mjx_vehicle.conventions import CONTROL_DIM, VehicleParams
+from mjx_vehicle.episode import Controller, StepInfo
 from mjx_vehicle.errors import UsageError
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -75,7 +76,7 @@ def savgol_matrix(horizon: int, window: int, order: int) -> np.ndarray:
     return savgol_filter(np.eye(horizon), window, order, axis=0, mode="interp")
 
 
-class MPPI:
+class MPPI(Controller):
     """Model Predictive Path Integral control over a :class:`PredictiveModel`.
 
     Args:
@@ -99,7 +100,7 @@ class MPPI:
         self.K, self.H = config.num_samples, config.horizon
         self.dt = vehicle.dt
         self.lam = config.temperature
-        tensor = self._tensor
+        tensor = self.as_tensor
         self.sigma_sqrt = tensor(np.sqrt(config.noise_cov))
         self.sigma_inv = tensor(1.0 / np.asarray(config.noise_cov))
         self.u_min, self.u_max = tensor(vehicle.u_min), tensor(vehicle.u_max)
@@ -111,18 +112,20 @@ class MPPI:
         )
         self.generator = torch.Generator(device=self.device)
         self.model.to(device=self.device, dtype=self.dtype)
-        self.last_info: dict = {}
+        self.last_info = StepInfo()
         self.record_horizon = False  # set to log the predicted trajectory (for videos); costs one rollout
         self.reset()
 
-    def _tensor(self, value) -> torch.Tensor:
+    def as_tensor(self, value) -> torch.Tensor:
+        """``value`` (numbers, numpy) as a tensor of this controller's dtype and device — what its
+        model and cost take; wrappers use it too."""
         return torch.as_tensor(np.asarray(value, dtype=float), dtype=self.dtype, device=self.device)
 
     def reset(self) -> None:
         """Zero the nominal sequence U and re-seed the noise generator."""
         self.U = torch.zeros(self.H, CONTROL_DIM, dtype=self.dtype, device=self.device)
         self.generator.manual_seed(self.seed)
-        self.last_info = {}
+        self.last_info = StepInfo()
 
     def sample_noise(self) -> torch.Tensor:
         """ε ~ N(0, Σ), ``[H, K, 2]`` (time-major so that each horizon step reads contiguous memory)."""
@@ -130,7 +133,7 @@ class MPPI:
         return z * self.sigma_sqrt
 
     @torch.no_grad()
-    def optimize(self, x0: torch.Tensor, t: float, ref: torch.Tensor, noise: torch.Tensor) -> dict:
+    def optimize(self, x0: torch.Tensor, t: float, ref: torch.Tensor, noise: torch.Tensor) -> StepInfo:
         """One MPPI update of ``self.U`` (Eqs. 5–9), without shifting.
 
         Args:
@@ -140,7 +143,7 @@ class MPPI:
             noise: ε ``[H, K, 2]``.
 
         Returns:
-            Diagnostics: cost statistics and effective sample size.
+            Diagnostics: cost statistics and effective sample size (the rest of the StepInfo unset).
         """
         U = self.U
         v = torch.clamp(U[:, None, :] + noise, self.u_min, self.u_max)  # Eq. 5, then the bounds
@@ -158,11 +161,7 @@ class MPPI:
         if self.smoother is not None:
             U = torch.clamp(self.smoother @ U, self.u_min, self.u_max)
         self.U = U
-        return {
-            "ess": float(1.0 / w.square().sum()),
-            "cost_min": float(total.min()),
-            "cost_mean": float(total.mean()),
-        }
+        return StepInfo(ess=float(1.0 / w.square().sum()), cost_min=float(total.min()), cost_mean=float(total.mean()))
 
     @torch.no_grad()
     def predict(self, x0: torch.Tensor, t: float, U: torch.Tensor) -> torch.Tensor:
@@ -174,7 +173,7 @@ class MPPI:
 
     def reference_horizon(self, t: float, reference) -> torch.Tensor:
         """``[H, 4]`` reference at t + dt … t + H·dt."""
-        return self._tensor(reference.sample(t + self.horizon_offsets))
+        return self.as_tensor(reference.sample(t + self.horizon_offsets))
 
     @torch.no_grad()
     def act(self, state: np.ndarray, t: float, reference) -> np.ndarray:
@@ -184,21 +183,21 @@ class MPPI:
         ``predicted_next`` — the model's one-step prediction ``[5]`` under the returned control.
         """
         start = time.perf_counter()
-        x0 = self._tensor(state)
+        x0 = self.as_tensor(state)
         info = self.optimize(x0, t, self.reference_horizon(t, reference), self.sample_noise())
         u = self.U[0].clone()
         predicted = self.model.step(x0[None], u[None], t)[0]
         if self.record_horizon:
-            info["horizon"] = self.predict(x0, t, self.U).cpu().numpy().astype(float)
+            info.horizon = self.predict(x0, t, self.U).cpu().numpy().astype(float)
         self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])))  # warm start for the next call
         u_np = u.cpu().numpy().astype(float)
-        info["predicted_next"] = predicted.cpu().numpy().astype(float)
-        info["time_ms"] = 1e3 * (time.perf_counter() - start)
+        info.predicted_next = predicted.cpu().numpy().astype(float)
+        info.time_ms = 1e3 * (time.perf_counter() - start)
         self.last_info = info
         return u_np
 
 
-class MPPIWrapper:
+class MPPIWrapper(Controller):
     """Base of controllers that adapt the model of an inner :class:`MPPI` (``self.mppi``) online;
     options meant for MPPI (``record_horizon``) reach it through here."""
 

@@ -11,6 +11,7 @@ from controllers.cost import TrackingCost
 from controllers.models import DriftModel, PredictiveModel
 from controllers.mppi import MPPI, MPPIConfig, MPPIWrapper
 from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.episode import StepInfo
 from mjx_vehicle.errors import UsageError
 
 
@@ -38,7 +39,7 @@ class DisturbanceObserverMPPI(MPPIWrapper):
         self.mppi = MPPI(self.model, cost, config, vehicle, seed)
         self.nominal = PredictiveModel(vehicle).to(dtype=self.mppi.dtype)
         self.alpha, self.dt = alpha, vehicle.dt
-        self.last_info: dict = {}
+        self.last_info = StepInfo()
         self.reset()
 
     def reset(self) -> None:
@@ -48,14 +49,14 @@ class DisturbanceObserverMPPI(MPPIWrapper):
 
     @torch.no_grad()
     def act(self, state: np.ndarray, t: float, reference) -> np.ndarray:
-        x = self.mppi._tensor(state)
+        x = self.mppi.as_tensor(state)
         if self.previous is not None:
             x_prev, u_prev, t_prev = self.previous
             residual = (x - self.nominal.step(x_prev[None], u_prev[None], t_prev)[0]) / self.dt
             self.model.drift.mul_(1.0 - self.alpha).add_(self.alpha * residual)
         u = self.mppi.act(state, t, reference)
-        self.previous = (x, self.mppi._tensor(u), t)
-        info = dict(self.mppi.last_info)
-        info.setdefault("extras", {})["drift_estimate"] = self.model.drift.double().numpy().copy()
+        self.previous = (x, self.mppi.as_tensor(u), t)
+        info = self.mppi.last_info
+        info.extras["drift_estimate"] = self.model.drift.double().cpu().numpy().copy()
         self.last_info = info
         return u

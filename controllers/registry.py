@@ -1,20 +1,28 @@
-"""The controller registry. A factory takes a :class:`ControllerContext` and returns a controller
-with ``reset()``, ``act(state, t, reference)`` and ``last_info``."""
+"""The controller registry. A factory takes a :class:`ControllerContext` and returns a
+:class:`~mjx_vehicle.episode.Controller`; controllers with options register their options
+dataclass, whose keys sit in ``[controller]`` beside ``name``.
+
+Every residual kind in :data:`controllers.residuals.RESIDUALS` gets a learned-model controller,
+``KIND-mppi`` (:func:`learned_name`), registered here from the residual registry.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 from controllers.cost import CostWeights, TrackingCost
 from controllers.guard import GuardConfig, GuardedMPPI
 from controllers.models import OracleModel, PredictiveModel, learned_model
 from controllers.mppi import MPPI, MPPIConfig
 from controllers.observers import DisturbanceObserverMPPI, ObserverConfig
+from controllers.residuals import RESIDUALS, Residual
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
+from mjx_vehicle.episode import Controller
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.registry import Registry
+from mjx_vehicle.registry import Choice, Registry
 
 
 @dataclass(frozen=True)
@@ -25,11 +33,13 @@ class ControllerContext:
         vehicle: the controller's vehicle model parameters.
         mppi: MPPI hyper-parameters.
         cost: tracking-cost weights.
-        disturbance: the true δ(t) — read only by the oracle.
+        disturbance: the δ(t) realisation the plant applies — read only by the oracle.
         seed: seed for the controller's random generator.
-        model: path of a trained residual checkpoint, or "" when none was given.
+        options: the controller's own ``[controller]`` options (its registered dataclass), or None.
         guard: the learned-model guard's settings.
         observer: the disturbance observer's settings.
+        residual: a trained residual to use as it is (``train`` passes the one it is fitting),
+            instead of loading ``options.model``.
     """
 
     vehicle: VehicleParams
@@ -37,23 +47,39 @@ class ControllerContext:
     cost: CostWeights
     disturbance: Disturbance
     seed: int = 0
-    model: str = ""
+    options: object = None
     guard: GuardConfig = field(default_factory=GuardConfig)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
+    residual: Residual | None = None
 
 
-ControllerFactory = Callable[[ControllerContext], object]
+ControllerFactory = Callable[[ControllerContext], Controller]
 CONTROLLERS: Registry[ControllerFactory] = Registry("controller")
+NOMINAL = "mppi"
+"""The baseline every other controller is compared with (ratios in the tables)."""
 
 
-def _no_model(ctx: ControllerContext, name: str) -> None:
-    if ctx.model:
-        raise UsageError(f"controller {name} takes no --model / controller.model")
+@dataclass(frozen=True)
+class ControllerConfig(Choice):
+    """Section ``[controller]``: a registered controller (``name``) and its options beside it."""
+
+    registry = CONTROLLERS
+    name: str = NOMINAL
 
 
-@CONTROLLERS.register("mppi", "MPPI on the nominal kinematic bicycle")
+@dataclass(frozen=True)
+class LearnedOptions:
+    """``[controller]`` keys of a learned-model controller.
+
+    Attributes:
+        model: a trained residual checkpoint (``DIR/model.pt`` from ``train``; ``run --model``).
+    """
+
+    model: str = ""
+
+
+@CONTROLLERS.register(NOMINAL, "MPPI on the nominal kinematic bicycle")
 def nominal_mppi(ctx: ControllerContext) -> MPPI:
-    _no_model(ctx, "mppi")
     return MPPI(PredictiveModel(ctx.vehicle), TrackingCost(ctx.cost), ctx.mppi, ctx.vehicle, seed=ctx.seed)
 
 
@@ -61,27 +87,39 @@ def nominal_mppi(ctx: ControllerContext) -> MPPI:
     "oracle-mppi", "MPPI whose model adds the paper's δ(t): the plant itself on kinematic, the ceiling there"
 )
 def oracle_mppi(ctx: ControllerContext) -> MPPI:
-    _no_model(ctx, "oracle-mppi")
     model = OracleModel(ctx.vehicle, ctx.disturbance)
     return MPPI(model, TrackingCost(ctx.cost), ctx.mppi, ctx.vehicle, seed=ctx.seed)
 
 
 @CONTROLLERS.register("dob-mppi", "MPPI with a disturbance observer: filtered last-step residual held over the horizon")
 def dob_mppi(ctx: ControllerContext) -> DisturbanceObserverMPPI:
-    _no_model(ctx, "dob-mppi")
     return DisturbanceObserverMPPI(ctx.vehicle, TrackingCost(ctx.cost), ctx.mppi, ctx.seed, ctx.observer.alpha)
 
 
-def learned_mppi(ctx: ControllerContext, kind: str, residual=None) -> GuardedMPPI:
-    """MPPI over f_nom + a trained residual of ``kind`` (from ``ctx.model`` unless given), guarded."""
+def learned_name(kind: str) -> str:
+    """The learned-model controller of a residual kind."""
+    return f"{kind}-mppi"
+
+
+def trained_residual(ctx: ControllerContext, kind: str) -> Residual:
+    """``ctx.residual``, or the checkpoint ``ctx.options.model`` (which must hold a ``kind`` residual)."""
     from controllers.training import load_checkpoint
 
-    name = f"{kind}-mppi"
-    if residual is None:
-        if not ctx.model:
-            raise UsageError(f"controller {name} needs a trained residual: --model DIR/model.pt (from `train`)")
-        residual, _ = load_checkpoint(ctx.model, ctx.vehicle, kind=kind)
-    scale = residual.y_scale.double().numpy() * (ctx.vehicle.dt if kind != "mlp" else 1.0)
+    if ctx.residual is not None:
+        return ctx.residual
+    model = getattr(ctx.options, "model", "")
+    if not model:
+        raise UsageError(
+            f"controller {learned_name(kind)} needs a trained residual: --model DIR/model.pt (from `train`)"
+        )
+    residual, _ = load_checkpoint(model, ctx.vehicle, kind=kind)
+    return residual
+
+
+def learned_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
+    """MPPI over f_nom + a trained residual of ``kind``, guarded by the nominal model."""
+    residual = trained_residual(ctx, kind)
+    scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else ctx.vehicle.dt)
     return GuardedMPPI(
         learned_model(ctx.vehicle, residual),
         PredictiveModel(ctx.vehicle),
@@ -96,12 +134,10 @@ def learned_mppi(ctx: ControllerContext, kind: str, residual=None) -> GuardedMPP
     )
 
 
-for _kind, _doc in (
-    ("icode", "an ICODE residual (input-affine neural ODE, paper Eq. 10)"),
-    ("node", "a black-box neural-ODE residual"),
-    ("mlp", "a discrete-time MLP residual on the next state"),
-    ("icode-time", "an ICODE residual that also sees the episode time (not the paper's method)"),
-):
-    CONTROLLERS.register(f"{_kind}-mppi", f"MPPI on f_nom + {_doc}; guarded, needs --model")(
-        lambda ctx, _k=_kind: learned_mppi(ctx, _k)
+for _kind in RESIDUALS:
+    CONTROLLERS.add(
+        learned_name(_kind),
+        partial(learned_mppi, kind=_kind),
+        f"MPPI on f_nom + a {_kind} residual ({RESIDUALS.doc(_kind)}); guarded, needs --model",
+        options=LearnedOptions,
     )

@@ -1,5 +1,4 @@
-"""Transitions, the replay buffer D = D_rand ∪ D_task, the RK4 one-/k-step loss (paper Eq. 12),
-the trainer, and checkpoints.
+"""The RK4 one-/k-step loss (paper Eq. 12), the trainer, and checkpoints.
 
 The trainer sees transitions ``(x_t, u_t, x_{t+1})`` only; which plant produced them does not matter.
 """
@@ -7,72 +6,27 @@ The trainer sees transitions ``(x_t, u_t, x_{t+1})`` only; which plant produced 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path as FilePath
 
 import numpy as np
 import torch
 
+from controllers.excitation import Excitation
 from controllers.models import PredictiveModel, learned_model
-from controllers.residuals import CONTINUOUS, Residual, make_residual
+from controllers.residuals import RESIDUALS, Residual
+from controllers.transitions import RANDOM, TASK, Transitions
 from mjx_vehicle import __version__
 from mjx_vehicle.conventions import STATE_NAMES, VehicleParams
 from mjx_vehicle.errors import UsageError
+from mjx_vehicle.io import atomic_path
 
-RANDOM, TASK = 0, 1  # transition sources
-
-
-@dataclass
-class Transitions:
-    """N transitions. ``episode`` and ``step`` locate each one, so k-step windows can be cut.
-
-    Attributes:
-        x, x_next: ``[N, 5]``; u: ``[N, 2]``; t: ``[N]`` time of x (s);
-        source: ``[N]`` RANDOM or TASK; episode: ``[N]`` episode index; step: ``[N]`` step in it.
-    """
-
-    x: np.ndarray
-    u: np.ndarray
-    x_next: np.ndarray
-    t: np.ndarray
-    source: np.ndarray
-    episode: np.ndarray
-    step: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.x)
-
-    @classmethod
-    def from_trajectory(cls, states, controls, times, source: int, episode: int) -> Transitions:
-        n = len(controls)
-        return cls(
-            np.asarray(states[:n], float),
-            np.asarray(controls, float),
-            np.asarray(states[1 : n + 1], float),
-            np.asarray(times[:n], float),
-            np.full(n, source),
-            np.full(n, episode),
-            np.arange(n),
-        )
-
-    @classmethod
-    def concat(cls, parts: list[Transitions]) -> Transitions:
-        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in cls.__dataclass_fields__))
-
-    def select(self, mask: np.ndarray) -> Transitions:
-        return Transitions(*(getattr(self, k)[mask] for k in self.__dataclass_fields__))
-
-    def save(self, file: str | FilePath, meta: dict) -> None:
-        np.savez(file, **{k: getattr(self, k) for k in self.__dataclass_fields__}, meta=np.array(json.dumps(meta)))
-
-    @classmethod
-    def load(cls, file: str | FilePath) -> tuple[Transitions, dict]:
-        with np.load(file, allow_pickle=False) as d:
-            return cls(*(d[k] for k in cls.__dataclass_fields__)), json.loads(str(d["meta"]))
+__all__ = ["RANDOM", "TASK", "Trainer", "TrainingConfig", "Transitions", "load_checkpoint", "save_checkpoint"]
 
 
 @dataclass(frozen=True)
@@ -86,6 +40,7 @@ class TrainingConfig:
             loss before stopping; rollout_steps: k of the k-step loss (1 = the paper's Eq. 12);
             weight_decay: Adam's L2 penalty.
         rand_episodes, rand_duration: size of D_rand (random-excitation episodes of that many seconds).
+        excitation: how D_rand excites the plant (:class:`controllers.excitation.Excitation`).
     """
 
     lr: float = 5e-4
@@ -98,6 +53,7 @@ class TrainingConfig:
     weight_decay: float = 0.0
     rand_episodes: int = 20
     rand_duration: float = 10.0
+    excitation: Excitation = field(default_factory=Excitation)
 
     def __post_init__(self):
         if not self.lr > 0:
@@ -123,7 +79,7 @@ def _tensor(a, dtype=torch.float32) -> torch.Tensor:
 def one_step_errors(model: PredictiveModel, data: Transitions, dt: float) -> np.ndarray:
     """``[N, 5]`` errors x_{t+1} − model(x_t, u_t) (yaw continuous, as in the logs)."""
     with torch.no_grad():
-        pred = model.step(_tensor(data.x), _tensor(data.u), _tensor(data.t)).double().numpy()
+        pred = model.step(_tensor(data.x), _tensor(data.u), _tensor(data.t)).double().cpu().numpy()
     return data.x_next - pred
 
 
@@ -187,10 +143,9 @@ class Trainer:
         with torch.no_grad():
             nominal_next = nominal.step(x, u, 0.0)
         nominal_err = (xn - nominal_next)[train_idx]
-        target = nominal_err / dt if residual.kind in CONTINUOUS else nominal_err
+        target = nominal_err if residual.discrete else nominal_err / dt
         residual.fit_normalisation(x[train_idx], u[train_idx], target)
-        if hasattr(residual, "fit_times"):
-            residual.fit_times(tt[train_idx])
+        residual.fit_times(tt[train_idx])
         for p in residual.parameters():  # fresh weights each (re)training, seeded
             if p.dim() > 1:
                 torch.nn.init.xavier_uniform_(p)
@@ -272,10 +227,8 @@ def save_checkpoint(file: str | FilePath, residual: Residual, vehicle: VehiclePa
         "code_version": __version__,
         **extra,
     }
-    file = FilePath(file)
-    tmp = file.with_name(f".{file.name}.tmp")
-    torch.save({"header": json.dumps(header), "state_dict": residual.state_dict()}, tmp)
-    tmp.replace(file)
+    with atomic_path(file) as tmp:
+        torch.save({"header": json.dumps(header), "state_dict": residual.state_dict()}, tmp)
 
 
 def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, kind: str | None = None):
@@ -303,14 +256,10 @@ def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, 
                     f"config has {getattr(vehicle, key)}"
                 )
     try:
-        residual = make_residual(
-            header["kind"],
-            header["hidden"],
-            header["activation"],
-            header["features"],
-            header.get("clip", 4.0),
-            header.get("shared", True),
-        )
+        cls = RESIDUALS.get(header["kind"])
+        known = {f.name for f in dataclasses.fields(cls.Options)}
+        options = cls.Options(**{k: tuple(v) if isinstance(v, list) else v for k, v in header.items() if k in known})
+        residual = cls(options)
         residual.load_state_dict(state)
     except (KeyError, RuntimeError, TypeError) as exc:
         raise UsageError(f"checkpoint {file} does not match its header: {' '.join(str(exc).split())[:200]}") from None

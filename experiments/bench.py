@@ -17,9 +17,11 @@ import numpy as np
 import torch
 
 from controllers.cost import TrackingCost
+from controllers.crosscheck import make_pytorch_mppi
 from controllers.models import PredictiveModel
 from controllers.mppi import DTYPES, MPPI
 from experiments.config import Config, load_config
+from mjx_vehicle.io import atomic_write_text
 from mjx_vehicle.paths import PATHS
 
 WARMUP = 20
@@ -44,7 +46,7 @@ def _ours_step(cfg: Config):
 
 def _pytorch_mppi_step(cfg: Config):
     try:
-        ctrl, set_reference = make_pytorch_mppi(cfg)
+        ctrl, set_reference = make_pytorch_mppi(cfg.vehicle, cfg.mppi, cfg.cost)
     except ImportError:
         return None
     torch.manual_seed(cfg.seed)
@@ -74,45 +76,6 @@ def time_both(cfg: Config, steps: int) -> tuple[np.ndarray, np.ndarray | None]:
             out[c].append(time.perf_counter() - start)
     ours = 1e3 * np.array(out[0][WARMUP:])
     return ours, (1e3 * np.array(out[1][WARMUP:]) if controllers[1] is not None else None)
-
-
-def make_pytorch_mppi(cfg: Config):
-    """pytorch-mppi's MPPI set up on our model, cost and bounds; returns (controller, set_reference)."""
-    from pytorch_mppi import MPPI as TorchMPPI
-
-    dtype = DTYPES[cfg.mppi.dtype]
-    model = PredictiveModel(cfg.vehicle).to(dtype=dtype)
-    cost = TrackingCost(cfg.cost)
-    holder = {}
-
-    def dynamics(x, u, k):
-        return model.step(x, u, holder["t"] + k * cfg.vehicle.dt)
-
-    def running_cost(x, u, k):
-        return cost.running(x, holder["ref"][k])
-
-    def terminal_cost(states, actions):
-        return cost.terminal(states[0, :, -1], holder["ref"][-1])
-
-    ctrl = TorchMPPI(
-        dynamics,
-        running_cost,
-        5,
-        torch.diag(torch.tensor(cfg.mppi.noise_cov, dtype=dtype)),
-        num_samples=cfg.mppi.num_samples,
-        horizon=cfg.mppi.horizon,
-        lambda_=cfg.mppi.temperature,
-        u_min=torch.tensor(cfg.vehicle.u_min, dtype=dtype),
-        u_max=torch.tensor(cfg.vehicle.u_max, dtype=dtype),
-        terminal_state_cost=terminal_cost,
-        step_dependent_dynamics=True,
-        U_init=torch.zeros(cfg.mppi.horizon, 2, dtype=dtype),
-    )
-
-    def set_reference(t: float, ref: torch.Tensor) -> None:
-        holder["t"], holder["ref"] = t, ref
-
-    return ctrl, set_reference
 
 
 def _summary(ms: np.ndarray | None) -> dict:
@@ -162,7 +125,5 @@ def run_bench(presets: list[str], steps: int = 100, out: FilePath | None = None,
     if out is not None:
         out = FilePath(out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text(json.dumps(result, indent=2) + "\n")
-        tmp.replace(out)
+        atomic_write_text(out, json.dumps(result, indent=2) + "\n")
     return result

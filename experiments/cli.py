@@ -50,11 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--camera", default="chase", help="camera for --video (chase or top)")
     run.add_argument("--out", required=True, type=FilePath, help="a new directory for the results")
 
+    from controllers.residuals import RESIDUALS
+
     train = sub.add_parser("train", help="learn a residual with data aggregation → DIR/model.pt")
     _episode_options(train)
-    train.add_argument(
-        "--residual", choices=("icode", "node", "mlp", "icode-time"), help="residual kind (config residual.kind)"
-    )
+    train.add_argument("--residual", choices=RESIDUALS.names(), help="residual kind (config residual.kind)")
     _config_options(train)
     train.add_argument("--out", required=True, type=FilePath, help="a new directory for the model and data")
 
@@ -109,20 +109,28 @@ def _resolve(args):
 
 
 def cmd_list(args) -> int:
+    import dataclasses
+
     from controllers.registry import CONTROLLERS
+    from controllers.residuals import RESIDUALS
     from experiments.config import presets
     from mjx_vehicle.paths import PATHS
     from mjx_vehicle.plants import PLANTS
 
-    for title, registry in (("plants", PLANTS), ("paths", PATHS), ("controllers", CONTROLLERS)):
+    registries = (
+        ("plants (config [plant] name / --plant)", PLANTS),
+        ("paths (config [path] name / --path)", PATHS),
+        ("controllers (config [controller] name / --controller)", CONTROLLERS),
+        ("residuals (config [residual] kind / train --residual)", RESIDUALS),
+    )
+    for title, registry in registries:
         print(f"{title}:")
         for name in registry:
-            print(f"  {name:14s} {registry.doc(name)}")
-    print("residuals (config residual.kind / train --residual):")
-    print("  icode          f(x) + Σ g_j(x) u_j, input-affine neural ODE (paper Eq. 10)")
-    print("  node           black-box neural ODE h(x, u)")
-    print("  mlp            discrete-time residual on the next state (Nagabandi et al. 2018)")
-    print("  icode-time     ICODE that also sees the episode time (not the paper's method; a probe of δ(t))")
+            entry = registry.entry(name)
+            print(f"  {name:16s} {entry.doc}")
+            if entry.options is not None:
+                keys = ", ".join(f.name for f in dataclasses.fields(entry.options))
+                print(f"  {'':16s} options: {keys}")
     print("presets:")
     print("  " + ", ".join(presets()))
     return 0
@@ -130,7 +138,7 @@ def cmd_list(args) -> int:
 
 def cmd_run(args) -> int:
     if args.video:
-        from mjx_vehicle.render import select_gl
+        from mjx_vehicle.gl import select_gl
 
         select_gl(args.gl)  # before anything imports mujoco
     from experiments.runner import build_parts, check_out_dir, run_config, write_run
@@ -138,14 +146,14 @@ def cmd_run(args) -> int:
     cfg = _resolve(args)
     check_out_dir(args.out)
     parts = build_parts(cfg)  # bad input fails here, before anything runs or is written
-    if args.video and getattr(parts[1], "renderable", None) is None:
+    if args.video and parts.plant.renderable is None:
         raise UsageError(f"--video needs a renderable plant; plant {cfg.plant.name} has no scene")
-    log, metrics, path, plant = run_config(cfg, record_horizon=args.video, parts=parts)
-    model = plant.renderable[0] if args.video else None
-    write_run(cfg, args.out, log, metrics, path, video_model=model, camera=args.camera)
+    log, metrics = run_config(cfg, record_horizon=args.video, parts=parts)
+    model = parts.plant.renderable[0] if args.video else None
+    write_run(cfg, args.out, log, metrics, parts.path, video_model=model, camera=args.camera)
     status = f"FAILED ({log.failure_reason})" if log.failed else "ok"
     print(
-        f"{cfg.controller.name} on {path.name} ({cfg.plant.name}, seed {cfg.seed}): {status}; "
+        f"{cfg.controller.name} on {parts.path.name} ({cfg.plant.name}, seed {cfg.seed}): {status}; "
         f"RMSE x {metrics['rmse_x']:.3f} m, y {metrics['rmse_y']:.3f} m, yaw {metrics['rmse_yaw']:.3f} rad, "
         f"cross-track {metrics['cross_track_rmse']:.3f} m; control {metrics['control_ms_median']:.1f} ms median "
         f"→ {args.out}"
@@ -154,13 +162,12 @@ def cmd_run(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from experiments.runner import build_path, build_plant, check_out_dir
+    from experiments.runner import build_world, check_out_dir
     from experiments.train import write_training
 
     cfg = _resolve(args)
     check_out_dir(args.out)
-    build_path(cfg)
-    build_plant(cfg)
+    build_world(cfg)  # bad input fails here, before anything runs or is written
     report = write_training(cfg, args.out)
     held = report["held_out"]
     parts = [f"{k}: one-step error {-v['normalised_reduction']:+.0%} vs nominal" for k, v in held.items()]
@@ -172,7 +179,7 @@ def cmd_train(args) -> int:
 
 
 def cmd_render(args) -> int:
-    from mjx_vehicle.render import select_gl
+    from mjx_vehicle.gl import select_gl
 
     select_gl(args.gl)
     from experiments.runner import render_dir

@@ -1,7 +1,10 @@
 """Typed, validated configuration: defaults ← preset ← config files ← ``--set`` ← CLI flags.
 
 Every section is a frozen dataclass owned by the part that reads it; :class:`Config` composes
-them. Unknown keys, wrong types and out-of-range values raise :class:`UsageError` naming the key.
+them. ``[plant]``, ``[controller]`` and ``[residual]`` are :class:`~mjx_vehicle.registry.Choice`
+sections: they name a registry entry and hold that entry's own options, written flat beside the
+name. Unknown keys, wrong types and out-of-range values raise :class:`UsageError` naming the key
+(and, for a choice section, the entry it is unknown to).
 """
 
 from __future__ import annotations
@@ -18,16 +21,18 @@ from controllers.cost import CostWeights
 from controllers.guard import GuardConfig
 from controllers.mppi import MPPIConfig
 from controllers.observers import ObserverConfig
+from controllers.registry import ControllerConfig
+from controllers.residuals import ResidualConfig
 from controllers.training import TrainingConfig
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import EpisodeConfig
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.plants.base import PlantConfig
+from mjx_vehicle.plants import PlantConfig
+from mjx_vehicle.registry import Choice
+from mjx_vehicle.render import RenderConfig
 
 PRESET_DIR = FilePath(__file__).parent / "configs"
-RESIDUAL_KINDS = ("icode", "node", "mlp", "icode-time")
-ACTIVATIONS = ("softplus", "tanh", "relu", "elu", "silu")
 
 
 @dataclass(frozen=True)
@@ -36,70 +41,6 @@ class PathConfig:
 
     name: str = "figure8"
     file: str = ""
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Section ``[controller]``: a registered controller and, for learned ones, a checkpoint."""
-
-    name: str = "mppi"
-    model: str = ""
-
-
-@dataclass(frozen=True)
-class ResidualConfig:
-    """Section ``[residual]`` (read by ``train``).
-
-    Attributes:
-        kind: icode, node, mlp, or icode-time (ICODE with a time input: not the paper's method).
-        hidden, activation: Table I ([256, 256], Softplus; 3 linear layers).
-        features: what the networks see of the state — ``xy`` (position), ``heading`` (sin θ, cos θ),
-            ``speed``, ``steer``. The default is the whole state, as in the paper's f(x).
-        clip: normalised inputs are clamped to ±clip standard deviations of the training data.
-        shared: ICODE with separate f and g networks (False, the paper's Fig. 1) or one trunk with
-            two heads (True; cheaper, less accurate — docs/results.md).
-    """
-
-    kind: str = "icode"
-    hidden: tuple[int, ...] = (256, 256)
-    activation: str = "softplus"
-    features: tuple[str, ...] = ("xy", "heading", "speed", "steer")
-    clip: float = 4.0
-    shared: bool = False
-
-    def __post_init__(self):
-        from controllers.residuals import FEATURES
-
-        if (
-            not self.features
-            or any(f not in FEATURES for f in self.features)
-            or len(set(self.features)) != len(self.features)
-        ):
-            raise UsageError(
-                f"residual.features must be distinct names from {', '.join(FEATURES)}, got {list(self.features)}"
-            )
-        if not self.clip > 0:
-            raise UsageError(f"residual.clip must be > 0, got {self.clip}")
-        if self.kind not in RESIDUAL_KINDS:
-            raise UsageError(f"residual.kind must be one of {', '.join(RESIDUAL_KINDS)}, got {self.kind!r}")
-        if not self.hidden or any(h < 1 for h in self.hidden):
-            raise UsageError(f"residual.hidden must be a non-empty list of positive widths, got {list(self.hidden)}")
-        if self.activation not in ACTIVATIONS:
-            raise UsageError(f"residual.activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
-
-
-@dataclass(frozen=True)
-class RenderConfig:
-    """Section ``[render]``: video size (px) and frame rate (frames per simulated second)."""
-
-    width: int = 640
-    height: int = 480
-    fps: int = 20
-
-    def __post_init__(self):
-        for key in ("width", "height", "fps"):
-            if getattr(self, key) < 1:
-                raise UsageError(f"render.{key} must be ≥ 1, got {getattr(self, key)}")
 
 
 @dataclass(frozen=True)
@@ -197,20 +138,40 @@ def _convert(value, hint, key: str):
     raise TypeError(f"unsupported config annotation {hint!r} for {key}")  # a programming error
 
 
-def _build(cls, data: dict, prefix: str = ""):
+def _build_choice(cls: type[Choice], data: dict, prefix: str) -> Choice:
+    """A choice section: the selector picks the registry entry, whose options dataclass takes the rest."""
+    key = cls.selector
+    default = next(f.default for f in dataclasses.fields(cls) if f.name == "name")
+    name = _convert(data.get(key, default), str, prefix + key)
+    entry = cls.registry.entry(name)
+    rest = {k: v for k, v in data.items() if k != key}
+    owner = f"{cls.registry.kind} {name}"
+    if entry.options is None:
+        if rest:
+            raise UsageError(f"unknown config key {prefix}{sorted(rest)[0]}: {owner} has no options")
+        return cls(name=name)
+    return cls(name=name, options=_build(entry.options, rest, prefix, owner))
+
+
+def _build(cls, data: dict, prefix: str = "", owner: str = ""):
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        where = f"section [{prefix.rstrip('.')}]" if prefix else "the top level"
-        raise UsageError(f"unknown config key {prefix}{unknown[0]} (known in {where}: {', '.join(fields)})")
+        if owner:
+            where = f"for {owner} (its keys: {', '.join(fields)})"
+        else:
+            section = f"section [{prefix.rstrip('.')}]" if prefix else "the top level"
+            where = f"(known in {section}: {', '.join(fields)})"
+        raise UsageError(f"unknown config key {prefix}{unknown[0]} {where}")
     kwargs = {}
     for name, value in data.items():
         hint = hints[name]
         if dataclasses.is_dataclass(hint):
             if not isinstance(value, dict):
                 raise UsageError(f"config key {prefix}{name} must be a table [{prefix}{name}], got {_describe(value)}")
-            kwargs[name] = _build(hint, value, f"{prefix}{name}.")
+            builder = _build_choice if issubclass(hint, Choice) else _build
+            kwargs[name] = builder(hint, value, f"{prefix}{name}.")
         else:
             if isinstance(value, dict):
                 raise UsageError(f"config key {prefix}{name} is a value, not a table")
@@ -287,7 +248,10 @@ def load_config(
 
 
 def to_dict(cfg) -> dict:
-    """Nested plain dict of a config, scalars before tables (TOML needs that order)."""
+    """Nested plain dict of a config, scalars before tables (TOML needs that order); a choice
+    section is its selector followed by its entry's options."""
+    if isinstance(cfg, Choice):
+        return {cfg.selector: cfg.name, **(to_dict(cfg.options) if cfg.options is not None else {})}
     scalars, tables = {}, {}
     for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)

@@ -13,8 +13,9 @@ for path in ellipse sine figure8; do
     for ctrl in $CONTROLLERS; do
       dir="$OUT/runs-phase/$PLANT-$path-$ctrl-s$seed"
       [ -f "$dir/metrics.json" ] && continue
-      model=()
-      case "$ctrl" in icode-mppi|node-mppi|mlp-mppi|icode-time-mppi) model=(--model "$OUT/train/$PLANT-$path-${ctrl%-mppi}/model.pt");; esac
+      model=()  # a learned controller KIND-mppi takes the model trained for KIND, when there is one
+      ckpt="$OUT/train/$PLANT-$path-${ctrl%-mppi}/model.pt"
+      [ -f "$ckpt" ] && model=(--model "$ckpt")
       "$MJX" run --plant "$PLANT" --path "$path" --controller "$ctrl" "${model[@]}" --seed "$seed" \
         --set disturbance.random_phase=true --out "$dir" &
       [ "$(jobs -r | wc -l)" -ge 2 ] && wait -n

@@ -1,108 +1,93 @@
-"""Composition: a :class:`Config` → path, plant and controller → one episode → files on disk."""
+"""Composition: a :class:`Config` → the parts of one episode (built once) → the episode → files."""
 
 from __future__ import annotations
 
-import json
-import math
-import os
-import shutil
-from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path as FilePath
 
-import numpy as np
 import torch
 
 from controllers.registry import CONTROLLERS, ControllerContext
+from controllers.residuals import Residual
 from experiments.config import Config, dumps
-from mjx_vehicle.episode import EpisodeLog, run_episode
+from mjx_vehicle.disturbance import Disturbance
+from mjx_vehicle.episode import Controller, EpisodeLog, run_episode
 from mjx_vehicle.errors import UsageError
+from mjx_vehicle.io import atomic_dir, json_dumps
 from mjx_vehicle.metrics import episode_metrics
 from mjx_vehicle.paths import PATHS, Path, load_csv_path
-from mjx_vehicle.plants import PLANTS
+from mjx_vehicle.plants import PLANTS, Plant
+
+
+@dataclass
+class World:
+    """What the controller does not own: the path, the disturbance realisation and the plant
+    that applies it."""
+
+    path: Path
+    disturbance: Disturbance
+    plant: Plant
+
+
+@dataclass
+class EpisodeParts(World):
+    """A :class:`World` and the controller that drives it (whose context saw the same realisation)."""
+
+    controller: Controller
 
 
 def build_path(cfg: Config) -> Path:
     return load_csv_path(cfg.path.file) if cfg.path.file else PATHS.get(cfg.path.name)()
 
 
-def build_plant(cfg: Config):
-    return PLANTS.get(cfg.plant.name)(cfg.vehicle, cfg.disturbance.realize(cfg.seed), cfg.plant)
+def build_world(cfg: Config) -> World:
+    """Path, δ(t) realised once for ``cfg.seed``, and the plant; bad input raises UsageError."""
+    disturbance = cfg.disturbance.realize(cfg.seed)
+    plant = PLANTS.get(cfg.plant.name)(cfg.vehicle, disturbance, cfg.plant.options)
+    return World(build_path(cfg), disturbance, plant)
 
 
-def build_controller(cfg: Config):
-    ctx = ControllerContext(
+def controller_context(
+    cfg: Config, disturbance: Disturbance, seed: int | None = None, residual: Residual | None = None
+) -> ControllerContext:
+    """The context a controller factory gets: ``cfg``'s sections, the disturbance realisation the
+    plant applies, and (for ``train``) a residual in memory."""
+    return ControllerContext(
         vehicle=cfg.vehicle,
         mppi=cfg.mppi,
         cost=cfg.cost,
-        disturbance=cfg.disturbance.realize(cfg.seed),
-        seed=cfg.seed,
-        model=cfg.controller.model,
+        disturbance=disturbance,
+        seed=cfg.seed if seed is None else seed,
+        options=cfg.controller.options,
         guard=cfg.guard,
         observer=cfg.observer,
+        residual=residual,
     )
-    return CONTROLLERS.get(cfg.controller.name)(ctx)
 
 
-def build_parts(cfg: Config) -> tuple[Path, object, object]:
-    """``(path, plant, controller)`` from ``cfg``; bad input raises UsageError before anything runs."""
-    return build_path(cfg), build_plant(cfg), build_controller(cfg)
+def build_parts(cfg: Config) -> EpisodeParts:
+    """Everything one episode of ``cfg`` needs, built once (``run``, ``study`` and ``train`` share it)."""
+    world = build_world(cfg)
+    controller = CONTROLLERS.get(cfg.controller.name)(controller_context(cfg, world.disturbance))
+    return EpisodeParts(world.path, world.disturbance, world.plant, controller)
 
 
-def run_config(cfg: Config, record_horizon: bool = False, parts=None) -> tuple[EpisodeLog, dict, Path, object]:
+def run_config(cfg: Config, record_horizon: bool = False, parts: EpisodeParts | None = None) -> tuple[EpisodeLog, dict]:
     """Run one episode of ``cfg`` (with ``parts`` from :func:`build_parts`, or built here) and
-    compute its metrics.
-
-    Returns ``(log, metrics, path, plant)``. ``record_horizon`` asks a sampling controller to log
-    its predicted trajectory at every step (for videos).
-    """
+    compute its metrics. ``record_horizon`` asks the controller to log its predicted trajectory at
+    every step (for videos)."""
     torch.set_num_threads(cfg.threads)
-    path, plant, controller = parts or build_parts(cfg)
-    if record_horizon and hasattr(controller, "record_horizon"):
-        controller.record_horizon = True
+    parts = parts or build_parts(cfg)
+    parts.controller.record_horizon = record_horizon
     meta = {"plant": cfg.plant.name, "controller": cfg.controller.name}
-    log = run_episode(plant, controller, path, cfg.duration, cfg.seed, cfg.episode, meta)
-    return log, episode_metrics(log, path), path, plant
-
-
-def json_dumps(data) -> str:
-    """JSON with NaN/inf written as null (strict JSON has no NaN)."""
-
-    def clean(value):
-        if isinstance(value, float) and not math.isfinite(value):
-            return None
-        if isinstance(value, dict):
-            return {k: clean(v) for k, v in value.items()}
-        if isinstance(value, list | tuple):
-            return [clean(v) for v in value]
-        if isinstance(value, np.generic):
-            return clean(value.item())
-        return value
-
-    return json.dumps(clean(data), indent=2) + "\n"
+    log = run_episode(parts.plant, parts.controller, parts.path, cfg.duration, cfg.seed, cfg.episode, meta)
+    return log, episode_metrics(log, parts.path)
 
 
 def check_out_dir(out: FilePath) -> None:
     """Refuse an output directory that already holds files (nothing is ever overwritten)."""
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"--out {out} already exists and is not empty; choose a new directory")
-
-
-@contextmanager
-def atomic_dir(out: FilePath):
-    """Yield a temporary sibling directory; on success it becomes ``out``, on error it vanishes."""
-    check_out_dir(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if out.exists():
-        out.rmdir()
-    os.replace(tmp, out)
 
 
 def write_run(
@@ -112,6 +97,7 @@ def write_run(
     ``video.mp4`` when ``video_model`` is given) — all or nothing."""
     from mjx_vehicle.plotting import plot_trajectory
 
+    check_out_dir(out)
     with atomic_dir(out) as tmp:
         (tmp / "config.toml").write_text(dumps(cfg))
         log.save(tmp / "episode.npz")
@@ -121,8 +107,7 @@ def write_run(
         if video_model is not None:
             from mjx_vehicle.render import render_video
 
-            r = cfg.render
-            render_video(video_model, log, path, tmp / "video.mp4", r.width, r.height, r.fps, camera=camera)
+            render_video(video_model, log, path, tmp / "video.mp4", cfg.render, camera=camera)
 
 
 def render_dir(run_dir: FilePath, camera: str = "chase") -> FilePath:
@@ -138,10 +123,9 @@ def render_dir(run_dir: FilePath, camera: str = "chase") -> FilePath:
         log = EpisodeLog.load(log_file)
     except (OSError, ValueError, KeyError) as exc:
         raise UsageError(f"cannot read {log_file}: {exc}") from None
-    plant = build_plant(cfg)
-    if getattr(plant, "renderable", None) is None:
+    world = build_world(cfg)
+    if world.plant.renderable is None:
         raise UsageError(f"plant {cfg.plant.name} has no scene to render")
-    r = cfg.render
     out = run_dir / "video.mp4"
-    render_video(plant.renderable[0], log, build_path(cfg), out, r.width, r.height, r.fps, camera=camera)
+    render_video(world.plant.renderable[0], log, world.path, out, cfg.render, camera=camera)
     return out

@@ -18,17 +18,17 @@ import concurrent.futures as futures
 import dataclasses
 import json
 import multiprocessing
-import os
 import sys
 import time
 from pathlib import Path as FilePath
 
 import numpy as np
 
-from experiments.config import Config, ControllerConfig, PathConfig, dumps, loads
-from experiments.runner import build_parts, build_path, json_dumps, run_config
+from experiments.config import Config, PathConfig, dumps, loads
+from experiments.runner import build_parts, build_path, run_config
 from mjx_vehicle.episode import EpisodeLog
 from mjx_vehicle.errors import UsageError
+from mjx_vehicle.io import atomic_path, atomic_write_text, json_dumps
 
 TABLE_METRICS = (
     ("rmse_x", "X error (m)"),
@@ -41,38 +41,36 @@ TABLE_METRICS = (
 )
 
 
-def write_atomic(file: FilePath, text: str) -> None:
-    tmp = file.with_name(f".{file.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    tmp.replace(file)
+def episode_name(plant: str, path: str, controller: str, seed: int) -> str:
+    """The one spelling of an episode's name in a study directory (``episodes/NAME.npz``)."""
+    return f"{plant}_{path}_{controller}_s{seed}"
 
 
 def episode_configs(cfg: Config) -> dict[str, Config]:
-    """Name → config of each episode the study runs."""
+    """Name → config of each episode the study runs. Switching the plant or the controller keeps
+    the options the two entries share (the ``[plant]`` options apply to that plant's episodes)."""
     out = {}
     for plant in cfg.study.plants:
         for path in cfg.study.paths:
             for controller in cfg.study.controllers:
                 for seed in cfg.study.seeds:
-                    name = f"{plant}_{path}_{controller}_s{seed}"
-                    out[name] = dataclasses.replace(
+                    out[episode_name(plant, path, controller, seed)] = dataclasses.replace(
                         cfg,
                         seed=seed,
-                        plant=dataclasses.replace(cfg.plant, name=plant),
+                        plant=cfg.plant.switch(plant),
                         path=PathConfig(name=path),
-                        controller=ControllerConfig(name=controller, model=""),
+                        controller=cfg.controller.switch(controller),
                     )
     return out
 
 
 def _run_one(name: str, cfg_text: str, episodes_dir: str) -> tuple[str, dict]:
     cfg = loads(cfg_text)
-    log, metrics, _, _ = run_config(cfg)
+    log, metrics = run_config(cfg)
     folder = FilePath(episodes_dir)
-    tmp = folder / f".{name}.tmp-{os.getpid()}.npz"
-    log.save(tmp)
-    tmp.replace(folder / f"{name}.npz")
-    write_atomic(folder / f"{name}.json", json_dumps(metrics))
+    with atomic_path(folder / f"{name}.npz") as tmp:
+        log.save(tmp)
+    atomic_write_text(folder / f"{name}.json", json_dumps(metrics))
     return name, metrics
 
 
@@ -82,7 +80,7 @@ def aggregate(cfg: Config, metrics: dict[str, dict]) -> list[dict]:
     for plant in cfg.study.plants:
         for path in cfg.study.paths:
             for controller in cfg.study.controllers:
-                runs = [metrics[f"{plant}_{path}_{controller}_s{s}"] for s in cfg.study.seeds]
+                runs = [metrics[episode_name(plant, path, controller, s)] for s in cfg.study.seeds]
                 row = {
                     "plant": plant,
                     "path": path,
@@ -134,7 +132,7 @@ def _prepare(cfg: Config, out: FilePath) -> None:
     for sub in ("episodes", "tables", "figures"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     if not saved.exists():
-        write_atomic(saved, text)
+        atomic_write_text(saved, text)
 
 
 def run_study(cfg: Config, out: FilePath, workers: int = 1) -> dict:
@@ -177,11 +175,11 @@ def run_study(cfg: Config, out: FilePath, workers: int = 1) -> dict:
                 report(*job.result())
 
     rows = aggregate(cfg, metrics)
-    write_atomic(out / "tables" / "table2.md", table_markdown(rows))
-    write_atomic(out / "tables" / "table2.csv", table_csv(rows))
+    atomic_write_text(out / "tables" / "table2.md", table_markdown(rows))
+    atomic_write_text(out / "tables" / "table2.csv", table_csv(rows))
     _figures(cfg, out)
     summary = {"episodes": {k: metrics[k] for k in configs}, "table": rows}
-    write_atomic(out / "summary.json", json_dumps(summary))
+    atomic_write_text(out / "summary.json", json_dumps(summary))
     print(table_markdown(rows))
     return summary
 
@@ -194,10 +192,8 @@ def _figures(cfg: Config, out: FilePath) -> None:
         for path_name in cfg.study.paths:
             path = build_path(dataclasses.replace(cfg, path=PathConfig(name=path_name)))
             logs = {
-                c: EpisodeLog.load(out / "episodes" / f"{plant}_{path_name}_{c}_s{seed}.npz")
+                c: EpisodeLog.load(out / "episodes" / f"{episode_name(plant, path_name, c, seed)}.npz")
                 for c in cfg.study.controllers
             }
-            file = out / "figures" / f"trajectories_{plant}_{path_name}.png"
-            tmp = file.with_name(f".{file.stem}.tmp-{os.getpid()}.png")
-            plot_trajectory(logs, path, tmp, title=f"{path_name} on {plant} (seed {seed})")
-            tmp.replace(file)
+            with atomic_path(out / "figures" / f"trajectories_{plant}_{path_name}.png") as tmp:
+                plot_trajectory(logs, path, tmp, title=f"{path_name} on {plant} (seed {seed})")

@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from controllers.registry import NOMINAL
 from experiments.config import loads
+from mjx_vehicle.conventions import POSE, SPEED, STEER
 
 COLUMNS = (
     ("rmse_x", "X (m)"),
@@ -52,10 +54,10 @@ def ratios(root: Path, baseline: Path | None = None) -> str:
     path (from ``baseline`` when given, else from ``root``), as ``X / Y``."""
     groups = _groups(root)
     base = _groups(baseline) if baseline is not None else groups
-    ctrls = sorted({c for (_, _, c) in groups if c != "mppi"})
+    ctrls = sorted({c for (_, _, c) in groups if c != NOMINAL})
     lines = ["| plant | path | " + " | ".join(ctrls) + " |", "|" + "---|" * (len(ctrls) + 2)]
     for plant, path in sorted({(p, q) for (p, q, _) in groups}):
-        nominal = base.get((plant, path, "mppi"))
+        nominal = base.get((plant, path, NOMINAL))
         if not nominal:
             continue
         nx, ny = (np.mean([r[k] for r in nominal]) for k in ("rmse_x", "rmse_y"))
@@ -113,24 +115,23 @@ def held_out(root: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-# A typical excursion of one MPPI sample from the task trajectory: speed, steering, and one noise
-# standard deviation of each control (Σ = diag(0.1, 0.5), Table I).
-EXCURSIONS = (("speed", 3, 0.5), ("steer", 4, 0.1))
-CONTROL_EXCURSION = (0.1**0.5, 0.5**0.5)
+# A typical excursion of one MPPI sample from the task trajectory in speed and steering; the
+# control moves by one noise standard deviation of MPPI's Σ (the config's mppi.noise_cov).
+EXCURSIONS = (("speed", SPEED, 0.5), ("steer", STEER, 0.1))
 
 
-def input_sensitivity(residual, data) -> dict[str, float]:
+def input_sensitivity(residual, data, noise_cov) -> dict[str, float]:
     """How far ``residual``'s pose output (x, y, θ) moves on ``data``'s transitions when speed,
-    steering or the control moves by a typical MPPI-sample excursion (:data:`EXCURSIONS`,
-    :data:`CONTROL_EXCURSION`, each ±), in units of the residual's own RMS there (mean over x, y, θ
+    steering or the control moves by a typical MPPI-sample excursion (:data:`EXCURSIONS`, and
+    ±√``noise_cov`` for the control), in units of the residual's own RMS there (mean over x, y, θ
     and over + and −)."""
     x, u = torch.as_tensor(data.x, dtype=torch.float32), torch.as_tensor(data.u, dtype=torch.float32)
     t = torch.as_tensor(data.t, dtype=torch.float32)
 
     def pose(xx, uu):
         with torch.no_grad():
-            out = residual(xx, uu, t) if getattr(residual, "uses_time", False) else residual(xx, uu)
-        return out[:, :3].double().numpy()
+            out = residual(xx, uu, t) if residual.uses_time else residual(xx, uu)
+        return out[:, POSE].double().cpu().numpy()
 
     base = pose(x, u)
     size = np.sqrt((base**2).mean(0)).clip(min=1e-12)
@@ -144,7 +145,7 @@ def input_sensitivity(residual, data) -> dict[str, float]:
         up[:, i] += d
         down[:, i] -= d
         out[name] = moved(((up, u), (down, u)))
-    du = torch.tensor(CONTROL_EXCURSION, dtype=torch.float32)
+    du = torch.tensor(np.sqrt(noise_cov), dtype=torch.float32)
     out["control"] = moved(((x, u + du), (x, u - du)))
     return out
 
@@ -164,7 +165,7 @@ def sensitivity(root: Path) -> str:
         task = data.select(data.source == TASK)
         if len(task) == 0:
             continue
-        s = input_sensitivity(residual, task)
+        s = input_sensitivity(residual, task, cfg.mppi.noise_cov)
         lines.append(
             f"| {cfg.plant.name} | {cfg.path.name} | {header['kind']} | {', '.join(header['features'])} | "
             + " | ".join(f"{s[k]:.0%}" for k in ("speed", "steer", "control"))

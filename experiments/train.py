@@ -11,78 +11,16 @@ from pathlib import Path as FilePath
 import numpy as np
 import torch
 
+from controllers.excitation import collect_random
 from controllers.models import PredictiveModel, learned_model
-from controllers.registry import ControllerContext, learned_mppi
+from controllers.registry import CONTROLLERS, learned_name
 from controllers.residuals import make_residual
 from controllers.training import RANDOM, TASK, Trainer, Transitions, error_report, save_checkpoint
 from experiments.config import Config, dumps
-from experiments.runner import atomic_dir, build_path, build_plant, json_dumps
+from experiments.runner import build_world, check_out_dir, controller_context
 from mjx_vehicle.episode import run_episode
+from mjx_vehicle.io import atomic_dir, json_dumps
 from mjx_vehicle.metrics import episode_metrics
-from mjx_vehicle.paths import Path
-
-
-def collect_random(plant, path: Path, cfg: Config) -> Transitions:
-    """D_rand: random excitation that covers the envelope MPPI explores.
-
-    Each episode starts at a random point of the path (random time along it), with a random
-    heading offset (±0.6 rad), speed (0.3–1.3× the path's top speed) and steering. Controls are
-    piecewise-constant random values held for 0.1–0.6 s: a uniform in ±a_max, ω uniform in ±ω_max
-    (covering Σ's scale, std 0.71 rad/s), biased back when the speed leaves [0, 1.5× top speed] or
-    |δ| passes 0.8 rad (so steering explores most of what the bounds allow). An episode also ends
-    when the car is more than 8 m from the path.
-    """
-    tr = cfg.training
-    v = cfg.vehicle
-    dt = v.dt
-    ref_speed = path.sample(np.linspace(0.0, cfg.duration, 200))[:, 3].max()
-    distance = path.projector(0.0, cfg.duration + 1.0)
-    parts = []
-    for e in range(tr.rand_episodes):
-        rng = np.random.default_rng([cfg.seed, 7, e])
-        ref = path.sample([rng.uniform(0.0, cfg.duration)])[0]
-        x0 = np.array(
-            [ref[0], ref[1], ref[2] + rng.uniform(-0.6, 0.6), rng.uniform(0.3, 1.3) * ref_speed, rng.uniform(-0.3, 0.3)]
-        )
-        state = plant.reset(int(cfg.seed * 1000 + e), x0)
-        states, controls, times = [state], [], [0.0]
-        u, hold = np.zeros(2), 0
-        for _ in range(round(tr.rand_duration / dt)):
-            if hold <= 0:
-                u = rng.uniform(v.u_min, v.u_max)
-                hold = int(rng.integers(2, 13))
-            hold -= 1
-            a, w = u
-            if state[3] > 1.5 * ref_speed:
-                a = -abs(a)
-            elif state[3] < 0.0:
-                a = abs(a)
-            if abs(state[4]) > 0.8:
-                w = -np.sign(state[4]) * abs(w)
-            u_applied = np.array([a, w])
-            state = plant.step(u_applied)
-            if not np.isfinite(state).all():
-                break
-            states.append(state)
-            controls.append(u_applied)
-            times.append(plant.time)
-            if distance(state[:2])[0] > 8.0:
-                break
-        if controls:
-            parts.append(Transitions.from_trajectory(np.array(states), np.array(controls), np.array(times), RANDOM, e))
-    return Transitions.concat(parts)
-
-
-def _context(cfg: Config, seed: int) -> ControllerContext:
-    return ControllerContext(
-        vehicle=cfg.vehicle,
-        mppi=cfg.mppi,
-        cost=cfg.cost,
-        disturbance=cfg.disturbance,
-        seed=seed,
-        guard=cfg.guard,
-        observer=cfg.observer,
-    )
 
 
 def split_report(residual, cfg: Config, data: Transitions, val_idx: np.ndarray) -> dict:
@@ -105,30 +43,24 @@ def train(cfg: Config, progress: bool = True):
     """Run the aggregation loop. Returns ``(residual, data, report)``."""
     torch.set_num_threads(cfg.threads)
     start = time.perf_counter()
-    plant, path = build_plant(cfg), build_path(cfg)
-    kind = cfg.residual.kind
+    world = build_world(cfg)
+    plant, path = world.plant, world.path
+    kind, tr = cfg.residual.kind, cfg.training
     say = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress else (lambda msg: None)
-    say(
-        f"collecting D_rand: {cfg.training.rand_episodes} episodes × {cfg.training.rand_duration:g} s "
-        f"on {cfg.plant.name}"
+    say(f"collecting D_rand: {tr.rand_episodes} episodes × {tr.rand_duration:g} s on {cfg.plant.name}")
+    data = collect_random(
+        plant, path, cfg.vehicle, tr.excitation, tr.rand_episodes, tr.rand_duration, cfg.duration, cfg.seed
     )
-    data = collect_random(plant, path, cfg)
-    r = cfg.residual
-    residual = make_residual(kind, r.hidden, r.activation, r.features, r.clip, r.shared)
-    trainer = Trainer(cfg.vehicle, cfg.training, seed=cfg.seed, progress=progress)
+    residual = make_residual(kind, cfg.residual.options)
+    trainer = Trainer(cfg.vehicle, tr, seed=cfg.seed, progress=progress)
+    controller_name = learned_name(kind)
     rounds = []
-    for r in range(cfg.training.rounds + 1):
+    for r in range(tr.rounds + 1):
         if r > 0:
-            controller = learned_mppi(_context(cfg, cfg.seed + r), kind, residual)
-            log = run_episode(
-                plant,
-                controller,
-                path,
-                cfg.duration,
-                cfg.seed + r,
-                cfg.episode,
-                {"plant": cfg.plant.name, "controller": f"{kind}-mppi"},
-            )
+            ctx = controller_context(cfg, world.disturbance, seed=cfg.seed + r, residual=residual)
+            controller = CONTROLLERS.get(controller_name)(ctx)
+            meta = {"plant": cfg.plant.name, "controller": controller_name}
+            log = run_episode(plant, controller, path, cfg.duration, cfg.seed + r, cfg.episode, meta)
             task = Transitions.from_trajectory(log.state, log.control, log.t, TASK, 10_000 + r)
             data = Transitions.concat([data, task])
             m = episode_metrics(log, path)
@@ -193,8 +125,6 @@ def plot_curves(report: dict, file: FilePath) -> None:
 
 def write_training(cfg: Config, out: FilePath, progress: bool = True) -> dict:
     """``train`` into a new directory: model.pt, dataset.npz, training.json, training.png, config.toml."""
-    from experiments.runner import check_out_dir
-
     check_out_dir(out)
     residual, data, report = train(cfg, progress)
     with atomic_dir(out) as tmp:

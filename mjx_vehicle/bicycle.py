@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from mjx_vehicle.conventions import STEER, VehicleParams
+from mjx_vehicle.conventions import ACCEL, SPEED, STEER, STEER_RATE, YAW, VehicleParams
 from mjx_vehicle.integrators import rk4_step
 
 
@@ -24,14 +24,15 @@ def bicycle_derivative(x, u, wheelbase: float):
         ẋ ``[..., 5]`` of the same type as ``x``.
     """
     lib = torch if isinstance(x, torch.Tensor) else np
-    yaw, speed, steer = x[..., 2], x[..., 3], x[..., 4]
+    yaw, speed, steer = x[..., YAW], x[..., SPEED], x[..., STEER]
+    accel, steer_rate = u[..., ACCEL], u[..., STEER_RATE]
     return lib.stack(
         (
             speed * lib.cos(yaw),
             speed * lib.sin(yaw),
             speed * lib.tan(steer) / wheelbase,
-            u[..., 0].expand_as(speed) if lib is torch else np.broadcast_to(u[..., 0], speed.shape),
-            u[..., 1].expand_as(speed) if lib is torch else np.broadcast_to(u[..., 1], speed.shape),
+            accel.expand_as(speed) if lib is torch else np.broadcast_to(accel, speed.shape),
+            steer_rate.expand_as(speed) if lib is torch else np.broadcast_to(steer_rate, speed.shape),
         ),
         -1,
     )

@@ -17,8 +17,10 @@ from mjx_vehicle.errors import UsageError
 STATE_DIM = 5
 CONTROL_DIM = 2
 X, Y, YAW, SPEED, STEER = range(STATE_DIM)
-TWO_PI = 2.0 * math.pi
+POSITION = slice(X, Y + 1)
+POSE = slice(X, YAW + 1)
 ACCEL, STEER_RATE = range(CONTROL_DIM)
+TWO_PI = 2.0 * math.pi
 STATE_NAMES = ("x", "y", "yaw", "speed", "steer")
 STATE_UNITS = ("m", "m", "rad", "m/s", "rad")
 CONTROL_NAMES = ("accel", "steer_rate")

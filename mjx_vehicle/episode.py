@@ -2,27 +2,57 @@
 
 from __future__ import annotations
 
+import abc
 import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path as FilePath
-from typing import Protocol
 
 import numpy as np
 
+from mjx_vehicle.conventions import CONTROL_DIM, POSITION, STATE_DIM
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.paths import Path
 from mjx_vehicle.plants.base import Plant
 
 
-class Controller(Protocol):
-    """``act(state [5], t, reference) -> u [2]``; ``last_info`` describes the last call
-    (``time_ms`` and, where the controller has a model, ``predicted_next [5]``)."""
+@dataclass
+class StepInfo:
+    """What a controller reports about its last ``act`` call (the episode log keeps it).
 
-    last_info: dict
+    Attributes:
+        time_ms: wall time of the call (ms).
+        ess: effective sample size of a sampling controller (NaN otherwise).
+        cost_min, cost_mean: cost statistics over the samples (NaN when there are none).
+        predicted_next: ``[5]`` the controller model's prediction of the next state, or None.
+        horizon: ``[H+1, 5]`` the predicted trajectory, when the controller was asked to record it.
+        extras: more per-step values to log under their names (e.g. ``fallback``, ``drift_estimate``).
+    """
 
-    def reset(self) -> None: ...
+    time_ms: float = math.nan
+    ess: float = math.nan
+    cost_min: float = math.nan
+    cost_mean: float = math.nan
+    predicted_next: np.ndarray | None = None
+    horizon: np.ndarray | None = None
+    extras: dict[str, np.ndarray | float] = field(default_factory=dict)
 
+
+class Controller(abc.ABC):
+    """``act(state [5], t, reference) -> u [2]`` (m/s², rad/s); ``last_info`` describes the last call.
+
+    ``record_horizon``: when set, a controller with a predictive model also reports the trajectory
+    it predicts (``StepInfo.horizon``), for videos; others ignore it.
+    """
+
+    last_info: StepInfo
+    record_horizon: bool = False
+
+    @abc.abstractmethod
+    def reset(self) -> None:
+        """Forget everything from the last episode (and re-seed any random generator)."""
+
+    @abc.abstractmethod
     def act(self, state: np.ndarray, t: float, reference: Path) -> np.ndarray: ...
 
 
@@ -58,7 +88,7 @@ class EpisodeLog:
         meta: plant, path, controller, seed, dt and anything else worth keeping.
         extras: per-step arrays that a plant's ``record()`` (e.g. ``qpos [N+1, nq]``) or a
             controller's ``last_info`` provide: ``horizon`` (``[N, H+1, 5]``, the predicted
-            trajectory) and whatever it puts in ``last_info["extras"]`` (e.g. ``fallback [N]``).
+            trajectory) and whatever it puts in ``last_info.extras`` (e.g. ``fallback [N]``).
     """
 
     t: np.ndarray
@@ -118,34 +148,32 @@ def run_episode(
     distance_to_path = path.projector(0.0, duration + 1.0)
     states, controls, predicted, times_ms, ess = [state], [], [], [], []
     extras: dict[str, list] = {}
-    record = getattr(plant, "record", None)
 
     def collect(items: dict) -> None:
         for key, value in items.items():
             extras.setdefault(key, []).append(np.asarray(value))
 
-    if record is not None:
-        collect(record())
+    collect(plant.record())
+    no_prediction = np.full(STATE_DIM, np.nan)
     failed, reason = False, ""
     for _i in range(steps):
         t = plant.time
         u = np.asarray(controller.act(state, t, path), dtype=float)
         info = controller.last_info
         state = plant.step(u)
-        if record is not None:
-            collect(record())
-        if "horizon" in info:
-            collect({"horizon": info["horizon"]})
-        collect(info.get("extras", {}))
+        collect(plant.record())
+        if info.horizon is not None:
+            collect({"horizon": info.horizon})
+        collect(info.extras)
         controls.append(u)
-        predicted.append(np.asarray(info.get("predicted_next", np.full(5, np.nan)), dtype=float))
-        times_ms.append(float(info.get("time_ms", math.nan)))
-        ess.append(float(info.get("ess", math.nan)))
+        predicted.append(no_prediction if info.predicted_next is None else np.asarray(info.predicted_next, float))
+        times_ms.append(float(info.time_ms))
+        ess.append(float(info.ess))
         states.append(state)
         if not np.isfinite(state).all():
             failed, reason = True, f"non-finite state at t={plant.time:.2f} s"
             break
-        deviation = float(distance_to_path(state[:2])[0])
+        deviation = float(distance_to_path(state[POSITION])[0])
         if deviation > episode.max_deviation:
             failed = True
             reason = f"left the path by {deviation:.2f} m (> episode.max_deviation) at t={plant.time:.2f} s"
@@ -156,8 +184,8 @@ def run_episode(
         t=t_arr,
         state=state_arr,
         reference=path.sample(t_arr),
-        control=np.array(controls).reshape(-1, 2),
-        predicted=np.array(predicted).reshape(-1, 5),
+        control=np.array(controls).reshape(-1, CONTROL_DIM),
+        predicted=np.array(predicted).reshape(-1, STATE_DIM),
         control_ms=np.array(times_ms),
         ess=np.array(ess),
         failed=failed,

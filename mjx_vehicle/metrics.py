@@ -13,7 +13,7 @@ import math
 import numpy as np
 from scipy.stats import gaussian_kde, iqr
 
-from mjx_vehicle.conventions import wrap_angle
+from mjx_vehicle.conventions import ACCEL, POSE, POSITION, STEER, YAW, X, Y, wrap_angle
 from mjx_vehicle.episode import EpisodeLog
 from mjx_vehicle.paths import Path
 
@@ -37,7 +37,7 @@ def density_at_zero(samples: np.ndarray) -> float:
 def control_rates(log: EpisodeLog) -> tuple[np.ndarray, np.ndarray]:
     """(Δa/Δt [N−1] in m/s³, Δδ/Δt [N] in rad/s)."""
     dt = float(log.meta.get("dt", np.diff(log.t).mean()))
-    return np.diff(log.control[:, 0]) / dt, np.diff(log.state[:, 4]) / dt
+    return np.diff(log.control[:, ACCEL]) / dt, np.diff(log.state[:, STEER]) / dt
 
 
 def episode_metrics(log: EpisodeLog, path: Path) -> dict:
@@ -51,16 +51,16 @@ def episode_metrics(log: EpisodeLog, path: Path) -> dict:
     which a guarded learned-model controller used the nominal model), ``one_step_rmse`` ([5], the
     controller model's one-step prediction error), ``failed``, ``failure_reason``.
     """
-    err = log.state[:, :3] - log.reference[:, :3]
-    err[:, 2] = wrap_angle(err[:, 2])
-    cross = path.projector(0.0, float(log.meta.get("duration", log.t[-1])) + 1.0)(log.state[:, :2])
+    err = log.state[:, POSE] - log.reference[:, POSE]  # the reference shares the state's first four indices
+    err[:, YAW] = wrap_angle(err[:, YAW])
+    cross = path.projector(0.0, float(log.meta.get("duration", log.t[-1])) + 1.0)(log.state[:, POSITION])
     accel_rate, steer_rate = control_rates(log)
     finite_ms = log.control_ms[np.isfinite(log.control_ms)]
     return {
-        "rmse_x": rmse(err[:, 0]),
-        "rmse_y": rmse(err[:, 1]),
-        "rmse_yaw": rmse(err[:, 2]),
-        "rmse_position": rmse(np.hypot(err[:, 0], err[:, 1])),
+        "rmse_x": rmse(err[:, X]),
+        "rmse_y": rmse(err[:, Y]),
+        "rmse_yaw": rmse(err[:, YAW]),
+        "rmse_position": rmse(np.hypot(err[:, X], err[:, Y])),
         "cross_track_rmse": rmse(cross),
         "cross_track_max": float(cross.max()),
         "accel_rate_std": float(np.std(accel_rate)) if len(accel_rate) else math.nan,

@@ -16,6 +16,7 @@ from pathlib import Path as FilePath
 import numpy as np
 from scipy.interpolate import CubicSpline, make_smoothing_spline
 
+from mjx_vehicle.conventions import SPEED
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.registry import Registry
 
@@ -76,7 +77,7 @@ class Path:
         steering angle ``atan(L κ)`` that matches the path's curvature at t = 0."""
         ref = self.sample(np.zeros(1))[0]
         steer = math.atan(wheelbase * float(self.curvature(np.zeros(1))[0]))
-        return np.array([ref[0], ref[1], ref[2], ref[3], steer])
+        return np.array([*ref[: SPEED + 1], steer])  # (x, y, θ, v) are the state's first four
 
     def polyline(self, t0: float, t1: float, step: float = 0.01) -> np.ndarray:
         """Dense points ``[M, 2]`` of the path between t0 and t1, for nearest-point projection."""

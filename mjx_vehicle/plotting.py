@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from mjx_vehicle.conventions import X, Y
 from mjx_vehicle.episode import EpisodeLog
 from mjx_vehicle.paths import Path
 
@@ -18,10 +19,10 @@ def plot_trajectory(logs: dict[str, EpisodeLog], path: Path, file: str | FilePat
     fig, ax = plt.subplots(figsize=(6, 5))
     any_log = next(iter(logs.values()))
     line = path.polyline(0.0, float(any_log.meta.get("duration", any_log.t[-1])))
-    ax.plot(line[:, 0], line[:, 1], "k--", lw=1.2, label="reference")
+    ax.plot(line[:, 0], line[:, 1], "k--", lw=1.2, label="reference")  # polyline points (x, y)
     for label, log in logs.items():
         suffix = " (failed)" if log.failed else ""
-        ax.plot(log.state[:, 0], log.state[:, 1], lw=1.5, label=label + suffix)
+        ax.plot(log.state[:, X], log.state[:, Y], lw=1.5, label=label + suffix)
     ax.plot(line[0, 0], line[0, 1], "ko", ms=4)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

@@ -1,52 +1,129 @@
-"""Name registries for plants, paths, controllers and residuals.
+"""Name registries for the extension points (plants, paths, controllers, residual kinds), and the
+config section that picks one entry of a registry and carries that entry's own options.
 
-Looking up an unknown name raises a :class:`UsageError` that lists the known ones.
+An entry describes itself: its factory, a one-line description and the dataclass of the options it
+reads (``None`` when it has none). The command line, ``mjx-vehicle list`` and the config validation
+all read the registries; nothing else lists the names. Looking up an unknown name raises a
+:class:`UsageError` that lists the known ones.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterator
-from typing import Generic, TypeVar
+from dataclasses import dataclass
+from typing import Any, ClassVar, Generic, TypeVar
 
 from mjx_vehicle.errors import UsageError
 
 T = TypeVar("T")
 
 
+@dataclass(frozen=True)
+class Entry(Generic[T]):
+    """One registered name.
+
+    Attributes:
+        name: the registered name.
+        factory: what builds it (a class or a function).
+        doc: one line for ``mjx-vehicle list``.
+        options: the frozen dataclass of the config keys this entry reads, or None.
+    """
+
+    name: str
+    factory: T
+    doc: str = ""
+    options: type | None = None
+
+
 class Registry(Generic[T]):
-    """A mapping from names to factories, with one-line errors for unknown names."""
+    """A mapping from names to :class:`Entry`, with one-line errors for unknown names.
+
+    Args:
+        kind: what the entries are, for messages ("plant", "controller", …).
+    """
 
     def __init__(self, kind: str):
         self.kind = kind
-        self._entries: dict[str, T] = {}
-        self._docs: dict[str, str] = {}
+        self._entries: dict[str, Entry[T]] = {}
 
-    def register(self, name: str, doc: str = "") -> Callable[[T], T]:
+    def register(self, name: str, doc: str = "", options: type | None = None) -> Callable[[T], T]:
+        """Decorator: register ``factory`` under ``name`` (``doc`` defaults to its docstring's first line)."""
+
         def decorator(factory: T) -> T:
-            if name in self._entries:
-                raise ValueError(f"{self.kind} {name!r} is already registered")
-            self._entries[name] = factory
-            lines = (getattr(factory, "__doc__", None) or "").strip().splitlines()
-            self._docs[name] = doc or (lines[0] if lines else "")
+            self.add(name, factory, doc, options)
             return factory
 
         return decorator
 
-    def get(self, name: str) -> T:
+    def add(self, name: str, factory: T, doc: str = "", options: type | None = None) -> None:
+        if name in self._entries:
+            raise ValueError(f"{self.kind} {name!r} is already registered")
+        lines = (getattr(factory, "__doc__", None) or "").strip().splitlines()
+        self._entries[name] = Entry(name, factory, doc or (lines[0] if lines else ""), options)
+
+    def entry(self, name: str) -> Entry[T]:
         try:
             return self._entries[name]
         except KeyError:
-            known = ", ".join(sorted(self._entries))
-            raise UsageError(f"unknown {self.kind} {name!r}; known: {known}") from None
+            raise UsageError(f"unknown {self.kind} {name!r}; known: {', '.join(self.names())}") from None
+
+    def get(self, name: str) -> T:
+        """The factory registered under ``name``."""
+        return self.entry(name).factory
 
     def doc(self, name: str) -> str:
-        return self._docs.get(name, "")
+        return self.entry(name).doc
 
     def __contains__(self, name: object) -> bool:
         return name in self._entries
 
     def __iter__(self) -> Iterator[str]:
-        return iter(sorted(self._entries))
+        return iter(self.names())
 
     def names(self) -> list[str]:
         return sorted(self._entries)
+
+
+@dataclass(frozen=True)
+class Choice:
+    """A config section that names one entry of ``registry`` (under the key ``selector``) and holds
+    that entry's options, as in ``[plant] name = "mujoco-car"`` followed by the car's own keys.
+
+    Subclasses set the class attributes ``registry`` and ``selector`` and a default for ``name``.
+    ``options`` defaults to the entry's defaults; an options object of another entry's type is an
+    error. In TOML the options are written flat beside the selector (see ``experiments/config.py``).
+    """
+
+    registry: ClassVar[Registry]
+    selector: ClassVar[str] = "name"
+
+    name: str = ""
+    options: Any = None
+
+    def __post_init__(self):
+        entry = self.registry.entry(self.name)
+        if entry.options is None:
+            if self.options is not None:
+                raise UsageError(f"{self.registry.kind} {self.name} takes no options")
+        elif self.options is None:
+            object.__setattr__(self, "options", entry.options())
+        elif type(self.options) is not entry.options:
+            raise UsageError(f"{self.registry.kind} {self.name} takes {entry.options.__name__}, got {self.options!r}")
+
+    def switch(self, name: str):
+        """The same section with another entry chosen; the options both entries have keep their values."""
+        if name == self.name:
+            return self
+        target = self.registry.entry(name).options
+        if target is None:
+            return dataclasses.replace(self, name=name, options=None)
+        shared = {}
+        if self.options is not None:
+            mine = {f.name for f in dataclasses.fields(self.options)}
+            shared = {f.name: getattr(self.options, f.name) for f in dataclasses.fields(target) if f.name in mine}
+        return dataclasses.replace(self, name=name, options=target(**shared))
+
+    def option(self, key: str, default=None):
+        """An option's value, or ``default`` when the chosen entry has no such option."""
+        return getattr(self.options, key, default)

@@ -14,34 +14,39 @@ import os
 import shutil
 import subprocess
 import warnings
+from dataclasses import dataclass
 from pathlib import Path as FilePath
 
 import numpy as np
 
+from mjx_vehicle.conventions import POSITION
 from mjx_vehicle.episode import EpisodeLog
 from mjx_vehicle.errors import UsageError
+from mjx_vehicle.gl import GL_PACKAGES
+from mjx_vehicle.io import atomic_path
 from mjx_vehicle.paths import Path
 
-GL_BACKENDS = ("egl", "osmesa")
-GL_PACKAGES = {"egl": "libegl1 libegl-mesa0 libgl1-mesa-dri", "osmesa": "libosmesa6"}
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Section ``[render]``: video size (px) and frame rate (frames per simulated second)."""
+
+    width: int = 640
+    height: int = 480
+    fps: int = 20
+
+    def __post_init__(self):
+        for key in ("width", "height", "fps"):
+            if getattr(self, key) < 1:
+                raise UsageError(f"render.{key} must be ≥ 1, got {getattr(self, key)}")
+
+
 PATH_RGBA = (0.1, 0.85, 0.25, 1.0)
 HORIZON_RGBA = (1.0, 0.55, 0.0, 1.0)
 
 
 class RenderError(RuntimeError):
     """Rendering cannot run here (no GL context, no ffmpeg); the message says what to install."""
-
-
-def select_gl(gl: str | None) -> str:
-    """Choose the offscreen GL backend. Takes effect only before ``mujoco`` is imported (it reads
-    ``MUJOCO_GL`` once), which the CLI guarantees. ``None`` keeps ``MUJOCO_GL`` if set, else ``egl``."""
-    chosen = gl or os.environ.get("MUJOCO_GL") or "egl"
-    if chosen not in (*GL_BACKENDS, "glfw"):
-        raise UsageError(f"MUJOCO_GL must be egl or osmesa (or glfw with a display), got {chosen!r}")
-    os.environ["MUJOCO_GL"] = chosen
-    if chosen in GL_BACKENDS:
-        os.environ["PYOPENGL_PLATFORM"] = chosen  # PyOpenGL must agree with MuJoCo's context
-    return chosen
 
 
 def _add_polyline(scene, points: np.ndarray, z: float, width: float, rgba) -> None:
@@ -73,11 +78,12 @@ def frame_indices(log: EpisodeLog, fps: int) -> np.ndarray:
 
 
 def render_video(
-    model, log: EpisodeLog, path: Path, file: str | FilePath, width: int, height: int, fps: int, camera: str = "chase"
+    model, log: EpisodeLog, path: Path, file: str | FilePath, config: RenderConfig, camera: str = "chase"
 ) -> int:
     """Write ``file`` (MP4, H.264) from ``log``; returns the number of frames. Written atomically."""
     import mujoco
 
+    width, height, fps = config.width, config.height, config.fps
     if "qpos" not in log.extras:
         raise UsageError("this episode has no recorded qpos (only MuJoCo plants can be rendered)")
     if width % 2 or height % 2:
@@ -106,55 +112,30 @@ def render_video(
             f"({type(exc).__name__}: {' '.join(str(exc).split())}); use --gl egl or --gl osmesa and install: "
             f"apt-get install {packages}"
         ) from None
-    file = FilePath(file)
-    tmp = file.with_name(f".{file.stem}.tmp-{os.getpid()}.mp4")
     data = mujoco.MjData(model)
     qpos, horizon = log.extras["qpos"], log.extras.get("horizon")
     duration = float(log.meta.get("duration", log.t[-1]))
     line = path.polyline(0.0, duration, step=0.1)
     indices = frame_indices(log, fps)
-    cmd = [
-        ffmpeg,
-        "-y",
-        "-loglevel",
-        "error",
-        "-f",
-        "rawvideo",
-        "-pix_fmt",
-        "rgb24",
-        "-s",
-        f"{width}x{height}",
-        "-r",
-        str(fps),
-        "-i",
-        "-",
-        "-c:v",
-        "libx264",
-        "-pix_fmt",
-        "yuv420p",
-        "-r",
-        str(fps),
-        str(tmp),
-    ]
-    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        for i in indices:
-            data.qpos[:] = qpos[i]
-            mujoco.mj_forward(model, data)
-            renderer.update_scene(data, camera=camera)
-            _add_polyline(renderer.scene, line, z=0.03, width=0.06, rgba=PATH_RGBA)
-            if horizon is not None and len(horizon):
-                _add_polyline(
-                    renderer.scene, horizon[min(i, len(horizon) - 1)][:, :2], z=1.7, width=0.05, rgba=HORIZON_RGBA
-                )
-            proc.stdin.write(renderer.render().tobytes())
-    finally:
-        renderer.close()
-        proc.stdin.close()
-        err = proc.stderr.read().decode(errors="replace")
-        code = proc.wait()
-    if code != 0:
-        tmp.unlink(missing_ok=True)
-        raise RenderError(f"ffmpeg failed: {' '.join(err.split())[:300]}")
-    tmp.replace(file)
+    with atomic_path(file) as tmp:
+        cmd = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{width}x{height}"]
+        cmd += ["-r", str(fps), "-i", "-", "-c:v", "libx264", "-pix_fmt", "yuv420p", "-r", str(fps), str(tmp)]
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+        try:
+            for i in indices:
+                data.qpos[:] = qpos[i]
+                mujoco.mj_forward(model, data)
+                renderer.update_scene(data, camera=camera)
+                _add_polyline(renderer.scene, line, z=0.03, width=0.06, rgba=PATH_RGBA)
+                if horizon is not None and len(horizon):
+                    predicted = horizon[min(i, len(horizon) - 1)][:, POSITION]
+                    _add_polyline(renderer.scene, predicted, z=1.7, width=0.05, rgba=HORIZON_RGBA)
+                proc.stdin.write(renderer.render().tobytes())
+        finally:
+            renderer.close()
+            proc.stdin.close()
+            err = proc.stderr.read().decode(errors="replace")
+            code = proc.wait()
+        if code != 0:
+            raise RenderError(f"ffmpeg failed: {' '.join(err.split())[:300]}")
     return len(indices)

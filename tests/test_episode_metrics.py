@@ -7,26 +7,26 @@ import pytest
 
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
-from mjx_vehicle.episode import EpisodeConfig, EpisodeLog, run_episode
+from mjx_vehicle.episode import Controller, EpisodeConfig, EpisodeLog, StepInfo, run_episode
 from mjx_vehicle.metrics import density_at_zero, episode_metrics
 from mjx_vehicle.paths import PATHS
-from mjx_vehicle.plants import KinematicPlant
+from mjx_vehicle.plants.kinematic import KinematicPlant
 
 P = VehicleParams()
 
 
-class ConstantController:
+class ConstantController(Controller):
     """A fixed control: enough to exercise the loop without a planner."""
 
     def __init__(self, u):
         self.u = np.asarray(u, dtype=float)
-        self.last_info = {}
+        self.last_info = StepInfo()
 
     def reset(self):
-        self.last_info = {}
+        self.last_info = StepInfo()
 
     def act(self, state, t, reference):
-        self.last_info = {"time_ms": 0.1}
+        self.last_info = StepInfo(time_ms=0.1)
         return self.u
 
 

@@ -10,17 +10,15 @@ import pytest
 import torch
 
 from controllers.cost import CostWeights
+from controllers.excitation import collect_random
 from controllers.guard import GuardConfig
 from controllers.models import PredictiveModel, learned_model
 from controllers.mppi import MPPIConfig
 from controllers.registry import ControllerContext, learned_mppi
-from controllers.residuals import ICODE, make_residual
+from controllers.residuals import ICODE, ICODEOptions, ResidualOptions, make_residual
 from controllers.training import RANDOM, Trainer, TrainingConfig, Transitions, load_checkpoint, save_checkpoint
 from experiments.config import load_config
-from experiments.icode_heads import data as synthetic_data
-from experiments.icode_heads import truth
 from experiments.runner import run_config
-from experiments.train import collect_random
 from mjx_vehicle.bicycle import bicycle_derivative
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
@@ -28,19 +26,17 @@ from mjx_vehicle.episode import run_episode
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.integrators import rk4_step
 from mjx_vehicle.paths import PATHS
-from mjx_vehicle.plants import KinematicPlant
+from mjx_vehicle.plants.kinematic import KinematicOptions, KinematicPlant
+from tests.problems import affine_truth, synthetic_transitions
+from tests.problems import fitted_residual as fitted
 
 P = VehicleParams()
 SMALL_MPPI = MPPIConfig(num_samples=128, horizon=10)
 
 
-def fitted(kind, n=64, features=("xy", "heading", "speed", "steer")):
-    """A residual of ``kind`` with normalisation fitted to random states (weights random)."""
-    torch.manual_seed(0)
-    r = make_residual(kind, (32, 32), "softplus", features)
-    x = torch.randn(n, 5) * torch.tensor([10.0, 10.0, 2.0, 2.0, 0.3])
-    r.fit_normalisation(x, torch.randn(n, 2), torch.randn(n, 5))
-    return r.double()
+def guarded(ctx, kind, residual):
+    """The learned controller of ``kind`` around a residual in memory."""
+    return learned_mppi(dataclasses.replace(ctx, residual=residual), kind)
 
 
 def test_icode_is_exactly_affine_in_u():
@@ -62,10 +58,14 @@ def test_node_is_not_affine_in_u_and_yaw_enters_as_sin_cos():
 
 
 def test_bad_residual_settings_are_refused():
-    with pytest.raises(UsageError, match="known: icode, node, mlp"):
-        make_residual("gp", (8,), "softplus", ("speed",))
+    with pytest.raises(UsageError, match="unknown residual kind 'gp'; known: icode, icode-time, mlp, node"):
+        make_residual("gp")
     with pytest.raises(UsageError, match="features"):
-        make_residual("icode", (8,), "softplus", ("yaw",))
+        ResidualOptions(hidden=(8,), features=("yaw",))
+    with pytest.raises(UsageError, match="residual kind node takes ResidualOptions"):
+        make_residual("node", ICODEOptions())
+    with pytest.raises(UsageError, match="unknown config key residual.shared for residual kind node"):
+        load_config("quick", overrides=["residual.kind='node'", "residual.shared=true"])
     with pytest.raises(UsageError, match="residual.features"):
         load_config("quick", overrides=["residual.features=['xy','xy']"])
 
@@ -82,9 +82,8 @@ def held_out_ratio(residual, data, trainer):
 
 
 def test_icode_recovers_a_known_input_affine_residual():
-    # truth: drift in the heading direction, an actuator-gain error, a yaw bias (experiments/icode_heads.py)
-    data = synthetic_data(4000, 0, truth)
-    residual = ICODE((64, 64), "softplus", ("heading", "speed", "steer"))
+    data = synthetic_transitions(4000, 0, affine_truth)
+    residual = ICODE(ICODEOptions(hidden=(64, 64), features=("heading", "speed", "steer")))
     trainer = Trainer(P, TrainingConfig(lr=3e-3, epochs=150, batch_size=256, patience=20), seed=0, progress=False)
     trainer.fit(residual, data)
     assert held_out_ratio(residual, data, trainer) < 0.05  # one-step error < 5% of the residual's effect
@@ -100,20 +99,23 @@ def test_training_cuts_the_one_step_error_on_a_drag_and_steering_gain_plant():
             "training.rand_duration=8.0",
         ],
     )
-    plant = KinematicPlant(cfg.vehicle, cfg.disturbance, drag=0.06, steer_gain=0.8)
-    data = collect_random(plant, PATHS.get("ellipse")(), cfg)
+    plant = KinematicPlant(cfg.vehicle, cfg.disturbance, KinematicOptions(drag=0.06, steer_gain=0.8))
+    tr = cfg.training
+    data = collect_random(
+        plant, PATHS.get("ellipse")(), cfg.vehicle, tr.excitation, tr.rand_episodes, tr.rand_duration, cfg.duration, 0
+    )
     assert np.abs(data.u[:, 1]).max() > 1.5 and np.abs(data.x[:, 4]).max() > 0.6  # the envelope MPPI explores
-    residual = ICODE((64, 64), "softplus", ("heading", "speed", "steer"))
+    residual = ICODE(ICODEOptions(hidden=(64, 64), features=("heading", "speed", "steer")))
     trainer = Trainer(P, TrainingConfig(lr=3e-3, epochs=150, batch_size=256, patience=20), seed=0, progress=False)
     trainer.fit(residual, data)
     assert held_out_ratio(residual, data, trainer) < 0.2  # ≥ 80% lower one-step error than the nominal model
 
 
 def test_training_is_deterministic():
-    data = synthetic_data(600, 1, lambda x, u: 0.1 * np.ones_like(x))
+    data = synthetic_transitions(600, 1, lambda x, u: 0.1 * np.ones_like(x))
     outs = []
     for _ in range(2):
-        r = ICODE((16, 16), "softplus", ("heading", "speed"))
+        r = ICODE(ICODEOptions(hidden=(16, 16), features=("heading", "speed")))
         Trainer(P, TrainingConfig(epochs=3), seed=5, progress=False).fit(r, data)
         outs.append(r(torch.zeros(3, 5), torch.ones(3, 2)).detach())
     torch.testing.assert_close(outs[0], outs[1], atol=0, rtol=0)
@@ -131,7 +133,7 @@ def test_k_step_windows_stay_inside_episodes():
 @pytest.mark.parametrize("kind", ["icode", "node", "mlp"])
 def test_every_residual_kind_runs_inside_mppi(kind):
     ctx = ControllerContext(P, SMALL_MPPI, CostWeights(), Disturbance(), seed=0)
-    ctrl = learned_mppi(ctx, kind, fitted(kind).float())
+    ctrl = guarded(ctx, kind, fitted(kind).float())
     path = PATHS.get("sine")()
     log = run_episode(KinematicPlant(P, Disturbance()), ctrl, path, 1.0, 0)
     assert not log.failed and np.isfinite(log.state).all()
@@ -183,14 +185,14 @@ def test_the_guard_falls_back_from_a_wrong_model_and_not_from_a_right_one():
         f_out = wrong.f_head if wrong.shared else wrong.f_net[-1]
         f_out.bias.copy_(torch.tensor([3.0, -3.0, 2.0, 0.0, 0.0]))  # a large drift that is not there
         wrong.y_scale.fill_(1.0)
-    log = run_episode(plant, learned_mppi(ctx, "icode", wrong), path, 6.0, 0)
+    log = run_episode(plant, guarded(ctx, "icode", wrong), path, 6.0, 0)
     assert log.extras["fallback"].mean() > 0.6
     from mjx_vehicle.metrics import episode_metrics
 
     m = episode_metrics(log, path)
     assert m["fallback_steps"] == int(log.extras["fallback"].sum()) and m["fallback_fraction"] > 0.6
     unguarded_ctx = dataclasses.replace(ctx, guard=GuardConfig(enabled=False))
-    unguarded = episode_metrics(run_episode(plant, learned_mppi(unguarded_ctx, "icode", wrong), path, 6.0, 0), path)
+    unguarded = episode_metrics(run_episode(plant, guarded(unguarded_ctx, "icode", wrong), path, 6.0, 0), path)
     assert unguarded["fallback_steps"] == 0
     assert m["rmse_position"] < 0.5 * unguarded["rmse_position"]  # the fallback is what kept it near the path
 
@@ -198,7 +200,7 @@ def test_the_guard_falls_back_from_a_wrong_model_and_not_from_a_right_one():
     with torch.no_grad():
         for p in right.parameters():
             p.zero_()  # a residual of zero: exactly the nominal model, never worse
-    log = run_episode(plant, learned_mppi(ctx, "icode", right), path, 3.0, 0)
+    log = run_episode(plant, guarded(ctx, "icode", right), path, 3.0, 0)
     assert log.extras["fallback"].sum() == 0
 
 
@@ -317,7 +319,7 @@ def test_a_time_input_recovers_a_purely_time_varying_drift_that_autonomous_icode
     data = Transitions(x, u, rk4_step(f, x, u, t, P.dt), t, np.full(n, RANDOM), np.arange(n), np.zeros(n, int))
     ratios = {}
     for kind in ("icode", "icode-time"):
-        residual = make_residual(kind, (64, 64), "softplus", ("heading", "speed", "steer"))
+        residual = make_residual(kind, ICODEOptions(hidden=(64, 64), features=("heading", "speed", "steer")))
         trainer = Trainer(P, TrainingConfig(lr=3e-3, epochs=100, patience=20), seed=0, progress=False)
         trainer.fit(residual, data)
         val = data.select(trainer.last_val_idx)
@@ -341,7 +343,7 @@ def test_input_sensitivity_sees_exactly_the_inputs_a_residual_is_given():
     rng = np.random.default_rng(0)
     states = rng.normal(size=(41, 5)) * [10.0, 10.0, 2.0, 2.0, 0.3]
     data = Transitions.from_trajectory(states, rng.normal(size=(40, 2)), np.arange(41) * 0.05, RANDOM, 0)
-    full = input_sensitivity(fitted("icode").float(), data)
-    pose = input_sensitivity(fitted("icode", features=("xy", "heading")).float(), data)
+    full = input_sensitivity(fitted("icode").float(), data, (0.1, 0.5))
+    pose = input_sensitivity(fitted("icode", features=("xy", "heading")).float(), data, (0.1, 0.5))
     assert min(full.values()) > 0.01
     assert pose["speed"] == 0.0 and pose["steer"] == 0.0 and pose["control"] > 0.01

@@ -7,9 +7,9 @@ import torch
 from scipy.signal import savgol_filter
 
 from controllers.cost import CostWeights, TrackingCost
+from controllers.crosscheck import make_pytorch_mppi
 from controllers.models import PredictiveModel
 from controllers.mppi import MPPI, MPPIConfig, savgol_matrix
-from experiments.bench import make_pytorch_mppi
 from experiments.config import load_config
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
@@ -35,7 +35,7 @@ def test_one_update_agrees_with_pytorch_mppi():
     """Same dynamics, cost, bounds, noise and starting sequence; no smoothing (pytorch-mppi has none)."""
     cfg = load_config("quick", overrides=["mppi.dtype='float64'", "mppi.smoothing_window=0", "mppi.num_samples=500"])
     ours = MPPI(PredictiveModel(cfg.vehicle), TrackingCost(cfg.cost), cfg.mppi, cfg.vehicle, seed=0)
-    theirs, set_reference = make_pytorch_mppi(cfg)
+    theirs, set_reference = make_pytorch_mppi(cfg.vehicle, cfg.mppi, cfg.cost)
     path = PATHS.get("figure8")()
     t = 3.0
     ref = path.sample([t])[0]
@@ -78,9 +78,9 @@ def test_controls_stay_within_bounds_and_info_is_reported():
         assert np.all(u >= P.u_min - 1e-12) and np.all(u <= P.u_max + 1e-12)
         assert torch.all(ctrl.U >= torch.tensor(P.u_min) - 1e-12) and torch.all(ctrl.U <= torch.tensor(P.u_max) + 1e-12)
     info = ctrl.last_info
-    assert 1.0 <= info["ess"] <= 256
-    assert info["cost_min"] <= info["cost_mean"]
-    assert info["time_ms"] > 0 and info["predicted_next"].shape == (5,)
+    assert 1.0 <= info.ess <= 256
+    assert info.cost_min <= info.cost_mean
+    assert info.time_ms > 0 and info.predicted_next.shape == (5,)
 
 
 def test_same_seed_same_controls_and_reset_restarts():

@@ -9,12 +9,13 @@ import mujoco
 import numpy as np
 import pytest
 
+from experiments.config import load_config
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.plants import PLANTS, PlantConfig
+from mjx_vehicle.plants import PLANTS
 from mjx_vehicle.plants.mjcf import DEFAULT_XML
-from mjx_vehicle.plants.mujoco_car import MujocoCarPlant
+from mjx_vehicle.plants.mujoco_car import MujocoCarOptions, MujocoCarPlant
 
 P = VehicleParams()
 CALM = Disturbance(enabled=False)
@@ -22,7 +23,7 @@ OTHER_CAR = Path(__file__).parent / "data" / "other_car.xml"
 
 
 def plant(disturbance=CALM, **config):
-    return MujocoCarPlant(P, disturbance, PlantConfig(name="mujoco-car", **config))
+    return MujocoCarPlant(P, disturbance, MujocoCarOptions(**config))
 
 
 def drive(car, u, seconds):
@@ -215,6 +216,6 @@ def test_wheelbase_variant_agrees_with_dm_control_mjcf():
 
 
 def test_plant_is_registered_and_kinematic_refuses_variant_keys():
-    assert "mujoco-car" in PLANTS
-    with pytest.raises(UsageError, match="apply to mujoco-car"):
-        PLANTS.get("kinematic")(P, CALM, PlantConfig(mass_scale=2.0))
+    assert PLANTS.entry("mujoco-car").options is MujocoCarOptions
+    with pytest.raises(UsageError, match="unknown config key plant.mass_scale for plant kinematic"):
+        load_config("quick", overrides=["plant.mass_scale=2.0"])

@@ -5,18 +5,20 @@ import math
 import numpy as np
 import pytest
 
+from experiments.config import load_config
 from mjx_vehicle.bicycle import bicycle_step
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.plants import PLANTS, KinematicPlant, PlantConfig
+from mjx_vehicle.plants import PLANTS, Plant, PlantConfig
+from mjx_vehicle.plants.kinematic import KinematicPlant
 
 P = VehicleParams()
 
 
 @pytest.mark.parametrize("name", PLANTS.names())
 def test_plant_contract(name):
-    plant = PLANTS.get(name)(P, Disturbance(), PlantConfig(name=name))
+    plant = PLANTS.get(name)(P, Disturbance(), PlantConfig(name=name).options)
     x0 = np.array([1.0, 2.0, 0.3, 2.0, 0.05])
     x = plant.reset(0, x0)
     assert x.shape == (5,) and plant.time == 0.0
@@ -59,8 +61,20 @@ def test_disturbance_drift_integrates_to_its_analytic_displacement():
     )
 
 
-def test_kinematic_plant_refuses_force_mode_and_xml():
+def test_kinematic_plant_refuses_force_mode_and_another_plants_options():
     with pytest.raises(UsageError, match="velocity"):
         KinematicPlant(P, Disturbance(mode="force"))
-    with pytest.raises(UsageError, match="plant.xml"):
-        PLANTS.get("kinematic")(P, Disturbance(), PlantConfig(xml="car.xml"))
+    with pytest.raises(UsageError, match="unknown config key plant.xml for plant kinematic .its keys: drag"):
+        load_config("quick", overrides=["plant.xml='car.xml'"])
+    with pytest.raises(UsageError, match="unknown config key plant.drag for plant mujoco-car"):
+        load_config("quick", overrides=["plant.name='mujoco-car'", "plant.drag=0.1"])
+
+
+@pytest.mark.parametrize("name", PLANTS.names())
+def test_every_plant_declares_its_options_and_the_optional_surface(name):
+    entry = PLANTS.entry(name)
+    assert issubclass(entry.factory, Plant) and entry.doc
+    plant = entry.factory(P, Disturbance(enabled=False), PlantConfig(name=name).options)
+    plant.reset(0, np.zeros(5))
+    assert isinstance(plant.record(), dict)
+    assert plant.renderable is None or len(plant.renderable) == 2

@@ -17,7 +17,7 @@ BASE = load_config("quick")
 
 def run(path: str, controller: str, **changes):
     cfg = dataclasses.replace(BASE, path=PathConfig(name=path), controller=ControllerConfig(name=controller), **changes)
-    log, metrics, _, _ = run_config(cfg)
+    log, metrics = run_config(cfg)
     assert not log.failed, log.failure_reason
     return metrics
 
@@ -38,7 +38,7 @@ def test_default_disturbance_puts_nominal_mppi_in_the_papers_range_and_the_oracl
 
 @pytest.mark.parametrize("path", PATHS.names())
 def test_mppi_tracks_every_path_on_the_mujoco_car_and_the_oracle_runs(path):
-    car = dataclasses.replace(BASE.plant, name="mujoco-car")
+    car = BASE.plant.switch("mujoco-car")
     calm = dataclasses.replace(BASE.disturbance, enabled=False)
     m = run(path, "mppi", plant=car, disturbance=calm)
     assert m["rmse_x"] < 0.3 and m["rmse_y"] < 0.3

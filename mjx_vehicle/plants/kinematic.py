@@ -2,34 +2,56 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
-from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.conventions import SPEED, STEER, VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.integrators import rk4_step
+from mjx_vehicle.plants import PLANTS
+from mjx_vehicle.plants.base import Plant
 
 
-class KinematicPlant:
+@dataclass(frozen=True)
+class KinematicOptions:
+    """``[plant]`` keys of the kinematic plant: a known model error to learn.
+
+    Attributes:
+        drag: quadratic drag, v̇ = a − drag·v·|v| (1/m); 0 for the paper's plant.
+        steer_gain: the wheels turn by steer_gain·δ, θ̇ = v tan(steer_gain·δ)/L; 1 for the paper's plant.
+    """
+
+    drag: float = 0.0
+    steer_gain: float = 1.0
+
+    def __post_init__(self):
+        if self.drag < 0 or not self.steer_gain > 0:
+            raise UsageError(f"plant.drag must be ≥ 0 and plant.steer_gain > 0, got {self.drag}, {self.steer_gain}")
+
+
+@PLANTS.register(
+    "kinematic", "kinematic bicycle + δ(t) added to ẋ, RK4 at dt (the paper's setting)", options=KinematicOptions
+)
+class KinematicPlant(Plant):
     """ẋ = f_nom(x, u) + δ(t), RK4 over each control period, a and ω clamped to their bounds,
     δ clamped to δ_max.
 
     Args:
         params: vehicle parameters.
         disturbance: δ(t); only ``velocity`` mode means anything for a kinematic model.
-        drag: quadratic drag coefficient, v̇ = a − drag·v·|v| (1/m); 0 for the paper's plant.
-        steer_gain: the wheels turn by steer_gain·δ (a steering-gain error); 1 for the paper's plant.
+        options: drag and steering-gain errors (none by default).
     """
 
-    renderable = None
-
-    def __init__(self, params: VehicleParams, disturbance: Disturbance, drag: float = 0.0, steer_gain: float = 1.0):
+    def __init__(self, params: VehicleParams, disturbance: Disturbance, options: KinematicOptions | None = None):
         if disturbance.enabled and disturbance.mode != "velocity":
             raise UsageError(f"plant kinematic supports disturbance.mode 'velocity' only, got {disturbance.mode!r}")
+        options = options or KinematicOptions()
         self.params = params
         self.disturbance = disturbance
-        self.drag, self.steer_gain = drag, steer_gain
+        self.drag, self.steer_gain = options.drag, options.steer_gain
         self._state = np.zeros(5)
         self._time = 0.0
 
@@ -39,9 +61,9 @@ class KinematicPlant:
 
     def derivative(self, x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
         if self.steer_gain != 1.0:
-            x = np.concatenate((x[:4], [self.steer_gain * x[4]]))
+            x = np.concatenate((x[:STEER], [self.steer_gain * x[STEER]]))
         dx = bicycle_derivative(x, u, self.params.wheelbase) + self.disturbance.drift(t)
-        dx[3] -= self.drag * x[3] * abs(x[3])
+        dx[SPEED] -= self.drag * x[SPEED] * abs(x[SPEED])
         return dx
 
     def reset(self, seed: int, state: np.ndarray) -> np.ndarray:

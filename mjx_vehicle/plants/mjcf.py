@@ -5,28 +5,34 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path as FilePath
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.plants.base import PlantConfig
 
-DEFAULT_XML = FilePath(__file__).resolve().parents[2] / "models" / "xml" / "car.xml"
+if TYPE_CHECKING:
+    from mjx_vehicle.plants.mujoco_car import MujocoCarOptions
+
+# models/xml of the source tree, installed as the package data ``mjx_vehicle.models``.
+DEFAULT_XML = FilePath(str(resources.files("mjx_vehicle.models") / "xml" / "car.xml"))
 CONTRACT_DOC = "models/xml/README.md"
 
 
-def resolve_xml(config: PlantConfig) -> FilePath:
-    file = FilePath(config.xml) if config.xml else DEFAULT_XML
+def resolve_xml(xml: str) -> FilePath:
+    """The MJCF file a plant loads: ``xml``, or the default car when it is ""."""
+    file = FilePath(xml) if xml else DEFAULT_XML
     if not file.is_file():
         raise UsageError(f"plant xml not found: {file}")
     return file
 
 
-def build_spec(config: PlantConfig) -> mujoco.MjSpec:
+def build_spec(config: MujocoCarOptions) -> mujoco.MjSpec:
     """Parse the plant's MJCF and apply the variant keys of ``[plant]`` to it."""
-    file = resolve_xml(config)
+    file = resolve_xml(config.xml)
     try:
         spec = mujoco.MjSpec.from_file(str(file))
     except Exception as exc:  # mujoco raises ValueError with the XML line; keep it to one line
@@ -35,7 +41,7 @@ def build_spec(config: PlantConfig) -> mujoco.MjSpec:
     return spec
 
 
-def apply_variant(spec: mujoco.MjSpec, config: PlantConfig) -> None:
+def apply_variant(spec: mujoco.MjSpec, config: MujocoCarOptions) -> None:
     """Model mismatch without writing XML.
 
     - ``mass_scale`` multiplies every mass and inertia (geoms, explicit inertials, densities).

@@ -14,13 +14,16 @@ bicycle-equivalent of the measured steering joint angles.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
-from mjx_vehicle.plants.base import PlantConfig
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.plants import PLANTS
+from mjx_vehicle.plants.base import Plant
 from mjx_vehicle.plants.mjcf import build_spec, inspect_car, resolve_xml
 
 
@@ -32,7 +35,38 @@ def quat_from_yaw(yaw: float) -> np.ndarray:
     return np.array([math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)])
 
 
-class MujocoCarPlant:
+@dataclass(frozen=True)
+class MujocoCarOptions:
+    """``[plant]`` keys of the MJCF car: its file and variants built with ``mujoco.MjSpec``.
+
+    Attributes:
+        xml: an MJCF file that follows models/xml/README.md; "" is the default car (models/xml/car.xml).
+        mass_scale: multiplies every mass and inertia.
+        friction: tyre–ground sliding friction (0: as in the file).
+        wheelbase: moves the steered axle to this distance (m) (0: as in the file).
+        steer_kp: stiffness of the steering servos (N·m/rad) (0: as in the file).
+    """
+
+    xml: str = ""
+    mass_scale: float = 1.0
+    friction: float = 0.0
+    wheelbase: float = 0.0
+    steer_kp: float = 0.0
+
+    def __post_init__(self):
+        if not self.mass_scale > 0:
+            raise UsageError(f"plant.mass_scale must be > 0, got {self.mass_scale}")
+        for key in ("friction", "wheelbase", "steer_kp"):
+            if getattr(self, key) < 0:
+                raise UsageError(f"plant.{key} must be ≥ 0 (0 keeps the file's value), got {getattr(self, key)}")
+
+
+@PLANTS.register(
+    "mujoco-car",
+    "MuJoCo multibody car (models/xml/car.xml or --plant-xml), δ(t) as a chassis wrench",
+    options=MujocoCarOptions,
+)
+class MujocoCarPlant(Plant):
     """A car from an MJCF file that follows the naming contract (``models/xml/README.md``).
 
     Args:
@@ -40,15 +74,16 @@ class MujocoCarPlant:
         disturbance: δ(t); ``velocity`` mode applies the wrench that gives a free body exactly the drift
             δ(t) (F = M·dδ_xy/dt, τ_z = I_zz·dδ_θ/dt about the car's centre of mass), ``force`` mode reads
             the amplitudes as N, N, N·m.
-        config: the ``[plant]`` section (file and variant keys).
+        options: the car's file and variant keys.
     """
 
-    def __init__(self, params: VehicleParams, disturbance: Disturbance, config: PlantConfig):
+    def __init__(self, params: VehicleParams, disturbance: Disturbance, options: MujocoCarOptions | None = None):
+        options = options or MujocoCarOptions()
         self.params = params
         self.disturbance = disturbance
-        self.config = config
-        self.xml = resolve_xml(config)
-        self.model = build_spec(config).compile()
+        self.options = options
+        self.xml = resolve_xml(options.xml)
+        self.model = build_spec(options).compile()
         self.geometry = inspect_car(self.model, params.dt, str(self.xml))
         self.data = mujoco.MjData(self.model)
         g = self.geometry
@@ -178,7 +213,7 @@ class MujocoCarPlant:
         mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, g.rear_axle, vel, 1)
         pos = d.site_xpos[g.rear_axle]
         delta = g.bicycle_angle(d.qpos[self._steer_qpos])
-        return np.array([pos[0], pos[1], self._yaw, vel[3], delta])
+        return np.array([pos[0], pos[1], self._yaw, vel[3], delta])  # vel = [rotation, translation], local
 
     def record(self) -> dict[str, np.ndarray]:
         """What a video needs to redraw this instant: the full ``qpos``."""

@@ -1,0 +1,101 @@
+"""ICODE, the input-concomitant neural ODE (paper Eq. 10), and ``icode-time`` (a probe, not the
+paper's method).
+
+The control u enters ICODE linearly and is not clamped, which keeps ICODE exactly affine in u.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from controllers.residuals.base import ACTIVATIONS, Residual, ResidualOptions, mlp, register_residual
+from mjx_vehicle.conventions import CONTROL_DIM, STATE_DIM
+
+
+@dataclass(frozen=True)
+class ICODEOptions(ResidualOptions):
+    """ICODE's ``[residual]`` keys: the common ones, and ``shared`` — separate f and g networks
+    (False, the paper's Fig. 1) or one trunk with two heads (True; cheaper, less accurate —
+    docs/results.md)."""
+
+    shared: bool = False
+
+
+@register_residual
+class ICODE(Residual):
+    """ẋ_res = f_θ(x) + Σ_j g_θ,j(x) u_j (paper Eq. 10).
+
+    ``shared=False`` (default): two separate networks, as drawn in the paper's Fig. 1.
+    ``shared=True``: one trunk, two linear heads for f and g. Either way each output passes three
+    linear layers and the input-affine structure is exact. Measured (docs/results.md): separate
+    networks fit a known input-affine residual about 3× more accurately and track better inside
+    MPPI on all three kinematic paths, at 1.4× ([64, 64]) to 1.8× ([256, 256]) the cost per MPPI
+    rollout.
+    """
+
+    kind = "icode"
+    summary = "f(x) + Σ g_j(x) u_j, input-affine neural ODE (paper Eq. 10)"
+    Options = ICODEOptions
+
+    def __init__(self, options: ICODEOptions | None = None, extra_inputs: int = 0):
+        options = options or ICODEOptions()
+        super().__init__(options, extra_inputs)
+        self.shared = options.shared
+        hidden, activation = self.hidden, self.activation
+        if self.shared:
+            self.trunk = mlp([self.n_in, *hidden], activation)
+            self.trunk.append(ACTIVATIONS[activation]())
+            self.f_head = nn.Linear(hidden[-1], STATE_DIM)
+            self.g_head = nn.Linear(hidden[-1], STATE_DIM * CONTROL_DIM)
+        else:
+            self.f_net = mlp([self.n_in, *hidden, STATE_DIM], activation)
+            self.g_net = mlp([self.n_in, *hidden, STATE_DIM * CONTROL_DIM], activation)
+
+    def _drift_and_gain(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.shared:
+            h = self.trunk(z)
+            f, g = self.f_head(h), self.g_head(h)
+        else:
+            f, g = self.f_net(z), self.g_net(z)
+        return f * self.y_scale, g.view(-1, STATE_DIM, CONTROL_DIM) * self.y_scale[:, None]
+
+    def _affine(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        f, g = self._drift_and_gain(z)
+        un = (u - self.u_mean) / self.u_std  # affine in u: no clamp here
+        return f + torch.einsum("bij,bj->bi", g, un)
+
+    def drift_and_gain(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """f(x) ``[B, 5]`` and g(x) ``[B, 5, 2]`` in physical units (per unit of *normalised* u)."""
+        return self._drift_and_gain(self.normalised_state(x))
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self._affine(self.normalised_state(x), u)
+
+
+@register_residual
+class TimeICODE(ICODE):
+    """``icode-time``: ẋ_res = f_θ(x, t) + Σ_j g_θ,j(x, t) u_j — ICODE with the episode time t as
+    one more (normalised, clamped) input. Still exactly affine in u. ``forward(x, u, t)``; t is a
+    float (one time for the batch, as in MPPI) or a tensor ``[B]`` (training on transitions)."""
+
+    kind = "icode-time"
+    summary = "ICODE that also sees the episode time (not the paper's method; a probe of δ(t))"
+    uses_time = True
+
+    def __init__(self, options: ICODEOptions | None = None):
+        super().__init__(options, extra_inputs=1)
+        self.register_buffer("t_mean", torch.zeros(1))
+        self.register_buffer("t_std", torch.ones(1))
+
+    @torch.no_grad()
+    def fit_times(self, t: torch.Tensor) -> None:
+        self.t_mean.copy_(t.mean().reshape(1))
+        self.t_std.copy_(t.std().clamp_min(1e-6).reshape(1))
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor, t=0.0) -> torch.Tensor:
+        t = torch.as_tensor(t, dtype=x.dtype, device=x.device).expand(x.shape[0])
+        tz = ((t - self.t_mean) / self.t_std).clamp(-self.clip, self.clip)[:, None]
+        return self._affine(torch.cat((self.normalised_state(x), tz), -1), u)

@@ -1,0 +1,60 @@
+"""Transitions (x_t, u_t, x_{t+1}) and the replay buffer D = D_rand ∪ D_task they make up."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path as FilePath
+
+import numpy as np
+
+RANDOM, TASK = 0, 1  # transition sources
+
+
+@dataclass
+class Transitions:
+    """N transitions. ``episode`` and ``step`` locate each one, so k-step windows can be cut.
+
+    Attributes:
+        x, x_next: ``[N, 5]``; u: ``[N, 2]``; t: ``[N]`` time of x (s);
+        source: ``[N]`` RANDOM or TASK; episode: ``[N]`` episode index; step: ``[N]`` step in it.
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    x_next: np.ndarray
+    t: np.ndarray
+    source: np.ndarray
+    episode: np.ndarray
+    step: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    @classmethod
+    def from_trajectory(cls, states, controls, times, source: int, episode: int) -> Transitions:
+        n = len(controls)
+        return cls(
+            np.asarray(states[:n], float),
+            np.asarray(controls, float),
+            np.asarray(states[1 : n + 1], float),
+            np.asarray(times[:n], float),
+            np.full(n, source),
+            np.full(n, episode),
+            np.arange(n),
+        )
+
+    @classmethod
+    def concat(cls, parts: list[Transitions]) -> Transitions:
+        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in cls.__dataclass_fields__))
+
+    def select(self, mask: np.ndarray) -> Transitions:
+        return Transitions(*(getattr(self, k)[mask] for k in self.__dataclass_fields__))
+
+    def save(self, file: str | FilePath, meta: dict) -> None:
+        np.savez(file, **{k: getattr(self, k) for k in self.__dataclass_fields__}, meta=np.array(json.dumps(meta)))
+
+    @classmethod
+    def load(cls, file: str | FilePath) -> tuple[Transitions, dict]:
+        with np.load(file, allow_pickle=False) as d:
+            return cls(*(d[k] for k in cls.__dataclass_fields__)), json.loads(str(d["meta"]))
