@@ -15,7 +15,7 @@ from controllers.guard import GuardConfig
 from controllers.models import PredictiveModel, learned_model
 from controllers.mppi import MPPIConfig
 from controllers.registry import ControllerContext, learned_mppi
-from controllers.residuals import ICODE, ICODEOptions, ResidualOptions, make_residual
+from controllers.residuals import ICODE, RESIDUALS, ICODEOptions, ResidualOptions, make_residual
 from controllers.training import RANDOM, Trainer, TrainingConfig, Transitions, load_checkpoint, save_checkpoint
 from experiments.config import load_config
 from experiments.runner import run_config
@@ -130,7 +130,7 @@ def test_k_step_windows_stay_inside_episodes():
     assert list(starts) == [*range(0, 8), *range(10, 18)]
 
 
-@pytest.mark.parametrize("kind", ["icode", "node", "mlp"])
+@pytest.mark.parametrize("kind", RESIDUALS.names())
 def test_every_residual_kind_runs_inside_mppi(kind):
     ctx = ControllerContext(P, SMALL_MPPI, CostWeights(), Disturbance(), seed=0)
     ctrl = guarded(ctx, kind, fitted(kind).float())
