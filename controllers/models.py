@@ -6,6 +6,8 @@ was trained (paper Eq. 11 integrated as in Eq. 12).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import torch
 
 from controllers.residuals import Residual
@@ -53,6 +55,14 @@ class PredictiveModel(torch.nn.Module):
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         """One control period: ``x [B, 5]``, ``u [B, 2]`` (already within bounds) → ``[B, 5]``."""
         return clamp_steer(rk4_step(self.derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
+
+    def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float) -> Iterator[torch.Tensor]:
+        """The states ``[B, 5]`` after each of the controls ``v [H, B, 2]`` from ``x [B, 5]`` at time t,
+        one control period apart (what MPPI scores; a model that simulates more than the state, such
+        as a physics rollout, overrides it)."""
+        for k in range(len(v)):
+            x = self.step(x, v[k], t + k * self.vehicle.dt)
+            yield x
 
 
 class OracleModel(PredictiveModel):

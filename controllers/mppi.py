@@ -148,10 +148,9 @@ class MPPI(Controller):
         U = self.U
         v = torch.clamp(U[:, None, :] + noise, self.u_min, self.u_max)  # Eq. 5, then the bounds
         eps = v - U[:, None, :]
-        x = x0.expand(self.K, -1)
         total = torch.zeros(self.K, dtype=self.dtype, device=self.device)
-        for k in range(self.H):  # all K samples advance together; the loop is over time only
-            x = self.model.step(x, v[k], t + k * self.dt)
+        # all K samples advance together; the loop is over time only
+        for k, x in enumerate(self.model.rollout(x0.expand(self.K, -1), v, t)):
             total += self.cost.running(x, ref[k])
         total += self.cost.terminal(x, ref[-1])
         total += self.lam * torch.einsum("hkc,hc->k", eps, U * self.sigma_inv)  # λ Σ_t U_tᵀ Σ⁻¹ ε_t
@@ -166,10 +165,7 @@ class MPPI(Controller):
     @torch.no_grad()
     def predict(self, x0: torch.Tensor, t: float, U: torch.Tensor) -> torch.Tensor:
         """The model's trajectory ``[H+1, 5]`` from ``x0 [5]`` under the sequence ``U [H, 2]``."""
-        xs = [x0[None]]
-        for k in range(len(U)):
-            xs.append(self.model.step(xs[-1], U[k][None], t + k * self.dt))
-        return torch.cat(xs)
+        return torch.cat([x0[None], *self.model.rollout(x0[None], U[:, None, :], t)])
 
     def reference_horizon(self, t: float, reference) -> torch.Tensor:
         """``[H, 4]`` reference at t + dt … t + H·dt."""

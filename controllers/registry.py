@@ -40,6 +40,9 @@ class ControllerContext:
         observer: the disturbance observer's settings.
         residual: a trained residual to use as it is (``train`` passes the one it is fitting),
             instead of loading ``options.model``.
+        simulator: ``simulator(nsim, nthread)`` — copies of the plant to roll out from its current
+            state (physics plants), or a function that returns None.
+        bicycle_plant: whether the plant is the kinematic bicycle plus δ(t), which oracle-mppi needs.
     """
 
     vehicle: VehicleParams
@@ -51,6 +54,8 @@ class ControllerContext:
     guard: GuardConfig = field(default_factory=GuardConfig)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
     residual: Residual | None = None
+    simulator: Callable[[int, int], object] = lambda nsim, nthread: None
+    bicycle_plant: bool = True
 
 
 ControllerFactory = Callable[[ControllerContext], Controller]
@@ -84,9 +89,16 @@ def nominal_mppi(ctx: ControllerContext) -> MPPI:
 
 
 @CONTROLLERS.register(
-    "oracle-mppi", "MPPI whose model adds the paper's δ(t): the plant itself on kinematic, the ceiling there"
+    "oracle-mppi",
+    "MPPI whose model adds the paper's δ(t): the plant itself on kinematic, the ceiling there",
+    requires=("bicycle",),
 )
 def oracle_mppi(ctx: ControllerContext) -> MPPI:
+    if not ctx.bicycle_plant:
+        raise UsageError(
+            "controller oracle-mppi rolls out the kinematic bicycle plus δ(t), which is not this plant's model; "
+            "on an MJCF plant use mujoco-mppi (rollouts through the plant's own physics)"
+        )
     model = OracleModel(ctx.vehicle, ctx.disturbance)
     return MPPI(model, TrackingCost(ctx.cost), ctx.mppi, ctx.vehicle, seed=ctx.seed)
 
@@ -141,3 +153,7 @@ for _kind in RESIDUALS:
         f"MPPI on f_nom + a {_kind} residual ({RESIDUALS.doc(_kind)}); guarded, needs --model",
         options=LearnedOptions,
     )
+
+
+# Controllers in their own modules register themselves when imported here.
+from controllers import physics_mppi  # noqa: E402, F401

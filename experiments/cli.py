@@ -1,4 +1,4 @@
-"""The ``mjx-vehicle`` command line: ``list``, ``run``, ``train``, ``render``, ``study``, ``bench``.
+"""The ``mjx-vehicle`` command line: ``list``, ``run``, ``train``, ``render``, ``study``, ``mismatch``, ``bench``.
 
 Exit codes: 0 done, 1 a failure while running, 2 bad usage or bad input (one line on stderr,
 nothing written).
@@ -68,6 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--workers", type=int, default=1, help="episodes run in parallel processes")
     study.add_argument("--out", required=True, type=FilePath, help="study directory (resumed if it exists)")
 
+    mismatch = sub.add_parser("mismatch", help="the nominal model's prediction error on a plant (table + figure)")
+    _episode_options(mismatch)
+    mismatch.add_argument("--controller", help="the controller that drives the plant (default: config, mppi)")
+    _config_options(mismatch)
+    mismatch.add_argument("--horizon", type=int, help="steps of the open-loop prediction (default: mppi.horizon)")
+    mismatch.add_argument("--out", required=True, type=FilePath, help="a new directory for the results")
+
     bench = sub.add_parser("bench", help="control-step latency of MPPI vs pytorch-mppi")
     bench.add_argument("--preset", action="append", help="preset(s) to time (default: quick and paper)")
     bench.add_argument("--steps", type=int, default=100, help="timed control steps per configuration")
@@ -131,6 +138,13 @@ def cmd_list(args) -> int:
             if entry.options is not None:
                 keys = ", ".join(f.name for f in dataclasses.fields(entry.options))
                 print(f"  {'':16s} options: {keys}")
+            if entry.scenario:
+                overlay = "; ".join(
+                    f"{section}.{key}={value}"
+                    for section, table in entry.scenario.items()
+                    for key, value in table.items()
+                )
+                print(f"  {'':16s} default scenario: {overlay}")
     print("presets:")
     print("  " + ", ".join(presets()))
     return 0
@@ -190,12 +204,34 @@ def cmd_render(args) -> int:
 
 
 def cmd_study(args) -> int:
+    from experiments.config import load_config
     from experiments.study import run_study
 
     cfg = _resolve(args)
     if args.workers < 1:
         raise UsageError(f"--workers must be ≥ 1, got {args.workers}")
-    run_study(cfg, args.out, workers=args.workers)
+    plant_configs = {
+        p: load_config(args.preset, args.config, args.set, flags=_flags(args), plant=p) for p in cfg.study.plants
+    }
+    run_study(cfg, args.out, workers=args.workers, plant_configs=plant_configs)
+    return 0
+
+
+def cmd_mismatch(args) -> int:
+    from experiments.mismatch import write_mismatch
+    from experiments.runner import build_world, check_out_dir
+    from mjx_vehicle.paths import PATHS
+
+    if args.path_file:
+        raise UsageError("mismatch runs the registered paths (--path NAME, or all when omitted), not --path-file")
+    if args.horizon is not None and args.horizon < 1:
+        raise UsageError(f"--horizon must be ≥ 1, got {args.horizon}")
+    cfg = _resolve(args)
+    check_out_dir(args.out)
+    build_world(cfg)  # bad input fails here, before anything runs or is written
+    paths = [cfg.path.name] if args.path else PATHS.names()
+    report = write_mismatch(cfg, args.out, paths, args.horizon)
+    print(f"mismatch of the nominal model on {report['plant']} ({len(report['results'])} episodes) → {args.out}")
     return 0
 
 
@@ -214,6 +250,7 @@ COMMANDS = {
     "train": cmd_train,
     "render": cmd_render,
     "study": cmd_study,
+    "mismatch": cmd_mismatch,
     "bench": cmd_bench,
 }
 

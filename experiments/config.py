@@ -28,7 +28,7 @@ from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import EpisodeConfig
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.plants import PlantConfig
+from mjx_vehicle.plants import PLANTS, PlantConfig
 from mjx_vehicle.registry import Choice
 from mjx_vehicle.render import RenderConfig
 
@@ -37,30 +37,43 @@ PRESET_DIR = FilePath(__file__).parent / "configs"
 
 @dataclass(frozen=True)
 class PathConfig:
-    """Section ``[path]``: a registered path ``name``, or a CSV ``file`` (``t,x,y``) when not ""."""
+    """Section ``[path]``: a registered path ``name``, or a CSV ``file`` (``t,x,y``) when not "";
+    ``speed_scale`` drives it that many times faster (speeds × s, accelerations × s²)."""
 
     name: str = "figure8"
     file: str = ""
+    speed_scale: float = 1.0
+
+    def __post_init__(self):
+        if not self.speed_scale > 0:
+            raise UsageError(f"path.speed_scale must be > 0, got {self.speed_scale}")
 
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """Section ``[study]``: what ``mjx-vehicle study`` crosses — plants, paths, controllers, seeds."""
+    """Section ``[study]``: what ``mjx-vehicle study`` crosses — plants, paths, controllers, seeds.
+
+    A controller runs on the plants that offer what it requires (``oracle-mppi`` on the kinematic
+    plant, ``mujoco-mppi`` on MJCF plants). The expensive ones listed in ``reduced`` run only the
+    seeds ``reduced_seeds`` (the tables say how many).
+    """
 
     plants: tuple[str, ...] = ("kinematic", "mujoco-car")
     paths: tuple[str, ...] = ("ellipse", "sine", "figure8")
-    controllers: tuple[str, ...] = ("mppi", "dob-mppi", "oracle-mppi")
+    controllers: tuple[str, ...] = ("mppi", "dob-mppi", "oracle-mppi", "mujoco-mppi")
     seeds: tuple[int, ...] = (0, 1, 2)
+    reduced: tuple[str, ...] = ("mujoco-mppi",)
+    reduced_seeds: tuple[int, ...] = (0,)
 
     def __post_init__(self):
-        for key in ("plants", "paths", "controllers", "seeds"):
+        for key in ("plants", "paths", "controllers", "seeds", "reduced_seeds"):
             values = getattr(self, key)
             if not values:
                 raise UsageError(f"study.{key} must not be empty")
             if len(set(values)) != len(values):
                 raise UsageError(f"study.{key} has duplicates: {list(values)}")
-        if any(s < 0 for s in self.seeds):
-            raise UsageError(f"study.seeds must be ≥ 0, got {list(self.seeds)}")
+        if any(s < 0 for s in (*self.seeds, *self.reduced_seeds)):
+            raise UsageError(f"study.seeds and study.reduced_seeds must be ≥ 0, got {list(self.seeds)}")
 
 
 @dataclass(frozen=True)
@@ -227,24 +240,43 @@ def load_config(
     files: typing.Sequence[str] = (),
     overrides: typing.Sequence[str] = (),
     flags: dict | None = None,
+    plant: str | None = None,
 ) -> Config:
-    """Resolve a :class:`Config`.
+    """Resolve a :class:`Config`: defaults ← preset ← the plant's default scenario ← files ←
+    overrides ← flags.
 
     Args:
         preset: a name from :func:`presets`.
         files: TOML files applied in order.
         overrides: ``section.key=value`` strings applied after the files.
         flags: a nested dict from CLI flags (``{"path": {"name": "sine"}}``), applied last.
+        plant: resolve for this plant instead (a study resolves once per plant): the user's
+            ``[plant]`` keys that this plant does not have are left out.
     """
     if preset not in presets():
         raise UsageError(f"unknown preset {preset!r}; known: {', '.join(presets())}")
-    data = read_toml(PRESET_DIR / f"{preset}.toml")
+    base = read_toml(PRESET_DIR / f"{preset}.toml")
+    user: dict = {}
     for file in files:
-        data = _merge(data, read_toml(file))
+        user = _merge(user, read_toml(file))
     for text in overrides:
-        data = _merge(data, parse_override(text))
-    data = _merge(data, flags or {})
-    return _build(Config, data)
+        user = _merge(user, parse_override(text))
+    user = _merge(user, flags or {})
+    if plant is not None:
+        options = PLANTS.entry(plant).options
+        keys = {f.name for f in dataclasses.fields(options)} if options is not None else set()
+        mine = user.get("plant", {}) if isinstance(user.get("plant"), dict) else {}
+        user = {**user, "plant": {**{k: v for k, v in mine.items() if k in keys}, "name": plant}}
+    return _build(Config, _merge(_merge(base, plant_scenario(_merge(base, user))), user))
+
+
+def plant_scenario(data: dict) -> dict:
+    """The chosen plant's default scenario (its registered config overlay), applied beneath the
+    user's settings so that ``run --plant NAME`` with no other flags gets it; {} for an unknown name
+    (the build then reports it)."""
+    plant = data.get("plant", {})
+    name = plant.get("name", PlantConfig.name) if isinstance(plant, dict) else None
+    return PLANTS.entry(name).scenario if isinstance(name, str) and name in PLANTS else {}
 
 
 def to_dict(cfg) -> dict:

@@ -37,7 +37,8 @@ class EpisodeParts(World):
 
 
 def build_path(cfg: Config) -> Path:
-    return load_csv_path(cfg.path.file) if cfg.path.file else PATHS.get(cfg.path.name)()
+    path = load_csv_path(cfg.path.file) if cfg.path.file else PATHS.get(cfg.path.name)()
+    return path.faster(cfg.path.speed_scale)
 
 
 def build_world(cfg: Config) -> World:
@@ -48,27 +49,30 @@ def build_world(cfg: Config) -> World:
 
 
 def controller_context(
-    cfg: Config, disturbance: Disturbance, seed: int | None = None, residual: Residual | None = None
+    cfg: Config, world: World, seed: int | None = None, residual: Residual | None = None
 ) -> ControllerContext:
-    """The context a controller factory gets: ``cfg``'s sections, the disturbance realisation the
-    plant applies, and (for ``train``) a residual in memory."""
+    """The context a controller factory gets: ``cfg``'s sections, what it may know of the world (the
+    disturbance realisation the plant applies, the plant's copies of itself) and, for ``train``, a
+    residual in memory."""
     return ControllerContext(
         vehicle=cfg.vehicle,
         mppi=cfg.mppi,
         cost=cfg.cost,
-        disturbance=disturbance,
+        disturbance=world.disturbance,
         seed=cfg.seed if seed is None else seed,
         options=cfg.controller.options,
         guard=cfg.guard,
         observer=cfg.observer,
         residual=residual,
+        simulator=world.plant.simulator,
+        bicycle_plant=world.plant.bicycle,
     )
 
 
 def build_parts(cfg: Config) -> EpisodeParts:
     """Everything one episode of ``cfg`` needs, built once (``run``, ``study`` and ``train`` share it)."""
     world = build_world(cfg)
-    controller = CONTROLLERS.get(cfg.controller.name)(controller_context(cfg, world.disturbance))
+    controller = CONTROLLERS.get(cfg.controller.name)(controller_context(cfg, world))
     return EpisodeParts(world.path, world.disturbance, world.plant, controller)
 
 

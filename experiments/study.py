@@ -24,11 +24,13 @@ from pathlib import Path as FilePath
 
 import numpy as np
 
-from experiments.config import Config, PathConfig, dumps, loads
+from controllers.registry import CONTROLLERS
+from experiments.config import Config, dumps, loads
 from experiments.runner import build_parts, build_path, run_config
 from mjx_vehicle.episode import EpisodeLog
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_path, atomic_write_text, json_dumps
+from mjx_vehicle.plants import PLANTS
 
 TABLE_METRICS = (
     ("rmse_x", "X error (m)"),
@@ -46,20 +48,37 @@ def episode_name(plant: str, path: str, controller: str, seed: int) -> str:
     return f"{plant}_{path}_{controller}_s{seed}"
 
 
-def episode_configs(cfg: Config) -> dict[str, Config]:
-    """Name → config of each episode the study runs. Switching the plant or the controller keeps
-    the options the two entries share (the ``[plant]`` options apply to that plant's episodes)."""
+def applies(controller: str, plant: str) -> bool:
+    """Whether ``controller`` can drive ``plant`` (what its registration ``requires`` the plant offers)."""
+    return all(PLANTS.get(plant).offers(r) for r in CONTROLLERS.entry(controller).requires)
+
+
+def seeds_of(cfg: Config, controller: str) -> tuple[int, ...]:
+    """The seeds a controller runs: ``study.reduced_seeds`` for the expensive ones in ``study.reduced``."""
+    return cfg.study.reduced_seeds if controller in cfg.study.reduced else cfg.study.seeds
+
+
+def default_plant_configs(cfg: Config) -> dict[str, Config]:
+    """Each plant's episode config when none was resolved for it: ``cfg`` with that plant switched in
+    (the options both plants share keep their values)."""
+    return {plant: dataclasses.replace(cfg, plant=cfg.plant.switch(plant)) for plant in cfg.study.plants}
+
+
+def episode_configs(cfg: Config, plant_configs: dict[str, Config] | None = None) -> dict[str, Config]:
+    """Name → config of each episode the study runs: every plant (with its own resolved config, its
+    default scenario included) × path × applicable controller × seed."""
+    plant_configs = plant_configs or default_plant_configs(cfg)
     out = {}
     for plant in cfg.study.plants:
+        base = plant_configs[plant]
         for path in cfg.study.paths:
-            for controller in cfg.study.controllers:
-                for seed in cfg.study.seeds:
+            for controller in (c for c in cfg.study.controllers if applies(c, plant)):
+                for seed in seeds_of(cfg, controller):
                     out[episode_name(plant, path, controller, seed)] = dataclasses.replace(
-                        cfg,
+                        base,
                         seed=seed,
-                        plant=cfg.plant.switch(plant),
-                        path=PathConfig(name=path),
-                        controller=cfg.controller.switch(controller),
+                        path=dataclasses.replace(base.path, name=path, file=""),
+                        controller=base.controller.switch(controller),
                     )
     return out
 
@@ -79,8 +98,8 @@ def aggregate(cfg: Config, metrics: dict[str, dict]) -> list[dict]:
     rows = []
     for plant in cfg.study.plants:
         for path in cfg.study.paths:
-            for controller in cfg.study.controllers:
-                runs = [metrics[episode_name(plant, path, controller, s)] for s in cfg.study.seeds]
+            for controller in (c for c in cfg.study.controllers if applies(c, plant)):
+                runs = [metrics[episode_name(plant, path, controller, s)] for s in seeds_of(cfg, controller)]
                 row = {
                     "plant": plant,
                     "path": path,
@@ -119,28 +138,36 @@ def table_csv(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _prepare(cfg: Config, out: FilePath) -> None:
-    text = dumps(cfg)
+def _prepare(cfg: Config, plant_configs: dict[str, Config], out: FilePath) -> None:
+    """Create the study directory, or check that the one there holds this very study. The resolved
+    config is ``config.toml``; each plant's resolved episode config (its default scenario included)
+    is ``configs/PLANT.toml``."""
+    texts = {FilePath("config.toml"): dumps(cfg)}
+    texts.update({FilePath("configs") / f"{p}.toml": dumps(c) for p, c in plant_configs.items()})
     saved = out / "config.toml"
     if saved.exists():
-        if saved.read_text() != text:
+        if any(not (out / f).is_file() or (out / f).read_text() != text for f, text in texts.items()):
             raise UsageError(
                 f"{out} holds a study with a different config; resume with the same options or use a new --out"
             )
     elif out.exists() and any(out.iterdir()):
         raise UsageError(f"--out {out} exists, is not empty and holds no study; choose a new directory")
-    for sub in ("episodes", "tables", "figures"):
+    for sub in ("episodes", "tables", "figures", "configs"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    if not saved.exists():
-        atomic_write_text(saved, text)
+    for f, text in sorted(texts.items(), key=lambda item: item[0].name == "config.toml"):  # config.toml last
+        if not (out / f).exists():
+            atomic_write_text(out / f, text)
 
 
-def run_study(cfg: Config, out: FilePath, workers: int = 1) -> dict:
+def run_study(cfg: Config, out: FilePath, workers: int = 1, plant_configs: dict[str, Config] | None = None) -> dict:
+    """Run (or resume) the study of ``cfg`` in ``out``; ``plant_configs`` are the per-plant resolved
+    configs (``load_config(..., plant=P)``: each plant's default scenario beneath the user's keys)."""
     out = FilePath(out)
-    configs = episode_configs(cfg)
+    plant_configs = plant_configs or default_plant_configs(cfg)
+    configs = episode_configs(cfg, plant_configs)
     for episode_cfg in configs.values():  # validate every part before anything runs or is written
         build_parts(episode_cfg)
-    _prepare(cfg, out)
+    _prepare(cfg, plant_configs, out)
     episodes = out / "episodes"
     metrics: dict[str, dict] = {}
     todo = []
@@ -177,23 +204,24 @@ def run_study(cfg: Config, out: FilePath, workers: int = 1) -> dict:
     rows = aggregate(cfg, metrics)
     atomic_write_text(out / "tables" / "table2.md", table_markdown(rows))
     atomic_write_text(out / "tables" / "table2.csv", table_csv(rows))
-    _figures(cfg, out)
+    _figures(cfg, plant_configs, out)
     summary = {"episodes": {k: metrics[k] for k in configs}, "table": rows}
     atomic_write_text(out / "summary.json", json_dumps(summary))
     print(table_markdown(rows))
     return summary
 
 
-def _figures(cfg: Config, out: FilePath) -> None:
+def _figures(cfg: Config, plant_configs: dict[str, Config], out: FilePath) -> None:
     from mjx_vehicle.plotting import plot_trajectory
 
     seed = cfg.study.seeds[0]
     for plant in cfg.study.plants:
+        base = plant_configs[plant]
         for path_name in cfg.study.paths:
-            path = build_path(dataclasses.replace(cfg, path=PathConfig(name=path_name)))
-            logs = {
-                c: EpisodeLog.load(out / "episodes" / f"{episode_name(plant, path_name, c, seed)}.npz")
-                for c in cfg.study.controllers
-            }
+            path = build_path(dataclasses.replace(base, path=dataclasses.replace(base.path, name=path_name, file="")))
+            logs = {}
+            for c in (c for c in cfg.study.controllers if applies(c, plant)):
+                first = seeds_of(cfg, c)[0]
+                logs[c] = EpisodeLog.load(out / "episodes" / f"{episode_name(plant, path_name, c, first)}.npz")
             with atomic_path(out / "figures" / f"trajectories_{plant}_{path_name}.png") as tmp:
                 plot_trajectory(logs, path, tmp, title=f"{path_name} on {plant} (seed {seed})")

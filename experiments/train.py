@@ -57,7 +57,7 @@ def train(cfg: Config, progress: bool = True):
     rounds = []
     for r in range(tr.rounds + 1):
         if r > 0:
-            ctx = controller_context(cfg, world.disturbance, seed=cfg.seed + r, residual=residual)
+            ctx = controller_context(cfg, world, seed=cfg.seed + r, residual=residual)
             controller = CONTROLLERS.get(controller_name)(ctx)
             meta = {"plant": cfg.plant.name, "controller": controller_name}
             log = run_episode(plant, controller, path, cfg.duration, cfg.seed + r, cfg.episode, meta)

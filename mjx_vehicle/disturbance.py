@@ -2,9 +2,15 @@
 
     δ(t) = [A_x sin(ω_x t + φ_x), A_y cos(ω_y t + φ_y), A_θ sin(ω_θ t + φ_θ), 0, 0]
 
-On the kinematic plant δ(t) is added to the state derivative (m/s, m/s, rad/s). On a physics
-plant it becomes a chassis wrench: in ``velocity`` mode the wrench is the one that makes a free
-body gain exactly the drift δ(t); in ``force`` mode the amplitudes are read directly as N, N, N·m.
+On the kinematic plant δ(t) is added to the state derivative (m/s, m/s, rad/s). On a physics plant
+there are three modes:
+
+- ``road``: the road moves under the tyres with velocity δ_xy(t) and turns at δ_θ(t) about the rear
+  axle, so a car that rolls without slipping gains exactly the drift δ(t) (on the kinematic plant
+  this is the same as adding δ to ẋ);
+- ``velocity`` (a gust): the chassis wrench that makes a *free* body gain exactly the drift δ(t)
+  (a car whose tyres grip absorbs most of it);
+- ``force`` (a gust): the amplitudes read directly as N, N, N·m.
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ import numpy as np
 
 from mjx_vehicle.errors import UsageError
 
-MODES = ("velocity", "force")
+MODES = ("velocity", "road", "force")
 
 
 @dataclass(frozen=True)
@@ -54,6 +60,17 @@ class Disturbance:
         out = np.zeros(5)
         if self.enabled:
             out[:3] = self.components(t)
+        return out
+
+    def drift_at(self, t) -> np.ndarray:
+        """δ(t) ``[N, 5]`` at times ``t [N]`` (zeros when disabled)."""
+        t = np.asarray(t, dtype=float).reshape(-1)
+        out = np.zeros((len(t), 5))
+        if self.enabled:
+            (ax, ay, ath), (wx, wy, wth), (px, py, pth) = self.amplitude, self.omega, self.phase
+            out[:, 0] = ax * np.sin(wx * t + px)
+            out[:, 1] = ay * np.cos(wy * t + py)
+            out[:, 2] = ath * np.sin(wth * t + pth)
         return out
 
     def components(self, t: float) -> np.ndarray:

@@ -79,6 +79,20 @@ class Path:
         steer = math.atan(wheelbase * float(self.curvature(np.zeros(1))[0]))
         return np.array([*ref[: SPEED + 1], steer])  # (x, y, θ, v) are the state's first four
 
+    def faster(self, scale: float) -> Path:
+        """The same curve driven ``scale`` times faster: p(scale·t), speeds × scale, lateral and
+        tangential accelerations × scale² (1 returns this path)."""
+        if scale == 1.0:
+            return self
+        s = float(scale)
+        return Path(
+            self.name,
+            lambda t: self._position(s * t),
+            lambda t: s * self._velocity(s * t),
+            lambda t: s * s * self._acceleration(s * t),
+            t_end=None if self.t_end is None else self.t_end / s,
+        )
+
     def polyline(self, t0: float, t1: float, step: float = 0.01) -> np.ndarray:
         """Dense points ``[M, 2]`` of the path between t0 and t1, for nearest-point projection."""
         if self.t_end is not None:

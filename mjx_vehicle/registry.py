@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, Generic, TypeVar
 
 from mjx_vehicle.errors import UsageError
@@ -28,12 +28,18 @@ class Entry(Generic[T]):
         factory: what builds it (a class or a function).
         doc: one line for ``mjx-vehicle list``.
         options: the frozen dataclass of the config keys this entry reads, or None.
+        scenario: a config overlay (nested dict, as TOML) that choosing this entry applies beneath
+            the user's own settings — a plant's default scenario (``mjx-vehicle list`` shows it).
+        requires: what the entry needs of the other parts — for a controller, the plant attributes
+            that must be true (``bicycle``, ``simulator``); a study skips the pairs that lack them.
     """
 
     name: str
     factory: T
     doc: str = ""
     options: type | None = None
+    scenario: dict = field(default_factory=dict)
+    requires: tuple[str, ...] = ()
 
 
 class Registry(Generic[T]):
@@ -47,20 +53,21 @@ class Registry(Generic[T]):
         self.kind = kind
         self._entries: dict[str, Entry[T]] = {}
 
-    def register(self, name: str, doc: str = "", options: type | None = None) -> Callable[[T], T]:
-        """Decorator: register ``factory`` under ``name`` (``doc`` defaults to its docstring's first line)."""
+    def register(self, name: str, doc: str = "", **kwargs) -> Callable[[T], T]:
+        """Decorator: register ``factory`` under ``name`` (``doc`` defaults to its docstring's first
+        line); ``kwargs`` are :class:`Entry`'s ``options``, ``scenario``, ``requires``."""
 
         def decorator(factory: T) -> T:
-            self.add(name, factory, doc, options)
+            self.add(name, factory, doc, **kwargs)
             return factory
 
         return decorator
 
-    def add(self, name: str, factory: T, doc: str = "", options: type | None = None) -> None:
+    def add(self, name: str, factory: T, doc: str = "", **kwargs) -> None:
         if name in self._entries:
             raise ValueError(f"{self.kind} {name!r} is already registered")
         lines = (getattr(factory, "__doc__", None) or "").strip().splitlines()
-        self._entries[name] = Entry(name, factory, doc or (lines[0] if lines else ""), options)
+        self._entries[name] = Entry(name, factory, doc or (lines[0] if lines else ""), **kwargs)
 
     def entry(self, name: str) -> Entry[T]:
         try:

@@ -161,3 +161,44 @@ def test_console_script_bad_input_has_no_traceback(tmp_path):
     assert proc.stderr.strip() == "mjx-vehicle: error: unknown path 'nowhere'; known: ellipse, figure8, sine"
     proc = subprocess.run([*exe, "run"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "--out" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_the_mujoco_car_gets_its_default_scenario_and_the_user_overrides_it(cli, tmp_path):
+    code, _, err = cli("run", "--plant", "mujoco-car", *FAST, "--out", tmp_path / "a")
+    assert code == 0, err
+    cfg = loads((tmp_path / "a" / "config.toml").read_text())
+    assert (cfg.disturbance.mode, cfg.path.speed_scale, cfg.plant.options.tyres) == ("road", 1.6, "magic-formula")
+    assert cfg.plant.options.friction == 0.5 and cfg.vehicle.delta_max == 0.55
+    code, _, err = cli("run", "--plant", "mujoco-car", *FAST, "--set", "path.speed_scale=1.0", "--out", tmp_path / "b")
+    assert code == 0, err
+    assert loads((tmp_path / "b" / "config.toml").read_text()).path.speed_scale == 1.0
+    assert loads((tmp_path / "a" / "config.toml").read_text()) != loads((tmp_path / "b" / "config.toml").read_text())
+    kinematic = cli("run", *FAST, "--out", tmp_path / "c")
+    assert kinematic[0] == 0 and loads((tmp_path / "c" / "config.toml").read_text()).disturbance.mode == "velocity"
+
+
+def test_oracle_mppi_on_an_mjcf_plant_points_to_mujoco_mppi(cli, tmp_path):
+    code, _, err = cli("run", "--plant", "mujoco-car", "--controller", "oracle-mppi", *FAST, "--out", tmp_path / "o")
+    assert code == 2 and "use mujoco-mppi" in err and not (tmp_path / "o").exists()
+    code, _, err = cli("run", "--controller", "mujoco-mppi", *FAST, "--out", tmp_path / "k")
+    assert code == 2 and "rolls out the plant's own physics" in err
+
+
+def test_mismatch_writes_its_tables_and_the_known_drift_explains_the_kinematic_plant(cli, tmp_path):
+    out = tmp_path / "mm"
+    code, _, err = cli("mismatch", "--path", "sine", "--horizon", "5", *FAST, "--out", out)
+    assert code == 0, err
+    assert sorted(p.name for p in out.iterdir()) == [
+        "config.toml", "mismatch.csv", "mismatch.json", "mismatch.md", "mismatch.png",
+    ]  # fmt: skip
+    report = json.loads((out / "mismatch.json").read_text())
+    on = next(r for r in report["results"] if r["disturbance"])
+    off = next(r for r in report["results"] if not r["disturbance"])
+    for steps in ("1", "5"):
+        assert (
+            on["models"]["nominal"][steps]["position_rmse"] > 10 * on["models"]["delta-known"][steps]["position_rmse"]
+        )
+        assert off["models"]["nominal"][steps]["position_rmse"] < 1e-9  # the kinematic plant is the nominal model
+    assert "delta-known" in (out / "mismatch.md").read_text()
+    code, _, err = cli("mismatch", "--path-file", "x.csv", "--out", tmp_path / "bad")
+    assert code == 2 and "registered paths" in err

@@ -1,7 +1,8 @@
-"""Regression thresholds on full episodes (quick preset, 30 s) — the issue's 'done when' numbers.
+"""Regression thresholds on full episodes (quick preset, 30 s) — the issues' 'done when' numbers.
 
-Without disturbance MPPI tracks every built-in path to < 0.1 m; with the default δ(t) nominal
-MPPI lands in the paper's Table II range (0.3–0.7 m per axis) and the oracle is ≥ 3× better.
+Kinematic plant: without disturbance MPPI tracks every built-in path to < 0.1 m; with the default
+δ(t) nominal MPPI lands in the paper's Table II range (0.3–0.7 m per axis) and the oracle is ≥ 3×
+better. MuJoCo car, default scenario: the same range, and rollouts of its own physics ≥ 3× better.
 """
 
 import dataclasses
@@ -36,10 +37,41 @@ def test_default_disturbance_puts_nominal_mppi_in_the_papers_range_and_the_oracl
         assert oracle[axis] * 3.0 <= nominal[axis], (axis, oracle[axis], nominal[axis])
 
 
+CAR = load_config("quick", plant="mujoco-car")  # the MuJoCo car's default scenario
+
+
+def run_car(path: str, controller: str, seed: int = 0, **changes):
+    cfg = dataclasses.replace(
+        CAR,
+        seed=seed,
+        path=dataclasses.replace(CAR.path, name=path),
+        controller=CAR.controller.switch(controller),
+        **changes,
+    )
+    log, metrics = run_config(cfg)
+    assert not log.failed, log.failure_reason
+    return metrics
+
+
 @pytest.mark.parametrize("path", PATHS.names())
-def test_mppi_tracks_every_path_on_the_mujoco_car_and_the_oracle_runs(path):
-    car = BASE.plant.switch("mujoco-car")
-    calm = dataclasses.replace(BASE.disturbance, enabled=False)
-    m = run(path, "mppi", plant=car, disturbance=calm)
-    assert m["rmse_x"] < 0.3 and m["rmse_y"] < 0.3
-    run(path, "oracle-mppi", plant=car)  # completes without leaving the path
+def test_the_mujoco_cars_default_scenario_puts_nominal_mppi_in_the_papers_range(path):
+    """The scenario's reason to exist: without δ the car is tracked to centimetres (its own mismatch
+    is small but present), with the road moving nominal MPPI lands in 0.3–0.7 m per axis."""
+    calm = run_car(path, "mppi", disturbance=dataclasses.replace(CAR.disturbance, enabled=False))
+    assert 0.01 < calm["rmse_position"] < 0.2
+    nominal = run_car(path, "mppi")
+    for axis in ("rmse_x", "rmse_y"):
+        assert 0.3 <= nominal[axis] <= 0.7, (axis, nominal[axis])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", PATHS.names())
+def test_on_the_mujoco_car_five_seeds_stay_in_range_and_physics_rollouts_are_three_times_better(path):
+    """Issue 'done when': over 5 seeds none fails and nominal MPPI stays in 0.3–0.7 m per axis;
+    mujoco-mppi (rollouts through the plant's own physics) is ≥ 3× lower (one seed: it is slow)."""
+    runs = [run_car(path, "mppi", seed=s) for s in range(5)]
+    ceiling = run_car(path, "mujoco-mppi")
+    for axis in ("rmse_x", "rmse_y"):
+        mean = sum(r[axis] for r in runs) / len(runs)
+        assert all(0.3 <= r[axis] <= 0.7 for r in runs), (axis, [r[axis] for r in runs])
+        assert 3.0 * ceiling[axis] <= mean, (axis, ceiling[axis], mean)

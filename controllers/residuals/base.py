@@ -59,7 +59,7 @@ RESIDUALS: Registry[type[Residual]] = Registry("residual kind")
 
 def register_residual(cls: type[Residual]) -> type[Residual]:
     """Class decorator: register ``cls`` under ``cls.kind`` with ``cls.summary`` and ``cls.Options``."""
-    RESIDUALS.add(cls.kind, cls, cls.summary, cls.Options)
+    RESIDUALS.add(cls.kind, cls, cls.summary, options=cls.Options)
     return cls
 
 

@@ -22,10 +22,20 @@ class Plant(abc.ABC):
     Optional surface, with defaults here:
         renderable: ``(MjModel, MjData)`` for plants that can be drawn, else None.
         record(): per-step arrays the episode log keeps (e.g. ``qpos`` for videos).
+        simulator(nsim, nthread): copies of the plant that a controller can roll out from the
+            plant's current state (``mujoco-mppi``), or None.
+        bicycle: True when the plant *is* the kinematic bicycle moved by δ(t) added to ẋ, so that the
+            bicycle plus δ(t) (``oracle-mppi``) is its model.
     """
 
     params: VehicleParams
     renderable = None
+    bicycle: bool = False
+
+    def simulator(self, nsim: int, nthread: int = 0):
+        """K = ``nsim`` copies of this plant, each started from its current state by ``rollout(controls
+        [H, K, 2]) -> states [H, K, 5]``; None when the plant cannot be copied (the default)."""
+        return None
 
     @property
     @abc.abstractmethod
@@ -41,3 +51,12 @@ class Plant(abc.ABC):
     def record(self) -> dict[str, np.ndarray]:
         """What the episode log keeps of this instant beyond the state (nothing by default)."""
         return {}
+
+    @classmethod
+    def offers(cls, requirement: str) -> bool:
+        """Whether this plant class offers what a controller ``requires`` (``bicycle``, ``simulator``)."""
+        if requirement == "bicycle":
+            return cls.bicycle
+        if requirement == "simulator":
+            return cls.simulator is not Plant.simulator
+        raise ValueError(f"unknown plant requirement {requirement!r}")

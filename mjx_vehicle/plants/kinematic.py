@@ -41,13 +41,18 @@ class KinematicPlant(Plant):
 
     Args:
         params: vehicle parameters.
-        disturbance: δ(t); only ``velocity`` mode means anything for a kinematic model.
+        disturbance: δ(t) added to ẋ: ``velocity`` and ``road`` mode are the same thing for a kinematic
+            model (a bicycle that rolls on a moving road gains the road's velocity); ``force`` is refused.
         options: drag and steering-gain errors (none by default).
     """
 
+    bicycle = True
+
     def __init__(self, params: VehicleParams, disturbance: Disturbance, options: KinematicOptions | None = None):
-        if disturbance.enabled and disturbance.mode != "velocity":
-            raise UsageError(f"plant kinematic supports disturbance.mode 'velocity' only, got {disturbance.mode!r}")
+        if disturbance.enabled and disturbance.mode not in ("velocity", "road"):
+            raise UsageError(
+                f"plant kinematic takes disturbance.mode 'velocity' or 'road' (δ added to ẋ), got {disturbance.mode!r}"
+            )
         options = options or KinematicOptions()
         self.params = params
         self.disturbance = disturbance

@@ -1,5 +1,6 @@
 """Loading an MJCF car: the naming contract (models/xml/README.md), plant variants built with
-``mujoco.MjSpec``, and the geometry the plant needs (steer-joint offsets, masses, limits)."""
+``mujoco.MjSpec``, the edits the Magic Formula tyres need, and the geometry the plant needs
+(steer-joint offsets, wheels, masses, limits)."""
 
 from __future__ import annotations
 
@@ -30,15 +31,63 @@ def resolve_xml(xml: str) -> FilePath:
     return file
 
 
+LOAD_SENSOR = "mjxv_load_"
+"""Prefix of the touch sensors (and their sites) added on each wheel for the Magic Formula tyres."""
+
+
 def build_spec(config: MujocoCarOptions) -> mujoco.MjSpec:
-    """Parse the plant's MJCF and apply the variant keys of ``[plant]`` to it."""
+    """Parse the plant's MJCF, apply the variant keys of ``[plant]`` and, for the Magic Formula
+    tyres, the contact edits they need."""
     file = resolve_xml(config.xml)
     try:
         spec = mujoco.MjSpec.from_file(str(file))
     except Exception as exc:  # mujoco raises ValueError with the XML line; keep it to one line
         raise UsageError(f"cannot parse plant xml {file}: {' '.join(str(exc).split())}") from None
     apply_variant(spec, config)
+    if config.tyres == "magic-formula":
+        support_only(spec)
     return spec
+
+
+def _is_wheel_joint(joint) -> bool:
+    return joint.type == mujoco.mjtJoint.mjJNT_HINGE and not joint.name.startswith("steer")
+
+
+def _colliding(geom) -> bool:
+    return bool(geom.contype or geom.conaffinity)
+
+
+def spec_wheels(spec: mujoco.MjSpec) -> list:
+    """The wheel bodies of a contract car: bodies that carry a hinge joint not named ``steer*``
+    and at least one colliding geom (the tyre)."""
+    bodies = []
+    for joint in spec.joints:
+        body = joint.parent
+        if _is_wheel_joint(joint) and any(_colliding(g) for g in body.geoms) and body not in bodies:
+            bodies.append(body)
+    return bodies
+
+
+def support_only(spec: mujoco.MjSpec) -> None:
+    """Wheel–ground contact keeps only the normal support: the tyre geoms become frictionless
+    (condim 1) with a priority above every other geom, so their condim decides each tyre contact
+    (MuJoCo would otherwise take the larger condim of the two geoms and keep its own friction);
+    a sphere site around each wheel carries a touch sensor that reads the wheel's normal load."""
+    priority = max((g.priority for g in spec.geoms), default=0) + 1
+    for i, body in enumerate(spec_wheels(spec)):
+        radius = 0.0
+        for geom in body.geoms:
+            if _colliding(geom):
+                geom.condim, geom.priority = 1, priority
+                radius = max(radius, float(np.hypot(geom.size[0], geom.size[1])))
+        tyre = next(g for g in body.geoms if _colliding(g))
+        site = body.add_site()
+        site.name, site.type, site.size = f"{LOAD_SENSOR}{i}", mujoco.mjtGeom.mjGEOM_SPHERE, [1.2 * radius, 0, 0]
+        site.pos = list(tyre.pos)
+        site.group = 5  # never drawn
+        sensor = spec.add_sensor()
+        sensor.name, sensor.type = f"{LOAD_SENSOR}{i}", mujoco.mjtSensor.mjSENS_TOUCH
+        sensor.objtype, sensor.objname = mujoco.mjtObj.mjOBJ_SITE, site.name
 
 
 def apply_variant(spec: mujoco.MjSpec, config: MujocoCarOptions) -> None:
@@ -85,6 +134,64 @@ def apply_variant(spec: mujoco.MjSpec, config: MujocoCarOptions) -> None:
 
 
 @dataclass(frozen=True)
+class Wheels:
+    """The wheels of a contract car: bodies with a hinge joint not named ``steer*`` and a colliding
+    geom (models/xml/README.md). Arrays are ordered alike, one entry per wheel.
+
+    Attributes:
+        bodies, joints, dofs, geoms: the wheel body, its spin hinge, that hinge's dof, its tyre geom.
+        radius: the tyre geom's radius (m).
+        sign: +1 where positive spin rolls the car forward, −1 where the hinge axis points the other way.
+        loads: the ``sensordata`` addresses of the wheels' touch sensors (Magic Formula tyres), or empty.
+        root: the body whose subtree centre of mass MuJoCo's ``cvel`` refers to.
+    """
+
+    bodies: np.ndarray
+    joints: np.ndarray
+    dofs: np.ndarray
+    geoms: np.ndarray
+    radius: np.ndarray
+    sign: np.ndarray
+    loads: np.ndarray
+    root: int
+
+
+def find_wheels(model: mujoco.MjModel, data: mujoco.MjData, chassis: int) -> Wheels:
+    """The wheels of ``model`` (``data`` holds its reference pose after ``mj_forward``)."""
+    rows = []
+    for j in range(model.njnt):
+        if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE or _name(model, mujoco.mjtObj.mjOBJ_JOINT, j).startswith(
+            "steer"
+        ):
+            continue
+        b = int(model.jnt_bodyid[j])
+        geoms = [
+            g
+            for g in range(model.ngeom)
+            if model.geom_bodyid[g] == b and (model.geom_contype[g] or model.geom_conaffinity[g])
+        ]
+        if geoms and all(r[0] != b for r in rows):
+            rows.append((b, j, geoms[0]))
+    forward = data.xmat[chassis].reshape(3, 3)[:, 0]
+    sign = [float(np.sign(np.cross(data.xaxis[j], [0.0, 0.0, 1.0]) @ forward)) or 1.0 for _, j, _ in rows]
+    load_of = {}  # wheel body → sensordata address of its touch sensor (Magic Formula tyres only)
+    for sensor in range(model.nsensor):
+        if _name(model, mujoco.mjtObj.mjOBJ_SENSOR, sensor).startswith(LOAD_SENSOR):
+            load_of[int(model.site_bodyid[model.sensor_objid[sensor]])] = int(model.sensor_adr[sensor])
+    loads = [load_of[b] for b, _, _ in rows if b in load_of]
+    return Wheels(
+        bodies=np.array([b for b, _, _ in rows], dtype=int),
+        joints=np.array([j for _, j, _ in rows], dtype=int),
+        dofs=np.array([model.jnt_dofadr[j] for _, j, _ in rows], dtype=int),
+        geoms=np.array([g for _, _, g in rows], dtype=int),
+        radius=np.array([model.geom_size[g, 0] for _, _, g in rows]),
+        sign=np.array(sign),
+        loads=np.array(loads, dtype=int),
+        root=int(model.body_rootid[chassis]),
+    )
+
+
+@dataclass(frozen=True)
 class CarGeometry:
     """What the plant reads off a model that follows the contract.
 
@@ -94,7 +201,9 @@ class CarGeometry:
         qpos_adr, dof_adr: addresses of the chassis free joint.
         steer_joints, steer_actuators: ids, paired; ``steer_offsets`` their lateral offsets y_i (m,
             left positive) from the rear-axle centre line; ``steer_limits`` |angle| limits (rad).
-        drive_joints, drive_actuators: ids, paired.
+        drive_joints, drive_actuators: ids, paired; ``drive_offsets`` the driven wheels' (x, y) in the
+            rear-axle frame (m), ``drive_steer`` the index of the steer joint that turns each (−1: none).
+        wheels: every wheel (driven or not), see :class:`Wheels`.
         wheelbase, wheel_radius: from the ``<custom>`` numerics (m).
         substeps: physics steps per control period.
     """
@@ -109,6 +218,9 @@ class CarGeometry:
     steer_limits: tuple[float, ...]
     drive_joints: tuple[int, ...]
     drive_actuators: tuple[int, ...]
+    drive_offsets: tuple[tuple[float, float], ...]
+    drive_steer: tuple[int, ...]
+    wheels: Wheels
     wheelbase: float
     wheel_radius: float
     substeps: int
@@ -125,16 +237,29 @@ class CarGeometry:
                     limits.append(abs(math.atan(L * t / denom)))
         return min(limits)
 
-    def wheel_angles(self, delta: float) -> np.ndarray:
-        """Ackermann: the angle of each steered wheel for bicycle angle δ, tan δ_i = L / (R − y_i)."""
-        L, s, c = self.wheelbase, math.sin(delta), math.cos(delta)
-        return np.array([math.atan2(L * s, L * c - y * s) for y in self.steer_offsets])
+    def wheel_angles(self, delta) -> np.ndarray:
+        """Ackermann: the angle of each steered wheel ``[..., n]`` for bicycle angles δ ``[...]``,
+        tan δ_i = L / (R − y_i)."""
+        delta = np.asarray(delta, dtype=float)[..., None]
+        L, s, c = self.wheelbase, np.sin(delta), np.cos(delta)
+        return np.arctan2(L * s, L * c - np.asarray(self.steer_offsets) * s)
 
-    def bicycle_angle(self, wheel_angles: np.ndarray) -> float:
-        """Inverse Ackermann, averaged over the steered wheels: tan δ = L tan δ_i / (L + y_i tan δ_i)."""
+    def drive_speeds(self, speed, delta) -> np.ndarray:
+        """Each driven wheel's rolling speed ``[..., n]`` (m/s) when the rear axle moves at ``speed``
+        ``[...]`` with bicycle steering δ: (v − ψ̇ y_i) cos δ_i + ψ̇ x_i sin δ_i, ψ̇ = v tan δ / L — the
+        set-points of a differential, under which no driven wheel scrubs against another."""
+        speed, delta = np.asarray(speed, dtype=float)[..., None], np.asarray(delta, dtype=float)
+        yaw_rate = speed * np.tan(delta)[..., None] / self.wheelbase
+        angles = np.concatenate((self.wheel_angles(delta), np.zeros_like(yaw_rate)), -1)[..., list(self.drive_steer)]
+        x, y = np.array(self.drive_offsets).T
+        return (speed - yaw_rate * y) * np.cos(angles) + yaw_rate * x * np.sin(angles)
+
+    def bicycle_angle(self, wheel_angles: np.ndarray):
+        """Inverse Ackermann, averaged over the steered wheels ``[..., n] → [...]``:
+        tan δ = L tan δ_i / (L + y_i tan δ_i)."""
         L = self.wheelbase
         t = np.tan(wheel_angles)
-        return float(np.arctan(np.mean(L * t / (L + np.asarray(self.steer_offsets) * t))))
+        return np.arctan(np.mean(L * t / (L + np.asarray(self.steer_offsets) * t), axis=-1))
 
 
 def _name(model: mujoco.MjModel, obj: mujoco.mjtObj, i: int) -> str:
@@ -226,7 +351,21 @@ def inspect_car(model: mujoco.MjModel, dt: float, file: str) -> CarGeometry:
         if model.actuator_ctrllimited[a]:
             lim.append(min(abs(model.actuator_ctrlrange[a, 0]), abs(model.actuator_ctrlrange[a, 1])))
         limits.append(min(lim))
+    steer_bodies = [int(model.jnt_bodyid[j]) for j, _ in steer]
+
+    def steered_by(body: int) -> int:
+        """The index of the steer joint that turns ``body`` (its own or an ancestor's), or −1."""
+        while body > 0:
+            if body in steer_bodies:
+                return steer_bodies.index(body)
+            body = int(model.body_parentid[body])
+        return -1
+
+    drive_offsets = tuple(tuple(float(v) for v in (R.T @ (data.xanchor[j] - origin))[:2]) for j, _ in drive)
     return CarGeometry(
+        drive_offsets=drive_offsets,
+        drive_steer=tuple(steered_by(int(model.jnt_bodyid[j])) for j, _ in drive),
+        wheels=find_wheels(model, data, chassis),
         chassis=chassis,
         rear_axle=rear_axle,
         qpos_adr=int(model.jnt_qposadr[free]),

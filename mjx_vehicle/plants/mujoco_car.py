@@ -1,19 +1,21 @@
-"""The MuJoCo car plant: an MJCF multibody car driven through its steering and drive servos and
-pushed by δ(t) as a chassis wrench.
+"""The MuJoCo car plant: an MJCF multibody car driven through its steering and drive servos, on
+MuJoCo's contact friction or on Magic Formula tyres, pushed by δ(t) as a moving road or a gust.
 
 Control ``u = [a, ω]`` is turned into servo set-points within each physics substep: the commanded
 speed integrates a (|a| ≤ a_max) and the commanded bicycle steering angle integrates ω
 (|ω| ≤ ω_max) within δ_max and the wheels' steering limits. The steering set-point is split into
 left/right wheel angles by Ackermann geometry; the drive set-point is a wheel speed v/r.
 
-The state ``[x, y, θ, v, δ]`` is read after ``mj_forward``: the ``rear_axle`` site's position, the
-chassis yaw (continuous, not wrapped), the site's forward speed in the chassis frame, and the
-bicycle-equivalent of the measured steering joint angles.
+The state ``[x, y, θ, v, δ]`` is read after each step: the ``rear_axle`` site's position, the
+chassis yaw (continuous, not wrapped), the site's forward speed in the chassis frame (relative to
+the road in road mode), and the bicycle-equivalent of the measured steering joint angles. The
+simulation itself is :class:`~mjx_vehicle.plants.car_physics.CarPhysics` with one copy; a
+controller that plans on the true physics (``mujoco-mppi``) gets K more copies from
+:meth:`MujocoCarPlant.simulator`.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import mujoco
@@ -24,38 +26,67 @@ from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.plants import PLANTS
 from mjx_vehicle.plants.base import Plant
+from mjx_vehicle.plants.car_physics import CarPhysics, TyreModel
 from mjx_vehicle.plants.mjcf import build_spec, inspect_car, resolve_xml
+from mjx_vehicle.tyres import TyreParams
 
+TYRES = ("contact", "magic-formula")
+DRIVES = ("differential", "locked")
 
-def yaw_of(R: np.ndarray) -> float:
-    return math.atan2(R[1, 0], R[0, 0])
-
-
-def quat_from_yaw(yaw: float) -> np.ndarray:
-    return np.array([math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)])
+SCENARIO = {
+    "disturbance": {"mode": "road", "amplitude": [0.8, 0.8, 0.24]},
+    "path": {"speed_scale": 1.6},
+    "plant": {"friction": 0.5},
+    "vehicle": {"delta_max": 0.55},
+}
+"""The MuJoCo study's default scenario (README, "The MuJoCo car"): the paper's δ(t) as a moving road
+at 0.8× its amplitude (A_θ/A_xy kept at 0.3), the paths driven 1.6× faster, a wet road (μ scale 0.5)
+and the controller's steering bound at the car's own lock (0.55 rad bicycle-equivalent for
+models/xml/car.xml's ±0.65 rad wheels). Chosen by the sweep in docs/results.md so that nominal MPPI's
+per-axis RMSE sits in the paper's 0.3–0.7 m on every path with no failure over 5 seeds, and part of
+the mismatch is the car's own (``mjx-vehicle mismatch``)."""
 
 
 @dataclass(frozen=True)
 class MujocoCarOptions:
-    """``[plant]`` keys of the MJCF car: its file and variants built with ``mujoco.MjSpec``.
+    """``[plant]`` keys of the MJCF car: its file, its tyres and variants built with ``mujoco.MjSpec``.
 
     Attributes:
         xml: an MJCF file that follows models/xml/README.md; "" is the default car (models/xml/car.xml).
+        tyres: ``contact`` — MuJoCo's friction cone (sticks, then lets go at μN); ``magic-formula`` —
+            Pacejka's combined-slip forces from each wheel's slip (CommonRoad's formulas and its
+            vehicle-2 tyre), applied at the contact point, MuJoCo's contact keeping only the normal
+            support.
+        relaxation: the Magic Formula tyres' relaxation length σ (m).
+        drive: ``differential`` — each driven wheel's speed set-point follows its own rolling speed in
+            a turn (Ackermann kinematics), as a differential lets it; ``locked`` — every driven wheel
+            at v/r, a locked axle that scrubs in turns (understeer).
         mass_scale: multiplies every mass and inertia.
-        friction: tyre–ground sliding friction (0: as in the file).
+        friction: tyre–road friction (0: the tyre geoms' value in the file). With contact tyres it is
+            MuJoCo's sliding friction; with the Magic Formula it scales the peak forces (Pacejka's
+            λ_μ: 1 is the tyre data's dry road, ≈ 0.5 a wet one).
         wheelbase: moves the steered axle to this distance (m) (0: as in the file).
         steer_kp: stiffness of the steering servos (N·m/rad) (0: as in the file).
     """
 
     xml: str = ""
+    tyres: str = "magic-formula"
+    relaxation: float = 0.4
+    drive: str = "differential"
     mass_scale: float = 1.0
     friction: float = 0.0
     wheelbase: float = 0.0
     steer_kp: float = 0.0
 
     def __post_init__(self):
-        if not self.mass_scale > 0:
-            raise UsageError(f"plant.mass_scale must be > 0, got {self.mass_scale}")
+        if self.tyres not in TYRES:
+            raise UsageError(f"plant.tyres must be one of {', '.join(TYRES)}, got {self.tyres!r}")
+        if self.drive not in DRIVES:
+            raise UsageError(f"plant.drive must be one of {', '.join(DRIVES)}, got {self.drive!r}")
+        if not self.mass_scale > 0 or not self.relaxation > 0:
+            raise UsageError(
+                f"plant.mass_scale and plant.relaxation must be > 0, got {self.mass_scale}, {self.relaxation}"
+            )
         for key in ("friction", "wheelbase", "steer_kp"):
             if getattr(self, key) < 0:
                 raise UsageError(f"plant.{key} must be ≥ 0 (0 keeps the file's value), got {getattr(self, key)}")
@@ -63,18 +94,21 @@ class MujocoCarOptions:
 
 @PLANTS.register(
     "mujoco-car",
-    "MuJoCo multibody car (models/xml/car.xml or --plant-xml), δ(t) as a chassis wrench",
+    "MuJoCo multibody car (models/xml/car.xml or --plant-xml): Magic Formula or contact tyres, δ(t) as "
+    "a moving road or a chassis wrench",
     options=MujocoCarOptions,
+    scenario=SCENARIO,
 )
 class MujocoCarPlant(Plant):
     """A car from an MJCF file that follows the naming contract (``models/xml/README.md``).
 
     Args:
         params: control limits and period (the control period must be a whole number of physics steps).
-        disturbance: δ(t); ``velocity`` mode applies the wrench that gives a free body exactly the drift
-            δ(t) (F = M·dδ_xy/dt, τ_z = I_zz·dδ_θ/dt about the car's centre of mass), ``force`` mode reads
-            the amplitudes as N, N, N·m.
-        options: the car's file and variant keys.
+        disturbance: δ(t). ``road``: the road under the tyres moves with δ_xy(t) and turns at δ_θ(t)
+            about the rear axle (Magic Formula tyres only); ``velocity``: the chassis wrench that gives
+            a free body exactly the drift δ(t) (F = M·dδ_xy/dt, τ_z = I_zz·dδ_θ/dt about the car's
+            centre of mass); ``force``: the amplitudes read as N, N, N·m.
+        options: the car's file, tyres and variant keys.
     """
 
     def __init__(self, params: VehicleParams, disturbance: Disturbance, options: MujocoCarOptions | None = None):
@@ -85,136 +119,81 @@ class MujocoCarPlant(Plant):
         self.xml = resolve_xml(options.xml)
         self.model = build_spec(options).compile()
         self.geometry = inspect_car(self.model, params.dt, str(self.xml))
-        self.data = mujoco.MjData(self.model)
-        g = self.geometry
-        self.h = self.model.opt.timestep
-        self.delta_limit = g.steer_limit(params.delta_max)
-        self.mass = float(self.model.body_subtreemass[g.chassis])
-        self._velocity_mode = disturbance.mode == "velocity"
-        self._drift_on = disturbance.enabled
-        self._steer_qpos = np.array([self.model.jnt_qposadr[j] for j in g.steer_joints])
-        self._drive_dof = np.array([self.model.jnt_dofadr[j] for j in g.drive_joints])
-        self._steer_act = np.array(g.steer_actuators)
-        self._drive_act = np.array(g.drive_actuators)
-        self._subtree = [b for b in range(self.model.nbody) if self._in_subtree(b, g.chassis)]
-        self._site_offset = (
-            tuple(self.model.site_pos[g.rear_axle][:2])
-            if self.model.site_bodyid[g.rear_axle] == g.chassis
-            else (0.0, 0.0)
-        )
-        self._time = 0.0
-        self._yaw = 0.0
-        self.yaw_inertia = 0.0
-        self.speed_cmd = 0.0
-        self.steer_cmd = 0.0
+        if disturbance.enabled and disturbance.mode == "road" and options.tyres != "magic-formula":
+            raise UsageError(
+                "disturbance.mode 'road' moves the road under slipping tyres: it needs plant.tyres = 'magic-formula' "
+                "(contact tyres only grip or let go)"
+            )
+        self.tyres = None
+        if options.tyres == "magic-formula":
+            mu = float(self.model.geom_friction[self.geometry.wheels.geoms[0], 0])  # the file's, or plant.friction
+            self.tyres = TyreModel(TyreParams.from_commonroad(2), mu=mu, relaxation=options.relaxation)
+        self.physics = self._physics(1, 1)
 
-    def _in_subtree(self, body: int, root: int) -> bool:
-        while body > 0:
-            if body == root:
-                return True
-            body = int(self.model.body_parentid[body])
-        return False
+    def _physics(self, nsim: int, nthread: int) -> CarPhysics:
+        differential = self.options.drive == "differential"
+        return CarPhysics(
+            self.model, self.geometry, self.params, self.disturbance, self.tyres, differential, nsim, nthread
+        )
+
+    @property
+    def mass(self) -> float:
+        return self.physics.mass
 
     @property
     def renderable(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
-        return self.model, self.data
+        return self.model, self.physics.batch.get_data(0)
 
     @property
     def time(self) -> float:
-        return self._time
-
-    def _composite_yaw_inertia(self) -> float:
-        """I_zz of the whole car about the vertical through its centre of mass (current pose)."""
-        d = self.data
-        com = d.subtree_com[self.geometry.chassis]
-        total = 0.0
-        for b in self._subtree:
-            R = d.ximat[b].reshape(3, 3)
-            inertia_world = R @ np.diag(self.model.body_inertia[b]) @ R.T
-            r = d.xipos[b] - com
-            total += inertia_world[2, 2] + self.model.body_mass[b] * (r[0] ** 2 + r[1] ** 2)
-        return float(total)
+        return self.physics.time
 
     def reset(self, seed: int, state: np.ndarray) -> np.ndarray:
-        """Place the car at ``state`` (rear axle at (x, y), yaw θ, speed v, steering δ), rolling.
+        """Place the car at ``state`` (rear axle at (x, y), yaw θ, speed v, steering δ), rolling
+        without slip (relative to the road in road mode).
 
         The plant is deterministic; ``seed`` is accepted for the shared protocol.
         """
-        m, d, g = self.model, self.data, self.geometry
-        x, y, yaw, v, delta = (float(s) for s in state)
-        mujoco.mj_resetData(m, d)
-        delta = max(-self.delta_limit, min(self.delta_limit, delta))
-        c, s = math.cos(yaw), math.sin(yaw)
-        ox, oy = self._site_offset  # rear_axle in the chassis frame: place the *site* at (x, y)
-        d.qpos[g.qpos_adr : g.qpos_adr + 3] = [x - (c * ox - s * oy), y - (s * ox + c * oy), m.qpos0[g.qpos_adr + 2]]
-        d.qpos[g.qpos_adr + 3 : g.qpos_adr + 7] = quat_from_yaw(yaw)
-        d.qpos[self._steer_qpos] = g.wheel_angles(delta)
-        yaw_rate = v * math.tan(delta) / g.wheelbase
-        # chassis-origin velocity = site velocity − ω × (site − origin), for a car turning at yaw_rate
-        d.qvel[g.dof_adr : g.dof_adr + 3] = [
-            v * c + yaw_rate * (s * ox + c * oy),
-            v * s - yaw_rate * (c * ox - s * oy),
-            0.0,
-        ]
-        d.qvel[g.dof_adr + 5] = yaw_rate  # body-frame z = world z (level)
-        d.qvel[self._drive_dof] = v / g.wheel_radius
-        self.speed_cmd, self.steer_cmd = v, delta
-        self._apply_setpoints()
-        self._time = 0.0
-        self._yaw = yaw
-        mujoco.mj_forward(m, d)
-        self.yaw_inertia = self._composite_yaw_inertia()
-        return self._read_state()
-
-    def _apply_setpoints(self) -> None:
-        d, g = self.data, self.geometry
-        d.ctrl[self._steer_act] = g.wheel_angles(self.steer_cmd)
-        d.ctrl[self._drive_act] = self.speed_cmd / g.wheel_radius
-
-    def wrench(self, t: float) -> np.ndarray:
-        """The chassis wrench ``[6]`` (world frame, force then torque at the chassis CoM) at time t."""
-        out = np.zeros(6)
-        if not self._drift_on:
-            return out
-        if self._velocity_mode:
-            rate = self.disturbance.components_rate(t)
-            force = np.array([self.mass * rate[0], self.mass * rate[1], 0.0])
-            torque_z = self.yaw_inertia * rate[2]
-        else:
-            c = self.disturbance.components(t)
-            force, torque_z = np.array([c[0], c[1], 0.0]), c[2]
-        d, chassis = self.data, self.geometry.chassis
-        # xfrc_applied acts at the chassis CoM; cancel the moment of F about the car's CoM so that
-        # the net moment is the intended pure yaw torque.
-        lever = d.xipos[chassis] - d.subtree_com[chassis]
-        out[:3] = force
-        out[3:] = np.array([0.0, 0.0, torque_z]) - np.cross(lever, force)
-        return out
+        self.physics.reset(np.asarray(state, dtype=float))
+        return self.physics.observe()[0]
 
     def step(self, u: np.ndarray) -> np.ndarray:
-        a, omega = np.clip(np.asarray(u, dtype=float), self.params.u_min, self.params.u_max)
-        m, d, chassis, h = self.model, self.data, self.geometry.chassis, self.h
-        for _ in range(self.geometry.substeps):
-            self.speed_cmd += a * h
-            self.steer_cmd = max(-self.delta_limit, min(self.delta_limit, self.steer_cmd + omega * h))
-            self._apply_setpoints()
-            d.xfrc_applied[chassis] = self.wrench(self._time)
-            mujoco.mj_step(m, d)
-            self._time += h
-        mujoco.mj_forward(m, d)  # positions and sensors now describe the state after the step
-        return self._read_state()
-
-    def _read_state(self) -> np.ndarray:
-        m, d, g = self.model, self.data, self.geometry
-        R = d.site_xmat[g.rear_axle].reshape(3, 3)
-        yaw = yaw_of(R)
-        self._yaw += math.remainder(yaw - self._yaw, 2.0 * math.pi)  # continuous, as on the kinematic plant
-        vel = np.zeros(6)
-        mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, g.rear_axle, vel, 1)
-        pos = d.site_xpos[g.rear_axle]
-        delta = g.bicycle_angle(d.qpos[self._steer_qpos])
-        return np.array([pos[0], pos[1], self._yaw, vel[3], delta])  # vel = [rotation, translation], local
+        self.physics.step(np.asarray(u, dtype=float)[None])
+        return self.physics.observe()[0]
 
     def record(self) -> dict[str, np.ndarray]:
         """What a video needs to redraw this instant: the full ``qpos``."""
-        return {"qpos": self.data.qpos.copy()}
+        return {"qpos": np.array(self.physics.bound("qpos")[0])}
+
+    def simulator(self, nsim: int, nthread: int = 0) -> CarRollout:
+        """K = ``nsim`` copies of this plant for a controller that plans on its physics."""
+        return CarRollout(self, nsim, nthread)
+
+
+class CarRollout:
+    """Rollouts of the plant's own physics from its current state (what ``mujoco-mppi`` samples).
+
+    Args:
+        plant: the plant whose state every rollout starts from.
+        nsim: K, the copies stepped together; nthread: their threads (0: all CPUs).
+    """
+
+    def __init__(self, plant: MujocoCarPlant, nsim: int, nthread: int = 0):
+        self.plant = plant
+        self.nsim = nsim
+        self._many = plant._physics(nsim, nthread)
+        self._one = plant._physics(1, 1)
+
+    def rollout(self, controls: np.ndarray) -> np.ndarray:
+        """States ``[H, n, 5]`` after each of the controls ``[H, n, 2]``, every copy started from the
+        plant's state now; n is K or 1."""
+        controls = np.asarray(controls, dtype=float)
+        physics = self._one if controls.shape[1] == 1 else self._many
+        if controls.shape[1] != physics.nsim:
+            raise ValueError(f"rollout takes {self.nsim} or 1 control sequences, got {controls.shape[1]}")
+        physics.restore(self.plant.physics.snapshot())
+        out = np.empty((len(controls), physics.nsim, 5))
+        for k, u in enumerate(controls):
+            physics.step(u)
+            out[k] = physics.observe()
+        return out

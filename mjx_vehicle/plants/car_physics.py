@@ -1,0 +1,342 @@
+"""K copies of an MJCF car stepped together (``mujoco.batch.Batch``): servo set-points, the
+disturbance and the tyre forces applied at every physics substep, vectorised over copies and wheels.
+
+The ``mujoco-car`` plant is one copy; ``mujoco-mppi`` rolls out K copies started from the plant's
+own state (:meth:`CarPhysics.snapshot` / :meth:`CarPhysics.restore`), so the controller's model and
+the plant are the same code on the same numbers.
+
+Each substep: MuJoCo's position and velocity stages are current (``step(stage=VEL)``, as
+``mj_step1``); the set-points, the chassis wrench (gust modes) and the tyre forces are written;
+the next ``step`` solves the contacts and integrates (as ``mj_step2``). The wheels' normal loads are
+the touch sensors of that solve, so the tyre forces use the loads of the previous substep (5 ms).
+
+Magic Formula tyres (``mjx_vehicle.tyres``, CommonRoad's formulas): for each wheel, from MuJoCo's
+own kinematics — the wheel centre c, its spin axis a, and the contact point p = c + R·ê_down below
+it on the flat ground (normal ẑ) — the velocities of the centre and of the tyre's material point at
+p (the latter includes the spin), both relative to the road, give the slip velocity V_s and the
+rolling velocity V_c in the wheel frame (x = a × ẑ forward, y = ẑ × x left). Slip enters through
+a relaxation length σ (Pacejka's transient tyre): the deflections u, v obey
+u̇ = V_sx − |V_cx| u / σ, v̇ = V_sy − |V_cx| v / σ, and κ = u/σ, tan α = v/σ — no division by a
+speed anywhere, and a parked car is held by the tyre's stiffness instead of creeping. Below
+``low_speed`` a damping of the slip velocity fades in (Pacejka's low-speed damping) so that the
+undamped tyre spring does not ring at standstill. The force (F_x, F_y) acts at p on the wheel body.
+
+Road mode: the road moves with the velocity field w(p, t) = δ_xy(t) + δ_θ(t) ẑ × (p − r), r the
+rear axle: slip is taken relative to it, so a car that rolls without slip gains exactly the paper's
+drift ẋ = f_nom + δ(t). The state's speed v is the car's speed relative to the road.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from mujoco import batch as mjbatch
+
+from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.disturbance import Disturbance
+from mjx_vehicle.plants.mjcf import CarGeometry
+from mjx_vehicle.tyres import MagicFormula, TyreParams
+
+UP = np.array([0.0, 0.0, 1.0])
+STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL
+MUJOCO_STATE = ("qpos", "qvel", "act", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied", "time")
+"""The batch's own state fields (mjSTATE_INTEGRATION): what a copy needs to continue bit for bit."""
+OWN_STATE = ("speed_cmd", "steer_cmd", "yaw", "load", "deflection")
+"""This class's per-copy state beside MuJoCo's: set-points, continuous yaw, wheel loads, tyre deflections."""
+
+
+@dataclass(frozen=True)
+class TyreModel:
+    """The Magic Formula tyre settings.
+
+    Attributes:
+        params: Pacejka coefficients (CommonRoad's vehicle-2 tyre by default).
+        mu: Pacejka's friction scaling λ_μ (road friction relative to the tyre data's dry road).
+        relaxation: relaxation length σ (m), longitudinal and lateral.
+        low_speed: below this rolling speed (m/s) the low-speed damping fades in (full at standstill).
+        damping: low-speed damping of the slip velocity (N·s/m), longitudinal and lateral, at standstill.
+    """
+
+    params: TyreParams
+    mu: float = 1.0
+    relaxation: float = 0.4
+    low_speed: float = 1.0
+    damping: tuple[float, float] = (1000.0, 5000.0)
+
+
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (np.cross costs 10× more on the small arrays of the hot loop)."""
+    return a.take(_NEXT, -1) * b.take(_PREV, -1) - a.take(_PREV, -1) * b.take(_NEXT, -1)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.sqrt(np.sum(v * v, -1, keepdims=True))
+
+
+class CarPhysics:
+    """``nsim`` copies of one car.
+
+    Args:
+        model: the compiled MJCF car (with the Magic Formula edits when ``tyres`` is given).
+        geometry: what :func:`~mjx_vehicle.plants.mjcf.inspect_car` read off it.
+        vehicle: control limits and period.
+        disturbance: the realised δ(t): ``velocity`` / ``force`` modes push the chassis (a gust),
+            ``road`` moves the road under the tyres (needs ``tyres``).
+        tyres: the Magic Formula tyres, or None for MuJoCo's contact friction.
+        differential: drive set-points that follow each driven wheel's own rolling speed in a turn
+            (:meth:`CarGeometry.drive_speeds`); False drives every wheel at v/r (a locked axle, which
+            scrubs in turns and understeers).
+        nsim, nthread: copies, and the threads that step them (0: all CPUs).
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        geometry: CarGeometry,
+        vehicle: VehicleParams,
+        disturbance: Disturbance,
+        tyres: TyreModel | None,
+        differential: bool = True,
+        nsim: int = 1,
+        nthread: int = 1,
+    ):
+        self.model, self.geometry, self.vehicle, self.tyres = model, geometry, vehicle, tyres
+        self.differential = differential
+        self.disturbance = disturbance
+        self.nsim = nsim
+        self.batch = mjbatch.Batch(model, nsim, nthread=nthread, persistent=True)
+        g, w = geometry, geometry.wheels
+        self.h = float(model.opt.timestep)
+        self.delta_limit = g.steer_limit(vehicle.delta_max)
+        self.mass = float(model.body_subtreemass[g.chassis])
+        self.drift_on = disturbance.enabled
+        self.mode = disturbance.mode
+        self.road = self.drift_on and self.mode == "road"
+        self.site_body = int(model.site_bodyid[g.rear_axle])
+        self.root = w.root
+        self._steer_qpos = np.array([model.jnt_qposadr[j] for j in g.steer_joints], dtype=int)
+        self._steer_act = np.array(g.steer_actuators, dtype=int)
+        self._drive_act = np.array(g.drive_actuators, dtype=int)
+        self._subtree = np.array([b for b in range(model.nbody) if model.body_rootid[b] == self.root], dtype=int)
+        self.time = 0.0
+        self.yaw_inertia = 0.0
+        self.speed_cmd = np.zeros(nsim)
+        self.steer_cmd = np.zeros(nsim)
+        self.yaw = np.zeros(nsim)
+        self.load = np.zeros((nsim, len(w.bodies)))
+        self.deflection = np.zeros((nsim, len(w.bodies), 2))
+        self._live = {name: self.batch.bind(name) for name in MUJOCO_STATE}
+        self._formula = MagicFormula(tyres.params, tyres.mu) if tyres is not None else None
+
+    # ------------------------------------------------------------------------------ state
+
+    def bound(self, name: str) -> np.ndarray:
+        """A live ``(nsim, ...)`` view of an MjData field (outputs are refreshed after each call)."""
+        return self.batch.bind(name)
+
+    def snapshot(self, i: int = 0) -> dict[str, np.ndarray]:
+        """Everything copy ``i`` needs to continue exactly: MuJoCo's state and this class's own."""
+        snap = {name: np.array(self._live[name][i]) for name in MUJOCO_STATE}
+        snap.update({name: np.array(getattr(self, name)[i]) for name in OWN_STATE})
+        snap["clock"] = np.array(self.time)
+        snap["yaw_inertia"] = np.array(self.yaw_inertia)
+        return snap
+
+    def restore(self, snap: dict[str, np.ndarray]) -> None:
+        """Put every copy in the state of ``snap`` (from :meth:`snapshot`, here or in another CarPhysics
+        of the same car)."""
+        for name in MUJOCO_STATE:
+            self._live[name][:] = snap[name]
+        for name in OWN_STATE:
+            getattr(self, name)[:] = snap[name]
+        self.time = float(snap["clock"])
+        self.yaw_inertia = float(snap["yaw_inertia"])
+        self.batch.forward(stage=STAGE_VEL)
+
+    def reset(self, state: np.ndarray) -> None:
+        """Place every copy at ``state`` (rear axle at (x, y), yaw θ, speed v relative to the road,
+        steering δ), rolling without slip relative to the road, at time 0."""
+        m, g, w = self.model, self.geometry, self.geometry.wheels
+        x, y, yaw, v, delta = (float(s) for s in state)
+        self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+        qpos, qvel = self._live["qpos"], self._live["qvel"]
+        delta = max(-self.delta_limit, min(self.delta_limit, delta))
+        c, s = math.cos(yaw), math.sin(yaw)
+        ox, oy = tuple(m.site_pos[g.rear_axle][:2]) if self.site_body == g.chassis else (0.0, 0.0)
+        a = g.qpos_adr
+        qpos[:, a : a + 3] = [x - (c * ox - s * oy), y - (s * ox + c * oy), m.qpos0[a + 2]]
+        qpos[:, a + 3 : a + 7] = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
+        qpos[:, self._steer_qpos] = g.wheel_angles(delta)
+        self.batch.forward(stage=mujoco.mjtStage.mjSTAGE_POS)
+        drift = self._drift_now(0.0) if self.road else np.zeros(3)  # the road's motion; gusts start at rest
+        yaw_rate = v * math.tan(delta) / g.wheelbase
+        rear = self.bound("site_xpos")[:, g.rear_axle]  # [n, 3]
+        heading = np.array([c, s, 0.0])
+        omega = yaw_rate + drift[2]  # the road turns the car with it
+        origin = self.bound("xpos")[:, g.chassis]
+        lin_rear = v * heading + np.array([drift[0], drift[1], 0.0])
+        qvel[:, g.dof_adr : g.dof_adr + 3] = lin_rear + omega * _cross(UP, origin - rear)
+        qvel[:, g.dof_adr + 3 : g.dof_adr + 6] = [0.0, 0.0, omega]  # body frame z = world z (level)
+        # each wheel spins at its own rolling speed relative to the road (no slip at t = 0)
+        centre = self.bound("geom_xpos")[:, w.geoms]
+        forward = _unit(_cross(self.bound("xaxis")[:, w.joints], UP)) * w.sign[:, None]
+        rolling = v * heading + yaw_rate * _cross(UP, centre - rear[:, None])
+        qvel[:, w.dofs] = w.sign * np.sum(rolling * forward, -1) / w.radius
+        self.speed_cmd[:], self.steer_cmd[:] = v, delta
+        self.yaw[:] = yaw
+        self.deflection[:] = 0.0
+        self._live["time"][:] = 0.0
+        self.time = 0.0
+        self._apply_setpoints()
+        self.batch.forward()  # everything, sensors included: the loads at t = 0
+        self.load[:] = self.bound("sensordata")[:, w.loads] if len(w.loads) else 0.0
+        self.yaw_inertia = self._composite_yaw_inertia()
+        self.batch.forward(stage=STAGE_VEL)
+
+    def _composite_yaw_inertia(self) -> float:
+        """I_zz of the whole car (copy 0) about the vertical through its centre of mass."""
+        m, b = self.model, self._subtree
+        R = self.bound("ximat")[0, b].reshape(-1, 3, 3)
+        r = self.bound("xipos")[0, b] - self.bound("subtree_com")[0, self.root]
+        izz = np.einsum("bi,bi->b", R[:, 2, :] ** 2, m.body_inertia[b])
+        return float(np.sum(izz + m.body_mass[b] * (r[:, 0] ** 2 + r[:, 1] ** 2)))
+
+    # ------------------------------------------------------------------------------ stepping
+
+    def _drift_now(self, t: float) -> np.ndarray:
+        return self.disturbance.components(t) if self.drift_on else np.zeros(3)
+
+    def _apply_setpoints(self) -> None:
+        ctrl, g = self._live["ctrl"], self.geometry
+        ctrl[:, self._steer_act] = g.wheel_angles(self.steer_cmd)
+        if self.differential:
+            ctrl[:, self._drive_act] = g.drive_speeds(self.speed_cmd, self.steer_cmd) / g.wheel_radius
+        else:
+            ctrl[:, self._drive_act] = (self.speed_cmd / g.wheel_radius)[:, None]
+
+    def step(self, u: np.ndarray) -> None:
+        """One control period: ``u [nsim, 2]`` (clipped to the bounds) held over every substep."""
+        u = np.clip(np.asarray(u, dtype=float).reshape(self.nsim, 2), self.vehicle.u_min, self.vehicle.u_max)
+        a, omega, h = u[:, 0], u[:, 1], self.h
+        xfrc = self._live["xfrc_applied"]
+        wheels = self.geometry.wheels
+        for _ in range(self.geometry.substeps):
+            self.speed_cmd += a * h
+            self.steer_cmd = np.clip(self.steer_cmd + omega * h, -self.delta_limit, self.delta_limit)
+            self._apply_setpoints()
+            xfrc[:] = 0.0
+            if self.drift_on and self.mode != "road":
+                xfrc[:, self.geometry.chassis] = self._gust(self.time)
+            if self.tyres is not None:
+                xfrc[:, wheels.bodies] += self._tyre_wrench(self.time)
+            self.batch.step(nstep=1, stage=STAGE_VEL)
+            if len(wheels.loads):
+                self.load[:] = self.bound("sensordata")[:, wheels.loads]
+            self.time += h
+
+    def _gust(self, t: float) -> np.ndarray:
+        """The chassis wrench ``[nsim, 6]`` (world frame, force then torque at the chassis CoM): in
+        ``velocity`` mode the one that gives a free body the drift δ(t) (F = M·dδ_xy/dt,
+        τ_z = I_zz·dδ_θ/dt about the car's CoM), in ``force`` mode the amplitudes read as N, N, N·m."""
+        if self.mode == "velocity":
+            rate = self.disturbance.components_rate(t)
+            force = np.array([self.mass * rate[0], self.mass * rate[1], 0.0])
+            torque_z = self.yaw_inertia * rate[2]
+        else:
+            c = self.disturbance.components(t)
+            force, torque_z = np.array([c[0], c[1], 0.0]), c[2]
+        chassis = self.geometry.chassis
+        # xfrc_applied acts at the chassis CoM; cancel the moment of F about the car's CoM so that
+        # the net moment is the intended pure yaw torque
+        lever = self.bound("xipos")[:, chassis] - self.bound("subtree_com")[:, self.root]
+        out = np.zeros((self.nsim, 6))
+        out[:, :3] = force
+        out[:, 3:] = np.array([0.0, 0.0, torque_z]) - _cross(lever, np.broadcast_to(force, lever.shape))
+        return out
+
+    def road_velocity(self, points: np.ndarray, t: float) -> np.ndarray:
+        """w(p, t) ``[nsim, n, 3]`` of the road at ``points [nsim, n, 3]``: δ_xy(t) + δ_θ(t) ẑ × (p − r)."""
+        d = self._drift_now(t)
+        r = points - self.bound("site_xpos")[:, self.geometry.rear_axle][:, None]
+        w = np.zeros_like(points)
+        w[..., 0] = d[0] - d[2] * r[..., 1]
+        w[..., 1] = d[1] + d[2] * r[..., 0]
+        return w
+
+    def slip_kinematics(self, t: float) -> dict[str, np.ndarray]:
+        """Per copy and wheel ``[nsim, W, ...]``: the contact point, the wheel's forward and left
+        directions, and in them the rolling (centre) and slip (material point) velocities relative
+        to the road."""
+        w = self.geometry.wheels
+        centre = self.bound("geom_xpos")[:, w.geoms]
+        axis = self.bound("xaxis")[:, w.joints]
+        # forward = a × ẑ, left = ẑ × forward, down = −(ẑ − a_z a)/|…|; |a × ẑ| = |ẑ − a_z a| for |a| = 1
+        norm = np.hypot(axis[..., 0], axis[..., 1])
+        forward = np.zeros_like(axis)
+        forward[..., 0], forward[..., 1] = w.sign * axis[..., 1] / norm, -w.sign * axis[..., 0] / norm
+        left = np.zeros_like(axis)
+        left[..., 0], left[..., 1] = -forward[..., 1], forward[..., 0]
+        down = axis * (axis[..., 2:] / norm[..., None])
+        down[..., 2] -= 1.0 / norm
+        contact = centre + w.radius[:, None] * down
+        cvel = self.bound("cvel")[:, w.bodies]
+        com = self.bound("subtree_com")[:, self.root][:, None]
+        arms = np.stack((centre, contact)) - com  # [2, nsim, W, 3]
+        v = cvel[..., 3:] + _cross(np.broadcast_to(cvel[..., :3], arms.shape), arms)
+        if self.road:
+            v = v - self.road_velocity(contact, t)
+        return {
+            "contact": contact,
+            "forward": forward,
+            "left": left,
+            "vcx": np.sum(v[0] * forward, -1),
+            "vsx": np.sum(v[1] * forward, -1),
+            "vsy": np.sum(v[1] * left, -1),
+        }
+
+    def _tyre_wrench(self, t: float) -> np.ndarray:
+        """The tyre forces as wheel-body wrenches ``[nsim, W, 6]``; advances the tyre deflections by h."""
+        tm, h, k = self.tyres, self.h, self.slip_kinematics(t)
+        rolling = np.abs(k["vcx"])
+        rate = rolling * (h / tm.relaxation)
+        decay = np.exp(-rate)
+        # ∫₀ʰ e^(−|V|s/σ) ds, which is h when the wheel does not roll: no division by a speed near 0
+        gain = h * np.where(rate > 1e-9, -np.expm1(-rate) / np.maximum(rate, 1e-300), 1.0)
+        d = self.deflection
+        d *= decay[..., None]
+        d[..., 0] += gain * k["vsx"]
+        d[..., 1] += gain * k["vsy"]
+        slip = d / tm.relaxation
+        fx, fy = self._formula(slip[..., 0], np.arctan(slip[..., 1]), self.load)
+        fade = (self.load > 0) * 0.5 * (1.0 + np.cos(np.pi * np.minimum(rolling / tm.low_speed, 1.0)))
+        fx -= fade * tm.damping[0] * k["vsx"]
+        fy -= fade * tm.damping[1] * k["vsy"]
+        force = fx[..., None] * k["forward"] + fy[..., None] * k["left"]
+        lever = k["contact"] - self.bound("xipos")[:, self.geometry.wheels.bodies]
+        return np.concatenate((force, _cross(lever, force)), -1)
+
+    # ------------------------------------------------------------------------------ reading
+
+    def observe(self) -> np.ndarray:
+        """The state ``[nsim, 5]``: rear-axle position, continuous yaw, forward speed of the rear
+        axle relative to the road, bicycle-equivalent steering of the measured steer joints."""
+        g = self.geometry
+        pos = self.bound("site_xpos")[:, g.rear_axle]
+        R = self.bound("site_xmat")[:, g.rear_axle].reshape(-1, 3, 3)
+        raw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+        self.yaw += np.remainder(raw - self.yaw + math.pi, 2.0 * math.pi) - math.pi
+        cvel = self.bound("cvel")[:, self.site_body]
+        com = self.bound("subtree_com")[:, self.root]
+        velocity = cvel[:, 3:] + _cross(cvel[:, :3], pos - com)
+        if self.road:
+            d = self._drift_now(self.time)
+            velocity = velocity - np.array([d[0], d[1], 0.0])
+        speed = np.sum(R[:, :, 0] * velocity, -1)
+        delta = g.bicycle_angle(self._live["qpos"][:, self._steer_qpos])
+        return np.column_stack((pos[:, 0], pos[:, 1], self.yaw, speed, delta))
