@@ -57,7 +57,7 @@ class GuardedMPPI(MPPIWrapper):
     ):
         self.learned, self.nominal = learned, nominal
         self.mppi = MPPI(learned, cost, config, vehicle, seed)
-        self.nominal.to(dtype=self.mppi.dtype)
+        self.nominal.to(device=self.mppi.device, dtype=self.mppi.dtype)
         self.weights = 1.0 / np.maximum(np.asarray(scale, dtype=float), 1e-6)
         self.window, self.margin, self.enabled = window, margin, enabled
         self.last_info = StepInfo()

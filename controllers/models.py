@@ -24,12 +24,17 @@ class PredictiveModel(torch.nn.Module):
         vehicle: wheelbase, δ_max and dt of the nominal model.
         residual: optional continuous-time residual, ``forward(x [B, 5], u [B, 2]) -> ẋ_res [B, 5]``
             (and a time argument when its kind ``uses_time``).
+        network: what computes the residual, when not the residual itself (its fast
+            :meth:`~controllers.residuals.Residual.inference` module, for rollouts).
     """
 
-    def __init__(self, vehicle: VehicleParams, residual: Residual | None = None):
+    def __init__(
+        self, vehicle: VehicleParams, residual: Residual | None = None, network: torch.nn.Module | None = None
+    ):
         super().__init__()
         self.vehicle = vehicle
         self.residual = residual
+        self.network = network if network is not None else residual
         self._wheelbase = vehicle.wheelbase
         # Resolved once so that the rollout loop has no branches.
         if residual is None:
@@ -43,10 +48,10 @@ class PredictiveModel(torch.nn.Module):
         return bicycle_derivative(x, u, self._wheelbase)
 
     def _with_residual(self, x, u, t):
-        return bicycle_derivative(x, u, self._wheelbase) + self.residual(x, u)
+        return bicycle_derivative(x, u, self._wheelbase) + self.network(x, u)
 
     def _with_timed_residual(self, x, u, t):
-        return bicycle_derivative(x, u, self._wheelbase) + self.residual(x, u, t)
+        return bicycle_derivative(x, u, self._wheelbase) + self.network(x, u, t)
 
     def derivative(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         """ẋ ``[B, 5]`` for ``x [B, 5]``, ``u [B, 2]`` at time t (s; a float, or ``[B]`` per sample)."""
@@ -89,7 +94,21 @@ class DiscreteResidualModel(PredictiveModel):
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         nominal = rk4_step(self._nominal, x, u, t, self.vehicle.dt)
-        return clamp_steer(nominal + self.residual(x, u), self.vehicle.delta_max)
+        return clamp_steer(nominal + self.network(x, u), self.vehicle.delta_max)
+
+
+class HeldResidualModel(PredictiveModel):
+    """RK4 of f_nom with the residual evaluated once per control period, at (x_t, u_t), and held
+    over the four stages (``controller.hold = "step"``): a quarter of the network evaluations, at
+    the cost of the residual's change within one period (a test bounds it)."""
+
+    def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
+        held = self.network(x, u, t) if self.residual.uses_time else self.network(x, u)
+
+        def derivative(s, a, _t):
+            return bicycle_derivative(s, a, self._wheelbase) + held
+
+        return clamp_steer(rk4_step(derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
 
 
 class DriftModel(PredictiveModel):
@@ -105,6 +124,21 @@ class DriftModel(PredictiveModel):
         return bicycle_derivative(x, u, self._wheelbase) + self.drift
 
 
+HOLDS = ("stage", "step")
+
+
 def learned_model(vehicle: VehicleParams, residual: Residual) -> PredictiveModel:
     """The predictive model a residual of this kind belongs in (discrete kinds correct the next state)."""
     return (DiscreteResidualModel if residual.discrete else PredictiveModel)(vehicle, residual)
+
+
+def inference_model(
+    vehicle: VehicleParams, residual: Residual, hold: str = "stage", fused: bool = False
+) -> PredictiveModel:
+    """:func:`learned_model` for rollouts: with ``hold = "step"`` one residual evaluation per control
+    period instead of four; with ``fused`` the residual's fused inference module (a snapshot of its
+    weights; on this CPU it is slower, see README "Speed")."""
+    network = residual.inference() if fused else residual
+    if residual.discrete:
+        return DiscreteResidualModel(vehicle, residual, network)
+    return (HeldResidualModel if hold == "step" else PredictiveModel)(vehicle, residual, network)

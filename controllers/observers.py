@@ -37,7 +37,7 @@ class DisturbanceObserverMPPI(MPPIWrapper):
     def __init__(self, vehicle: VehicleParams, cost: TrackingCost, config: MPPIConfig, seed: int, alpha: float):
         self.model = DriftModel(vehicle)
         self.mppi = MPPI(self.model, cost, config, vehicle, seed)
-        self.nominal = PredictiveModel(vehicle).to(dtype=self.mppi.dtype)
+        self.nominal = PredictiveModel(vehicle).to(device=self.mppi.device, dtype=self.mppi.dtype)
         self.alpha, self.dt = alpha, vehicle.dt
         self.last_info = StepInfo()
         self.reset()

@@ -14,7 +14,7 @@ from functools import partial
 
 from controllers.cost import CostWeights, TrackingCost
 from controllers.guard import GuardConfig, GuardedMPPI
-from controllers.models import OracleModel, PredictiveModel, learned_model
+from controllers.models import HOLDS, OracleModel, PredictiveModel, inference_model
 from controllers.mppi import MPPI, MPPIConfig
 from controllers.observers import DisturbanceObserverMPPI, ObserverConfig
 from controllers.residuals import RESIDUALS, Residual
@@ -78,9 +78,20 @@ class LearnedOptions:
 
     Attributes:
         model: a trained residual checkpoint (``DIR/model.pt`` from ``train``; ``run --model``).
+        hold: ``stage`` evaluates the residual at every RK4 stage (the model as trained); ``step``
+            once per control period, held over the stages (4× fewer network evaluations; bench and
+            docs/results.md measure the speed and the closed-loop effect).
+        fused: roll out the residual's fused inference module (ICODE: f and g stacked, one affine
+            head) — measured slower on this CPU (README, "Speed"), kept for accelerators.
     """
 
     model: str = ""
+    hold: str = "stage"
+    fused: bool = False
+
+    def __post_init__(self):
+        if self.hold not in HOLDS:
+            raise UsageError(f"controller.hold must be one of {', '.join(HOLDS)}, got {self.hold!r}")
 
 
 @CONTROLLERS.register(NOMINAL, "MPPI on the nominal kinematic bicycle")
@@ -133,7 +144,9 @@ def learned_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
     residual = trained_residual(ctx, kind)
     scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else ctx.vehicle.dt)
     return GuardedMPPI(
-        learned_model(ctx.vehicle, residual),
+        inference_model(
+            ctx.vehicle, residual, getattr(ctx.options, "hold", "stage"), getattr(ctx.options, "fused", False)
+        ),
         PredictiveModel(ctx.vehicle),
         TrackingCost(ctx.cost),
         ctx.mppi,

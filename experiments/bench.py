@@ -8,6 +8,7 @@ the wall time per control step over ``steps`` calls after a warm-up, and the rat
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import time
@@ -44,7 +45,18 @@ def _ours_step(cfg: Config):
     return lambda t, x: controller.act(x, t, path)
 
 
+def with_device(cfg: Config, device: str) -> Config:
+    """``cfg`` with its rollouts on ``device``; a clear error when CUDA is asked for and absent."""
+    if device != "cpu" and not torch.cuda.is_available():
+        from mjx_vehicle.errors import UsageError
+
+        raise UsageError(f"--device {device}: torch {torch.__version__} sees no CUDA device here")
+    return dataclasses.replace(cfg, mppi=dataclasses.replace(cfg.mppi, device=device))
+
+
 def _pytorch_mppi_step(cfg: Config):
+    if cfg.mppi.device != "cpu":
+        return None
     try:
         ctrl, set_reference = make_pytorch_mppi(cfg.vehicle, cfg.mppi, cfg.cost)
     except ImportError:
@@ -84,10 +96,20 @@ def _summary(ms: np.ndarray | None) -> dict:
     return {"available": True, "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95))}
 
 
-def run_bench(presets: list[str], steps: int = 100, out: FilePath | None = None, threads: int | None = None) -> dict:
+def run_bench(
+    presets: list[str],
+    steps: int = 100,
+    out: FilePath | None = None,
+    threads: int | None = None,
+    learned_steps: int = 20,
+    device: str = "cpu",
+) -> dict:
+    """The latency table (ours vs pytorch-mppi, which is timed on the CPU only) and, unless
+    ``learned_steps`` is 0, the learned-model rows (:mod:`experiments.bench_learned`), on ``device``;
+    printed and, with ``out``, written as JSON."""
     rows = []
     for preset in presets:
-        cfg = load_config(preset)
+        cfg = with_device(load_config(preset), device)
         torch.set_num_threads(threads or cfg.threads)
         ours_ms, theirs_ms = time_both(cfg, steps)
         ours, theirs = _summary(ours_ms), _summary(theirs_ms)
@@ -98,6 +120,7 @@ def run_bench(presets: list[str], steps: int = 100, out: FilePath | None = None,
                 "K": cfg.mppi.num_samples,
                 "H": cfg.mppi.horizon,
                 "dtype": cfg.mppi.dtype,
+                "device": device,
                 "threads": torch.get_num_threads(),
                 "ours": ours,
                 "pytorch_mppi": theirs,
@@ -109,6 +132,11 @@ def run_bench(presets: list[str], steps: int = 100, out: FilePath | None = None,
         "machine": {"cpu": platform.processor() or platform.machine(), "torch": torch.__version__},
         "rows": rows,
     }
+    if learned_steps:
+        from experiments.bench_learned import learned_rows
+
+        result["learned_steps"] = learned_steps
+        result["learned"] = learned_rows(presets, learned_steps, threads, device)
     print(
         f"{'preset':8s} {'K':>6s} {'H':>3s} {'ours median':>12s} {'ours p95':>9s} {'pt-mppi median':>15s} "
         f"{'pt-mppi p95':>12s} {'ratio':>6s}"
@@ -122,6 +150,10 @@ def run_bench(presets: list[str], steps: int = 100, out: FilePath | None = None,
             f"{r['preset']:8s} {r['K']:6d} {r['H']:3d} {r['ours']['median_ms']:9.2f} ms {r['ours']['p95_ms']:6.2f} ms "
             f"{t_med:>15s} {t_p95:>12s} {ratio:>6s}"
         )
+    if learned_steps:
+        from experiments.bench_learned import print_rows
+
+        print_rows(result["learned"])
     if out is not None:
         out = FilePath(out)
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -78,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="control-step latency of MPPI vs pytorch-mppi")
     bench.add_argument("--preset", action="append", help="preset(s) to time (default: quick and paper)")
     bench.add_argument("--steps", type=int, default=100, help="timed control steps per configuration")
+    bench.add_argument("--learned-steps", type=int, default=20, help="timed steps per learned-model row (0: none)")
+    bench.add_argument("--threads", type=int, help="torch threads (default: the preset's)")
+    bench.add_argument("--device", default="cpu", help="torch device of the rollouts (cpu, cuda)")
     bench.add_argument("--out", type=FilePath, help="also write the results as JSON to this file")
     return parser
 
@@ -238,9 +241,18 @@ def cmd_mismatch(args) -> int:
 def cmd_bench(args) -> int:
     from experiments.bench import run_bench
 
-    if args.steps < 5:
-        raise UsageError(f"--steps must be ≥ 5, got {args.steps}")
-    run_bench(args.preset or ["quick", "paper"], steps=args.steps, out=args.out)
+    if args.steps < 5 or args.learned_steps < 0:
+        raise UsageError(f"--steps must be ≥ 5 and --learned-steps ≥ 0, got {args.steps}, {args.learned_steps}")
+    if args.threads is not None and args.threads < 1:
+        raise UsageError(f"--threads must be ≥ 1, got {args.threads}")
+    run_bench(
+        args.preset or ["quick", "paper"],
+        steps=args.steps,
+        out=args.out,
+        threads=args.threads,
+        learned_steps=args.learned_steps,
+        device=args.device,
+    )
     return 0
 
 

@@ -3,7 +3,9 @@
 A video is drawn from an :class:`EpisodeLog` (the plant's recorded ``qpos``), so ``run --video``
 and ``render DIR`` share one code path. The reference path is drawn on the ground (green) and,
 when the controller logged it, the MPPI predicted horizon (orange, drawn above the roof so
-the car does not hide it). The video plays in real time:
+the car does not hide it). With Magic Formula tyres each tyre's force is an arrow above its
+wheel, green at no slip and red at the peak slip angle; the disturbance is a blue arrow above the
+rear axle (the road's velocity, or the gust's force). The video plays in real time:
 ``fps`` frames per simulated second, its length the episode's simulated time.
 """
 
@@ -19,7 +21,7 @@ from pathlib import Path as FilePath
 
 import numpy as np
 
-from mjx_vehicle.conventions import POSITION
+from mjx_vehicle.conventions import POSITION, X, Y
 from mjx_vehicle.episode import EpisodeLog
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.gl import GL_PACKAGES
@@ -43,6 +45,11 @@ class RenderConfig:
 
 PATH_RGBA = (0.1, 0.85, 0.25, 1.0)
 HORIZON_RGBA = (1.0, 0.55, 0.0, 1.0)
+DISTURBANCE_RGBA = (0.2, 0.45, 1.0, 1.0)
+TYRE_FORCE_SCALE = 1.0 / 2000.0  # m of arrow per N
+ROAD_SCALE = 2.0  # m of arrow per m/s of road velocity
+GUST_SCALE = 1.0 / 300.0  # m of arrow per N of gust
+PEAK_SLIP = 0.15  # rad: the lateral force's peak for CommonRoad's tyre; arrows turn red towards it
 
 
 class RenderError(RuntimeError):
@@ -68,6 +75,45 @@ def _add_polyline(scene, points: np.ndarray, z: float, width: float, rgba) -> No
             geom, mujoco.mjtGeom.mjGEOM_CAPSULE, width, np.array([a[0], a[1], z]), np.array([b[0], b[1], z])
         )
         scene.ngeom += 1
+
+
+def _add_arrow(scene, start: np.ndarray, end: np.ndarray, width: float, rgba) -> None:
+    import mujoco
+
+    if scene.ngeom >= scene.maxgeom or np.linalg.norm(end - start) < 1e-3:
+        return
+    geom = scene.geoms[scene.ngeom]
+    mujoco.mjv_initGeom(
+        geom, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3), np.eye(3).ravel(), np.asarray(rgba, np.float32)
+    )
+    mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_ARROW, width, start, end)
+    scene.ngeom += 1
+
+
+def slip_colour(alpha: float) -> tuple[float, float, float, float]:
+    """Green at no slip, yellow halfway, red at the lateral force's peak slip angle and beyond."""
+    s = min(abs(alpha) / PEAK_SLIP, 1.0)
+    return (min(1.0, 2 * s), min(1.0, 2 * (1 - s)), 0.1, 1.0)
+
+
+def add_forces(scene, extras: dict, i: int, origin: np.ndarray) -> None:
+    """Draw what pushed the car at log step ``i``: each tyre's force at its contact point, coloured
+    by its slip angle; the road's velocity (road mode) or the chassis force (gusts) in blue above
+    ``origin`` (the rear axle)."""
+    if "tyre_force" in extras:
+        i = min(i, len(extras["tyre_force"]) - 1)
+        for force, contact, slip in zip(
+            extras["tyre_force"][i], extras["tyre_contact"][i], extras["tyre_slip"][i], strict=True
+        ):
+            start = contact + np.array([0.0, 0.0, 1.6])  # above the roof, over its wheel: the body hides the tyres
+            _add_arrow(scene, start, start + TYRE_FORCE_SCALE * force, 0.08, slip_colour(slip[1]))
+    above = origin + np.array([0.0, 0.0, 2.2])
+    if "road" in extras:
+        road = extras["road"][min(i, len(extras["road"]) - 1)]
+        _add_arrow(scene, above, above + ROAD_SCALE * np.array([road[0], road[1], 0.0]), 0.12, DISTURBANCE_RGBA)
+    if "gust" in extras:
+        gust = extras["gust"][min(i, len(extras["gust"]) - 1)]
+        _add_arrow(scene, above, above + GUST_SCALE * np.array([gust[0], gust[1], 0.0]), 0.12, DISTURBANCE_RGBA)
 
 
 def frame_indices(log: EpisodeLog, fps: int) -> np.ndarray:
@@ -130,6 +176,8 @@ def render_video(
                 if horizon is not None and len(horizon):
                     predicted = horizon[min(i, len(horizon) - 1)][:, POSITION]
                     _add_polyline(renderer.scene, predicted, z=1.7, width=0.05, rgba=HORIZON_RGBA)
+                rear = np.array([log.state[i, X], log.state[i, Y], 0.0])
+                add_forces(renderer.scene, log.extras, i, rear)
                 proc.stdin.write(renderer.render().tobytes())
         finally:
             renderer.close()

@@ -73,3 +73,36 @@ def test_bench_meets_the_latency_targets():
     row = run_bench(["paper"], steps=60)["rows"][0]
     assert row["ours"]["median_ms"] <= 20.0
     assert row["ratio_ours_over_pytorch_mppi"] <= 1.0
+
+
+def test_a_study_runs_each_controller_where_it_applies_and_each_plant_in_its_scenario(cli, tmp_path):
+    out = tmp_path / "study"
+    code, _, err = cli(
+        "study", "--duration", "0.5", "--set", "mppi.num_samples=32", "--set", "mppi.horizon=8",
+        "--set", "study.plants=['kinematic','mujoco-car']", "--set", "study.paths=['sine']",
+        "--set", "study.controllers=['mppi','oracle-mppi','mujoco-mppi']", "--set", "study.seeds=[0,1]",
+        "--set", "controller.name='mujoco-mppi'", "--set", "controller.samples=8", "--out", out,
+    )  # fmt: skip
+    assert code == 0, err
+    names = sorted(p.stem for p in (out / "episodes").glob("*.json"))
+    assert names == [
+        "kinematic_sine_mppi_s0",
+        "kinematic_sine_mppi_s1",
+        "kinematic_sine_oracle-mppi_s0",
+        "kinematic_sine_oracle-mppi_s1",
+        "mujoco-car_sine_mppi_s0",
+        "mujoco-car_sine_mppi_s1",
+        "mujoco-car_sine_mujoco-mppi_s0",
+    ]  # fmt: skip  (oracle on the bicycle only, mujoco-mppi on the car only and on the reduced seeds)
+    from experiments.config import loads
+
+    car = loads((out / "configs" / "mujoco-car.toml").read_text())
+    assert car.disturbance.mode == "road" and car.path.speed_scale == 1.6  # the car's default scenario
+    assert loads((out / "configs" / "kinematic.toml").read_text()).disturbance.mode == "velocity"
+    rows = json.loads((out / "summary.json").read_text())["table"]
+    assert {(r["plant"], r["controller"], r["seeds"]) for r in rows} == {
+        ("kinematic", "mppi", 2),
+        ("kinematic", "oracle-mppi", 2),
+        ("mujoco-car", "mppi", 2),
+        ("mujoco-car", "mujoco-mppi", 1),
+    }

@@ -101,3 +101,24 @@ def test_render_refuses_a_kinematic_run_and_reports_a_missing_gl_context(tmp_pat
     assert proc.returncode == 1
     assert "cannot create an offscreen OpenGL context" in proc.stderr and "apt-get install" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not (car / "video.mp4").exists()
+
+
+def test_the_magic_formula_cars_log_carries_the_forces_a_video_draws():
+    import mujoco
+
+    from mjx_vehicle.conventions import VehicleParams
+    from mjx_vehicle.disturbance import Disturbance
+    from mjx_vehicle.plants.mujoco_car import MujocoCarOptions, MujocoCarPlant
+    from mjx_vehicle.render import add_forces, slip_colour
+
+    plant = MujocoCarPlant(VehicleParams(), Disturbance(mode="road"), MujocoCarOptions(tyres="magic-formula"))
+    plant.reset(0, np.array([0.0, 0.0, 0.0, 4.0, 0.1]))
+    records = [plant.record()] + [(plant.step(np.array([0.5, 0.0])), plant.record())[1] for _ in range(5)]
+    extras = {k: np.array([r[k] for r in records]) for k in records[0]}
+    assert {"qpos", "tyre_force", "tyre_contact", "tyre_slip", "road"} <= set(extras)
+    total = extras["tyre_force"][-1].sum(0)
+    assert total[0] > 0.4 * plant.mass  # the tyres push the accelerating car forward (≈ m·a)
+    scene = mujoco.MjvScene(plant.model, maxgeom=100)
+    add_forces(scene, extras, 5, np.zeros(3))
+    assert scene.ngeom == 4 + 1  # an arrow per tyre and one for the road
+    assert slip_colour(0.0)[1] == 1.0 and slip_colour(1.0)[0] == 1.0  # green at no slip, red past the peak

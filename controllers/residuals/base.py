@@ -152,6 +152,16 @@ class Residual(nn.Module):
         self.u_std.copy_(u.std(0).clamp_min(1e-6))
         self.y_scale.copy_(target.std(0).clamp_min(1e-6))
 
+    def flops(self) -> int:
+        """Floating-point operations of one forward per sample: 2 × the multiply-adds of its linear
+        layers (the activations and the normalisation are not counted)."""
+        return sum(2 * m.in_features * m.out_features for m in self.modules() if isinstance(m, nn.Linear))
+
+    def inference(self) -> nn.Module:
+        """A module computing the same ``forward`` faster, for rollouts after training (a snapshot
+        of the weights); the residual itself by default."""
+        return self
+
     def fit_times(self, t: torch.Tensor) -> None:
         """Normalise the time input from the training times ``t [N]`` (kinds with ``uses_time``)."""
 

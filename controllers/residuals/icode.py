@@ -74,6 +74,10 @@ class ICODE(Residual):
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return self._affine(self.normalised_state(x), u)
 
+    def inference(self) -> nn.Module:
+        """The fused forward (:class:`FusedICODE`) for two networks; the trunk ICODE as it is."""
+        return self if self.shared else FusedICODE(self)
+
 
 @register_residual
 class TimeICODE(ICODE):
@@ -99,3 +103,50 @@ class TimeICODE(ICODE):
         t = torch.as_tensor(t, dtype=x.dtype, device=x.device).expand(x.shape[0])
         tz = ((t - self.t_mean) / self.t_std).clamp(-self.clip, self.clip)[:, None]
         return self._affine(torch.cat((self.normalised_state(x), tz), -1), u)
+
+    def inference(self) -> nn.Module:
+        return self  # the time input is not fused
+
+
+class FusedICODE(nn.Module):
+    """ICODE's forward for inference with the two networks fused: f and g share one batched matmul
+    per layer (their weights stacked), and the last layers and the input-affine sum
+    f + Σ_j g_j u_j are one matmul (the "affine head"): with h_f, h_g the last hidden layers,
+    ``[h_f, h_g ⊗ ū, ū] @ W`` where ū is the normalised control. The output scaling is folded into
+    W. A snapshot of the weights when it is built (after training); equal to ``ICODE.forward`` to
+    float rounding (a test checks it).
+
+    Args:
+        icode: a two-network ICODE (``shared=False``).
+    """
+
+    def __init__(self, icode: ICODE):
+        super().__init__()
+        self.icode = icode  # its normalisation buffers; moves with this module
+        f = [m for m in icode.f_net if isinstance(m, nn.Linear)]
+        g = [m for m in icode.g_net if isinstance(m, nn.Linear)]
+        self.act = ACTIVATIONS[icode.activation]()
+        with torch.no_grad():
+            self.register_buffer("w_in", torch.stack((f[0].weight.T, g[0].weight.T)))  # [2, in, h]
+            self.register_buffer("b_in", torch.stack((f[0].bias, g[0].bias))[:, None])  # [2, 1, h]
+            self.hidden_layers = len(f) - 2
+            for i, (a, b) in enumerate(zip(f[1:-1], g[1:-1], strict=True)):  # [2, h_in, h_out], [2, 1, h_out]
+                self.register_buffer(f"w_hidden{i}", torch.stack((a.weight.T, b.weight.T)))
+                self.register_buffer(f"b_hidden{i}", torch.stack((a.bias, b.bias))[:, None])
+            y = icode.y_scale
+            width = f[-1].in_features
+            w_f = (f[-1].weight * y[:, None]).T  # [h, 5]
+            w_g = (g[-1].weight.view(STATE_DIM, CONTROL_DIM, width) * y[:, None, None]).permute(2, 1, 0)  # [h, 2, 5]
+            b_g = (g[-1].bias.view(STATE_DIM, CONTROL_DIM) * y[:, None]).T  # [2, 5]
+            self.register_buffer("w_head", torch.cat((w_f, w_g.reshape(width * CONTROL_DIM, STATE_DIM), b_g)))
+            self.register_buffer("b_head", f[-1].bias * y)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        icode = self.icode
+        z = icode.normalised_state(x)
+        h = self.act(torch.baddbmm(self.b_in, z.expand(2, -1, -1), self.w_in))  # [2, B, h]
+        for i in range(self.hidden_layers):
+            h = self.act(torch.baddbmm(getattr(self, f"b_hidden{i}"), h, getattr(self, f"w_hidden{i}")))
+        un = (u - icode.u_mean) / icode.u_std
+        outer = (h[1][:, :, None] * un[:, None, :]).flatten(1)  # h_g ⊗ ū, [B, 2h]
+        return torch.addmm(self.b_head, torch.cat((h[0], outer, un), 1), self.w_head)

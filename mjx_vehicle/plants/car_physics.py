@@ -132,6 +132,10 @@ class CarPhysics:
         self.load = np.zeros((nsim, len(w.bodies)))
         self.deflection = np.zeros((nsim, len(w.bodies), 2))
         self._live = {name: self.batch.bind(name) for name in MUJOCO_STATE}
+        # what the last substep applied, for videos: tyre force and contact point (world), slip (κ, α)
+        self.tyre_force = np.zeros((nsim, len(w.bodies), 3))
+        self.tyre_contact = np.zeros((nsim, len(w.bodies), 3))
+        self.tyre_slip = np.zeros((nsim, len(w.bodies), 2))
         self._formula = MagicFormula(tyres.params, tyres.mu) if tyres is not None else None
 
     # ------------------------------------------------------------------------------ state
@@ -318,6 +322,8 @@ class CarPhysics:
         fx -= fade * tm.damping[0] * k["vsx"]
         fy -= fade * tm.damping[1] * k["vsy"]
         force = fx[..., None] * k["forward"] + fy[..., None] * k["left"]
+        self.tyre_force, self.tyre_contact = force, k["contact"]
+        self.tyre_slip[..., 0], self.tyre_slip[..., 1] = slip[..., 0], np.arctan(slip[..., 1])
         lever = k["contact"] - self.bound("xipos")[:, self.geometry.wheels.bodies]
         return np.concatenate((force, _cross(lever, force)), -1)
 

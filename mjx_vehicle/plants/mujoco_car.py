@@ -162,8 +162,22 @@ class MujocoCarPlant(Plant):
         return self.physics.observe()[0]
 
     def record(self) -> dict[str, np.ndarray]:
-        """What a video needs to redraw this instant: the full ``qpos``."""
-        return {"qpos": np.array(self.physics.bound("qpos")[0])}
+        """What a video needs to redraw this instant: the full ``qpos``; the tyre forces (N, world
+        frame), their contact points and slips (κ, α) of the last substep (Magic Formula tyres); the
+        disturbance: the road's velocity at the rear axle and its turn rate (road mode, m/s, m/s,
+        rad/s) or the chassis force (gusts, N)."""
+        physics = self.physics
+        out = {"qpos": np.array(physics.bound("qpos")[0])}
+        if self.tyres is not None:
+            out["tyre_force"] = np.array(physics.tyre_force[0])
+            out["tyre_contact"] = np.array(physics.tyre_contact[0])
+            out["tyre_slip"] = np.array(physics.tyre_slip[0])
+        if self.disturbance.enabled:
+            if physics.road:
+                out["road"] = self.disturbance.components(physics.time)
+            else:
+                out["gust"] = np.array(physics.bound("xfrc_applied")[0, self.geometry.chassis, :3])
+        return out
 
     def simulator(self, nsim: int, nthread: int = 0) -> CarRollout:
         """K = ``nsim`` copies of this plant for a controller that plans on its physics."""

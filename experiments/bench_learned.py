@@ -1,0 +1,125 @@
+"""The learned-model rows of ``mjx-vehicle bench``: MPPI over f_nom + a residual of each kind at the
+quick and the paper sizes, each speed-up measured on its own, against the machine's dense-matmul
+FLOP rate measured in the same run.
+
+A row's FLOPs are those of the residual networks in one control step (K samples × H steps × the
+network evaluations per step: 4 RK4 stages, or 1 with ``hold = "step"`` or a discrete kind), so
+``bound_fraction`` = (FLOPs / time) / (matmul FLOP rate) says how close the rollout is to the
+hardware; the bicycle, the cost and the sampling are not counted, so it is a lower bound on use.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from controllers.cost import TrackingCost
+from controllers.models import inference_model
+from controllers.mppi import DTYPES, MPPI
+from controllers.residuals import RESIDUALS
+from experiments.config import Config, load_config
+from mjx_vehicle.paths import PATHS
+
+VARIANTS = (
+    # (label, kind, fused inference, hold)
+    ("icode (two networks, per RK4 stage)", "icode", False, "stage"),
+    ("icode, fused f/g + affine head", "icode", True, "stage"),
+    ("icode, hold = step", "icode", False, "step"),
+    ("node, per RK4 stage", "node", False, "stage"),
+    ("node, hold = step", "node", False, "step"),
+    ("mlp (discrete: once per step)", "mlp", False, "stage"),
+)
+
+
+def matmul_rate(
+    threads: int, dtype=torch.float32, device: str = "cpu", m: int = 60000, n: int = 256, reps: int = 5
+) -> float:
+    """Dense-matmul FLOP rate (FLOP/s) of ``[m, n] @ [n, n]`` on ``device``, median of ``reps``."""
+    torch.set_num_threads(threads)
+    a = torch.randn(m, n, dtype=dtype, device=device)
+    b = torch.randn(n, n, dtype=dtype, device=device)
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    a @ b
+    sync()
+    times = []
+    for _ in range(reps):
+        start = time.perf_counter()
+        a @ b
+        sync()
+        times.append(time.perf_counter() - start)
+    return 2.0 * m * n * n / float(np.median(times))
+
+
+def residual_of(kind: str, cfg: Config):
+    """An untrained residual of ``kind`` with the config's widths and a fitted normalisation (its
+    speed does not depend on its weights)."""
+    cls = RESIDUALS.get(kind)
+    common = {k: getattr(cfg.residual.options, k) for k in ("hidden", "activation", "features", "clip")}
+    residual = cls(cls.Options(**common))
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(256, 5, generator=gen) * torch.tensor([10.0, 10.0, 2.0, 2.0, 0.3])
+    residual.fit_normalisation(x, torch.randn(256, 2, generator=gen), torch.randn(256, 5, generator=gen))
+    return residual.eval()
+
+
+def time_controller(controller: MPPI, cfg: Config, steps: int, warmup: int = 5) -> np.ndarray:
+    """Per-step wall times (ms) of ``controller.act`` along the figure-8 (warm-up dropped)."""
+    path = PATHS.get("figure8")()
+    out = []
+    for i in range(steps + warmup):
+        t = cfg.vehicle.dt * i
+        ref = path.sample(np.array([t]))[0]
+        start = time.perf_counter()
+        controller.act(np.array([ref[0], ref[1], ref[2], ref[3], 0.0]), t, path)
+        out.append(time.perf_counter() - start)
+    return 1e3 * np.array(out[warmup:])
+
+
+def learned_rows(presets: list[str], steps: int, threads: int | None = None, device: str = "cpu") -> list[dict]:
+    from experiments.bench import with_device
+
+    rows = []
+    for preset in presets:
+        cfg = with_device(load_config(preset), device)
+        n_threads = threads or cfg.threads
+        bound = matmul_rate(n_threads, DTYPES[cfg.mppi.dtype], device)
+        for label, kind, fused, hold in VARIANTS:
+            torch.set_num_threads(n_threads)
+            residual = residual_of(kind, cfg)
+            model = inference_model(cfg.vehicle, residual, hold, fused)
+            controller = MPPI(model, TrackingCost(cfg.cost), cfg.mppi, cfg.vehicle, seed=cfg.seed)
+            ms = time_controller(controller, cfg, steps)
+            evaluations = 1 if (residual.discrete or hold == "step") else 4
+            flops = residual.flops() * cfg.mppi.num_samples * cfg.mppi.horizon * evaluations
+            median = float(np.median(ms))
+            rows.append(
+                {
+                    "preset": preset,
+                    "variant": label,
+                    "kind": kind,
+                    "hidden": list(cfg.residual.options.hidden),
+                    "K": cfg.mppi.num_samples,
+                    "H": cfg.mppi.horizon,
+                    "threads": n_threads,
+                    "device": device,
+                    "median_ms": median,
+                    "p95_ms": float(np.percentile(ms, 95)),
+                    "gflop_per_step": flops / 1e9,
+                    "matmul_gflops": bound / 1e9,
+                    "bound_fraction": flops / (median / 1e3) / bound,
+                }
+            )
+    return rows
+
+
+def print_rows(rows: list[dict]) -> None:
+    print(f"\n{'preset':7s} {'variant':46s} {'K':>5s} {'median':>10s} {'p95':>10s} {'GFLOP':>7s} {'bound':>6s}")
+    for r in rows:
+        print(
+            f"{r['preset']:7s} {r['variant']:46s} {r['K']:5d} {r['median_ms']:7.1f} ms {r['p95_ms']:7.1f} ms "
+            f"{r['gflop_per_step']:7.2f} {r['bound_fraction']:6.0%}"
+        )
+    rates = {r["preset"]: r["matmul_gflops"] for r in rows}
+    print("matmul bound (GFLOP/s, [60000, 256] @ [256, 256]): " + ", ".join(f"{k} {v:.1f}" for k, v in rates.items()))

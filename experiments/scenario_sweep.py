@@ -1,0 +1,94 @@
+"""``python -m experiments.scenario_sweep --out DIR``: the sweep that chose the MuJoCo car's default
+scenario — disturbance amplitude × path speed scale × road friction, for each path and controller.
+
+Every cell is one episode of the ``quick`` preset on ``mujoco-car`` in road mode (amplitudes
+[A, A, 0.3·A], the paper's frequencies and phases), with the steering bound at the car's lock;
+everything else is the plant's default scenario. Writes ``sweep.json`` and ``sweep.md`` (X / Y RMSE
+and cross-track RMSE per path, failures marked).
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as futures
+import itertools
+import multiprocessing
+import sys
+from pathlib import Path as FilePath
+
+from mjx_vehicle.io import atomic_write_text, json_dumps
+
+PATHS = ("ellipse", "sine", "figure8")
+
+
+def cell(amplitude: float, speed: float, friction: float, path: str, controller: str, seed: int) -> dict:
+    from experiments.config import load_config
+    from experiments.runner import run_config
+
+    overrides = [
+        f"disturbance.amplitude=[{amplitude},{amplitude},{0.3 * amplitude}]",
+        f"path.speed_scale={speed}",
+        f"plant.friction={friction}",
+        f"path.name='{path}'",
+        f"controller.name='{controller}'",
+        f"seed={seed}",
+    ]
+    cfg = load_config("quick", overrides=overrides, plant="mujoco-car")
+    _, m = run_config(cfg)
+    keys = ("rmse_x", "rmse_y", "cross_track_rmse", "failed")
+    return {"A": amplitude, "speed_scale": speed, "friction": friction, "path": path, "controller": controller,
+            "seed": seed, **{k: m[k] for k in keys}}  # fmt: skip
+
+
+def table(rows: list[dict]) -> str:
+    head = "| controller | A | speed scale | friction | " + " | ".join(PATHS) + " |"
+    lines = [head, "|" + "---|" * (4 + len(PATHS))]
+    keys = sorted({(r["controller"], r["A"], r["speed_scale"], -r["friction"]) for r in rows})
+    for controller, a, s, f in keys:
+        cells = []
+        for path in PATHS:
+            runs = [
+                r
+                for r in rows
+                if (r["controller"], r["A"], r["speed_scale"], -r["friction"], r["path"]) == (controller, a, s, f, path)
+            ]
+            if not runs:
+                cells.append("—")
+                continue
+            x = sum(r["rmse_x"] for r in runs) / len(runs)
+            y = sum(r["rmse_y"] for r in runs) / len(runs)
+            ct = sum(r["cross_track_rmse"] for r in runs) / len(runs)
+            failed = sum(r["failed"] for r in runs)
+            cells.append(f"{x:.2f} / {y:.2f} ({ct:.2f})" + (f" **{failed} failed**" if failed else ""))
+        lines.append(f"| {controller} | {a:g} | {s:g} | {-f:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.scenario_sweep", description=__doc__.splitlines()[0])
+    p.add_argument("--amplitude", type=float, nargs="+", default=[0.5, 0.8, 1.0])
+    p.add_argument("--speed-scale", type=float, nargs="+", default=[1.0, 1.3, 1.6])
+    p.add_argument("--friction", type=float, nargs="+", default=[1.0, 0.5, 0.3])
+    p.add_argument("--controllers", nargs="+", default=["mppi", "dob-mppi"])
+    p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=FilePath, required=True)
+    args = p.parse_args(argv)
+    grid = list(
+        itertools.product(args.amplitude, args.speed_scale, args.friction, PATHS, args.controllers, range(args.seeds))
+    )
+    rows = []
+    ctx = multiprocessing.get_context("spawn")
+    with futures.ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
+        for i, row in enumerate(pool.map(cell, *zip(*grid, strict=True))):
+            rows.append(row)
+            print(f"[{i + 1}/{len(grid)}] {row}", file=sys.stderr, flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out / "sweep.json", json_dumps(rows))
+    atomic_write_text(args.out / "sweep.md", table(rows))
+    print(table(rows), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
