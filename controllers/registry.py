@@ -78,15 +78,15 @@ class LearnedOptions:
 
     Attributes:
         model: a trained residual checkpoint (``DIR/model.pt`` from ``train``; ``run --model``).
-        hold: ``stage`` evaluates the residual at every RK4 stage (the model as trained); ``step``
-            once per control period, held over the stages (4× fewer network evaluations; bench and
-            docs/results.md measure the speed and the closed-loop effect).
+        hold: ``step`` (default) evaluates the residual once per control period and holds it over
+            the four RK4 stages — 3× faster than ``stage``, the model as trained, at the same
+            closed-loop RMSE within 3% (README, "Speed").
         fused: roll out the residual's fused inference module (ICODE: f and g stacked, one affine
             head) — measured slower on this CPU (README, "Speed"), kept for accelerators.
     """
 
     model: str = ""
-    hold: str = "stage"
+    hold: str = "step"
     fused: bool = False
 
     def __post_init__(self):
@@ -145,7 +145,7 @@ def learned_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
     scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else ctx.vehicle.dt)
     return GuardedMPPI(
         inference_model(
-            ctx.vehicle, residual, getattr(ctx.options, "hold", "stage"), getattr(ctx.options, "fused", False)
+            ctx.vehicle, residual, getattr(ctx.options, "hold", "step"), getattr(ctx.options, "fused", False)
         ),
         PredictiveModel(ctx.vehicle),
         TrackingCost(ctx.cost),
