@@ -24,20 +24,25 @@ def affine_truth(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     return out
 
 
+def random_states(rng: np.random.Generator, n: int, speed=(0.5, 5.0), steer: float = 0.5) -> np.ndarray:
+    """``[n, 5]`` states uniform over ±10 m, all headings, ``speed`` (m/s) and ±``steer`` (rad)."""
+    return np.column_stack(
+        (
+            rng.uniform(-10, 10, n),
+            rng.uniform(-10, 10, n),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(*speed, n),
+            rng.uniform(-steer, steer, n),
+        )
+    )
+
+
 def synthetic_transitions(n: int, seed: int, residual=affine_truth) -> Transitions:
     """Transitions of ẋ = f_nom + residual(x, u) (RK4 over dt) from random states and controls."""
     from mjx_vehicle.integrators import rk4_step
 
     rng = np.random.default_rng(seed)
-    x = np.column_stack(
-        (
-            rng.uniform(-10, 10, n),
-            rng.uniform(-10, 10, n),
-            rng.uniform(-np.pi, np.pi, n),
-            rng.uniform(0.5, 5.0, n),
-            rng.uniform(-0.5, 0.5, n),
-        )
-    )
+    x = random_states(rng, n)
     u = rng.uniform(P.u_min, P.u_max, size=(n, 2))
     xn = rk4_step(lambda s, a, t: bicycle_derivative(s, a, P.wheelbase) + residual(s, a), x, u, 0.0, P.dt)
     return Transitions(x, u, xn, np.zeros(n), np.full(n, RANDOM), np.arange(n), np.zeros(n, dtype=int))

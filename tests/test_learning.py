@@ -27,7 +27,7 @@ from mjx_vehicle.errors import UsageError
 from mjx_vehicle.integrators import rk4_step
 from mjx_vehicle.paths import PATHS
 from mjx_vehicle.plants.kinematic import KinematicOptions, KinematicPlant
-from tests.problems import affine_truth, synthetic_transitions
+from tests.problems import affine_truth, random_states, synthetic_transitions
 from tests.problems import fitted_residual as fitted
 
 P = VehicleParams()
@@ -299,15 +299,7 @@ def test_a_time_input_recovers_a_purely_time_varying_drift_that_autonomous_icode
     """The core of the study's finding, on synthetic data: δ(t) is not a function of the state."""
     rng = np.random.default_rng(3)
     n = 3000
-    x = np.column_stack(
-        (
-            rng.uniform(-10, 10, n),
-            rng.uniform(-10, 10, n),
-            rng.uniform(-np.pi, np.pi, n),
-            rng.uniform(0.5, 4.0, n),
-            rng.uniform(-0.4, 0.4, n),
-        )
-    )
+    x = random_states(rng, n, speed=(0.5, 4.0), steer=0.4)
     u = rng.uniform(P.u_min, P.u_max, size=(n, 2))
     t = rng.uniform(0.0, 20.0, n)
 
