@@ -130,7 +130,7 @@ def trained_residual(ctx: ControllerContext, kind: str) -> Residual:
 
     if ctx.residual is not None:
         return ctx.residual
-    model = getattr(ctx.options, "model", "")
+    model = ctx.options.model if ctx.options is not None else ""
     if not model:
         raise UsageError(
             f"controller {learned_name(kind)} needs a trained residual: --model DIR/model.pt (from `train`)"
@@ -142,11 +142,10 @@ def trained_residual(ctx: ControllerContext, kind: str) -> Residual:
 def learned_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
     """MPPI over f_nom + a trained residual of ``kind``, guarded by the nominal model."""
     residual = trained_residual(ctx, kind)
+    options = ctx.options or LearnedOptions()  # train's rounds pass a residual and no options
     scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else ctx.vehicle.dt)
     return GuardedMPPI(
-        inference_model(
-            ctx.vehicle, residual, getattr(ctx.options, "hold", "step"), getattr(ctx.options, "fused", False)
-        ),
+        inference_model(ctx.vehicle, residual, options.hold, options.fused),
         PredictiveModel(ctx.vehicle),
         TrackingCost(ctx.cost),
         ctx.mppi,

@@ -103,6 +103,7 @@ def run_bench(
     threads: int | None = None,
     learned_steps: int = 20,
     device: str = "cpu",
+    compile: bool = False,
 ) -> dict:
     """The latency table (ours vs pytorch-mppi, which is timed on the CPU only) and, unless
     ``learned_steps`` is 0, the learned-model rows (:mod:`experiments.bench_learned`), on ``device``;
@@ -136,7 +137,7 @@ def run_bench(
         from experiments.bench_learned import learned_rows
 
         result["learned_steps"] = learned_steps
-        result["learned"] = learned_rows(presets, learned_steps, threads, device)
+        result["learned"] = learned_rows(presets, learned_steps, threads, device, compile)
     print(
         f"{'preset':8s} {'K':>6s} {'H':>3s} {'ours median':>12s} {'ours p95':>9s} {'pt-mppi median':>15s} "
         f"{'pt-mppi p95':>12s} {'ratio':>6s}"

@@ -23,13 +23,15 @@ from experiments.config import Config, load_config
 from mjx_vehicle.paths import PATHS
 
 VARIANTS = (
-    # (label, kind, fused inference, hold)
-    ("icode (two networks, per RK4 stage)", "icode", False, "stage"),
-    ("icode, fused f/g + affine head", "icode", True, "stage"),
-    ("icode, hold = step", "icode", False, "step"),
-    ("node, per RK4 stage", "node", False, "stage"),
-    ("node, hold = step", "node", False, "step"),
-    ("mlp (discrete: once per step)", "mlp", False, "stage"),
+    # (label, kind, fused inference, hold, how: "" | "inference_mode" | "compile")
+    ("icode (two networks, per RK4 stage)", "icode", False, "stage", ""),
+    ("icode, fused f/g + affine head", "icode", True, "stage", ""),
+    ("icode, hold = step", "icode", False, "step", ""),
+    ("icode, hold = step, torch.inference_mode", "icode", False, "step", "inference_mode"),
+    ("icode, hold = step, torch.compile", "icode", False, "step", "compile"),
+    ("node, per RK4 stage", "node", False, "stage", ""),
+    ("node, hold = step", "node", False, "step", ""),
+    ("mlp (discrete: once per step)", "mlp", False, "stage", ""),
 )
 
 
@@ -64,20 +66,32 @@ def residual_of(kind: str, cfg: Config):
     return residual.eval()
 
 
-def time_controller(controller: MPPI, cfg: Config, steps: int, warmup: int = 5) -> np.ndarray:
-    """Per-step wall times (ms) of ``controller.act`` along the figure-8 (warm-up dropped)."""
+def time_controller(
+    controller: MPPI, cfg: Config, steps: int, warmup: int = 5, inference_mode: bool = False
+) -> np.ndarray:
+    """Per-step wall times (ms) of ``controller.act`` along the figure-8 (warm-up dropped), inside
+    ``torch.inference_mode`` when asked (``act`` itself runs under ``no_grad``)."""
     path = PATHS.get("figure8")()
     out = []
     for i in range(steps + warmup):
         t = cfg.vehicle.dt * i
         ref = path.sample(np.array([t]))[0]
+        x = np.array([ref[0], ref[1], ref[2], ref[3], 0.0])
         start = time.perf_counter()
-        controller.act(np.array([ref[0], ref[1], ref[2], ref[3], 0.0]), t, path)
+        if inference_mode:
+            with torch.inference_mode():
+                controller.act(x, t, path)
+        else:
+            controller.act(x, t, path)
         out.append(time.perf_counter() - start)
     return 1e3 * np.array(out[warmup:])
 
 
-def learned_rows(presets: list[str], steps: int, threads: int | None = None, device: str = "cpu") -> list[dict]:
+def learned_rows(
+    presets: list[str], steps: int, threads: int | None = None, device: str = "cpu", compile: bool = False
+) -> list[dict]:
+    """The rows of :data:`VARIANTS` for each preset (the ``torch.compile`` one only with ``compile``:
+    its first call compiles for ≈ 20 s, which the warm-up absorbs and ``compile_s`` reports)."""
     from experiments.bench import with_device
 
     rows = []
@@ -85,12 +99,20 @@ def learned_rows(presets: list[str], steps: int, threads: int | None = None, dev
         cfg = with_device(load_config(preset), device)
         n_threads = threads or cfg.threads
         bound = matmul_rate(n_threads, DTYPES[cfg.mppi.dtype], device)
-        for label, kind, fused, hold in VARIANTS:
+        for label, kind, fused, hold, how in VARIANTS:
+            if how == "compile" and not compile:
+                continue
             torch.set_num_threads(n_threads)
             residual = residual_of(kind, cfg)
             model = inference_model(cfg.vehicle, residual, hold, fused)
+            compile_s = None
+            if how == "compile":
+                start = time.perf_counter()
+                model.network = torch.compile(model.network, dynamic=False)
+                model.network(torch.zeros(cfg.mppi.num_samples, 5), torch.zeros(cfg.mppi.num_samples, 2))
+                compile_s = time.perf_counter() - start
             controller = MPPI(model, TrackingCost(cfg.cost), cfg.mppi, cfg.vehicle, seed=cfg.seed)
-            ms = time_controller(controller, cfg, steps)
+            ms = time_controller(controller, cfg, steps, inference_mode=how == "inference_mode")
             evaluations = 1 if (residual.discrete or hold == "step") else 4
             flops = residual.flops() * cfg.mppi.num_samples * cfg.mppi.horizon * evaluations
             median = float(np.median(ms))
@@ -109,6 +131,7 @@ def learned_rows(presets: list[str], steps: int, threads: int | None = None, dev
                     "gflop_per_step": flops / 1e9,
                     "matmul_gflops": bound / 1e9,
                     "bound_fraction": flops / (median / 1e3) / bound,
+                    "compile_s": compile_s,
                 }
             )
     return rows

@@ -81,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--learned-steps", type=int, default=20, help="timed steps per learned-model row (0: none)")
     bench.add_argument("--threads", type=int, help="torch threads (default: the preset's)")
     bench.add_argument("--device", default="cpu", help="torch device of the rollouts (cpu, cuda)")
+    bench.add_argument("--compile", action="store_true", help="also time the residual under torch.compile")
     bench.add_argument("--out", type=FilePath, help="also write the results as JSON to this file")
     return parser
 
@@ -252,6 +253,7 @@ def cmd_bench(args) -> int:
         threads=args.threads,
         learned_steps=args.learned_steps,
         device=args.device,
+        compile=args.compile,
     )
     return 0
 

@@ -143,7 +143,7 @@ class TrackingEnvironment(dm_env.Environment):
 
 
 def load(
-    plant: str = "kinematic",
+    plant: str = PlantConfig.name,
     path: str | Path = "figure8",
     plant_options=None,
     disturbance: Disturbance | None = None,

@@ -130,7 +130,3 @@ class Choice:
             mine = {f.name for f in dataclasses.fields(self.options)}
             shared = {f.name: getattr(self.options, f.name) for f in dataclasses.fields(target) if f.name in mine}
         return dataclasses.replace(self, name=name, options=target(**shared))
-
-    def option(self, key: str, default=None):
-        """An option's value, or ``default`` when the chosen entry has no such option."""
-        return getattr(self.options, key, default)
