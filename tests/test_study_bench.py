@@ -58,19 +58,25 @@ def test_study_validates_before_writing(cli, tmp_path):
     assert not (tmp_path / "s").exists()
 
 
-def test_bench_times_both_controllers(tmp_path):
-    result = run_bench(["quick"], steps=5, out=tmp_path / "bench.json")
+def test_bench_times_both_controllers_and_the_learned_models(tmp_path):
+    result = run_bench(["quick"], steps=5, out=tmp_path / "bench.json", learned_steps=2)
     row = result["rows"][0]
     assert row["K"] == 1000 and row["ours"]["median_ms"] > 0
     assert row["pytorch_mppi"]["available"] and row["pytorch_mppi"]["median_ms"] > 0
-    assert json.loads((tmp_path / "bench.json").read_text())["rows"][0]["preset"] == "quick"
+    written = json.loads((tmp_path / "bench.json").read_text())
+    assert written["rows"][0]["preset"] == "quick"
+    learned = {r["variant"]: r for r in written["learned"]}
+    assert {"icode (two networks, per RK4 stage)", "icode, hold = step", "node, hold = step"} <= set(learned)
+    full, held = learned["icode (two networks, per RK4 stage)"], learned["icode, hold = step"]
+    assert full["gflop_per_step"] == pytest.approx(4 * held["gflop_per_step"])  # 4 RK4 stages vs 1
+    assert 0 < full["bound_fraction"] < 1.5 and full["matmul_gflops"] > 0
 
 
 @pytest.mark.slow
 def test_bench_meets_the_latency_targets():
     """Issue targets: paper preset (K=3000, H=20) ≤ 20 ms per control step on a 2-core CPU, and
     no slower than pytorch-mppi at equal K, H and dynamics."""
-    row = run_bench(["paper"], steps=60)["rows"][0]
+    row = run_bench(["paper"], steps=60, learned_steps=0)["rows"][0]
     assert row["ours"]["median_ms"] <= 20.0
     assert row["ratio_ours_over_pytorch_mppi"] <= 1.0
 
@@ -106,3 +112,14 @@ def test_a_study_runs_each_controller_where_it_applies_and_each_plant_in_its_sce
         ("mujoco-car", "mppi", 2),
         ("mujoco-car", "mujoco-mppi", 1),
     }
+
+
+@pytest.mark.slow
+def test_the_learned_model_bench_meets_the_speed_targets():
+    """Issue targets on this 2-core CPU: quick-preset icode-mppi (hold = step, the default) ≤ 50 ms
+    per step; the paper-size ICODE rollout at ≥ 50% of the matmul rate measured in the same run."""
+    from experiments.bench_learned import learned_rows
+
+    rows = {(r["preset"], r["variant"]): r for r in learned_rows(["quick", "paper"], steps=10)}
+    assert rows[("quick", "icode, hold = step")]["median_ms"] <= 50.0
+    assert rows[("paper", "icode (two networks, per RK4 stage)")]["bound_fraction"] >= 0.5
