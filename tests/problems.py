@@ -48,6 +48,17 @@ def synthetic_transitions(n: int, seed: int, residual=affine_truth) -> Transitio
     return Transitions(x, u, xn, np.zeros(n), np.full(n, RANDOM), np.arange(n), np.zeros(n, dtype=int))
 
 
+def com_velocity(plant):
+    """(the CoM velocity [3] in the world frame, the yaw rate) of a MuJoCo car plant now."""
+    import mujoco
+
+    model, data = plant.physics.batch.get_model(0), plant.physics.batch.get_data(0)
+    mujoco.mj_forward(model, data)
+    mujoco.mj_subtreeVel(model, data)
+    chassis = plant.geometry.chassis
+    return data.subtree_linvel[chassis].copy(), data.qvel[plant.geometry.dof_adr + 5]
+
+
 def fitted_residual(kind: str, n: int = 64, features=("xy", "heading", "speed", "steer")):
     """A float64 residual of ``kind`` with [32, 32] layers, its normalisation fitted to random
     states (its weights are random)."""

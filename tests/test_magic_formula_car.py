@@ -18,6 +18,7 @@ from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.plants.kinematic import KinematicPlant
 from mjx_vehicle.plants.mujoco_car import MujocoCarOptions, MujocoCarPlant
+from tests.problems import com_velocity
 
 P = VehicleParams()
 G = 9.81
@@ -42,12 +43,9 @@ def fit_circle(xy):
 
 def com_motion(plant):
     """(CoM velocity in the chassis frame [3], yaw rate) of the car now."""
-    model, data = plant.physics.batch.get_model(0), plant.physics.batch.get_data(0)
-    mujoco.mj_forward(model, data)
-    mujoco.mj_subtreeVel(model, data)
-    chassis = plant.geometry.chassis
-    R = data.xmat[chassis].reshape(3, 3)
-    return R.T @ data.subtree_linvel[chassis], data.qvel[plant.geometry.dof_adr + 5]
+    velocity, yaw_rate = com_velocity(plant)
+    R = plant.physics.batch.get_data(0).xmat[plant.geometry.chassis].reshape(3, 3)
+    return R.T @ velocity, yaw_rate
 
 
 def single_track(plant):

@@ -17,6 +17,7 @@ from mjx_vehicle.errors import UsageError
 from mjx_vehicle.plants import PLANTS
 from mjx_vehicle.plants.mjcf import DEFAULT_XML
 from mjx_vehicle.plants.mujoco_car import MujocoCarOptions, MujocoCarPlant
+from tests.problems import com_velocity
 
 P = VehicleParams()
 CALM = Disturbance(enabled=False)
@@ -97,13 +98,6 @@ def free_floating(disturbance):
     flags[:] |= mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_GRAVITY
     car.reset(0, np.zeros(5))
     return car
-
-
-def com_velocity(car):
-    model, data = car.physics.batch.get_model(0), car.physics.batch.get_data(0)
-    mujoco.mj_forward(model, data)
-    mujoco.mj_subtreeVel(model, data)
-    return data.subtree_linvel[car.geometry.chassis].copy(), data.qvel[car.geometry.dof_adr + 5]
 
 
 def test_velocity_mode_wrench_gives_a_free_body_exactly_the_drift():

@@ -75,10 +75,6 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a.take(_NEXT, -1) * b.take(_PREV, -1) - a.take(_PREV, -1) * b.take(_NEXT, -1)
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.sqrt(np.sum(v * v, -1, keepdims=True))
-
-
 class CarPhysics:
     """``nsim`` copies of one car.
 
@@ -189,7 +185,7 @@ class CarPhysics:
         qvel[:, g.dof_adr + 3 : g.dof_adr + 6] = [0.0, 0.0, omega]  # body frame z = world z (level)
         # each wheel spins at its own rolling speed relative to the road (no slip at t = 0)
         centre = self.bound("geom_xpos")[:, w.geoms]
-        forward = _unit(_cross(self.bound("xaxis")[:, w.joints], UP)) * w.sign[:, None]
+        forward = self.wheel_frames()[0]
         rolling = v * heading + yaw_rate * _cross(UP, centre - rear[:, None])
         qvel[:, w.dofs] = w.sign * np.sum(rolling * forward, -1) / w.radius
         self.speed_cmd[:], self.steer_cmd[:] = v, delta
@@ -273,14 +269,12 @@ class CarPhysics:
         w[..., 1] = d[1] + d[2] * r[..., 0]
         return w
 
-    def slip_kinematics(self, t: float) -> dict[str, np.ndarray]:
-        """Per copy and wheel ``[nsim, W, ...]``: the contact point, the wheel's forward and left
-        directions, and in them the rolling (centre) and slip (material point) velocities relative
-        to the road."""
+    def wheel_frames(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each wheel's forward, left and down directions ``[nsim, W, 3]`` now: forward = a × ẑ (its
+        sign such that positive spin rolls forward), left = ẑ × forward, down = −(ẑ − a_z a)/|…|,
+        with a the spin axis; |a × ẑ| = |ẑ − a_z a| for |a| = 1."""
         w = self.geometry.wheels
-        centre = self.bound("geom_xpos")[:, w.geoms]
         axis = self.bound("xaxis")[:, w.joints]
-        # forward = a × ẑ, left = ẑ × forward, down = −(ẑ − a_z a)/|…|; |a × ẑ| = |ẑ − a_z a| for |a| = 1
         norm = np.hypot(axis[..., 0], axis[..., 1])
         forward = np.zeros_like(axis)
         forward[..., 0], forward[..., 1] = w.sign * axis[..., 1] / norm, -w.sign * axis[..., 0] / norm
@@ -288,6 +282,15 @@ class CarPhysics:
         left[..., 0], left[..., 1] = -forward[..., 1], forward[..., 0]
         down = axis * (axis[..., 2:] / norm[..., None])
         down[..., 2] -= 1.0 / norm
+        return forward, left, down
+
+    def slip_kinematics(self, t: float) -> dict[str, np.ndarray]:
+        """Per copy and wheel ``[nsim, W, ...]``: the contact point, the wheel's forward and left
+        directions, and in them the rolling (centre) and slip (material point) velocities relative
+        to the road."""
+        w = self.geometry.wheels
+        centre = self.bound("geom_xpos")[:, w.geoms]
+        forward, left, down = self.wheel_frames()
         contact = centre + w.radius[:, None] * down
         cvel = self.bound("cvel")[:, w.bodies]
         com = self.bound("subtree_com")[:, self.root][:, None]
