@@ -11,7 +11,8 @@ import torch
 from controllers.cost import TrackingCost
 from controllers.models import PredictiveModel
 from controllers.mppi import MPPI, MPPIConfig, MPPIWrapper
-from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.bicycle import clamp_steer
+from mjx_vehicle.conventions import STATE_DIM, VehicleParams
 from mjx_vehicle.episode import StepInfo
 from mjx_vehicle.errors import UsageError
 
@@ -31,9 +32,34 @@ class GuardConfig:
             raise UsageError(f"guard.margin must be ≥ 0, got {self.margin}")
 
 
+class ObservedModel(PredictiveModel):
+    """A model plus a drift d ``[5]`` estimated online and held over the horizon:
+    ``x_{t+1} = clamp_δ(F(x_t, u_t) + d·dt)`` — the observer's share of the mismatch on top of what
+    ``inner`` predicts (a learned model: the observer estimates the remainder)."""
+
+    def __init__(self, inner: PredictiveModel):
+        super().__init__(inner.vehicle)
+        self.inner = inner
+        self.register_buffer("drift", torch.zeros(STATE_DIM))
+
+    def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
+        return clamp_steer(self.inner.step(x, u, t) + self.vehicle.dt * self.drift, self.vehicle.delta_max)
+
+    def observe(self, x: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor, t_prev: float, alpha: float) -> None:
+        """``d ← (1 − α) d + α (x − F(x_prev, u_prev)) / dt``: the filtered part of the last step
+        that ``inner`` did not predict."""
+        residual = (x - self.inner.step(x_prev[None], u_prev[None], t_prev)[0]) / self.vehicle.dt
+        self.drift.mul_(1.0 - alpha).add_(alpha * residual)
+
+
 class GuardedMPPI(MPPIWrapper):
     """MPPI over a learned model that falls back to the nominal model while the learned model's
     recent one-step prediction error is larger than the nominal model's.
+
+    With ``observer_alpha`` (the ``KIND-dob-mppi`` controllers) both models carry a disturbance
+    observer (:class:`ObservedModel`): the learned model predicts the part of the mismatch that
+    depends on the state and the control, the observer holds the remainder over the horizon; the
+    guard compares the two observed models, so its fallback is the plain observer (``dob-mppi``).
 
     After every step both models' predictions of the state just reached are scored (weighted
     squared error, weights 1/``scale``); over the last ``window`` steps, if the learned model's mean
@@ -54,7 +80,11 @@ class GuardedMPPI(MPPIWrapper):
         window: int = 20,
         margin: float = 0.0,
         enabled: bool = True,
+        observer_alpha: float | None = None,
     ):
+        self.alpha = observer_alpha
+        if observer_alpha is not None:
+            learned, nominal = ObservedModel(learned), ObservedModel(nominal)
         self.learned, self.nominal = learned, nominal
         self.mppi = MPPI(learned, cost, config, vehicle, seed)
         self.nominal.to(device=self.mppi.device, dtype=self.mppi.dtype)
@@ -70,6 +100,10 @@ class GuardedMPPI(MPPIWrapper):
         self.errors_learned: deque = deque(maxlen=self.window)
         self.errors_nominal: deque = deque(maxlen=self.window)
         self.pending: tuple[np.ndarray, np.ndarray] | None = None
+        self.previous: tuple[torch.Tensor, torch.Tensor, float] | None = None
+        if self.alpha is not None:
+            self.learned.drift.zero_()
+            self.nominal.drift.zero_()
 
     def _score(self, state: np.ndarray) -> None:
         if self.pending is None:
@@ -87,14 +121,20 @@ class GuardedMPPI(MPPIWrapper):
     @torch.no_grad()
     def act(self, state: np.ndarray, t: float, reference) -> np.ndarray:
         self._score(state)
-        u = self.mppi.act(state, t, reference)
         x0 = self.mppi.as_tensor(state)[None]
+        if self.alpha is not None and self.previous is not None:
+            for model in (self.learned, self.nominal):
+                model.observe(x0[0], *self.previous, self.alpha)
+        u = self.mppi.act(state, t, reference)
         u_t = self.mppi.as_tensor(u)[None]
+        self.previous = (x0[0], u_t[0], t)
         # MPPI already predicted with the model it used; compute only the other one
         info = self.mppi.last_info
         other = (self.learned if self.fallback else self.nominal).step(x0, u_t, t)[0].double().cpu().numpy()
         self.pending = (other, info.predicted_next) if self.fallback else (info.predicted_next, other)
         info.predicted_next = self.pending[0]  # the learned model's prediction, also while falling back
         info.extras["fallback"] = float(self.fallback)
+        if self.alpha is not None:
+            info.extras["drift_estimate"] = self.mppi.model.drift.double().cpu().numpy().copy()
         self.last_info = info
         return u

@@ -124,6 +124,15 @@ def learned_name(kind: str) -> str:
     return f"{kind}-mppi"
 
 
+def observed_name(kind: str) -> str:
+    """The learned-model controller of a residual kind with a disturbance observer on top."""
+    return f"{kind}-dob-mppi"
+
+
+LEARNED: dict[str, str] = {}
+"""Learned-model controller → the residual kind it needs a trained model of (filled below)."""
+
+
 def trained_residual(ctx: ControllerContext, kind: str) -> Residual:
     """``ctx.residual``, or the checkpoint ``ctx.options.model`` (which must hold a ``kind`` residual)."""
     from controllers.training import load_checkpoint
@@ -133,14 +142,17 @@ def trained_residual(ctx: ControllerContext, kind: str) -> Residual:
     model = ctx.options.model if ctx.options is not None else ""
     if not model:
         raise UsageError(
-            f"controller {learned_name(kind)} needs a trained residual: --model DIR/model.pt (from `train`)"
+            f"controller {learned_name(kind)} (and {observed_name(kind)}) needs a trained residual: "
+            "--model DIR/model.pt (from `train`)"
         )
     residual, _ = load_checkpoint(model, ctx.vehicle, kind=kind)
     return residual
 
 
-def learned_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
-    """MPPI over f_nom + a trained residual of ``kind``, guarded by the nominal model."""
+def learned_mppi(ctx: ControllerContext, kind: str, observed: bool = False) -> GuardedMPPI:
+    """MPPI over f_nom + a trained residual of ``kind``, guarded by the nominal model; with
+    ``observed`` a disturbance observer (gain ``[observer] alpha``) estimates what the residual
+    leaves over."""
     residual = trained_residual(ctx, kind)
     options = ctx.options or LearnedOptions()  # train's rounds pass a residual and no options
     scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else ctx.vehicle.dt)
@@ -155,6 +167,7 @@ def learned_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
         ctx.guard.window,
         ctx.guard.margin,
         ctx.guard.enabled,
+        ctx.observer.alpha if observed else None,
     )
 
 
@@ -165,6 +178,13 @@ for _kind in RESIDUALS:
         f"MPPI on f_nom + a {_kind} residual ({RESIDUALS.doc(_kind)}); guarded, needs --model",
         options=LearnedOptions,
     )
+    CONTROLLERS.add(
+        observed_name(_kind),
+        partial(learned_mppi, kind=_kind, observed=True),
+        f"{learned_name(_kind)} plus a disturbance observer on what the residual misses; guarded, needs --model",
+        options=LearnedOptions,
+    )
+    LEARNED[learned_name(_kind)] = LEARNED[observed_name(_kind)] = _kind
 
 
 # Controllers in their own modules register themselves when imported here.
