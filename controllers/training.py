@@ -26,6 +26,8 @@ from mjx_vehicle.conventions import STATE_NAMES, VehicleParams
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_path
 
+SPLITS = ("episode", "transition")
+
 __all__ = ["RANDOM", "TASK", "Trainer", "TrainingConfig", "Transitions", "load_checkpoint", "save_checkpoint"]
 
 
@@ -36,9 +38,12 @@ class TrainingConfig:
     Attributes:
         lr: Adam learning rate (Table I). batch_size, epochs: mini-batch size and the most epochs.
         rounds: data-aggregation rounds after the first fit on D_rand (paper Fig. 3).
-        val_fraction: held-out share of the data; patience: epochs without a better validation
-            loss before stopping; rollout_steps: k of the k-step loss (1 = the paper's Eq. 12);
-            weight_decay: Adam's L2 penalty.
+        val_fraction: held-out share of the data; split: how it is held out — ``episode`` (whole
+            episodes of each source: a held-out lap, so validation never sees a neighbour of a
+            training step) or ``transition`` (random transitions, the previous default);
+            task_weight: weight of a D_task transition in the loss against 1 for D_rand;
+            patience: epochs without a better validation loss before stopping; rollout_steps: k of
+            the k-step loss (1 = the paper's Eq. 12); weight_decay: Adam's L2 penalty.
         rand_episodes, rand_duration: size of D_rand (random-excitation episodes of that many seconds).
         excitation: how D_rand excites the plant (:class:`controllers.excitation.Excitation`).
     """
@@ -48,6 +53,8 @@ class TrainingConfig:
     epochs: int = 50
     rounds: int = 3
     val_fraction: float = 0.2
+    split: str = "episode"
+    task_weight: float = 1.0
     patience: int = 10
     rollout_steps: int = 1
     weight_decay: float = 0.0
@@ -65,6 +72,10 @@ class TrainingConfig:
             raise UsageError(f"training.rounds must be ≥ 0, got {self.rounds}")
         if not 0 <= self.val_fraction < 1:
             raise UsageError(f"training.val_fraction must be in [0, 1), got {self.val_fraction}")
+        if self.split not in SPLITS:
+            raise UsageError(f"training.split must be one of {', '.join(SPLITS)}, got {self.split!r}")
+        if not self.task_weight > 0:
+            raise UsageError(f"training.task_weight must be > 0, got {self.task_weight}")
         for key in ("patience", "rollout_steps", "rand_episodes"):
             if getattr(self, key) < 1:
                 raise UsageError(f"training.{key} must be ≥ 1, got {getattr(self, key)}")
@@ -112,11 +123,23 @@ class Trainer:
     def __init__(self, vehicle: VehicleParams, config: TrainingConfig, seed: int = 0, progress: bool = True):
         self.vehicle, self.config, self.seed, self.progress = vehicle, config, seed, progress
 
-    def split(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+    def split(self, data: Transitions) -> tuple[np.ndarray, np.ndarray]:
+        """(train, validation) row indices of ``data``. By episode: of each source's episodes,
+        ``val_fraction`` of them (at least one when the source has two or more) are held out whole."""
         rng = np.random.default_rng([self.seed, 1])
-        order = rng.permutation(n)
-        n_val = max(1, round(self.config.val_fraction * n)) if n > 4 else 0
-        return order[n_val:], order[:n_val]
+        n = len(data)
+        if self.config.split == "transition":
+            order = rng.permutation(n)
+            n_val = max(1, round(self.config.val_fraction * n)) if n > 4 else 0
+            return order[n_val:], order[:n_val]
+        held = np.zeros(n, dtype=bool)
+        if self.config.val_fraction > 0:
+            for source in np.unique(data.source):
+                episodes = np.unique(data.episode[data.source == source])
+                n_val = max(1, round(self.config.val_fraction * len(episodes))) if len(episodes) > 1 else 0
+                chosen = rng.permutation(episodes)[:n_val]
+                held |= (data.source == source) & np.isin(data.episode, chosen)
+        return np.flatnonzero(~held), np.flatnonzero(held)
 
     def windows(self, data: Transitions, idx: np.ndarray, k: int) -> np.ndarray:
         """Those of ``idx`` that start k consecutive steps of one episode in consecutive rows."""
@@ -136,7 +159,7 @@ class Trainer:
         """Train ``residual`` in place from fresh normalisation. Returns the loss history."""
         torch.manual_seed(self.seed)
         cfg, dt = self.config, self.vehicle.dt
-        train_idx, val_idx = self.split(len(data))
+        train_idx, val_idx = self.split(data)
         self.last_val_idx = val_idx
         nominal = PredictiveModel(self.vehicle)
         x, u, xn, tt = _tensor(data.x), _tensor(data.u), _tensor(data.x_next), _tensor(data.t)
@@ -158,19 +181,30 @@ class Trainer:
         opt = torch.optim.Adam(residual.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         gen = torch.Generator().manual_seed(self.seed)
 
+        weight = torch.where(
+            torch.as_tensor(data.source == TASK), torch.tensor(float(cfg.task_weight)), torch.tensor(1.0)
+        )
+
         # consecutive transitions in `data` are consecutive steps of an episode (windows() checks it)
         def loss_on(starts: np.ndarray) -> torch.Tensor:
             s = torch.as_tensor(starts)
-            state = x[s]
+            state, w = x[s], weight[s]
             total = 0.0
             for j in range(k):
                 state = model.step(state, u[s + j], tt[s + j])
-                total = total + (((xn[s + j] - state) / scale) ** 2).sum(-1).mean()
+                total = total + ((((xn[s + j] - state) / scale) ** 2).sum(-1) * w).sum() / w.sum()
             return total / k
 
         history = {"train_loss": [], "val_loss": [], "epochs": 0}
         best, best_state, stale = math.inf, copy.deepcopy(residual.state_dict()), 0
         start = time.perf_counter()
+        bar = None
+        if self.progress and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            bar = tqdm(
+                total=cfg.epochs, desc="  epochs", unit="epoch", leave=False, file=sys.stderr, dynamic_ncols=True
+            )
         for epoch in range(cfg.epochs):
             perm = train_starts[torch.randperm(len(train_starts), generator=gen).numpy()]
             running, batches = 0.0, 0
@@ -185,12 +219,13 @@ class Trainer:
             history["train_loss"].append(running / max(batches, 1))
             history["val_loss"].append(val)
             history["epochs"] = epoch + 1
-            if self.progress and (sys.stderr.isatty() or (epoch + 1) % 25 == 0):
-                tty = sys.stderr.isatty()
+            if bar is not None:
+                bar.set_postfix_str(f"train {history['train_loss'][-1]:.4f} val {val:.4f}")
+                bar.update(1)
+            elif self.progress and (epoch + 1) % 25 == 0:
                 print(
-                    f"{chr(13) if tty else ''}  epoch {epoch + 1:3d}/{cfg.epochs}  "
-                    f"train {history['train_loss'][-1]:.4f}  val {val:.4f}  ({time.perf_counter() - start:.0f} s)",
-                    end="" if tty else "\n",
+                    f"  epoch {epoch + 1:3d}/{cfg.epochs}  train {history['train_loss'][-1]:.4f}  val {val:.4f}  "
+                    f"({time.perf_counter() - start:.0f} s)",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -200,8 +235,8 @@ class Trainer:
                 stale += 1
                 if stale >= cfg.patience:
                     break
-        if self.progress and sys.stderr.isatty():
-            print(file=sys.stderr)
+        if bar is not None:
+            bar.close()
         residual.load_state_dict(best_state)
         history["best_val_loss"] = best
         history["nominal_val_loss"] = (

@@ -1,76 +1,45 @@
-"""``python -m experiments.summarize DIR``: a markdown table (mean ± std over seeds) of the
-``metrics.json`` files under DIR, grouped by (plant, path, controller) from each run's config."""
+"""``python -m experiments.summarize STUDY_DIR``: the tables of a study directory (one aggregator:
+:mod:`experiments.report`), and what its trained models learned (``--models``, ``--sensitivity``,
+``--rounds``, which read every ``model.pt`` / ``training.json`` under the directory given — a
+study's ``models/`` cache, or a ``train`` output)."""
 
 from __future__ import annotations
 
 import json
 import sys
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from controllers.registry import NOMINAL
 from experiments.config import loads
 from mjx_vehicle.conventions import POSE, SPEED, STEER
 
-COLUMNS = (
-    ("rmse_x", "X (m)"),
-    ("rmse_y", "Y (m)"),
-    ("rmse_yaw", "yaw (rad)"),
-    ("cross_track_rmse", "cross-track (m)"),
-    ("steer_rate_std", "steer-rate std (rad/s)"),
-    ("fallback_fraction", "fallback"),
-)
 
+def load_study(root: Path):
+    """``(cfg, plan, store, plant_configs)`` of the study directory ``root`` (as ``study`` wrote it)."""
+    from experiments.study import Store, plan
+    from mjx_vehicle.errors import UsageError
 
-def _groups(root: Path) -> dict[tuple, list[dict]]:
-    groups: dict[tuple, list[dict]] = defaultdict(list)
-    for metrics_file in sorted(root.rglob("metrics.json")):
-        cfg = loads((metrics_file.parent / "config.toml").read_text())
-        groups[(cfg.plant.name, cfg.path.name, cfg.controller.name)].append(json.loads(metrics_file.read_text()))
-    return groups
+    cfg_file = root / "config.toml"
+    if not cfg_file.is_file():
+        raise UsageError(f"{root} holds no study (no config.toml)")
+    cfg = loads(cfg_file.read_text())
+    plant_configs = {p: loads((root / "configs" / f"{p}.toml").read_text()) for p in cfg.study.plants}
+    return cfg, plan(cfg, plant_configs), Store(root, root / "models"), plant_configs
 
 
 def summarize(root: Path) -> str:
-    groups = _groups(root)
-    lines = [
-        "| plant | path | controller | seeds | " + " | ".join(c for _, c in COLUMNS) + " | failed |",
-        "|" + "---|" * (len(COLUMNS) + 5),
-    ]
-    for (plant, path, ctrl), runs in sorted(groups.items()):
-        cells = []
-        for key, _ in COLUMNS:
-            v = np.array([np.nan if r.get(key) is None else r[key] for r in runs], dtype=float)
-            cells.append(f"{np.nanmean(v):.3f} ± {np.nanstd(v):.3f}")
-        failed = sum(bool(r["failed"]) for r in runs)
-        lines.append(f"| {plant} | {path} | {ctrl} | {len(runs)} | " + " | ".join(cells) + f" | {failed} |")
-    return "\n".join(lines) + "\n"
+    """Table II (the paper's layout), the transfer table and the full table of a study directory,
+    recomputed from its episodes (runs that have not finished yet count as errors)."""
+    from experiments.report import _markdown, aggregate, full_table, table2, transfer_table
 
-
-def ratios(root: Path, baseline: Path | None = None) -> str:
-    """Mean X and Y RMSE of each controller over the mean of nominal ``mppi`` on the same plant and
-    path (from ``baseline`` when given, else from ``root``), as ``X / Y``."""
-    groups = _groups(root)
-    base = _groups(baseline) if baseline is not None else groups
-    ctrls = sorted({c for (_, _, c) in groups if c != NOMINAL})
-    lines = ["| plant | path | " + " | ".join(ctrls) + " |", "|" + "---|" * (len(ctrls) + 2)]
-    for plant, path in sorted({(p, q) for (p, q, _) in groups}):
-        nominal = base.get((plant, path, NOMINAL))
-        if not nominal:
-            continue
-        nx, ny = (np.mean([r[k] for r in nominal]) for k in ("rmse_x", "rmse_y"))
-        cells = []
-        for c in ctrls:
-            runs = groups.get((plant, path, c))
-            cells.append(
-                f"{np.mean([r['rmse_x'] for r in runs]) / nx:.2f} / {np.mean([r['rmse_y'] for r in runs]) / ny:.2f}"
-                if runs
-                else "—"
-            )
-        lines.append(f"| {plant} | {path} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    cfg, plan_, store, _ = load_study(root)
+    rows = aggregate(plan_, store)
+    return "\n".join(
+        f"## {title}\n\n" + _markdown(*make(cfg, rows))
+        for title, make in (("Table II", table2), ("Transfer", transfer_table), ("All controllers", full_table))
+    )
 
 
 def _trained(root: Path):
@@ -97,7 +66,7 @@ def held_out(root: Path) -> str:
         "|---|---|---|---|---|---|",
     ]
     for cfg, residual, header, data in _trained(root):
-        _, val = Trainer(cfg.vehicle, cfg.training, cfg.seed, progress=False).split(len(data))
+        _, val = Trainer(cfg.vehicle, cfg.training, cfg.seed, progress=False).split(data)
         held = np.zeros(len(data), dtype=bool)
         held[val] = True
         cells = []
@@ -200,20 +169,22 @@ def rounds(root: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-USAGE = (
-    "usage: python -m experiments.summarize RUNS_DIR | --ratios RUNS_DIR [NOMINAL_RUNS_DIR] "
-    "| --models TRAIN_DIR | --sensitivity TRAIN_DIR | --rounds TRAIN_DIR"
-)
+USAGE = "usage: python -m experiments.summarize STUDY_DIR | --models DIR | --sensitivity DIR | --rounds DIR"
 
 
 def main(argv: list[str]) -> int:
-    modes = {"--models": held_out, "--sensitivity": sensitivity, "--ratios": ratios, "--rounds": rounds}
+    from mjx_vehicle.errors import UsageError
+
+    modes = {"--models": held_out, "--sensitivity": sensitivity, "--rounds": rounds}
     mode, dirs = (argv[0], argv[1:]) if argv[:1] and argv[0] in modes else (None, argv)
-    most = 2 if mode == "--ratios" else 1
-    if not 1 <= len(dirs) <= most or not all(Path(d).is_dir() for d in dirs):
+    if len(dirs) != 1 or not Path(dirs[0]).is_dir():
         print(USAGE, file=sys.stderr)
         return 2
-    print((modes[mode] if mode else summarize)(*map(Path, dirs)), end="")
+    try:
+        print((modes[mode] if mode else summarize)(Path(dirs[0])), end="")
+    except UsageError as exc:
+        print(f"summarize: error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

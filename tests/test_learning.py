@@ -130,6 +130,57 @@ def test_k_step_windows_stay_inside_episodes():
     assert list(starts) == [*range(0, 8), *range(10, 18)]
 
 
+def _episodes(n_episodes: int, length: int, source: int, seed: int, residual=affine_truth) -> Transitions:
+    """``n_episodes`` episodes of ``length`` transitions of f_nom + residual, from ``source``."""
+    parts = []
+    for e in range(n_episodes):
+        d = synthetic_transitions(length, seed * 1000 + e, residual)
+        parts.append(
+            dataclasses.replace(d, source=np.full(length, source), episode=np.full(length, e), step=np.arange(length))
+        )
+    return Transitions.concat(parts)
+
+
+def test_the_episode_split_never_shares_an_episode_between_train_and_validation():
+    from controllers.training import TASK
+
+    data = Transitions.concat([_episodes(10, 30, RANDOM, 0), _episodes(3, 30, TASK, 1)])
+    for seed in range(5):
+        train, val = Trainer(P, TrainingConfig(), seed=seed, progress=False).split(data)
+        assert sorted([*train, *val]) == list(range(len(data)))  # every row exactly once
+        key = lambda idx: {(int(data.source[i]), int(data.episode[i])) for i in idx}  # noqa: E731
+        assert not key(train) & key(val)
+        assert key(val) and {s for s, _ in key(val)} == {RANDOM, TASK}  # a held-out lap of each source
+        assert len([e for s, e in key(val) if s == RANDOM]) == 2  # 20% of the 10 D_rand episodes
+    train, val = Trainer(P, TrainingConfig(split="transition"), seed=0, progress=False).split(data)
+    assert key(train) & key(val)  # the old split shares episodes: neighbours of training steps
+    with pytest.raises(UsageError, match="training.split"):
+        TrainingConfig(split="lap")
+
+
+def test_the_task_weight_pulls_the_fit_towards_d_task():
+    """D_rand and D_task disagree (two different residuals on the same states): a larger weight on
+    D_task fits D_task better and D_rand worse."""
+    from controllers.training import TASK
+
+    other = lambda x, u: -affine_truth(x, u)  # noqa: E731
+    data = Transitions.concat([_episodes(6, 100, RANDOM, 0), _episodes(2, 100, TASK, 1, other)])
+    errors = {}
+    for w in (1.0, 20.0):
+        r = ICODE(ICODEOptions(hidden=(32, 32), features=("heading", "speed", "steer")))
+        cfg = TrainingConfig(lr=3e-3, epochs=60, patience=60, task_weight=w, val_fraction=0.0)
+        Trainer(P, cfg, seed=0, progress=False).fit(r, data)
+        model = learned_model(P, r)
+        with torch.no_grad():
+            pred = model.step(
+                torch.as_tensor(data.x, dtype=torch.float32), torch.as_tensor(data.u, dtype=torch.float32), 0.0
+            )
+        err = ((pred.double().numpy() - data.x_next) ** 2).sum(1)
+        errors[w] = (err[data.source == TASK].mean(), err[data.source == RANDOM].mean())
+    assert errors[20.0][0] < 0.5 * errors[1.0][0]
+    assert errors[20.0][1] > errors[1.0][1]
+
+
 @pytest.mark.parametrize("kind", RESIDUALS.names())
 def test_every_residual_kind_runs_inside_mppi(kind):
     ctx = ControllerContext(P, SMALL_MPPI, CostWeights(), Disturbance(), seed=0)
@@ -204,6 +255,34 @@ def test_the_guard_falls_back_from_a_wrong_model_and_not_from_a_right_one():
     assert log.extras["fallback"].sum() == 0
 
 
+def test_a_learned_model_with_an_observer_estimates_what_the_model_leaves_over():
+    """icode-dob-mppi with a residual of zero is the observer: its drift estimate follows δ(t) and it
+    tracks like dob-mppi; with the guard falling back it is dob-mppi's observer on the nominal model."""
+    from controllers.registry import CONTROLLERS, dob_mppi
+
+    path = PATHS.get("figure8")()
+    disturbance = Disturbance()
+    plant = KinematicPlant(P, disturbance)
+    ctx = ControllerContext(P, MPPIConfig(num_samples=256, horizon=15), CostWeights(), disturbance, seed=0)
+    zero = fitted("icode").float()
+    with torch.no_grad():
+        for p in zero.parameters():
+            p.zero_()
+    log = run_episode(
+        plant, learned_mppi(dataclasses.replace(ctx, residual=zero), "icode", observed=True), path, 12.0, 0
+    )
+    estimate = log.extras["drift_estimate"]
+    truth = np.array([disturbance.drift(t) for t in log.t[:-1]])
+    for c in (0, 1):  # ẋ and ẏ components of δ(t), lagged by the filter
+        assert np.corrcoef(estimate[20:, c], truth[20:, c])[0, 1] > 0.9
+    from mjx_vehicle.metrics import episode_metrics
+
+    both = episode_metrics(log, path)
+    dob = episode_metrics(run_episode(plant, dob_mppi(ctx), path, 12.0, 0), path)
+    assert both["rmse_position"] < 1.3 * dob["rmse_position"] and not both["failed"]
+    assert "icode-dob-mppi" in CONTROLLERS and "node-dob-mppi" in CONTROLLERS and "mlp-dob-mppi" in CONTROLLERS
+
+
 def test_disturbance_observer_beats_nominal_mppi_on_the_kinematic_plant():
     base = ["duration=15.0", "path.name='figure8'"]
     nominal = run_config(load_config("quick", overrides=[*base, "controller.name='mppi'"]))[1]
@@ -268,23 +347,20 @@ def test_train_then_run_end_to_end(cli, tmp_path, plant):
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert "fallback_fraction" in metrics and len(metrics["one_step_rmse"]) == 5
     code, _, err = cli(
-        "run", "--plant", plant, "--path", "sine", "--duration", "1.0", "--set", "mppi.num_samples=64",
-        "--out", tmp_path / "nominal",
+        "run", "--plant", plant, "--path", "sine", "--controller", "icode-dob-mppi", "--model", out / "model.pt",
+        "--duration", "1.0", "--set", "mppi.num_samples=64", "--out", tmp_path / "observed",
     )  # fmt: skip
-    assert code == 0, err
-    from experiments.summarize import held_out, main, ratios, rounds, sensitivity, summarize
+    assert code == 0, err  # the learned model with the observer on top, on both plants
+    observed = np.load(tmp_path / "observed" / "episode.npz")
+    assert np.isfinite(observed["extra_drift_estimate"]).all() and len(observed["extra_drift_estimate"]) == 20
+    from experiments.summarize import held_out, main, rounds, sensitivity
 
-    assert f"| {plant} | sine | icode-mppi | 1 |" in summarize(tmp_path)
     assert f"| {plant} | sine | icode |" in held_out(tmp_path)
     assert f"| {plant} | sine | icode | xy, heading, speed, steer |" in sensitivity(tmp_path)
-    nominal = json.loads((tmp_path / "nominal" / "metrics.json").read_text())
-    row = ratios(tmp_path).splitlines()[-1]
-    rx, ry = (metrics[k] / nominal[k] for k in ("rmse_x", "rmse_y"))
-    assert row == f"| {plant} | sine | {rx:.2f} / {ry:.2f} |"
-    assert main(["--ratios", str(tmp_path)]) == 0
     m1 = report["rounds"][1]["task_episode"]
     assert f"| {plant} | sine | icode | 0 | {m1['rmse_x']:.2f} / {m1['rmse_y']:.2f} (" in rounds(tmp_path)
     assert main([]) == main(["--models"]) == main([str(tmp_path / "missing")]) == 2
+    assert main([str(tmp_path)]) == 2  # a train directory is no study
 
 
 def test_learned_controllers_need_a_matching_model(cli, tmp_path):
