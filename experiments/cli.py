@@ -63,10 +63,17 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--gl", choices=("egl", "osmesa"), help="offscreen GL backend (default egl)")
     render.add_argument("--camera", default="chase", help="camera (chase or top)")
 
-    study = sub.add_parser("study", help="every controller on every path over several seeds")
+    study = sub.add_parser("study", help="train, evaluate and report: tables, figures, videos, report.html")
     _config_options(study)
-    study.add_argument("--workers", type=int, default=1, help="episodes run in parallel processes")
+    study.add_argument("--workers", type=int, default=1, help="units run in parallel (processes, or local Ray CPUs)")
     study.add_argument("--out", required=True, type=FilePath, help="study directory (resumed if it exists)")
+    study.add_argument("--executor", default="local", choices=("local", "ray"), help="where units run (default local)")
+    study.add_argument("--ray-address", help="a Ray cluster to join (default: $RAY_ADDRESS, else a local Ray)")
+    study.add_argument(
+        "--models", type=FilePath, help="trained-model cache shared between studies (default OUT/models)"
+    )
+    study.add_argument("--force", action="store_true", help="remove the study in --out and start over")
+    study.add_argument("--gl", choices=("egl", "osmesa"), help="offscreen GL backend for the videos (default egl)")
 
     mismatch = sub.add_parser("mismatch", help="the nominal model's prediction error on a plant (table + figure)")
     _episode_options(mismatch)
@@ -208,16 +215,27 @@ def cmd_render(args) -> int:
 
 
 def cmd_study(args) -> int:
+    from mjx_vehicle.gl import select_gl
+
+    select_gl(args.gl)  # before anything imports mujoco; spawned workers inherit it
     from experiments.config import load_config
     from experiments.study import run_study
 
     cfg = _resolve(args)
-    if args.workers < 1:
-        raise UsageError(f"--workers must be ≥ 1, got {args.workers}")
     plant_configs = {
         p: load_config(args.preset, args.config, args.set, flags=_flags(args), plant=p) for p in cfg.study.plants
     }
-    run_study(cfg, args.out, workers=args.workers, plant_configs=plant_configs)
+    run_study(
+        cfg,
+        args.out,
+        workers=args.workers,
+        plant_configs=plant_configs,
+        executor=args.executor,
+        ray_address=args.ray_address,
+        models=args.models,
+        force=args.force,
+    )
+    print(f"study → {args.out} (report: {args.out / 'report.html'})")
     return 0
 
 

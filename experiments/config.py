@@ -51,29 +51,57 @@ class PathConfig:
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """Section ``[study]``: what ``mjx-vehicle study`` crosses — plants, paths, controllers, seeds.
+    """Section ``[study]``: what ``mjx-vehicle study`` trains and crosses.
+
+    For every plant × path × residual kind in ``residuals`` it trains one model (under the paper's
+    fixed phase of δ(t), training seed ``train_seed``); then it runs every controller on every plant
+    and path under these evaluations:
+
+    - ``seeds``: unseen realisations of δ(t) — seed s draws a random phase for each component
+      (``disturbance.random_phase``) and seeds the controller; the main table's rows;
+    - ``paper_seeds``: the paper's fixed phase, the realisation the models were trained under
+      (the paper's protocol; empty: none);
+    - ``transfer``: each learned controller on the study's other paths and on the ``csv_paths``
+      (models trained on one path, run on another, at the paper's phase and ``paper_seeds``);
+    - ``variants``: ``"PLANT:section.key=value"`` — that plant with one setting changed (a road
+      friction or a speed the models were not trained on), every controller, ``paper_seeds``
+      (skipped when the plant is not in ``plants``).
 
     A controller runs on the plants that offer what it requires (``oracle-mppi`` on the kinematic
     plant, ``mujoco-mppi`` on MJCF plants). The expensive ones listed in ``reduced`` run only the
-    seeds ``reduced_seeds`` (the tables say how many).
+    seeds ``reduced_seeds`` of the unseen realisations (the tables say how many). ``videos``: one
+    video per renderable plant and path, nominal MPPI beside the first learned controller.
     """
 
     plants: tuple[str, ...] = ("kinematic", "mujoco-car")
     paths: tuple[str, ...] = ("ellipse", "sine", "figure8")
     controllers: tuple[str, ...] = ("mppi", "dob-mppi", "oracle-mppi", "mujoco-mppi")
+    residuals: tuple[str, ...] = ()
     seeds: tuple[int, ...] = (0, 1, 2)
+    paper_seeds: tuple[int, ...] = (0,)
+    train_seed: int = 0
+    transfer: bool = True
+    csv_paths: tuple[str, ...] = ()
+    variants: tuple[str, ...] = ()
     reduced: tuple[str, ...] = ("mujoco-mppi",)
     reduced_seeds: tuple[int, ...] = (0,)
+    videos: bool = True
 
     def __post_init__(self):
         for key in ("plants", "paths", "controllers", "seeds", "reduced_seeds"):
             values = getattr(self, key)
             if not values:
                 raise UsageError(f"study.{key} must not be empty")
+        for key in ("plants", "paths", "controllers", "residuals", "seeds", "paper_seeds", "csv_paths", "variants"):
+            values = getattr(self, key)
             if len(set(values)) != len(values):
                 raise UsageError(f"study.{key} has duplicates: {list(values)}")
-        if any(s < 0 for s in (*self.seeds, *self.reduced_seeds)):
-            raise UsageError(f"study.seeds and study.reduced_seeds must be ≥ 0, got {list(self.seeds)}")
+        if any(s < 0 for s in (*self.seeds, *self.reduced_seeds, *self.paper_seeds, self.train_seed)):
+            raise UsageError("study seeds must be ≥ 0")
+        for spec in self.variants:
+            plant, sep, setting = spec.partition(":")
+            if not sep or not plant or "=" not in setting:
+                raise UsageError(f"study.variants entries are 'PLANT:section.key=value', got {spec!r}")
 
 
 @dataclass(frozen=True)
@@ -305,3 +333,8 @@ def loads(text: str) -> Config:
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"cannot parse config: {exc}") from None
     return _build(Config, data)
+
+
+def with_setting(cfg: Config, text: str) -> Config:
+    """``cfg`` with one ``section.key=value`` setting changed (as ``--set`` would), validated."""
+    return _build(Config, _merge(to_dict(cfg), parse_override(text)))

@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 
 from mjx_vehicle.conventions import X, Y
 from mjx_vehicle.episode import EpisodeLog
@@ -32,4 +33,76 @@ def plot_trajectory(logs: dict[str, EpisodeLog], path: Path, file: str | FilePat
     ax.set_title(title or path.name)
     fig.tight_layout()
     fig.savefig(file, dpi=120)
+    plt.close(fig)
+
+
+def position_error(log: EpisodeLog) -> np.ndarray:
+    """``[N+1]`` distance (m) between the car and the time-indexed reference point."""
+    return np.hypot(log.state[:, X] - log.reference[:, 0], log.state[:, Y] - log.reference[:, 1])
+
+
+def plot_error_over_time(logs: dict[str, EpisodeLog], file: str | FilePath, title: str = "") -> None:
+    """Position error against the time-indexed reference over the episode, one line per log."""
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for label, log in logs.items():
+        ax.plot(log.t, position_error(log), lw=1.2, label=label + (" (failed)" if log.failed else ""))
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("position error (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(file, dpi=110)
+    plt.close(fig)
+
+
+def plot_error_boxes(errors: dict[str, dict[str, np.ndarray]], file: str | FilePath, title: str = "") -> None:
+    """The paper's Fig. 4: box plots of the absolute X and Y error per step. ``errors[panel][label]``
+    is ``[n, 2]`` (|x error|, |y error|) pooled over seeds; the centre line is the median, the green
+    point the mean, the whiskers 1.5 IQR."""
+    panels = list(errors)
+    fig, axes = plt.subplots(2, len(panels), figsize=(3.2 * len(panels) + 0.6, 6), squeeze=False)
+    for j, panel in enumerate(panels):
+        labels = list(errors[panel])
+        for i, axis_name in enumerate(("|X error| (m)", "|Y error| (m)")):
+            ax = axes[i, j]
+            data = [errors[panel][lab][:, i] for lab in labels]
+            ax.boxplot(
+                data,
+                showfliers=False,
+                showmeans=True,
+                meanprops={"marker": "o", "markerfacecolor": "green", "markeredgecolor": "green", "ms": 4},
+            )
+            ax.set_xticks(range(1, len(labels) + 1), labels, rotation=35, ha="right", fontsize=7)
+            ax.set_ylabel(axis_name)
+            ax.grid(alpha=0.3, axis="y")
+            if i == 0:
+                ax.set_title(panel)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(file, dpi=110)
+    plt.close(fig)
+
+
+def plot_rate_densities(rates: dict[str, tuple[np.ndarray, np.ndarray]], file: str | FilePath, title: str = "") -> None:
+    """The paper's Fig. 5: Gaussian-KDE densities of the steering rate and of the acceleration
+    rate. ``rates[label] = (accel_rate, steer_rate)`` pooled over episodes."""
+    from scipy.stats import gaussian_kde
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, index, name in ((axes[0], 1, "steering rate (rad/s)"), (axes[1], 0, "acceleration rate (m/s³)")):
+        pooled = np.concatenate([r[index] for r in rates.values()]) if rates else np.zeros(0)
+        lo, hi = np.percentile(pooled, [0.5, 99.5]) if len(pooled) else (-1.0, 1.0)
+        grid = np.linspace(min(lo, -1e-3), max(hi, 1e-3), 400)
+        for label, r in rates.items():
+            samples = r[index][np.isfinite(r[index])]
+            if len(samples) > 2 and np.ptp(samples) > 1e-12:
+                ax.plot(grid, gaussian_kde(samples)(grid), lw=1.3, label=label)
+        ax.set_xlabel(name)
+        ax.set_ylabel("density")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(file, dpi=110)
     plt.close(fig)

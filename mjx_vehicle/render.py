@@ -123,34 +123,29 @@ def frame_indices(log: EpisodeLog, fps: int) -> np.ndarray:
     return np.minimum(np.rint(np.arange(n_frames) / fps / dt).astype(int), len(log.t) - 1)
 
 
-def render_video(
-    model, log: EpisodeLog, path: Path, file: str | FilePath, config: RenderConfig, camera: str = "chase"
-) -> int:
-    """Write ``file`` (MP4, H.264) from ``log``; returns the number of frames. Written atomically."""
+def _camera(model, camera: str):
     import mujoco
 
-    width, height, fps = config.width, config.height, config.fps
-    if "qpos" not in log.extras:
-        raise UsageError("this episode has no recorded qpos (only MuJoCo plants can be rendered)")
-    if width % 2 or height % 2:
-        raise UsageError(f"render.width and render.height must be even for H.264, got {width}×{height}")
-    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
-        # the contract does not require cameras: follow the chassis instead
-        view = mujoco.MjvCamera()
-        view.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-        view.trackbodyid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "chassis")
-        view.distance, view.elevation, view.azimuth = 12.0, -25.0, 180.0
-        camera = view
-    ffmpeg = shutil.which("ffmpeg")
-    if ffmpeg is None:
-        raise RenderError("ffmpeg not found: install it (apt-get install ffmpeg)")
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) >= 0:
+        return camera
+    # the contract does not require cameras: follow the chassis instead
+    view = mujoco.MjvCamera()
+    view.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+    view.trackbodyid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "chassis")
+    view.distance, view.elevation, view.azimuth = 12.0, -25.0, 180.0
+    return view
+
+
+def _renderer(model, width: int, height: int):
+    import mujoco
+
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
     model.vis.global_.offheight = max(model.vis.global_.offheight, height)
     gl = os.environ.get("MUJOCO_GL", "")
     try:
         with warnings.catch_warnings():  # glfw warns before it fails; the error below says it all
             warnings.simplefilter("ignore")
-            renderer = mujoco.Renderer(model, height, width, max_geom=4000)
+            return mujoco.Renderer(model, height, width, max_geom=4000)
     except Exception as exc:
         packages = GL_PACKAGES.get(gl, " ".join(GL_PACKAGES.values()))
         raise RenderError(
@@ -158,32 +153,97 @@ def render_video(
             f"({type(exc).__name__}: {' '.join(str(exc).split())}); use --gl egl or --gl osmesa and install: "
             f"apt-get install {packages}"
         ) from None
+
+
+def _frames(model, renderer, log: EpisodeLog, path: Path, fps: int, camera: str, length: int):
+    """``length`` RGB frames of ``log`` (the last state held once the episode has ended)."""
+    import mujoco
+
+    if "qpos" not in log.extras:
+        raise UsageError("this episode has no recorded qpos (only MuJoCo plants can be rendered)")
+    view = _camera(model, camera)
     data = mujoco.MjData(model)
     qpos, horizon = log.extras["qpos"], log.extras.get("horizon")
     duration = float(log.meta.get("duration", log.t[-1]))
     line = path.polyline(0.0, duration, step=0.1)
     indices = frame_indices(log, fps)
+    for k in range(length):
+        i = indices[min(k, len(indices) - 1)]
+        data.qpos[:] = qpos[i]
+        mujoco.mj_forward(model, data)
+        renderer.update_scene(data, camera=view)
+        _add_polyline(renderer.scene, line, z=0.03, width=0.06, rgba=PATH_RGBA)
+        if horizon is not None and len(horizon):
+            predicted = horizon[min(i, len(horizon) - 1)][:, POSITION]
+            _add_polyline(renderer.scene, predicted, z=1.7, width=0.05, rgba=HORIZON_RGBA)
+        rear = np.array([log.state[i, X], log.state[i, Y], 0.0])
+        add_forces(renderer.scene, log.extras, i, rear)
+        yield renderer.render()
+
+
+def _encode(frames, width: int, height: int, fps: int, file: str | FilePath) -> int:
+    """Pipe RGB frames through ffmpeg (H.264) into ``file``, atomically; the number of frames."""
+    ffmpeg = shutil.which("ffmpeg")
+    if ffmpeg is None:
+        raise RenderError("ffmpeg not found: install it (apt-get install ffmpeg)")
+    count = 0
     with atomic_path(file) as tmp:
         cmd = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{width}x{height}"]
         cmd += ["-r", str(fps), "-i", "-", "-c:v", "libx264", "-pix_fmt", "yuv420p", "-r", str(fps), str(tmp)]
         proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
         try:
-            for i in indices:
-                data.qpos[:] = qpos[i]
-                mujoco.mj_forward(model, data)
-                renderer.update_scene(data, camera=camera)
-                _add_polyline(renderer.scene, line, z=0.03, width=0.06, rgba=PATH_RGBA)
-                if horizon is not None and len(horizon):
-                    predicted = horizon[min(i, len(horizon) - 1)][:, POSITION]
-                    _add_polyline(renderer.scene, predicted, z=1.7, width=0.05, rgba=HORIZON_RGBA)
-                rear = np.array([log.state[i, X], log.state[i, Y], 0.0])
-                add_forces(renderer.scene, log.extras, i, rear)
-                proc.stdin.write(renderer.render().tobytes())
+            for frame in frames:
+                proc.stdin.write(frame.tobytes())
+                count += 1
         finally:
-            renderer.close()
             proc.stdin.close()
             err = proc.stderr.read().decode(errors="replace")
             code = proc.wait()
         if code != 0:
             raise RenderError(f"ffmpeg failed: {' '.join(err.split())[:300]}")
-    return len(indices)
+    return count
+
+
+def _check_size(width: int, height: int) -> None:
+    if width % 2 or height % 2:
+        raise UsageError(f"render.width and render.height must be even for H.264, got {width}×{height}")
+
+
+def render_video(
+    model, log: EpisodeLog, path: Path, file: str | FilePath, config: RenderConfig, camera: str = "chase"
+) -> int:
+    """Write ``file`` (MP4, H.264) from ``log``; returns the number of frames. Written atomically."""
+    width, height, fps = config.width, config.height, config.fps
+    if "qpos" not in log.extras:
+        raise UsageError("this episode has no recorded qpos (only MuJoCo plants can be rendered)")
+    _check_size(width, height)
+    renderer = _renderer(model, width, height)
+    try:
+        return _encode(
+            _frames(model, renderer, log, path, fps, camera, len(frame_indices(log, fps))), width, height, fps, file
+        )
+    finally:
+        renderer.close()
+
+
+def render_side_by_side(
+    model, logs: dict[str, EpisodeLog], path: Path, file: str | FilePath, config: RenderConfig, camera: str = "chase"
+) -> int:
+    """Write ``file``: the episodes ``logs`` side by side (left to right in their order), each
+    ``render.width / len(logs)`` wide, in step; an episode that ended early holds its last frame.
+    Returns the number of frames."""
+    n = len(logs)
+    width, height, fps = (config.width // n) // 2 * 2, config.height, config.fps
+    _check_size(width, height)
+    length = max(len(frame_indices(log, fps)) for log in logs.values())
+    renderer = _renderer(model, width, height)
+    try:
+        streams = [_frames(model, renderer, log, path, fps, camera, length) for log in logs.values()]
+
+        def stacked():
+            for frames in zip(*streams, strict=True):
+                yield np.concatenate([f.copy() for f in frames], axis=1)
+
+        return _encode(stacked(), width * n, height, fps, file)
+    finally:
+        renderer.close()

@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
-# Set up a fresh machine for mjx-vehicle: system packages for headless rendering (when missing and
-# when we can install them), then .venv with the pinned CPU torch and the project in editable mode.
+# Set up a fresh machine for mjx-vehicle: system packages for headless rendering and for checking
+# the study's report in a browser (when missing and when we can install them), then .venv with the
+# pinned CPU torch and the project in editable mode with its dev and ray extras.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHON=${PYTHON:-python3}
 TORCH=${TORCH:-torch==2.13.0}
 VENV=${VENV:-.venv}
-APT_PACKAGES="libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg"
+APT_PACKAGES="libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri ffmpeg chromium"
 
 missing=""
 if command -v dpkg-query >/dev/null 2>&1; then
@@ -32,6 +33,6 @@ fi
 "$VENV/bin/python" -m pip install -q --upgrade pip
 # torch first and pinned: an unpinned torch would pull a multi-GB CUDA build.
 "$VENV/bin/python" -m pip install -q "$TORCH"
-"$VENV/bin/python" -m pip install -q -e ".[dev]"
+"$VENV/bin/python" -m pip install -q -e ".[dev,ray]"
 touch "$VENV/.installed"
 echo "setup: ready ($("$VENV/bin/python" -c 'import torch, mujoco; print("torch", torch.__version__, "mujoco", mujoco.__version__)'))"

@@ -122,3 +122,34 @@ def test_the_magic_formula_cars_log_carries_the_forces_a_video_draws():
     add_forces(scene, extras, 5, np.zeros(3))
     assert scene.ngeom == 4 + 1  # an arrow per tyre and one for the road
     assert slip_colour(0.0)[1] == 1.0 and slip_colour(1.0)[0] == 1.0  # green at no slip, red past the peak
+
+
+def test_side_by_side_video_plays_both_episodes_in_step_and_holds_the_shorter_one(tmp_path):
+    runs = {}
+    for name, duration in (("a", "1.5"), ("b", "1.0")):
+        runs[name] = tmp_path / name
+        proc = cli(
+            "run", "--plant", "mujoco-car", "--path", "sine", *SMALL, "--duration", duration, "--out", runs[name]
+        )
+        assert proc.returncode == 0, proc.stderr
+    script = (
+        "import sys; from pathlib import Path; from experiments.study import video_unit; "
+        "a, b, cfg, out = map(Path, sys.argv[1:]); "
+        "logs = {k: (d / 'episode.npz').read_bytes() for k, d in (('a', a), ('b', b))}; "
+        "files = video_unit(cfg.read_text(), logs); "
+        "out.write_bytes(files['video.mp4'])"
+    )  # fmt: skip
+    video = tmp_path / "both.mp4"
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY",)}
+    env.update(MUJOCO_GL="osmesa", PYOPENGL_PLATFORM="osmesa")
+    proc = subprocess.run(
+        [sys.executable, "-c", script, runs["a"], runs["b"], runs["a"] / "config.toml", video],
+        env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    frames = decode(video, width=W, height=H).astype(int)  # two halves of W/2 each
+    assert frames.shape[0] == 30  # the longer episode's length
+    left, right = frames[:, :, : W // 2], frames[:, :, W // 2 :]
+    assert np.abs(left[-1] - left[20]).mean() > 0.5  # a still plays
+    assert np.abs(right[-1] - right[20]).mean() < 2.0  # b ended at 1.0 s: its last frame is held (codec noise)
+    assert np.abs(right[5] - right[15]).mean() > 0.5  # b moved while it ran

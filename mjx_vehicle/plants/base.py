@@ -54,9 +54,12 @@ class Plant(abc.ABC):
 
     @classmethod
     def offers(cls, requirement: str) -> bool:
-        """Whether this plant class offers what a controller ``requires`` (``bicycle``, ``simulator``)."""
+        """Whether this plant class offers what a controller ``requires`` (``bicycle``, ``simulator``)
+        or a scene to draw (``render``)."""
         if requirement == "bicycle":
             return cls.bicycle
+        if requirement == "render":
+            return cls.renderable is not Plant.renderable
         if requirement == "simulator":
             return cls.simulator is not Plant.simulator
         raise ValueError(f"unknown plant requirement {requirement!r}")

@@ -1,0 +1,270 @@
+"""The study pipeline: train → evaluate → report, the model cache, resume (also after kill -9),
+recorded failures, and the Ray executor (same tables as the local one)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+# A study small enough for the default suite: kinematic plant, two paths, 2 s episodes, K = 64,
+# a tiny residual trained on two short D_rand episodes and one aggregation round.
+TINY = (
+    "--duration", "2.0",
+    "--set", "mppi.num_samples=64", "--set", "mppi.horizon=10",
+    "--set", "residual.hidden=[16,16]",
+    "--set", "training.epochs=3", "--set", "training.rounds=1",
+    "--set", "training.rand_episodes=2", "--set", "training.rand_duration=2.0",
+    "--set", "study.plants=['kinematic']", "--set", "study.paths=['ellipse','sine']",
+    "--set", "study.controllers=['mppi','dob-mppi','icode-mppi','icode-dob-mppi']",
+    "--set", "study.residuals=['icode']", "--set", "study.seeds=[0,1]", "--set", "study.paper_seeds=[0]",
+    "--set", "study.csv_paths=['paths/lane_change.csv']", "--set", "study.variants=[]",
+)  # fmt: skip
+NO_LEARNING = (
+    "--duration", "1.0", "--set", "mppi.num_samples=64", "--set", "mppi.horizon=10",
+    "--set", "study.paths=['ellipse','sine']", "--set", "study.seeds=[0,1]", "--set", "study.plants=['kinematic']",
+    "--set", "study.controllers=['mppi','oracle-mppi']", "--set", "study.residuals=[]",
+    "--set", "study.paper_seeds=[]", "--set", "study.csv_paths=[]",
+)  # fmt: skip
+TABLES = ("table2", "full", "transfer", "training")
+
+
+def tables(out: Path) -> dict[str, str]:
+    return {f.name: f.read_text() for f in sorted((out / "tables").iterdir())}
+
+
+def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
+    out = tmp_path / "study"
+    code, _, err = cli("study", *TINY, "--workers", "2", "--out", out)
+    assert code == 0, err
+    models = sorted(p.name for p in (out / "models").iterdir() if p.is_dir())
+    assert [m.rsplit("-", 1)[0] for m in models] == ["kinematic_ellipse_icode", "kinematic_sine_icode"]
+    assert all(
+        (out / "models" / m / "model.pt").is_file() and (out / "models" / m / "training.json").is_file() for m in models
+    )
+    names = {p.stem for p in (out / "episodes").glob("*.json")}
+    assert "kinematic_sine_icode-mppi_s1" in names  # (b) an unseen phase
+    assert "kinematic_sine_icode-dob-mppi_paper_s0" in names  # (a) the trained realisation
+    assert "kinematic_sine_icode-mppi_paper_from-ellipse_s0" in names  # (c) another path
+    assert "kinematic_lane_change_icode-mppi_paper_from-sine_s0" in names  # (c) a CSV path
+    assert "kinematic_lane_change_dob-mppi_paper_s0" in names  # its baselines
+    # 2 paths × (4 controllers × 2 seeds + 4 at the paper's phase) + 2 learned × 2 other-path runs
+    # per built-in path + the CSV path (2 baselines + 2 learned × 2 models)
+    assert len(names) == 2 * (8 + 4) + 2 * 2 + (2 + 4)
+
+    t = tables(out)
+    for name in TABLES:
+        assert f"{name}.md" in t and f"{name}.csv" in t
+    assert "| kinematic | Ellipse | ICODE-MPPI (paper) | 0.448 | 0.171 | 0.244 | published |" in t["table2.md"]
+    assert "ICODE-MPPI, unseen phases" in t["table2.md"] and "MPPI, paper's phase" in t["table2.md"]
+    transfer = t["transfer.md"]
+    for evaluation in ("(a) trained δ(t)", "(b) unseen δ(t)", "(c) path not trained on"):
+        assert evaluation in transfer
+    assert "÷ dob-mppi" in transfer and "lane_change" in transfer
+    assert "better than the observer in" in t["where_icode_loses.md"]
+    for stem in ("trajectories_kinematic_ellipse", "error_kinematic_sine", "boxplot_kinematic", "kde_kinematic"):
+        assert (out / "figures" / f"{stem}.png").stat().st_size > 5000
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == len(list((out / "figures").glob("*.png")))
+    assert "Where ICODE-MPPI loses" in page and "Transfer" in page
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["errors"] == {} and len(summary["episodes"]) == len(names)
+    from experiments.summarize import held_out, summarize
+
+    text = summarize(out)  # the one aggregator, from the study directory
+    assert t["table2.md"] in text and t["transfer.md"] in text
+    assert "| kinematic | ellipse | icode |" in held_out(out / "models")
+
+    # the same study again: everything is done, nothing reruns, the tables come out the same
+    stamp = (out / "episodes" / "kinematic_sine_mppi_s0.npz").stat().st_mtime_ns
+    code, _, err = cli("study", *TINY, "--workers", "2", "--out", out)
+    assert code == 0 and "resuming:" in err
+    assert (out / "episodes" / "kinematic_sine_mppi_s0.npz").stat().st_mtime_ns == stamp
+    assert tables(out) == t
+
+
+def test_trained_models_are_cached_by_the_config_that_made_them(cli, tmp_path):
+    cache = tmp_path / "models"
+    first = ("--set", "study.paths=['sine','ellipse']", "--set", "study.seeds=[0]")
+    assert cli("study", *TINY, *first, "--models", cache, "--out", tmp_path / "a")[0] == 0
+    made = {p.name: p.stat().st_mtime_ns for p in cache.iterdir()}
+    # another study (other seeds, other controllers) reuses both models: no training runs
+    code, _, err = cli("study", *TINY, "--set", "study.seeds=[1]", "--models", cache, "--out", tmp_path / "b")
+    assert code == 0, err
+    assert "train " not in err and {p.name: p.stat().st_mtime_ns for p in cache.iterdir()} == made
+    # a change to what the model depends on trains new ones beside them
+    code, _, err = cli("study", *TINY, "--set", "training.lr=1e-3", "--models", cache, "--out", tmp_path / "c")
+    assert code == 0 and err.count("train kinematic_") == 2
+    assert len([p for p in cache.iterdir() if p.is_dir()]) == 4
+
+
+def test_a_failed_unit_is_recorded_and_what_needs_it_fails_without_running(tmp_path):
+    from experiments.executors import InlineExecutor
+    from experiments.study import Store, Unit, episode_unit, execute, train_unit
+
+    store = Store(tmp_path, tmp_path / "models")
+    for sub in ("episodes", "videos", "models"):
+        (tmp_path / sub).mkdir()
+    units = [
+        Unit("train", "broken", (), lambda: (train_unit, ("duration = -1\n",))),
+        Unit("episode", "needs_it", (("train", "broken"),), lambda: (episode_unit, ("",))),
+        Unit("episode", "bad_config", (), lambda: (episode_unit, ("[nope]\nx = 1\n",))),
+    ]
+    execute(units, store, InlineExecutor())
+    assert "duration must be > 0" in store.error("train", "broken")
+    assert store.error("episode", "needs_it") == "needs train broken, which failed"
+    assert "unknown config key nope" in store.error("episode", "bad_config")
+    assert all(store.done(u.kind, u.name) for u in units)  # recorded: a resumed study does not retry them
+
+
+def test_a_study_refuses_another_config_and_force_starts_over(cli, tmp_path):
+    out = tmp_path / "study"
+    assert cli("study", *NO_LEARNING, "--out", out)[0] == 0
+    code, _, err = cli("study", *NO_LEARNING, "--seed", "5", "--out", out)
+    assert code == 2 and "different config" in err and "--force" in err
+    code, _, err = cli("study", *NO_LEARNING, "--seed", "5", "--force", "--out", out)
+    assert code == 0, err
+    assert "seed = 5" in (out / "config.toml").read_text()
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    code, _, err = cli("study", *NO_LEARNING, "--force", "--out", tmp_path / "other")
+    assert code == 2 and "holds no study" in err and (tmp_path / "other" / "notes.txt").exists()
+
+
+def test_a_study_validates_before_writing(cli, tmp_path):
+    for setting, message in (
+        ("study.controllers=['mppi','nope']", "unknown controller 'nope'"),
+        ("study.residuals=[]", "needs study.residuals to include 'icode'"),
+        ("study.variants=['nope:plant.friction=1']", "names no registered plant"),
+        ("study.variants=['mujoco-car:plant.drag=1']", "unknown config key plant.drag"),
+        ("study.csv_paths=['missing.csv']", "path file not found"),
+    ):
+        code, _, err = cli("study", "--set", setting, "--out", tmp_path / "s")
+        assert code == 2 and message in err, (setting, err)
+        assert not (tmp_path / "s").exists()
+    code, _, err = cli("study", "--executor", "local", "--ray-address", "x:1", "--out", tmp_path / "s")
+    assert code == 2 and "--ray-address needs --executor ray" in err
+
+
+def test_a_study_runs_each_controller_where_it_applies_and_each_plant_in_its_scenario(cli, tmp_path):
+    out = tmp_path / "study"
+    code, _, err = cli(
+        "study", *NO_LEARNING, "--duration", "0.5", "--set", "mppi.num_samples=32", "--set", "mppi.horizon=8",
+        "--set", "study.plants=['kinematic','mujoco-car']", "--set", "study.paths=['sine']",
+        "--set", "study.controllers=['mppi','oracle-mppi','mujoco-mppi']", "--set", "study.seeds=[0,1]",
+        "--set", "controller.name='mujoco-mppi'", "--set", "controller.samples=8", "--out", out,
+    )  # fmt: skip
+    assert code == 0, err
+    names = sorted(p.stem for p in (out / "episodes").glob("*.json"))
+    assert names == [
+        "kinematic_sine_mppi_s0",
+        "kinematic_sine_mppi_s1",
+        "kinematic_sine_oracle-mppi_s0",
+        "kinematic_sine_oracle-mppi_s1",
+        "mujoco-car_sine_mppi_s0",
+        "mujoco-car_sine_mppi_s1",
+        "mujoco-car_sine_mujoco-mppi_s0",
+    ]  # fmt: skip  (oracle on the bicycle only, mujoco-mppi on the car only and on the reduced seeds)
+    from experiments.config import loads
+
+    car = loads((out / "configs" / "mujoco-car.toml").read_text())
+    assert car.disturbance.mode == "road" and car.path.speed_scale == 1.6  # the car's default scenario
+    assert loads((out / "configs" / "kinematic.toml").read_text()).disturbance.mode == "velocity"
+    rows = json.loads((out / "summary.json").read_text())["table"]
+    assert {(r["plant"], r["controller"], r["seeds"]) for r in rows} == {
+        ("kinematic", "mppi", 2),
+        ("kinematic", "oracle-mppi", 2),
+        ("mujoco-car", "mppi", 2),
+        ("mujoco-car", "mujoco-mppi", 1),
+    }
+    # the unseen phases differ from seed to seed (each seed draws its own δ(t) phase)
+    logs = [np.load(out / "episodes" / f"kinematic_sine_mppi_s{s}.npz") for s in (0, 1)]
+    assert not np.allclose(logs[0]["state"][-1], logs[1]["state"][-1])
+
+
+def _study_cmd(out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "experiments.cli", "study", *TINY, "--out", str(out), *extra]
+
+
+def test_kill_9_at_random_moments_then_resume_gives_the_same_tables(tmp_path):
+    env = {**os.environ, "PYTHONHASHSEED": "0"}
+    longer = ("--set", "study.seeds=[0,1,2]")
+    reference = tmp_path / "reference"
+    subprocess.run(_study_cmd(reference, *longer), cwd=REPO, env=env, check=True, capture_output=True, timeout=600)
+    out = tmp_path / "killed"
+    kills = 0
+    for delay in np.random.default_rng(7).uniform(2.5, 7.0, size=8):  # imports take ≈ 2 s
+        cmd = _study_cmd(out, *longer, "--workers", "2")
+        quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+        proc = subprocess.Popen(cmd, cwd=REPO, env=env, start_new_session=True, **quiet)
+        try:
+            proc.wait(timeout=delay)
+            break  # it finished before this kill
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)  # the driver and its workers, mid-write or not
+            proc.wait()
+            kills += 1
+    assert kills >= 3  # it really was interrupted, several times
+    done = subprocess.run(
+        _study_cmd(out, *longer, "--workers", "2"), cwd=REPO, env=env, capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stderr
+    assert tables(out) == tables(reference)
+    assert json.loads((out / "summary.json").read_text())["errors"] == {}
+
+
+def test_the_ray_executor_writes_the_same_tables_as_the_local_one(tmp_path):
+    import ray  # noqa: F401  (the ray extra: scripts/setup.sh installs it)
+
+    env = {**os.environ, "PYTHONHASHSEED": "0"}
+    env.pop("RAY_ADDRESS", None)
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    for out, extra in ((local, ("--workers", "2")), (remote, ("--executor", "ray", "--workers", "2"))):
+        done = subprocess.run(_study_cmd(out, *extra), cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-2000:]
+    assert tables(remote) == tables(local)
+    local_files = sorted(p.relative_to(local).as_posix() for p in local.rglob("*") if p.is_file())
+    ray_files = sorted(p.relative_to(remote).as_posix() for p in remote.rglob("*") if p.is_file())
+    assert ray_files == local_files
+
+
+@pytest.mark.slow
+def test_the_report_loads_in_a_headless_browser_with_every_image_and_video(tmp_path):
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert chromium, "Chromium from Debian's packages (scripts/setup.sh installs it)"
+    out = tmp_path / "study"
+    extra = (
+        "--set", "study.plants=['kinematic','mujoco-car']", "--set", "study.paths=['sine']",
+        "--set", "study.seeds=[0]", "--set", "study.csv_paths=[]", "--set", "render.width=320",
+        "--set", "render.height=240", "--gl", "osmesa",
+    )  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY")}
+    done = subprocess.run(_study_cmd(out, *extra), cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    video = out / "videos" / "mujoco-car_sine.mp4"
+    assert video.stat().st_size > 10_000  # nominal MPPI beside icode-mppi
+    page = out / "report.html"
+    assert "videos/mujoco-car_sine.mp4" in page.read_text()
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=10000"]
+    dom = subprocess.run(
+        [chromium, *flags, "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120
+    ).stdout  # fmt: skip
+    images = int(re.search(r'data-images="(\d+)"', dom).group(1))
+    assert images == len(list((out / "figures").glob("*.png"))) >= 4
+    assert 'data-broken-images="0"' in dom  # every inline image decoded
+    shot = tmp_path / "report.png"
+    subprocess.run(
+        [chromium, *flags, f"--screenshot={shot}", "--window-size=1400,2400", page.as_uri()],
+        capture_output=True, timeout=120, check=True,
+    )  # fmt: skip
+    assert shot.stat().st_size > 50_000
