@@ -346,6 +346,7 @@ def write_figures(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
     for plant in study.plants:
         boxes: dict[str, dict] = {}
         rates: dict[str, list] = defaultdict(list)
+        paper_rates: dict[str, list] = defaultdict(list)
         for path in study.paths:
             evaluation, seed = (PAPER, study.paper_seeds[0]) if study.paper_seeds else (PHASES, study.seeds[0])
             logs = {}
@@ -357,6 +358,8 @@ def write_figures(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
                     log = _load(store, ep.name)
                     if log is not None:
                         logs[ep.controller] = log
+                        if evaluation == PAPER:
+                            paper_rates[ep.controller].append(control_rates(log))
             if logs:
                 ref = build_path(_with_path(plant_configs[plant], plan_.path_configs[path]))
                 title = f"{path} on {plant} ({'paper' if evaluation == PAPER else 'unseen'} phase, seed {seed})"
@@ -383,14 +386,18 @@ def write_figures(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
             with atomic_path(file) as tmp:
                 plot_error_boxes(boxes, tmp, title=f"absolute errors on {plant}, unseen phases (all seeds)")
             written.append(file)
-        if rates:
-            pooled = {
-                c: (np.concatenate([a for a, _ in v]), np.concatenate([s for _, s in v])) for c, v in rates.items()
-            }
-            file = figures / f"kde_{plant}.png"
-            with atomic_path(file) as tmp:
-                plot_rate_densities(pooled, tmp, title=f"control-rate densities on {plant}, unseen phases, all paths")
-            written.append(file)
+        for stem, got, label in (
+            (f"kde_{plant}", rates, "unseen phases"),
+            (f"kde_{plant}_paper", paper_rates, "paper's phase"),
+        ):
+            if got:
+                pooled = {
+                    c: (np.concatenate([a for a, _ in v]), np.concatenate([s for _, s in v])) for c, v in got.items()
+                }
+                file = figures / f"{stem}.png"
+                with atomic_path(file) as tmp:
+                    plot_rate_densities(pooled, tmp, title=f"control-rate densities on {plant}, {label}, all paths")
+                written.append(file)
     return written
 
 
