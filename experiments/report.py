@@ -20,6 +20,7 @@ TABLE_METRICS = (
     ("rmse_x", "X error (m)"),
     ("rmse_y", "Y error (m)"),
     ("rmse_yaw", "Yaw error (rad)"),
+    ("rmse_position", "Position RMSE (m)"),
     ("cross_track_rmse", "Cross-track RMSE (m)"),
     ("cross_track_max", "Cross-track max (m)"),
     ("steer_rate_std", "Steer-rate std (rad/s)"),
@@ -215,6 +216,7 @@ def transfer_rows(cfg: Config, rows: list[dict]) -> list[dict]:
                 "label": evaluation_label(r, len(cfg.study.seeds)),
                 "vs_nominal": (_ratio(r, nominal, "rmse_x"), _ratio(r, nominal, "rmse_y")),
                 "vs_observer": (_ratio(r, observer, "rmse_x"), _ratio(r, observer, "rmse_y")),
+                "position": (_ratio(r, nominal, "rmse_position"), _ratio(r, observer, "rmse_position")),
                 "steer_vs_nominal": _ratio(r, nominal, "steer_rate_std"),
                 "nominal_failed": nominal["failed"] if nominal else None,
                 "observer_failed": observer["failed"] if observer else None,
@@ -224,10 +226,15 @@ def transfer_rows(cfg: Config, rows: list[dict]) -> list[dict]:
     return sorted(out, key=lambda t: (t["row"]["plant"], order[t["kind"]], t["row"]["controller"]))
 
 
+def _count(n: int | None) -> str:
+    return "—" if n is None else str(n)
+
+
 def transfer_table(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
     head = [
         "Plant", "Evaluation", "Trajectory", "Trained on", "Method", "X / Y RMSE (m)",
-        "X / Y ÷ mppi", "X / Y ÷ dob-mppi", "Steer-rate std ÷ mppi", "Fallback share", "Failed",
+        "X / Y ÷ mppi", "X / Y ÷ dob-mppi", "Position ÷ mppi / ÷ dob-mppi", "Steer-rate std ÷ mppi",
+        "Fallback share", "Failed", "Failed: mppi / dob-mppi",
     ]  # fmt: skip
     body = []
     for t in transfer_rows(cfg, rows):
@@ -237,8 +244,9 @@ def transfer_table(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[
         fb = "—" if r["fallback_fraction"]["mean"] is None else f"{r['fallback_fraction']['mean']:.0%}"
         body.append([
             r["plant"], f"{t['kind']}: {t['label']}", r["path"], r["trained_on"], r["controller"], xy,
-            _pair(*t["vs_nominal"]), _pair(*t["vs_observer"]), steer, fb,
+            _pair(*t["vs_nominal"]), _pair(*t["vs_observer"]), _pair(*t["position"]), steer, fb,
             f"{r['failed']}/{r['seeds']}" + (f" ({r['errors']} errors)" if r["errors"] else ""),
+            f"{_count(t['nominal_failed'])} / {_count(t['observer_failed'])}",
         ])  # fmt: skip
     return head, body
 
