@@ -80,11 +80,11 @@ def _cell(stat: dict, digits: int = 3) -> str:
     return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
 
 
-def evaluation_label(row: dict, n_phases: int) -> str:
+def evaluation_label(row: dict) -> str:
     from experiments.study import PAPER, PHASES
 
     if row["evaluation"] == PHASES:
-        return f"{n_phases} unseen phases"
+        return f"{row['seeds']} unseen phase{'s' if row['seeds'] > 1 else ''}"
     if row["evaluation"] == PAPER and row["trained_on"] and row["trained_on"] != row["path"]:
         return f"model from {row['trained_on']}"
     if row["evaluation"] == PAPER:
@@ -167,11 +167,10 @@ def full_table(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]
     """Every controller on its own path, at the paper's phase and over unseen phases."""
     head = ["Plant", "Trajectory", "Evaluation", "Method", *(label for _, label in TABLE_METRICS), "Failed", "Errors"]
     body = []
-    n = len(cfg.study.seeds)
     for r in rows:
         if r["trained_on"] not in ("", r["path"]) or r["evaluation"] not in ("phases", "paper"):
             continue
-        cells = [r["plant"], r["path"], evaluation_label(r, n), r["controller"]]
+        cells = [r["plant"], r["path"], evaluation_label(r), r["controller"]]
         cells += [_cell(r[k]) for k, _ in TABLE_METRICS]
         cells += [f"{r['failed']}/{r['seeds']}", str(r["errors"])]
         body.append(cells)
@@ -213,7 +212,7 @@ def transfer_rows(cfg: Config, rows: list[dict]) -> list[dict]:
             {
                 "row": r,
                 "kind": kind,
-                "label": evaluation_label(r, len(cfg.study.seeds)),
+                "label": evaluation_label(r),
                 "vs_nominal": (_ratio(r, nominal, "rmse_x"), _ratio(r, nominal, "rmse_y")),
                 "vs_observer": (_ratio(r, observer, "rmse_x"), _ratio(r, observer, "rmse_y")),
                 "position": (_ratio(r, nominal, "rmse_position"), _ratio(r, observer, "rmse_position")),
