@@ -70,7 +70,8 @@ class StudyConfig:
     A controller runs on the plants that offer what it requires (``oracle-mppi`` on the kinematic
     plant, ``mujoco-mppi`` on MJCF plants). The expensive ones listed in ``reduced`` run only the
     seeds ``reduced_seeds`` of the unseen realisations (the tables say how many). ``videos``: one
-    video per renderable plant and path, nominal MPPI beside the first learned controller.
+    video per plant and path, nominal MPPI beside the first learned controller (a plant with no
+    scene is drawn with the MuJoCo car posed at its logged states).
     """
 
     plants: tuple[str, ...] = ("kinematic", "mujoco-car")

@@ -242,9 +242,7 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
 
     videos: dict[str, Video] = {}
     if study.videos and learned and study.paper_seeds:
-        for plant in study.plants:
-            if not PLANTS.get(plant).offers("render"):
-                continue
+        for plant in study.plants:  # a plant with no scene is drawn with the MuJoCo car (pose_stand_in)
             for path in study.paths:
                 names = tuple(episode_name(plant, path, c, study.paper_seeds[0], PAPER) for c in (NOMINAL, learned[0]))
                 if all(n in episodes for n in names):
@@ -309,11 +307,33 @@ def video_unit(cfg_text: str, logs: dict[str, bytes]) -> dict[str, bytes]:
             for label, data in logs.items():
                 (FilePath(tmp) / f"{label}.npz").write_bytes(data)
                 loaded[label] = EpisodeLog.load(FilePath(tmp) / f"{label}.npz")
+            if world.plant.renderable is not None:
+                model = world.plant.renderable[0]
+            else:  # a plant with no scene (the kinematic bicycle): the MuJoCo car posed at each state
+                model = pose_stand_in(cfg, loaded)
             out = FilePath(tmp) / "video.mp4"
-            render_side_by_side(world.plant.renderable[0], loaded, world.path, out, cfg.render)
+            render_side_by_side(model, loaded, world.path, out, cfg.render)
             return {"video.mp4": out.read_bytes()}
     except Exception as exc:
         return _error(exc)
+
+
+def pose_stand_in(cfg: Config, logs: dict) -> object:
+    """Draw episodes of a plant that has no scene with the default MuJoCo car: each log gains the
+    car's ``qpos`` posed at every logged state (rear axle at x, y; yaw θ; steering δ, clamped to
+    the car's lock). Returns the car's MjModel."""
+    import numpy as np
+
+    from mjx_vehicle.disturbance import Disturbance
+
+    car = PLANTS.get("mujoco-car")(cfg.vehicle, Disturbance(enabled=False), None)
+    for log in logs.values():
+        poses = []
+        for state in log.state:
+            car.physics.reset(np.asarray(state, dtype=float))
+            poses.append(np.array(car.physics.bound("qpos")[0]))
+        log.extras["qpos"] = np.stack(poses)
+    return car.renderable[0]
 
 
 # ----------------------------------------------------------------------------- the driver

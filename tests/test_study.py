@@ -29,6 +29,7 @@ TINY = (
     "--set", "study.controllers=['mppi','dob-mppi','icode-mppi','icode-dob-mppi']",
     "--set", "study.residuals=['icode']", "--set", "study.seeds=[0,1]", "--set", "study.paper_seeds=[0]",
     "--set", "study.csv_paths=['paths/lane_change.csv']", "--set", "study.variants=[]",
+    "--set", "study.videos=false",  # videos: tests/test_video.py and the slow browser test
 )  # fmt: skip
 NO_LEARNING = (
     "--duration", "1.0", "--set", "mppi.num_samples=64", "--set", "mppi.horizon=10",
@@ -244,15 +245,16 @@ def test_the_report_loads_in_a_headless_browser_with_every_image_and_video(tmp_p
     assert chromium, "Chromium from Debian's packages (scripts/setup.sh installs it)"
     out = tmp_path / "study"
     extra = (
-        "--set", "study.plants=['kinematic','mujoco-car']", "--set", "study.paths=['sine']",
+        "--set", "study.videos=true", "--set", "study.plants=['kinematic','mujoco-car']",
+        "--set", "study.paths=['sine']",
         "--set", "study.seeds=[0]", "--set", "study.csv_paths=[]", "--set", "render.width=320",
         "--set", "render.height=240", "--gl", "osmesa",
     )  # fmt: skip
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY")}
     done = subprocess.run(_study_cmd(out, *extra), cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-2000:]
-    video = out / "videos" / "mujoco-car_sine.mp4"
-    assert video.stat().st_size > 10_000  # nominal MPPI beside icode-mppi
+    for plant in ("mujoco-car", "kinematic"):  # the kinematic plant drawn with the car posed at its states
+        assert (out / "videos" / f"{plant}_sine.mp4").stat().st_size > 10_000  # nominal MPPI beside icode-mppi
     page = out / "report.html"
     assert "videos/mujoco-car_sine.mp4" in page.read_text()
     flags = ["--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=10000"]

@@ -153,3 +153,28 @@ def test_side_by_side_video_plays_both_episodes_in_step_and_holds_the_shorter_on
     assert np.abs(left[-1] - left[20]).mean() > 0.5  # a still plays
     assert np.abs(right[-1] - right[20]).mean() < 2.0  # b ended at 1.0 s: its last frame is held (codec noise)
     assert np.abs(right[5] - right[15]).mean() > 0.5  # b moved while it ran
+
+
+def test_a_plant_without_a_scene_is_drawn_with_the_car_posed_at_its_states(tmp_path):
+    runs = {}
+    for name in ("a", "b"):
+        runs[name] = tmp_path / name
+        proc = cli("run", "--plant", "kinematic", "--path", "sine", *SMALL, "--seed", "1" if name == "b" else "0",
+                   "--set", "disturbance.random_phase=true", "--out", runs[name])  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+    script = (
+        "import sys; from pathlib import Path; from experiments.study import video_unit; "
+        "a, b, out = map(Path, sys.argv[1:]); "
+        "logs = {k: (d / 'episode.npz').read_bytes() for k, d in (('a', a), ('b', b))}; "
+        "files = video_unit((a / 'config.toml').read_text(), logs); "
+        "out.write_bytes(files['video.mp4']) if 'video.mp4' in files else sys.exit(files['error.json'].decode())"
+    )  # fmt: skip
+    video = tmp_path / "both.mp4"
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY",)}
+    env.update(MUJOCO_GL="osmesa", PYOPENGL_PLATFORM="osmesa")
+    proc = subprocess.run([sys.executable, "-c", script, runs["a"], runs["b"], video], env=env,
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    frames = decode(video, width=W, height=H).astype(int)
+    assert frames.shape[0] == 30 and frames.mean() > 20
+    assert np.abs(frames[0] - frames[-1]).mean() > 1.0  # the car moves along the path
