@@ -497,7 +497,8 @@ def _note(store: Store, unit: Unit) -> str:
 def execute(units: list[Unit], store: Store, executor) -> None:
     """Run every unit not yet done, each once the units it needs are done; a unit whose need failed
     is recorded as failed without running."""
-    pending = {(u.kind, u.name): u for u in units if not store.done(u.kind, u.name)}
+    by_key = {(u.kind, u.name): u for u in units}
+    pending = {key: u for key, u in by_key.items() if not store.done(*key)}
     progress = Progress(len(units), len(units) - len(pending))
     running: dict = {}
     try:
@@ -519,8 +520,7 @@ def execute(units: list[Unit], store: Store, executor) -> None:
             if not running:
                 continue
             job = executor.wait_one(list(running))
-            key = running.pop(job)
-            unit = next(u for u in units if (u.kind, u.name) == key)
+            unit = by_key[running.pop(job)]
             try:
                 files = job.result()
             except Exception as exc:  # the executor itself failed (a worker died): recorded too

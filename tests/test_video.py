@@ -124,6 +124,23 @@ def test_the_magic_formula_cars_log_carries_the_forces_a_video_draws():
     assert slip_colour(0.0)[1] == 1.0 and slip_colour(1.0)[0] == 1.0  # green at no slip, red past the peak
 
 
+def side_by_side(runs: dict, video) -> None:
+    """``experiments.study.video_unit`` on the runs' episodes (config from the first run), in a
+    process of its own with OSMesa, written to ``video``."""
+    script = (
+        "import sys; from pathlib import Path; from experiments.study import video_unit; "
+        "*dirs, out = map(Path, sys.argv[1:]); "
+        "logs = {d.name: (d / 'episode.npz').read_bytes() for d in dirs}; "
+        "files = video_unit((dirs[0] / 'config.toml').read_text(), logs); "
+        "out.write_bytes(files['video.mp4']) if 'video.mp4' in files else sys.exit(files['error.json'].decode())"
+    )  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY",)}
+    env.update(MUJOCO_GL="osmesa", PYOPENGL_PLATFORM="osmesa")
+    proc = subprocess.run([sys.executable, "-c", script, *runs.values(), video], env=env,
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+
+
 def test_side_by_side_video_plays_both_episodes_in_step_and_holds_the_shorter_one(tmp_path):
     runs = {}
     for name, duration in (("a", "1.5"), ("b", "1.0")):
@@ -132,21 +149,8 @@ def test_side_by_side_video_plays_both_episodes_in_step_and_holds_the_shorter_on
             "run", "--plant", "mujoco-car", "--path", "sine", *SMALL, "--duration", duration, "--out", runs[name]
         )
         assert proc.returncode == 0, proc.stderr
-    script = (
-        "import sys; from pathlib import Path; from experiments.study import video_unit; "
-        "a, b, cfg, out = map(Path, sys.argv[1:]); "
-        "logs = {k: (d / 'episode.npz').read_bytes() for k, d in (('a', a), ('b', b))}; "
-        "files = video_unit(cfg.read_text(), logs); "
-        "out.write_bytes(files['video.mp4'])"
-    )  # fmt: skip
     video = tmp_path / "both.mp4"
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY",)}
-    env.update(MUJOCO_GL="osmesa", PYOPENGL_PLATFORM="osmesa")
-    proc = subprocess.run(
-        [sys.executable, "-c", script, runs["a"], runs["b"], runs["a"] / "config.toml", video],
-        env=env, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
+    side_by_side(runs, video)
     frames = decode(video, width=W, height=H).astype(int)  # two halves of W/2 each
     assert frames.shape[0] == 30  # the longer episode's length
     left, right = frames[:, :, : W // 2], frames[:, :, W // 2 :]
@@ -162,19 +166,8 @@ def test_a_plant_without_a_scene_is_drawn_with_the_car_posed_at_its_states(tmp_p
         proc = cli("run", "--plant", "kinematic", "--path", "sine", *SMALL, "--seed", "1" if name == "b" else "0",
                    "--set", "disturbance.random_phase=true", "--out", runs[name])  # fmt: skip
         assert proc.returncode == 0, proc.stderr
-    script = (
-        "import sys; from pathlib import Path; from experiments.study import video_unit; "
-        "a, b, out = map(Path, sys.argv[1:]); "
-        "logs = {k: (d / 'episode.npz').read_bytes() for k, d in (('a', a), ('b', b))}; "
-        "files = video_unit((a / 'config.toml').read_text(), logs); "
-        "out.write_bytes(files['video.mp4']) if 'video.mp4' in files else sys.exit(files['error.json'].decode())"
-    )  # fmt: skip
     video = tmp_path / "both.mp4"
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY",)}
-    env.update(MUJOCO_GL="osmesa", PYOPENGL_PLATFORM="osmesa")
-    proc = subprocess.run([sys.executable, "-c", script, runs["a"], runs["b"], video], env=env,
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
+    side_by_side(runs, video)
     frames = decode(video, width=W, height=H).astype(int)
     assert frames.shape[0] == 30 and frames.mean() > 20
     assert np.abs(frames[0] - frames[-1]).mean() > 1.0  # the car moves along the path
