@@ -9,7 +9,6 @@ time). MPPI's sampling, weighting and smoothing are unchanged; only the model is
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Protocol
@@ -17,10 +16,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from controllers.cost import TrackingCost
 from controllers.models import PredictiveModel
-from controllers.mppi import MPPI
-from controllers.registry import CONTROLLERS, ControllerContext
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
 
@@ -72,20 +68,3 @@ class PhysicsMPPIOptions:
             raise UsageError(
                 f"controller.samples must be ≥ 2 and controller.threads ≥ 0, got {self.samples}, {self.threads}"
             )
-
-
-@CONTROLLERS.register(
-    "mujoco-mppi",
-    "MPPI whose rollouts run the plant's own physics (MJCF plants): the ceiling there; K = controller.samples",
-    options=PhysicsMPPIOptions,
-    requires=("simulator",),
-)
-def mujoco_mppi(ctx: ControllerContext) -> MPPI:
-    options = ctx.options
-    simulator = ctx.simulator(options.samples, options.threads)
-    if simulator is None:
-        raise UsageError(
-            "controller mujoco-mppi rolls out the plant's own physics; this plant offers none (MJCF plants do)"
-        )
-    config = dataclasses.replace(ctx.mppi, num_samples=options.samples)
-    return MPPI(SimulatorModel(ctx.vehicle, simulator), TrackingCost(ctx.cost), config, ctx.vehicle, seed=ctx.seed)

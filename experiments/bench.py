@@ -8,7 +8,6 @@ the wall time per control step over ``steps`` calls after a warm-up, and the rat
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import platform
 import time
@@ -21,7 +20,7 @@ from controllers.cost import TrackingCost
 from controllers.crosscheck import make_pytorch_mppi
 from controllers.models import PredictiveModel
 from controllers.mppi import DTYPES, MPPI
-from experiments.config import Config, load_config
+from experiments.config import Config, load_config, with_device
 from mjx_vehicle.io import atomic_write_text
 from mjx_vehicle.paths import PATHS
 
@@ -43,15 +42,6 @@ def _ours_step(cfg: Config):
     controller = MPPI(PredictiveModel(cfg.vehicle), TrackingCost(cfg.cost), cfg.mppi, cfg.vehicle, seed=cfg.seed)
     path = PATHS.get("figure8")()
     return lambda t, x: controller.act(x, t, path)
-
-
-def with_device(cfg: Config, device: str) -> Config:
-    """``cfg`` with its rollouts on ``device``; a clear error when CUDA is asked for and absent."""
-    if device != "cpu" and not torch.cuda.is_available():
-        from mjx_vehicle.errors import UsageError
-
-        raise UsageError(f"--device {device}: torch {torch.__version__} sees no CUDA device here")
-    return dataclasses.replace(cfg, mppi=dataclasses.replace(cfg.mppi, device=device))
 
 
 def _pytorch_mppi_step(cfg: Config):

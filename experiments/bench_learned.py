@@ -19,7 +19,7 @@ from controllers.cost import TrackingCost
 from controllers.models import inference_model
 from controllers.mppi import DTYPES, MPPI
 from controllers.residuals import RESIDUALS
-from experiments.config import Config, load_config
+from experiments.config import Config, load_config, with_device
 from mjx_vehicle.paths import PATHS
 
 VARIANTS = (
@@ -92,8 +92,6 @@ def learned_rows(
 ) -> list[dict]:
     """The rows of :data:`VARIANTS` for each preset (the ``torch.compile`` one only with ``compile``:
     its first call compiles for ≈ 20 s, which the warm-up absorbs and ``compile_s`` reports)."""
-    from experiments.bench import with_device
-
     rows = []
     for preset in presets:
         cfg = with_device(load_config(preset), device)

@@ -141,23 +141,29 @@ def cmd_list(args) -> int:
         ("controllers (config [controller] name / --controller)", CONTROLLERS),
         ("residuals (config [residual] kind / train --residual)", RESIDUALS),
     )
+    width = max(len(name) for _, registry in registries for name in registry)
     for title, registry in registries:
         print(f"{title}:")
         for name in registry:
             entry = registry.entry(name)
-            print(f"  {name:16s} {entry.doc}")
+            print(f"  {name:{width}s}  {entry.doc}")
             if entry.options is not None:
                 keys = ", ".join(f.name for f in dataclasses.fields(entry.options))
-                print(f"  {'':16s} options: {keys}")
+                print(f"  {'':{width}s}  options: {keys}")
             if entry.scenario:
                 overlay = "; ".join(
                     f"{section}.{key}={value}"
                     for section, table in entry.scenario.items()
                     for key, value in table.items()
                 )
-                print(f"  {'':16s} default scenario: {overlay}")
+                print(f"  {'':{width}s}  default scenario: {overlay}")
     print("presets:")
     print("  " + ", ".join(presets()))
+    broken = [line for _, registry in registries for line in registry.broken]
+    if broken:  # each was also reported on stderr when it failed
+        print("plugins that failed to load (skipped):")
+        for line in broken:
+            print(f"  {line}")
     return 0
 
 
@@ -219,7 +225,7 @@ def cmd_study(args) -> int:
 
     select_gl(args.gl)  # before anything imports mujoco; spawned workers inherit it
     from experiments.config import load_config
-    from experiments.study import run_study
+    from experiments.study.run import run_study
 
     cfg = _resolve(args)
     plant_configs = {

@@ -23,7 +23,7 @@ from controllers.mppi import MPPIConfig
 from controllers.observers import ObserverConfig
 from controllers.registry import ControllerConfig
 from controllers.residuals import ResidualConfig
-from controllers.training import TrainingConfig
+from controllers.trainer import TrainingConfig
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import EpisodeConfig
@@ -339,3 +339,12 @@ def loads(text: str) -> Config:
 def with_setting(cfg: Config, text: str) -> Config:
     """``cfg`` with one ``section.key=value`` setting changed (as ``--set`` would), validated."""
     return _build(Config, _merge(to_dict(cfg), parse_override(text)))
+
+
+def with_device(cfg: Config, device: str) -> Config:
+    """``cfg`` with its rollouts on ``device``; a clear error when CUDA is asked for and absent."""
+    import torch
+
+    if device != "cpu" and not torch.cuda.is_available():
+        raise UsageError(f"--device {device}: torch {torch.__version__} sees no CUDA device here")
+    return dataclasses.replace(cfg, mppi=dataclasses.replace(cfg.mppi, device=device))

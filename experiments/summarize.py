@@ -1,5 +1,5 @@
 """``python -m experiments.summarize STUDY_DIR``: the tables of a study directory (one aggregator:
-:mod:`experiments.report`), and what its trained models learned (``--models``, ``--sensitivity``,
+:mod:`experiments.study.report`), and what its trained models learned (``--models``, ``--sensitivity``,
 ``--rounds``, which read every ``model.pt`` / ``training.json`` under the directory given — a
 study's ``models/`` cache, or a ``train`` output)."""
 
@@ -18,7 +18,8 @@ from mjx_vehicle.conventions import POSE, SPEED, STEER
 
 def load_study(root: Path):
     """``(cfg, plan, store, plant_configs)`` of the study directory ``root`` (as ``study`` wrote it)."""
-    from experiments.study import Store, plan
+    from experiments.study.plan import plan
+    from experiments.study.store import Store
     from mjx_vehicle.errors import UsageError
 
     cfg_file = root / "config.toml"
@@ -32,12 +33,13 @@ def load_study(root: Path):
 def summarize(root: Path) -> str:
     """Table II (the paper's layout), the transfer table and the full table of a study directory,
     recomputed from its episodes (runs that have not finished yet count as errors)."""
-    from experiments.report import _markdown, aggregate, full_table, table2, transfer_table
+    from experiments.study.report.aggregate import aggregate
+    from experiments.study.report.tables import full_table, markdown, table2, transfer_table
 
     cfg, plan_, store, _ = load_study(root)
     rows = aggregate(plan_, store)
     return "\n".join(
-        f"## {title}\n\n" + _markdown(*make(cfg, rows))
+        f"## {title}\n\n" + markdown(*make(cfg, rows))
         for title, make in (("Table II", table2), ("Transfer", transfer_table), ("All controllers", full_table))
     )
 
@@ -45,7 +47,8 @@ def summarize(root: Path) -> str:
 def _trained(root: Path):
     """``(cfg, residual, header, data)`` of every ``train`` output (model.pt, config.toml,
     dataset.npz) under ``root``, in path order."""
-    from controllers.training import Transitions, load_checkpoint
+    from controllers.checkpoint import load_checkpoint
+    from controllers.transitions import Transitions
 
     for model_file in sorted(root.rglob("model.pt")):
         cfg = loads((model_file.parent / "config.toml").read_text())
@@ -58,7 +61,7 @@ def held_out(root: Path) -> str:
     """Held-out one-step error of every ``model.pt`` under ``root`` (same split as its training),
     learned vs nominal, on D_rand and on D_task separately."""
     from controllers.models import PredictiveModel, learned_model
-    from controllers.training import RANDOM, TASK, Trainer, error_report
+    from controllers.trainer import RANDOM, TASK, Trainer, error_report
 
     lines = [
         "| plant | path | residual | D_rand: one-step error vs nominal | D_task: one-step error vs nominal "
@@ -124,7 +127,7 @@ def sensitivity(root: Path) -> str:
     With the kinematic plant and an additive δ(t) the true residual does not depend on speed,
     steering or control at all: anything above 0 was learned from correlations along the task, and
     it is what MPPI's samples can exploit."""
-    from controllers.training import TASK
+    from controllers.transitions import TASK
 
     lines = [
         "| plant | path | residual | features | speed ±0.5 m/s | steer ±0.1 rad | control ±1σ | training seed |",

@@ -11,14 +11,13 @@ from pathlib import Path as FilePath
 import numpy as np
 import torch
 
-from controllers.excitation import collect_random
+from controllers.checkpoint import save_checkpoint
 from controllers.models import PredictiveModel, learned_model
-from controllers.registry import CONTROLLERS, learned_name
 from controllers.residuals import make_residual
-from controllers.training import RANDOM, TASK, Trainer, Transitions, error_report, save_checkpoint
+from controllers.trainer import RANDOM, TASK, Trainer, Transitions, error_report
+from experiments.collect import collect_random, collect_task
 from experiments.config import Config, dumps
-from experiments.runner import build_world, check_out_dir, controller_context
-from mjx_vehicle.episode import run_episode
+from experiments.runner import build_world, check_out_dir
 from mjx_vehicle.io import atomic_dir, json_dumps
 from mjx_vehicle.metrics import episode_metrics
 
@@ -53,15 +52,10 @@ def train(cfg: Config, progress: bool = True):
     )
     residual = make_residual(kind, cfg.residual.options)
     trainer = Trainer(cfg.vehicle, tr, seed=cfg.seed, progress=progress)
-    controller_name = learned_name(kind)
     rounds = []
     for r in range(tr.rounds + 1):
         if r > 0:
-            ctx = controller_context(cfg, world, seed=cfg.seed + r, residual=residual)
-            controller = CONTROLLERS.get(controller_name)(ctx)
-            meta = {"plant": cfg.plant.name, "controller": controller_name}
-            log = run_episode(plant, controller, path, cfg.duration, cfg.seed + r, cfg.episode, meta)
-            task = Transitions.from_trajectory(log.state, log.control, log.t, TASK, 10_000 + r)
+            log, task = collect_task(cfg, world, residual, r)
             data = Transitions.concat([data, task])
             m = episode_metrics(log, path)
             say(

@@ -123,7 +123,7 @@ class Path:
         return self.projector(t0, t1)(points)
 
 
-PATHS: Registry[Callable[[], Path]] = Registry("path")
+PATHS: Registry[Callable[[], Path]] = Registry("path", group="mjx_vehicle.paths")
 LAP_TIME = 30.0  # s, one lap of the ellipse and the figure-8; three wavelengths of the sine
 
 

@@ -5,11 +5,24 @@ An entry describes itself: its factory, a one-line description and the dataclass
 reads (``None`` when it has none). The command line, ``mjx-vehicle list`` and the config validation
 all read the registries; nothing else lists the names. Looking up an unknown name raises a
 :class:`UsageError` that lists the known ones.
+
+Registration is by import: a module's ``@REGISTRY.register(...)`` lines run when it is imported.
+A registry fills itself the first time it is asked for a name, by importing
+
+- every module of its ``scan`` package (the built-ins: no hand-written import list), then
+- every module named by an entry point of its ``group`` (``mjx_vehicle.plants``,
+  ``mjx_vehicle.residuals``, ``mjx_vehicle.controllers``, ``mjx_vehicle.paths``): plugins from other
+  installed packages. A plugin that fails to import is reported in one line on stderr, named, and
+  skipped; the rest still works (:attr:`Registry.broken` keeps the messages).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import importlib.metadata
+import pkgutil
+import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Generic, TypeVar
@@ -47,11 +60,40 @@ class Registry(Generic[T]):
 
     Args:
         kind: what the entries are, for messages ("plant", "controller", …).
+        group: the entry-point group whose modules register plugins (loaded on first use).
+        scan: a package whose every module is imported on first use (the built-ins).
     """
 
-    def __init__(self, kind: str):
-        self.kind = kind
+    def __init__(self, kind: str, group: str = "", scan: str = ""):
+        self.kind, self.group, self.scan = kind, group, scan
         self._entries: dict[str, Entry[T]] = {}
+        self._loaded = False
+        self.broken: list[str] = []
+        """One line per plugin that failed to load."""
+
+    def load(self) -> None:
+        """Import the built-in modules of ``scan`` and the plugin modules of ``group`` (once)."""
+        if self._loaded:
+            return
+        self._loaded = True  # first: the modules imported below register into this registry
+        if self.scan:
+            package = importlib.import_module(self.scan)
+            for module in sorted(m.name for m in pkgutil.iter_modules(package.__path__)):
+                importlib.import_module(f"{self.scan}.{module}")
+        if self.group:
+            for point in sorted(importlib.metadata.entry_points(group=self.group), key=lambda p: p.name):
+                self._load_plugin(point)
+
+    def _load_plugin(self, point: importlib.metadata.EntryPoint) -> None:
+        before = dict(self._entries)
+        try:
+            point.load()
+        except Exception as exc:  # a broken plugin is named and skipped; the rest still works
+            self._entries = before
+            detail = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+            line = f"plugin {point.name!r} ({point.value}, group {self.group}) failed to load and is skipped: {detail}"
+            self.broken.append(line)
+            print(f"mjx-vehicle: {line}", file=sys.stderr)
 
     def register(self, name: str, doc: str = "", **kwargs) -> Callable[[T], T]:
         """Decorator: register ``factory`` under ``name`` (``doc`` defaults to its docstring's first
@@ -70,6 +112,7 @@ class Registry(Generic[T]):
         self._entries[name] = Entry(name, factory, doc or (lines[0] if lines else ""), **kwargs)
 
     def entry(self, name: str) -> Entry[T]:
+        self.load()
         try:
             return self._entries[name]
         except KeyError:
@@ -83,12 +126,14 @@ class Registry(Generic[T]):
         return self.entry(name).doc
 
     def __contains__(self, name: object) -> bool:
+        self.load()
         return name in self._entries
 
     def __iter__(self) -> Iterator[str]:
         return iter(self.names())
 
     def names(self) -> list[str]:
+        self.load()
         return sorted(self._entries)
 
 

@@ -9,14 +9,16 @@ import numpy as np
 import pytest
 import torch
 
+from controllers.checkpoint import load_checkpoint, save_checkpoint
 from controllers.cost import CostWeights
-from controllers.excitation import collect_random
+from controllers.families.learned import learned_dob_mppi, learned_mppi
 from controllers.guard import GuardConfig
 from controllers.models import PredictiveModel, learned_model
 from controllers.mppi import MPPIConfig
-from controllers.registry import ControllerContext, learned_mppi
+from controllers.registry import ControllerContext
 from controllers.residuals import ICODE, RESIDUALS, ICODEOptions, ResidualOptions, make_residual
-from controllers.training import RANDOM, Trainer, TrainingConfig, Transitions, load_checkpoint, save_checkpoint
+from controllers.trainer import RANDOM, Trainer, TrainingConfig, Transitions
+from experiments.collect import collect_random
 from experiments.config import load_config
 from experiments.runner import run_config
 from mjx_vehicle.bicycle import bicycle_derivative
@@ -142,7 +144,7 @@ def _episodes(n_episodes: int, length: int, source: int, seed: int, residual=aff
 
 
 def test_the_episode_split_never_shares_an_episode_between_train_and_validation():
-    from controllers.training import TASK
+    from controllers.transitions import TASK
 
     data = Transitions.concat([_episodes(10, 30, RANDOM, 0), _episodes(3, 30, TASK, 1)])
     for seed in range(5):
@@ -161,7 +163,7 @@ def test_the_episode_split_never_shares_an_episode_between_train_and_validation(
 def test_the_task_weight_pulls_the_fit_towards_d_task():
     """D_rand and D_task disagree (two different residuals on the same states): a larger weight on
     D_task fits D_task better and D_rand worse."""
-    from controllers.training import TASK
+    from controllers.transitions import TASK
 
     other = lambda x, u: -affine_truth(x, u)  # noqa: E731
     data = Transitions.concat([_episodes(6, 100, RANDOM, 0), _episodes(2, 100, TASK, 1, other)])
@@ -258,7 +260,8 @@ def test_the_guard_falls_back_from_a_wrong_model_and_not_from_a_right_one():
 def test_a_learned_model_with_an_observer_estimates_what_the_model_leaves_over():
     """icode-dob-mppi with a residual of zero is the observer: its drift estimate follows δ(t) and it
     tracks like dob-mppi; with the guard falling back it is dob-mppi's observer on the nominal model."""
-    from controllers.registry import CONTROLLERS, dob_mppi
+    from controllers.families.observer import dob_mppi
+    from controllers.registry import CONTROLLERS
 
     path = PATHS.get("figure8")()
     disturbance = Disturbance()
@@ -268,9 +271,7 @@ def test_a_learned_model_with_an_observer_estimates_what_the_model_leaves_over()
     with torch.no_grad():
         for p in zero.parameters():
             p.zero_()
-    log = run_episode(
-        plant, learned_mppi(dataclasses.replace(ctx, residual=zero), "icode", observed=True), path, 12.0, 0
-    )
+    log = run_episode(plant, learned_dob_mppi(dataclasses.replace(ctx, residual=zero), "icode"), path, 12.0, 0)
     estimate = log.extras["drift_estimate"]
     truth = np.array([disturbance.drift(t) for t in log.t[:-1]])
     for c in (0, 1):  # ẋ and ẏ components of δ(t), lagged by the filter

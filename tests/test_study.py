@@ -110,8 +110,10 @@ def test_trained_models_are_cached_by_the_config_that_made_them(cli, tmp_path):
 
 
 def test_a_failed_unit_is_recorded_and_what_needs_it_fails_without_running(tmp_path):
-    from experiments.executors import InlineExecutor
-    from experiments.study import Store, Unit, episode_unit, execute, train_unit
+    from experiments.study.executors import InlineExecutor
+    from experiments.study.scheduler import Unit, execute
+    from experiments.study.store import Store
+    from experiments.study.units import episode_unit, train_unit
 
     store = Store(tmp_path, tmp_path / "models")
     for sub in ("episodes", "videos", "models"):

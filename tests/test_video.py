@@ -128,7 +128,7 @@ def side_by_side(runs: dict, video) -> None:
     """``experiments.study.video_unit`` on the runs' episodes (config from the first run), in a
     process of its own with OSMesa, written to ``video``."""
     script = (
-        "import sys; from pathlib import Path; from experiments.study import video_unit; "
+        "import sys; from pathlib import Path; from experiments.study.units import video_unit; "
         "*dirs, out = map(Path, sys.argv[1:]); "
         "logs = {d.name: (d / 'episode.npz').read_bytes() for d in dirs}; "
         "files = video_unit((dirs[0] / 'config.toml').read_text(), logs); "

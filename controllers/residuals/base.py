@@ -54,7 +54,9 @@ class ResidualOptions:
             raise UsageError(f"residual.activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
 
 
-RESIDUALS: Registry[type[Residual]] = Registry("residual kind")
+RESIDUALS: Registry[type[Residual]] = Registry(
+    "residual kind", group="mjx_vehicle.residuals", scan="controllers.residuals"
+)
 
 
 def register_residual(cls: type[Residual]) -> type[Residual]:

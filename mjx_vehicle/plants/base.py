@@ -1,12 +1,22 @@
-"""The Plant base: what the closed loop drives. Numpy in, numpy out."""
+"""The Plant base (what the closed loop drives; numpy in, numpy out), the plant registry and the
+``[plant]`` config section.
+
+A plant is a :class:`Plant` subclass built as ``cls(params, disturbance, options)`` and registered
+with its options dataclass (``@PLANTS.register(name, doc, options=...)`` in its own module). Its
+options are the keys of ``[plant]`` beside ``name``; an unknown key is an error naming the plant.
+The built-in plants are the modules of this package (found by scan); other packages add theirs
+through the entry-point group ``mjx_vehicle.plants``.
+"""
 
 from __future__ import annotations
 
 import abc
+from dataclasses import dataclass
 
 import numpy as np
 
 from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.registry import Choice, Registry
 
 
 class Plant(abc.ABC):
@@ -63,3 +73,14 @@ class Plant(abc.ABC):
         if requirement == "simulator":
             return cls.simulator is not Plant.simulator
         raise ValueError(f"unknown plant requirement {requirement!r}")
+
+
+PLANTS: Registry[type[Plant]] = Registry("plant", group="mjx_vehicle.plants", scan="mjx_vehicle.plants")
+
+
+@dataclass(frozen=True)
+class PlantConfig(Choice):
+    """Config section ``[plant]``: a registered plant (``name``) and its options (flat beside it)."""
+
+    registry = PLANTS
+    name: str = "kinematic"

@@ -37,7 +37,7 @@ from mujoco import batch as mjbatch
 
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
-from mjx_vehicle.plants.mjcf import CarGeometry
+from mjx_vehicle.plants.car_geometry import CarGeometry
 from mjx_vehicle.tyres import MagicFormula, TyreParams
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -80,7 +80,7 @@ class CarPhysics:
 
     Args:
         model: the compiled MJCF car (with the Magic Formula edits when ``tyres`` is given).
-        geometry: what :func:`~mjx_vehicle.plants.mjcf.inspect_car` read off it.
+        geometry: what :func:`~mjx_vehicle.plants.car_geometry.inspect_car` read off it.
         vehicle: control limits and period.
         disturbance: the realised δ(t): ``velocity`` / ``force`` modes push the chassis (a gust),
             ``road`` moves the road under the tyres (needs ``tyres``).

@@ -11,8 +11,7 @@ from mjx_vehicle.conventions import SPEED, STEER, VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.integrators import rk4_step
-from mjx_vehicle.plants import PLANTS
-from mjx_vehicle.plants.base import Plant
+from mjx_vehicle.plants.base import PLANTS, Plant
 
 
 @dataclass(frozen=True)

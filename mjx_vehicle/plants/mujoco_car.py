@@ -24,10 +24,10 @@ import numpy as np
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.plants import PLANTS
-from mjx_vehicle.plants.base import Plant
+from mjx_vehicle.plants.base import PLANTS, Plant
+from mjx_vehicle.plants.car_geometry import inspect_car
 from mjx_vehicle.plants.car_physics import CarPhysics, TyreModel
-from mjx_vehicle.plants.mjcf import build_spec, inspect_car, resolve_xml
+from mjx_vehicle.plants.mjcf import build_spec, resolve_xml
 from mjx_vehicle.tyres import TyreParams
 
 TYRES = ("contact", "magic-formula")

@@ -1,34 +1,68 @@
-"""The RK4 one-/k-step loss (paper Eq. 12), the trainer, and checkpoints.
+"""The RK4 one-/k-step loss (paper Eq. 12), the trainer and its config (``[training]``).
 
-The trainer sees transitions ``(x_t, u_t, x_{t+1})`` only; which plant produced them does not matter.
+The trainer sees transitions ``(x_t, u_t, x_{t+1})`` only; which plant produced them does not
+matter. Collecting them (D_rand, the D_task rounds) drives a plant and lives in
+:mod:`experiments.collect`; saving and loading a trained residual in :mod:`controllers.checkpoint`.
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
-import json
 import math
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path as FilePath
 
 import numpy as np
 import torch
 
-from controllers.excitation import Excitation
 from controllers.models import PredictiveModel, learned_model
-from controllers.residuals import RESIDUALS, Residual
+from controllers.residuals import Residual
 from controllers.transitions import RANDOM, TASK, Transitions
-from mjx_vehicle import __version__
 from mjx_vehicle.conventions import STATE_NAMES, VehicleParams
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.io import atomic_path
 
 SPLITS = ("episode", "transition")
 
-__all__ = ["RANDOM", "TASK", "Trainer", "TrainingConfig", "Transitions", "load_checkpoint", "save_checkpoint"]
+__all__ = ["RANDOM", "TASK", "Excitation", "Trainer", "TrainingConfig", "Transitions"]
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """Section ``[training.excitation]``: how D_rand's episodes start and what controls they get.
+
+    Each episode starts at a random point of the path with a random heading offset, speed and
+    steering; controls are piecewise-constant, uniform over the full bounds (a in ±a_max, ω in
+    ±ω_max — beyond Σ's std of 0.71 rad/s), held for a random number of control periods, and biased
+    back when the speed or the steering leaves its band.
+
+    Attributes:
+        heading: start heading offset, uniform in ±heading (rad).
+        speed: start speed, uniform in [speed[0], speed[1]] × the path's top speed.
+        steer: start steering, uniform in ±steer (rad).
+        hold: a control is held for a whole number of periods drawn from [hold[0], hold[1]].
+        speed_max: the acceleration turns negative above speed_max × the top speed (and positive below 0).
+        steer_max: the steering rate turns back toward 0 beyond ±steer_max (rad).
+        max_distance: an episode ends when the car is farther than this from the path (m).
+    """
+
+    heading: float = 0.6
+    speed: tuple[float, float] = (0.3, 1.3)
+    steer: float = 0.3
+    hold: tuple[int, int] = (2, 12)
+    speed_max: float = 1.5
+    steer_max: float = 0.8
+    max_distance: float = 8.0
+
+    def __post_init__(self):
+        if not (0 <= self.speed[0] <= self.speed[1] and 1 <= self.hold[0] <= self.hold[1]):
+            raise UsageError(
+                "training.excitation.speed and .hold must be ordered ranges (speed ≥ 0, hold ≥ 1), "
+                f"got {list(self.speed)}, {list(self.hold)}"
+            )
+        for key in ("heading", "steer", "speed_max", "steer_max", "max_distance"):
+            if getattr(self, key) < 0:
+                raise UsageError(f"training.excitation.{key} must be ≥ 0, got {getattr(self, key)}")
 
 
 @dataclass(frozen=True)
@@ -45,7 +79,7 @@ class TrainingConfig:
             patience: epochs without a better validation loss before stopping; rollout_steps: k of
             the k-step loss (1 = the paper's Eq. 12); weight_decay: Adam's L2 penalty.
         rand_episodes, rand_duration: size of D_rand (random-excitation episodes of that many seconds).
-        excitation: how D_rand excites the plant (:class:`controllers.excitation.Excitation`).
+        excitation: how D_rand excites the plant (:class:`Excitation`).
     """
 
     lr: float = 5e-4
@@ -245,58 +279,3 @@ class Trainer:
         history["wall_s"] = time.perf_counter() - start
         history["val_errors"] = error_report(model, nominal, data.select(val_idx), dt) if len(val_idx) else {}
         return history
-
-
-# ------------------------------------------------------------------------------------ checkpoints
-
-CHECKPOINT_FORMAT = 1
-
-
-def save_checkpoint(file: str | FilePath, residual: Residual, vehicle: VehicleParams, plant: str, extra: dict) -> None:
-    header = {
-        "format": CHECKPOINT_FORMAT,
-        **residual.header(),
-        "plant": plant,
-        "dt": vehicle.dt,
-        "wheelbase": vehicle.wheelbase,
-        "code_version": __version__,
-        **extra,
-    }
-    with atomic_path(file) as tmp:
-        torch.save({"header": json.dumps(header), "state_dict": residual.state_dict()}, tmp)
-
-
-def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, kind: str | None = None):
-    """``(residual, header)`` from a checkpoint; a corrupt or mismatched one raises UsageError."""
-    file = FilePath(file)
-    if not file.is_file():
-        raise UsageError(f"checkpoint not found: {file}")
-    try:
-        blob = torch.load(file, map_location="cpu", weights_only=True)
-        header = json.loads(blob["header"])
-        state = blob["state_dict"]
-    except Exception as exc:
-        raise UsageError(
-            f"cannot read checkpoint {file}: {type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
-        ) from None
-    if header.get("format") != CHECKPOINT_FORMAT:
-        raise UsageError(f"checkpoint {file} has format {header.get('format')!r}, expected {CHECKPOINT_FORMAT}")
-    if kind is not None and header.get("kind") != kind:
-        raise UsageError(f"checkpoint {file} holds a {header.get('kind')!r} residual; this controller needs {kind!r}")
-    if vehicle is not None:
-        for key in ("dt", "wheelbase"):
-            if abs(float(header.get(key, math.nan)) - getattr(vehicle, key)) > 1e-12:
-                raise UsageError(
-                    f"checkpoint {file} was trained with vehicle.{key}={header.get(key)}, "
-                    f"config has {getattr(vehicle, key)}"
-                )
-    try:
-        cls = RESIDUALS.get(header["kind"])
-        known = {f.name for f in dataclasses.fields(cls.Options)}
-        options = cls.Options(**{k: tuple(v) if isinstance(v, list) else v for k, v in header.items() if k in known})
-        residual = cls(options)
-        residual.load_state_dict(state)
-    except (KeyError, RuntimeError, TypeError) as exc:
-        raise UsageError(f"checkpoint {file} does not match its header: {' '.join(str(exc).split())[:200]}") from None
-    residual.eval()
-    return residual, header

@@ -3,7 +3,7 @@
 Every executor takes ``submit(fn, *args)`` and returns a :class:`concurrent.futures.Future`;
 ``wait_one`` returns one that has finished; ``slots`` is how many may run at once (the driver
 submits no more, so finished units reach the disk early). A unit is a pure function of its arguments returning
-the bytes of its files (see :mod:`experiments.study`), so the driver alone writes the study
+the bytes of its files (see :mod:`experiments.study.units`), so the driver alone writes the study
 directory: Ray workers on other machines need no shared file system.
 """
 

@@ -1,57 +1,22 @@
-"""D_rand: random excitation of a plant around a path, covering the envelope that MPPI explores.
-
-The collector only resets and steps the plant it is given (numpy in, numpy out); which plant it
-is does not matter.
+"""Data collection that drives a plant: D_rand (random excitation around the task path, covering
+the envelope MPPI explores) and the D_task rounds of data aggregation (the current learned model
+controls the task). The trainer (:mod:`controllers.trainer`) only sees the transitions.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from controllers.transitions import RANDOM, Transitions
+from controllers.families.learned import learned_name
+from controllers.registry import CONTROLLERS
+from controllers.residuals import Residual
+from controllers.trainer import Excitation
+from controllers.transitions import RANDOM, TASK, Transitions
+from experiments.config import Config
+from experiments.runner import World, controller_context
 from mjx_vehicle.conventions import POSITION, SPEED, STEER, YAW, VehicleParams, X, Y
-from mjx_vehicle.errors import UsageError
+from mjx_vehicle.episode import EpisodeLog, run_episode
 from mjx_vehicle.paths import Path
-
-
-@dataclass(frozen=True)
-class Excitation:
-    """Section ``[training.excitation]``: how D_rand's episodes start and what controls they get.
-
-    Each episode starts at a random point of the path with a random heading offset, speed and
-    steering; controls are piecewise-constant, uniform over the full bounds (a in ±a_max, ω in
-    ±ω_max — beyond Σ's std of 0.71 rad/s), held for a random number of control periods, and biased
-    back when the speed or the steering leaves its band.
-
-    Attributes:
-        heading: start heading offset, uniform in ±heading (rad).
-        speed: start speed, uniform in [speed[0], speed[1]] × the path's top speed.
-        steer: start steering, uniform in ±steer (rad).
-        hold: a control is held for a whole number of periods drawn from [hold[0], hold[1]].
-        speed_max: the acceleration turns negative above speed_max × the top speed (and positive below 0).
-        steer_max: the steering rate turns back toward 0 beyond ±steer_max (rad).
-        max_distance: an episode ends when the car is farther than this from the path (m).
-    """
-
-    heading: float = 0.6
-    speed: tuple[float, float] = (0.3, 1.3)
-    steer: float = 0.3
-    hold: tuple[int, int] = (2, 12)
-    speed_max: float = 1.5
-    steer_max: float = 0.8
-    max_distance: float = 8.0
-
-    def __post_init__(self):
-        if not (0 <= self.speed[0] <= self.speed[1] and 1 <= self.hold[0] <= self.hold[1]):
-            raise UsageError(
-                "training.excitation.speed and .hold must be ordered ranges (speed ≥ 0, hold ≥ 1), "
-                f"got {list(self.speed)}, {list(self.hold)}"
-            )
-        for key in ("heading", "steer", "speed_max", "steer_max", "max_distance"):
-            if getattr(self, key) < 0:
-                raise UsageError(f"training.excitation.{key} must be ≥ 0, got {getattr(self, key)}")
 
 
 def collect_random(
@@ -118,3 +83,17 @@ def collect_random(
         if controls:
             parts.append(Transitions.from_trajectory(np.array(states), np.array(controls), np.array(times), RANDOM, e))
     return Transitions.concat(parts)
+
+
+def collect_task(cfg: Config, world: World, residual: Residual, round_: int) -> tuple[EpisodeLog, Transitions]:
+    """One D_task round: the learned-model controller of ``residual`` (its current weights) drives
+    the task on ``world`` for ``cfg.duration`` seconds at seed ``cfg.seed + round_``.
+
+    Returns ``(log, transitions)``: the episode log and its transitions (source TASK, episode id
+    ``10_000 + round_``).
+    """
+    name = learned_name(cfg.residual.kind)
+    controller = CONTROLLERS.get(name)(controller_context(cfg, world, seed=cfg.seed + round_, residual=residual))
+    meta = {"plant": cfg.plant.name, "controller": name}
+    log = run_episode(world.plant, controller, world.path, cfg.duration, cfg.seed + round_, cfg.episode, meta)
+    return log, Transitions.from_trajectory(log.state, log.control, log.t, TASK, 10_000 + round_)

@@ -1,0 +1,71 @@
+"""Checkpoints of trained residuals: one ``model.pt`` holding a JSON header (format, the residual's
+kind and options, the plant, dt and wheelbase it was trained with, the code version) and the state
+dict; read back with ``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path as FilePath
+
+import torch
+
+from controllers.residuals import RESIDUALS, Residual
+from mjx_vehicle import __version__
+from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.io import atomic_path
+
+CHECKPOINT_FORMAT = 1
+
+
+def save_checkpoint(file: str | FilePath, residual: Residual, vehicle: VehicleParams, plant: str, extra: dict) -> None:
+    header = {
+        "format": CHECKPOINT_FORMAT,
+        **residual.header(),
+        "plant": plant,
+        "dt": vehicle.dt,
+        "wheelbase": vehicle.wheelbase,
+        "code_version": __version__,
+        **extra,
+    }
+    with atomic_path(file) as tmp:
+        torch.save({"header": json.dumps(header), "state_dict": residual.state_dict()}, tmp)
+
+
+def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, kind: str | None = None):
+    """``(residual, header)`` from a checkpoint; a corrupt or mismatched one raises UsageError."""
+    file = FilePath(file)
+    if not file.is_file():
+        raise UsageError(f"checkpoint not found: {file}")
+    try:
+        blob = torch.load(file, map_location="cpu", weights_only=True)
+        header = json.loads(blob["header"])
+        state = blob["state_dict"]
+    except Exception as exc:
+        raise UsageError(
+            f"cannot read checkpoint {file}: {type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+        ) from None
+    if header.get("format") != CHECKPOINT_FORMAT:
+        raise UsageError(f"checkpoint {file} has format {header.get('format')!r}, expected {CHECKPOINT_FORMAT}")
+    if kind is not None and header.get("kind") != kind:
+        raise UsageError(f"checkpoint {file} holds a {header.get('kind')!r} residual; this controller needs {kind!r}")
+    if vehicle is not None:
+        for key in ("dt", "wheelbase"):
+            if abs(float(header.get(key, math.nan)) - getattr(vehicle, key)) > 1e-12:
+                raise UsageError(
+                    f"checkpoint {file} was trained with vehicle.{key}={header.get(key)}, "
+                    f"config has {getattr(vehicle, key)}"
+                )
+    try:
+        cls = RESIDUALS.get(header["kind"])
+        known = {f.name for f in dataclasses.fields(cls.Options)}
+        options = cls.Options(**{k: tuple(v) if isinstance(v, list) else v for k, v in header.items() if k in known})
+        residual = cls(options)
+        residual.load_state_dict(state)
+    except (KeyError, RuntimeError, TypeError) as exc:
+        raise UsageError(f"checkpoint {file} does not match its header: {' '.join(str(exc).split())[:200]}") from None
+    residual.eval()
+    return residual, header

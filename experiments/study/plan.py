@@ -1,0 +1,137 @@
+"""``[study]`` expanded into its units: one training per (plant, path, residual kind), the episodes
+of every evaluation (unseen phases, the paper's phase, other paths and CSV paths, plant variants),
+and the side-by-side videos."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from pathlib import Path as FilePath
+
+from controllers.families.learned import residual_kind
+from controllers.registry import CONTROLLERS, NOMINAL, ControllerConfig
+from experiments.config import Config, StudyConfig, dumps, with_setting
+from experiments.study.vocabulary import (
+    PAPER,
+    PHASES,
+    Episode,
+    Plan,
+    Training,
+    Video,
+    episode_name,
+    with_controller,
+    with_path,
+    with_phase,
+)
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.plants import PLANTS
+
+
+def applies(controller: str, plant: str) -> bool:
+    """Whether ``controller`` can drive ``plant`` (what its registration ``requires`` the plant offers)."""
+    return all(PLANTS.get(plant).offers(r) for r in CONTROLLERS.entry(controller).requires)
+
+
+def seeds_of(study: StudyConfig, controller: str) -> tuple[int, ...]:
+    """The unseen-phase seeds a controller runs: ``reduced_seeds`` for the expensive ones in ``reduced``."""
+    return study.reduced_seeds if controller in study.reduced else study.seeds
+
+
+def csv_file(file: str) -> FilePath:
+    """A ``study.csv_paths`` entry: relative to the working directory, else to this package (the
+    CSV paths that ship with it, ``paths/lane_change.csv``)."""
+    here = FilePath(file)
+    shipped = FilePath(__file__).parent.parent / file
+    return shipped if not here.is_file() and shipped.is_file() else here
+
+
+def training_key(cfg: Config, plant: str, path: str, kind: str) -> str:
+    digest = hashlib.sha256(dumps(cfg).encode()).hexdigest()[:12]
+    return f"{plant}_{path}_{kind}-{digest}"
+
+
+def training_config(base: Config, path_fields: dict, kind: str, seed: int) -> Config:
+    """What ``train`` gets for one residual: the plant's config on that path, the paper's phase,
+    the training seed; the study and controller sections reset (they do not affect the model)."""
+    cfg = with_phase(with_path(base, path_fields), random=False)
+    return dataclasses.replace(
+        cfg, seed=seed, residual=cfg.residual.switch(kind), controller=ControllerConfig(), study=StudyConfig()
+    )
+
+
+def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
+    """Expand ``[study]`` into its units (validating it: a learned controller needs its kind in
+    ``residuals``, a variant a plant of the study)."""
+    study = cfg.study
+    needs = {c: residual_kind(c) for c in study.controllers}  # the residual kind a learned controller needs
+    for c, kind in needs.items():
+        if kind is not None and kind not in study.residuals:
+            raise UsageError(f"study.controllers has {c}, which needs study.residuals to include {kind!r}")
+    for spec in study.variants:
+        if spec.partition(":")[0] not in PLANTS:
+            raise UsageError(f"study.variants entry {spec!r} names no registered plant ({', '.join(PLANTS)})")
+    path_configs = {p: {"name": p, "file": ""} for p in study.paths}
+    for file in study.csv_paths:
+        file = str(csv_file(file))
+        stem = FilePath(file).stem
+        if stem in path_configs:
+            raise UsageError(f"study.csv_paths: {file} has the name of another path ({stem})")
+        path_configs[stem] = {"name": stem, "file": file}
+    learned = [c for c in study.controllers if needs[c]]
+    trainings: dict[tuple[str, str, str], Training] = {}
+    for plant in study.plants:
+        for path in study.paths:
+            for kind in study.residuals:
+                tc = training_config(plant_configs[plant], path_configs[path], kind, study.train_seed)
+                trainings[(plant, path, kind)] = Training(plant, path, kind, training_key(tc, plant, path, kind), tc)
+
+    episodes: dict[str, Episode] = {}
+
+    def add(plant: str, path: str, controller: str, seed: int, evaluation: str, trained_on: str = "") -> None:
+        base = plant_configs[plant]
+        if evaluation not in (PHASES, PAPER):
+            base = with_setting(base, evaluation.partition(":")[2])
+        ec = with_controller(with_phase(with_path(base, path_configs[path]), evaluation == PHASES), controller)
+        ec = dataclasses.replace(ec, seed=seed)
+        key = ""
+        if needs[controller]:
+            training = trainings[(plant, trained_on or path, needs[controller])]
+            key, trained_on = training.key, trained_on or path
+            ec = with_controller(ec, controller, model=f"models/{key}/model.pt")
+        ep = Episode(plant, path, controller, seed, evaluation, trained_on, ec, key)
+        episodes[ep.name] = ep
+
+    for plant in study.plants:
+        usable = [c for c in study.controllers if applies(c, plant)]
+        for path in study.paths:
+            for c in usable:
+                for s in seeds_of(study, c):
+                    add(plant, path, c, s, PHASES)
+            for c in (c for c in usable if c not in study.reduced):
+                for s in study.paper_seeds:
+                    add(plant, path, c, s, PAPER)
+        if study.transfer:
+            for path in path_configs:
+                if path not in study.paths:  # a CSV path: the baselines on it too
+                    for c in (c for c in usable if c not in study.reduced and not needs[c]):
+                        for s in study.paper_seeds:
+                            add(plant, path, c, s, PAPER)
+                for c in (c for c in usable if needs[c]):
+                    for trained_on in (p for p in study.paths if p != path):
+                        for s in study.paper_seeds:
+                            add(plant, path, c, s, PAPER, trained_on)
+        for spec in (v for v in study.variants if v.partition(":")[0] == plant):
+            for path in study.paths:
+                for c in (c for c in usable if c not in study.reduced):
+                    for s in study.paper_seeds:
+                        add(plant, path, c, s, spec)
+
+    videos: dict[str, Video] = {}
+    if study.videos and learned and study.paper_seeds:
+        for plant in study.plants:  # a plant with no scene is drawn with the MuJoCo car (pose_stand_in)
+            for path in study.paths:
+                names = tuple(episode_name(plant, path, c, study.paper_seeds[0], PAPER) for c in (NOMINAL, learned[0]))
+                if all(n in episodes for n in names):
+                    v = Video(plant, path, names, (NOMINAL, learned[0]))
+                    videos[v.name] = v
+    return Plan({t.key: t for t in trainings.values()}, episodes, videos, path_configs)

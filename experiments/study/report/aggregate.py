@@ -1,0 +1,120 @@
+"""Rows of numbers from a study's episodes: mean and std over seeds of every table metric per
+(plant, path, controller, evaluation, trained_on), and each learned controller's ratios against
+nominal MPPI and the observer in the same evaluation."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+from controllers.families.learned import residual_kind
+from controllers.registry import NOMINAL
+from experiments.config import Config
+from experiments.study.vocabulary import OBSERVER, PAPER, PHASES
+
+TABLE_METRICS = (
+    ("rmse_x", "X error (m)"),
+    ("rmse_y", "Y error (m)"),
+    ("rmse_yaw", "Yaw error (rad)"),
+    ("rmse_position", "Position RMSE (m)"),
+    ("cross_track_rmse", "Cross-track RMSE (m)"),
+    ("cross_track_max", "Cross-track max (m)"),
+    ("steer_rate_std", "Steer-rate std (rad/s)"),
+    ("accel_rate_std", "Accel-rate std (m/s³)"),
+    ("fallback_fraction", "Fallback share"),
+)
+
+
+def stat(values: list) -> dict:
+    v = np.array([np.nan if x is None else x for x in values], dtype=float)
+    if not np.isfinite(v).any():
+        return {"mean": None, "std": None}
+    return {"mean": float(np.nanmean(v)), "std": float(np.nanstd(v))}
+
+
+def aggregate(plan_, store) -> list[dict]:
+    """One row per (plant, path, controller, evaluation, trained_on) in plan order: mean and std
+    over the seeds that ran of every table metric, with counts of seeds, failed and errored runs."""
+    groups: dict[tuple, list] = defaultdict(list)
+    for name, ep in plan_.episodes.items():
+        groups[ep.group].append(name)
+    rows = []
+    for (plant, path, controller, evaluation, trained_on), names in groups.items():
+        runs = [store.metrics(n) for n in names]
+        ok = [r for r in runs if r is not None]
+        row = {
+            "plant": plant,
+            "path": path,
+            "controller": controller,
+            "evaluation": evaluation,
+            "trained_on": trained_on,
+            "seeds": len(names),
+            "failed": sum(bool(r["failed"]) for r in ok),
+            "errors": len(names) - len(ok),
+            "episodes": names,
+        }
+        for key, _ in TABLE_METRICS:
+            row[key] = stat([r.get(key) for r in ok])
+        rows.append(row)
+    return rows
+
+
+def evaluation_label(row: dict) -> str:
+    """How a row's evaluation reads in the tables."""
+    if row["evaluation"] == PHASES:
+        return f"{row['seeds']} unseen phase{'s' if row['seeds'] > 1 else ''}"
+    if row["evaluation"] == PAPER and row["trained_on"] and row["trained_on"] != row["path"]:
+        return f"model from {row['trained_on']}"
+    if row["evaluation"] == PAPER:
+        return "paper's phase"
+    return row["evaluation"].partition(":")[2]
+
+
+def find_row(rows: list[dict], **match) -> dict | None:
+    for r in rows:
+        if all(r[k] == v for k, v in match.items()):
+            return r
+    return None
+
+
+def ratio(a: dict, b: dict | None, key: str) -> float | None:
+    if b is None or a[key]["mean"] is None or b[key]["mean"] in (None, 0.0):
+        return None
+    return a[key]["mean"] / b[key]["mean"]
+
+
+def transfer_rows(cfg: Config, rows: list[dict]) -> list[dict]:
+    """Each learned controller under each evaluation with its X and Y RMSE ratios against nominal
+    MPPI and against the observer (``dob-mppi``) in the same evaluation on the same plant and path."""
+    out = []
+    for r in rows:
+        if residual_kind(r["controller"]) is None:
+            continue
+        evaluation = r["evaluation"]
+        base = {"plant": r["plant"], "path": r["path"], "evaluation": evaluation, "trained_on": ""}
+        nominal = find_row(rows, controller=NOMINAL, **base)
+        observer = find_row(rows, controller=OBSERVER, **base)
+        if evaluation == PAPER and r["trained_on"] != r["path"]:
+            kind = "(c) path not trained on"
+        elif evaluation == PAPER:
+            kind = "(a) trained δ(t)"
+        elif evaluation == "phases":
+            kind = "(b) unseen δ(t)"
+        else:
+            kind = "(d) plant variant"
+        out.append(
+            {
+                "row": r,
+                "kind": kind,
+                "label": evaluation_label(r),
+                "vs_nominal": (ratio(r, nominal, "rmse_x"), ratio(r, nominal, "rmse_y")),
+                "vs_observer": (ratio(r, observer, "rmse_x"), ratio(r, observer, "rmse_y")),
+                "position": (ratio(r, nominal, "rmse_position"), ratio(r, observer, "rmse_position")),
+                "steer_vs_nominal": ratio(r, nominal, "steer_rate_std"),
+                "nominal_failed": nominal["failed"] if nominal else None,
+                "observer_failed": observer["failed"] if observer else None,
+            }
+        )
+    order = {"(a) trained δ(t)": 0, "(b) unseen δ(t)": 1, "(c) path not trained on": 2, "(d) plant variant": 3}
+    return sorted(out, key=lambda t: (t["row"]["plant"], order[t["kind"]], t["row"]["controller"]))

@@ -1,0 +1,87 @@
+"""The paper's figures from a study's episode logs: trajectory overlays and error over time (Fig. 3),
+box plots of the absolute X / Y errors (Fig. 4) and control-rate densities (Fig. 5)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path as FilePath
+
+import numpy as np
+
+from experiments.config import Config
+from experiments.runner import build_path
+from experiments.study.vocabulary import PAPER, PHASES, with_path
+from mjx_vehicle.io import atomic_path
+
+
+def _load(store, name: str):
+    from mjx_vehicle.episode import EpisodeLog
+
+    f = store.out / "episodes" / f"{name}.npz"
+    return EpisodeLog.load(f) if f.is_file() else None
+
+
+def write_figures(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -> list[FilePath]:
+    """Trajectory overlays and error over time (per plant and path, the paper's phase or the first
+    unseen phase), box plots of the absolute X / Y errors and control-rate densities (per plant,
+    over the unseen phases)."""
+    from mjx_vehicle.metrics import control_rates
+    from mjx_vehicle.plotting import plot_error_boxes, plot_error_over_time, plot_rate_densities, plot_trajectory
+
+    study, figures, written = cfg.study, store.out / "figures", []
+    for plant in study.plants:
+        boxes: dict[str, dict] = {}
+        rates: dict[str, list] = defaultdict(list)
+        paper_rates: dict[str, list] = defaultdict(list)
+        for path in study.paths:
+            evaluation, seed = (PAPER, study.paper_seeds[0]) if study.paper_seeds else (PHASES, study.seeds[0])
+            logs = {}
+            for ep in plan_.episodes.values():
+                if (ep.plant, ep.path, ep.evaluation, ep.seed) == (plant, path, evaluation, seed) and ep.trained_on in (
+                    "",
+                    path,
+                ):
+                    log = _load(store, ep.name)
+                    if log is not None:
+                        logs[ep.controller] = log
+                        if evaluation == PAPER:
+                            paper_rates[ep.controller].append(control_rates(log))
+            if logs:
+                ref = build_path(with_path(plant_configs[plant], plan_.path_configs[path]))
+                title = f"{path} on {plant} ({'paper' if evaluation == PAPER else 'unseen'} phase, seed {seed})"
+                for stem in ("trajectories", "error"):
+                    file = figures / f"{stem}_{plant}_{path}.png"
+                    with atomic_path(file) as tmp:
+                        if stem == "trajectories":
+                            plot_trajectory(logs, ref, tmp, title=title)
+                        else:
+                            plot_error_over_time(logs, tmp, title=f"position error: {title}")
+                    written.append(file)
+            panel: dict[str, list] = defaultdict(list)
+            for ep in plan_.episodes.values():
+                if (ep.plant, ep.path, ep.evaluation) == (plant, path, PHASES):
+                    log = _load(store, ep.name)
+                    if log is None:
+                        continue
+                    panel[ep.controller].append(np.abs(log.state[:, :2] - log.reference[:, :2]))
+                    rates[ep.controller].append(control_rates(log))
+            if panel:
+                boxes[path] = {c: np.concatenate(v) for c, v in panel.items()}
+        if boxes:
+            file = figures / f"boxplot_{plant}.png"
+            with atomic_path(file) as tmp:
+                plot_error_boxes(boxes, tmp, title=f"absolute errors on {plant}, unseen phases (all seeds)")
+            written.append(file)
+        for stem, got, label in (
+            (f"kde_{plant}", rates, "unseen phases"),
+            (f"kde_{plant}_paper", paper_rates, "paper's phase"),
+        ):
+            if got:
+                pooled = {
+                    c: (np.concatenate([a for a, _ in v]), np.concatenate([s for _, s in v])) for c, v in got.items()
+                }
+                file = figures / f"{stem}.png"
+                with atomic_path(file) as tmp:
+                    plot_rate_densities(pooled, tmp, title=f"control-rate densities on {plant}, {label}, all paths")
+                written.append(file)
+    return written

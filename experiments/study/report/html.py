@@ -1,0 +1,74 @@
+"""``report.html``: one self-contained page (images inline as base64, videos linked) with a
+load-time check that counts broken images (the slow browser test reads it)."""
+
+from __future__ import annotations
+
+import base64
+import html
+from pathlib import Path as FilePath
+
+from experiments.config import Config, dumps
+
+CSS = """
+body{font:14px/1.45 system-ui,sans-serif;margin:24px auto;max-width:1400px;padding:0 16px;color:#222}
+table{border-collapse:collapse;margin:8px 0 20px;font-size:12.5px}
+td,th{border:1px solid #ccc;padding:3px 7px;text-align:left}th{background:#f2f2f2}
+img{max-width:100%;border:1px solid #ddd;margin:4px 0}pre{background:#f7f7f7;padding:8px;overflow:auto;font-size:12px}
+.fig{display:inline-block;vertical-align:top;width:48%;margin-right:1%}li{margin:2px 0}
+"""
+
+
+CHECK = """
+window.addEventListener('load', function () {
+  var imgs = Array.from(document.images);
+  var broken = imgs.filter(function (i) { return !(i.complete && i.naturalWidth > 0); }).length;
+  document.documentElement.setAttribute('data-images', String(imgs.length));
+  document.documentElement.setAttribute('data-broken-images', String(broken));
+});
+"""
+
+
+def _html_table(head: list[str], body: list[list[str]]) -> str:
+    rows = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>" for cells in body)
+    return "<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>" + rows + "</table>"
+
+
+def _list(items) -> str:
+    return html.escape(", ".join(items))
+
+
+def _img(file: FilePath) -> str:
+    data = base64.b64encode(file.read_bytes()).decode()
+    name = html.escape(file.stem)
+    return f'<div class="fig"><img alt="{name}" src="data:image/png;base64,{data}"><br>{name}</div>'
+
+
+def report_html(
+    cfg: Config, tables: dict[str, tuple], findings: list[str], figures: list[FilePath], videos: dict[str, tuple]
+) -> str:
+    parts = [
+        "<!doctype html><html><head><meta charset='utf-8'><title>mjx-vehicle study</title>",
+        f"<style>{CSS}</style><script>{CHECK}</script></head><body>",
+        "<h1>mjx-vehicle study</h1>",
+        f"<p>Plants: {_list(cfg.study.plants)}; paths: {_list(cfg.study.paths)}; "
+        f"controllers: {_list(cfg.study.controllers)}; residuals: {_list(cfg.study.residuals) or 'none'}; "
+        f"{len(cfg.study.seeds)} unseen-phase seeds, {len(cfg.study.paper_seeds)} at the paper's phase. "
+        "Mean ± std over seeds. Every number on this page is computed from the study directory.</p>",
+        "<h2>Table II (the paper's layout)</h2>",
+        _html_table(*tables["table2"]),
+        "<h2>Where ICODE-MPPI loses</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in findings) + "</ul>",
+        _html_table(*tables["losses"]),
+        "<h2>Transfer: every learned controller, against nominal MPPI and the observer</h2>",
+        _html_table(*tables["transfer"]),
+        "<h2>All controllers</h2>",
+        _html_table(*tables["full"]),
+        "<h2>Training</h2>",
+        _html_table(*tables["training"]),
+        "<h2>Figures</h2>",
+        "".join(_img(f) for f in figures),
+        "<h2>Videos</h2><ul>",
+    ]
+    for name, (file, labels) in videos.items():
+        parts.append(f"<li><a href='{html.escape(file)}'>{html.escape(name)}</a> (left to right: {_list(labels)})</li>")
+    parts += ["</ul>", "<h2>Config</h2>", f"<pre>{html.escape(dumps(cfg))}</pre>", "</body></html>"]
+    return "\n".join(parts)

@@ -1,0 +1,175 @@
+"""The study's tables, each ``(head, body)`` of strings: Table II in the paper's layout, every
+controller (full), the transfer table and the training table; written as Markdown and CSV."""
+
+from __future__ import annotations
+
+import json
+
+from controllers.families.learned import residual_kind
+from controllers.registry import NOMINAL
+from experiments.config import Config
+from experiments.study.report.aggregate import TABLE_METRICS, evaluation_label, find_row, transfer_rows
+from experiments.study.vocabulary import PAPER, PHASES
+
+PAPER_TABLE_II = {
+    "ellipse": {"mppi": (0.589, 0.557, 0.231), "icode-mppi": (0.448, 0.171, 0.244)},
+    "sine": {"mppi": (0.681, 0.314, 0.214), "icode-mppi": (0.587, 0.213, 0.266)},
+    "figure8": {"mppi": (0.655, 0.589, 0.259), "icode-mppi": (0.442, 0.216, 0.267)},
+}
+"""The paper's Table II (X, Y, yaw RMSE): kinematic bicycle with δ(t), trained and tested under
+the same δ(t), one run each (reference/icode-mppi-paper.tex)."""
+
+
+PATH_TITLES = {"ellipse": "Ellipse", "sine": "Sine-wave", "figure8": "Figure-8"}
+
+
+PAPER_PLANT = "kinematic"
+
+
+ICODE = "icode-mppi"
+
+
+def cell(stat: dict, digits: int = 3) -> str:
+    if stat["mean"] is None:
+        return "—"
+    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+def markdown(head: list[str], body: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(cells) + " |" for cells in body]
+    return "\n".join(lines) + "\n"
+
+
+def csv_text(head: list[str], body: list[list[str]]) -> str:
+    def quote(c: str) -> str:
+        return f'"{c}"' if "," in c or '"' in c else c
+
+    return "\n".join(",".join(quote(c) for c in line) for line in [head, *body]) + "\n"
+
+
+def table2(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
+    """The paper's Table II layout: per plant and path, MPPI against ICODE-MPPI — the paper's
+    published numbers (kinematic plant only), ours at the paper's phase, ours over unseen phases."""
+    study = cfg.study
+    head = ["Plant", "Trajectory", "Method", "X Error (m)", "Y Error (m)", "Yaw Error (rad)", "Runs"]
+    body = []
+    methods = [c for c in (NOMINAL, ICODE) if c in study.controllers]
+    for plant in study.plants:
+        for path in study.paths:
+            title = PATH_TITLES.get(path, path)
+            if plant == PAPER_PLANT and path in PAPER_TABLE_II:
+                for c in (NOMINAL, ICODE):
+                    x, y, yaw = PAPER_TABLE_II[path][c]
+                    body.append(
+                        [plant, title, f"{_method(c)} (paper)", f"{x:.3f}", f"{y:.3f}", f"{yaw:.3f}", "published"]
+                    )
+            for evaluation, label in ((PAPER, "paper's phase"), (PHASES, "unseen phases")):
+                for c in methods:
+                    r = find_row(
+                        rows,
+                        plant=plant,
+                        path=path,
+                        controller=c,
+                        evaluation=evaluation,
+                        trained_on=path if residual_kind(c) else "",
+                    )
+                    if r is None:
+                        continue
+                    runs = (
+                        f"{r['seeds']} seed{'s' if r['seeds'] > 1 else ''}"
+                        + (f", {r['failed']} failed" if r["failed"] else "")
+                        + (f", {r['errors']} errors" if r["errors"] else "")
+                    )
+                    body.append(
+                        [
+                            plant,
+                            title,
+                            f"{_method(c)}, {label}",
+                            *(cell(r[k]) for k in ("rmse_x", "rmse_y", "rmse_yaw")),
+                            runs,
+                        ]
+                    )
+    return head, body
+
+
+def _method(controller: str) -> str:
+    return {NOMINAL: "MPPI", ICODE: "ICODE-MPPI"}.get(controller, controller)
+
+
+def full_table(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
+    """Every controller on its own path, at the paper's phase and over unseen phases."""
+    head = ["Plant", "Trajectory", "Evaluation", "Method", *(label for _, label in TABLE_METRICS), "Failed", "Errors"]
+    body = []
+    for r in rows:
+        if r["trained_on"] not in ("", r["path"]) or r["evaluation"] not in ("phases", "paper"):
+            continue
+        cells = [r["plant"], r["path"], evaluation_label(r), r["controller"]]
+        cells += [cell(r[k]) for k, _ in TABLE_METRICS]
+        cells += [f"{r['failed']}/{r['seeds']}", str(r["errors"])]
+        body.append(cells)
+    return head, body
+
+
+def _pair(x: float | None, y: float | None) -> str:
+    return "—" if x is None or y is None else f"{x:.2f} / {y:.2f}"
+
+
+def _count(n: int | None) -> str:
+    return "—" if n is None else str(n)
+
+
+def transfer_table(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
+    head = [
+        "Plant", "Evaluation", "Trajectory", "Trained on", "Method", "X / Y RMSE (m)",
+        "X / Y ÷ mppi", "X / Y ÷ dob-mppi", "Position ÷ mppi / ÷ dob-mppi", "Steer-rate std ÷ mppi",
+        "Fallback share", "Failed", "Failed: mppi / dob-mppi",
+    ]  # fmt: skip
+    body = []
+    for t in transfer_rows(cfg, rows):
+        r = t["row"]
+        xy = "—" if r["rmse_x"]["mean"] is None else f"{r['rmse_x']['mean']:.3f} / {r['rmse_y']['mean']:.3f}"
+        steer = "—" if t["steer_vs_nominal"] is None else f"{t['steer_vs_nominal']:.2f}"
+        fb = "—" if r["fallback_fraction"]["mean"] is None else f"{r['fallback_fraction']['mean']:.0%}"
+        body.append([
+            r["plant"], f"{t['kind']}: {t['label']}", r["path"], r["trained_on"], r["controller"], xy,
+            _pair(*t["vs_nominal"]), _pair(*t["vs_observer"]), _pair(*t["position"]), steer, fb,
+            f"{r['failed']}/{r['seeds']}" + (f" ({r['errors']} errors)" if r["errors"] else ""),
+            f"{_count(t['nominal_failed'])} / {_count(t['observer_failed'])}",
+        ])  # fmt: skip
+    return head, body
+
+
+def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
+    """Per trained model: the task episode of each aggregation round (X / Y RMSE, fallback share)
+    and the held-out one-step error against the nominal model. (Wall times are timings, not
+    results: they are in ``summary.json``, so that the tables are functions of config and seeds.)"""
+    head = [
+        "Plant",
+        "Trajectory",
+        "Residual",
+        "Rounds: task X / Y (fallback)",
+        "Held-out D_rand",
+        "Held-out D_task",
+    ]
+    body = []
+    for key, t in plan_.trainings.items():
+        err = store.error("train", key)
+        report_file = store.model_dir(key) / "training.json"
+        if err is not None or not report_file.is_file():
+            body.append([t.plant, t.path, t.kind, f"ERROR {err}" if err else "not run", "—", "—"])
+            continue
+        rep = json.loads(report_file.read_text())
+        rounds = []
+        for entry in rep["rounds"][1:]:
+            ep = entry["task_episode"]
+            rounds.append(
+                f"{ep['rmse_x']:.2f} / {ep['rmse_y']:.2f} ({ep['fallback_fraction']:.0%})"
+                + (" FAILED" if ep["failed"] else "")
+            )
+        held = [
+            f"{-rep['held_out'][s]['normalised_reduction']:+.0%}" if s in rep["held_out"] else "—"
+            for s in ("D_rand", "D_task")
+        ]
+        body.append([t.plant, t.path, t.kind, "; ".join(rounds) or "—", *held])
+    return head, body

@@ -1,0 +1,60 @@
+"""Every output of a study, from its directory: tables, figures, ``summary.json``, ``report.html``."""
+
+from __future__ import annotations
+
+import json
+
+from experiments.config import Config
+from experiments.study.report.aggregate import aggregate
+from experiments.study.report.figures import write_figures
+from experiments.study.report.findings import LOSS_HEAD, where_icode_loses
+from experiments.study.report.html import report_html
+from experiments.study.report.tables import csv_text, full_table, markdown, table2, training_table, transfer_table
+from mjx_vehicle.io import atomic_write_text, json_dumps
+
+
+def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -> dict:
+    """Write every table, figure, ``summary.json`` and ``report.html``; returns the summary."""
+    out = store.out
+    rows = aggregate(plan_, store)
+    tables = {
+        "table2": table2(cfg, rows),
+        "full": full_table(cfg, rows),
+        "transfer": transfer_table(cfg, rows),
+        "training": training_table(plan_, store),
+    }
+    findings, losses = where_icode_loses(cfg, rows)
+    tables["losses"] = (LOSS_HEAD, losses)
+    for name, (head, body) in tables.items():
+        atomic_write_text(out / "tables" / f"{name}.md", markdown(head, body))
+        atomic_write_text(out / "tables" / f"{name}.csv", csv_text(head, body))
+    atomic_write_text(
+        out / "tables" / "where_icode_loses.md",
+        "".join(f"- {f}\n" for f in findings) + "\n" + markdown(LOSS_HEAD, losses),
+    )
+    figures = write_figures(cfg, plan_, store, plant_configs)
+    videos = {
+        name: (f"videos/{name}.mp4", v.labels)
+        for name, v in plan_.videos.items()
+        if (out / "videos" / f"{name}.mp4").is_file()
+    }
+    summary = {
+        "episodes": {n: store.metrics(n) for n in plan_.episodes},
+        "errors": {
+            f"{kind} {n}": store.error(kind, n)
+            for kind, names in (("train", plan_.trainings), ("episode", plan_.episodes), ("video", plan_.videos))
+            for n in names
+            if store.error(kind, n) is not None
+        },
+        "table": [{k: v for k, v in r.items() if k != "episodes"} for r in rows],
+        "findings": findings,
+        "train_wall_s": {
+            k: json.loads((store.model_dir(k) / "training.json").read_text())["wall_s"]
+            for k in plan_.trainings
+            if (store.model_dir(k) / "training.json").is_file()
+        },
+    }
+    atomic_write_text(out / "summary.json", json_dumps(summary))
+    atomic_write_text(out / "report.html", report_html(cfg, tables, findings, figures, videos))
+    print(markdown(*tables["table2"]))
+    return summary

@@ -1,0 +1,97 @@
+"""The study's units, each a pure function of its config text and the bytes of what it needs,
+returning the bytes of the files it makes (or ``error.json``): so they run alike in this process,
+in a process pool or as Ray tasks on machines without a shared file system."""
+
+from __future__ import annotations
+
+import tempfile
+import traceback
+from pathlib import Path as FilePath
+
+from experiments.config import Config, loads
+from experiments.runner import run_config
+from experiments.study.vocabulary import with_controller
+from mjx_vehicle.io import json_dumps
+from mjx_vehicle.plants import PLANTS
+
+
+def unit_error(exc: BaseException) -> dict[str, bytes]:
+    message = f"{type(exc).__name__}: {exc}".strip()
+    detail = traceback.format_exc(limit=6)
+    return {"error.json": json_dumps({"error": " ".join(message.split())[:500], "traceback": detail}).encode()}
+
+
+def train_unit(cfg_text: str, progress: bool = False) -> dict[str, bytes]:
+    """Train one residual; the files of its model directory (or ``error.json``). ``progress``:
+    its epochs as a progress bar (a study in one process on a terminal)."""
+    from experiments.train import write_training
+
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = FilePath(tmp) / "model"
+            write_training(loads(cfg_text), out, progress=progress)
+            return {f.name: f.read_bytes() for f in sorted(out.iterdir())}
+    except Exception as exc:  # recorded; the study goes on
+        return unit_error(exc)
+
+
+def episode_unit(cfg_text: str, model: bytes | None = None) -> dict[str, bytes]:
+    """Run one episode (with the checkpoint bytes of its model, if it needs one); ``episode.npz``
+    and ``metrics.json`` (or ``error.json``)."""
+    try:
+        cfg = loads(cfg_text)
+        with tempfile.TemporaryDirectory() as tmp:
+            if model is not None:
+                (FilePath(tmp) / "model.pt").write_bytes(model)
+                cfg = with_controller(cfg, cfg.controller.name, model=str(FilePath(tmp) / "model.pt"))
+            log, metrics = run_config(cfg, record_horizon=False)
+            npz = FilePath(tmp) / "episode.npz"
+            log.save(npz)
+            return {"episode.npz": npz.read_bytes(), "metrics.json": json_dumps(metrics).encode()}
+    except Exception as exc:
+        return unit_error(exc)
+
+
+def video_unit(cfg_text: str, logs: dict[str, bytes]) -> dict[str, bytes]:
+    """Render the episodes ``logs`` (label → ``episode.npz`` bytes) side by side; ``video.mp4``.
+    The GL backend is ``MUJOCO_GL`` as this process imported MuJoCo (the CLI sets it before
+    anything imports MuJoCo; workers inherit it, Ray workers through the runtime environment)."""
+    try:
+        from experiments.runner import build_world
+        from mjx_vehicle.episode import EpisodeLog
+        from mjx_vehicle.render import render_side_by_side
+
+        cfg = loads(cfg_text)
+        world = build_world(cfg)
+        with tempfile.TemporaryDirectory() as tmp:
+            loaded = {}
+            for label, data in logs.items():
+                (FilePath(tmp) / f"{label}.npz").write_bytes(data)
+                loaded[label] = EpisodeLog.load(FilePath(tmp) / f"{label}.npz")
+            if world.plant.renderable is not None:
+                model = world.plant.renderable[0]
+            else:  # a plant with no scene (the kinematic bicycle): the MuJoCo car posed at each state
+                model = pose_stand_in(cfg, loaded)
+            out = FilePath(tmp) / "video.mp4"
+            render_side_by_side(model, loaded, world.path, out, cfg.render)
+            return {"video.mp4": out.read_bytes()}
+    except Exception as exc:
+        return unit_error(exc)
+
+
+def pose_stand_in(cfg: Config, logs: dict) -> object:
+    """Draw episodes of a plant that has no scene with the default MuJoCo car: each log gains the
+    car's ``qpos`` posed at every logged state (rear axle at x, y; yaw θ; steering δ, clamped to
+    the car's lock). Returns the car's MjModel."""
+    import numpy as np
+
+    from mjx_vehicle.disturbance import Disturbance
+
+    car = PLANTS.get("mujoco-car")(cfg.vehicle, Disturbance(enabled=False), None)
+    for log in logs.values():
+        poses = []
+        for state in log.state:
+            car.physics.reset(np.asarray(state, dtype=float))
+            poses.append(np.array(car.physics.bound("qpos")[0]))
+        log.extras["qpos"] = np.stack(poses)
+    return car.renderable[0]

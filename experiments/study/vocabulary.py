@@ -1,0 +1,113 @@
+"""The names the study's stages share: what an evaluation is called, how an episode is named, the
+units of a plan, and the config edits that make an episode's or a training's config. The planner,
+the units, the scheduler and the report all import from here, and from nothing above them."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from experiments.config import Config
+
+PHASES = "phases"
+"""Evaluation on unseen realisations of δ(t): random phases drawn from the seed."""
+
+
+PAPER = "paper"
+"""Evaluation at the paper's fixed phase of δ(t): the realisation the models were trained under."""
+
+
+OBSERVER = "dob-mppi"
+"""The observer baseline every learned controller is also compared with."""
+
+
+def episode_name(
+    plant: str, path: str, controller: str, seed: int, evaluation: str = PHASES, trained_on: str = ""
+) -> str:
+    """The one spelling of an episode's name (``episodes/NAME.npz``): the unseen-phase runs keep
+    the short name; other evaluations and a model from another path are spelled out."""
+    parts = [plant, path, controller]
+    if evaluation != PHASES:
+        parts.append(slug(evaluation))
+    if trained_on and trained_on != path:
+        parts.append(f"from-{trained_on}")
+    return "_".join(parts) + f"_s{seed}"
+
+
+def slug(text: str) -> str:
+    """A file-name-safe spelling of an evaluation (``mujoco-car:plant.friction=0.65`` → ``plant.friction-0.65``)."""
+    text = text.split(":", 1)[-1]
+    return "".join(c if c.isalnum() or c in ".-" else "-" for c in text)
+
+
+@dataclass(frozen=True)
+class Training:
+    """One residual trained on one plant and path (under the paper's phase)."""
+
+    plant: str
+    path: str
+    kind: str
+    key: str  # models/KEY: names plant, path, kind and the hash of the config that affects the model
+    config: Config
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One closed-loop episode of the study."""
+
+    plant: str
+    path: str
+    controller: str
+    seed: int
+    evaluation: str = PHASES  # PHASES, PAPER or a variant "PLANT:section.key=value"
+    trained_on: str = ""  # the path the learned model was trained on ("" when none is needed)
+    config: Config | None = field(default=None, compare=False)
+    training: str = ""  # Training.key this episode needs
+
+    @property
+    def name(self) -> str:
+        return episode_name(self.plant, self.path, self.controller, self.seed, self.evaluation, self.trained_on)
+
+    @property
+    def group(self) -> tuple[str, str, str, str, str]:
+        """What the tables aggregate over seeds."""
+        return (self.plant, self.path, self.controller, self.evaluation, self.trained_on)
+
+
+@dataclass(frozen=True)
+class Video:
+    """Nominal MPPI beside a learned controller, one plant and path, from the paper-phase episodes."""
+
+    plant: str
+    path: str
+    episodes: tuple[str, ...]
+    labels: tuple[str, ...]
+
+    @property
+    def name(self) -> str:
+        return f"{self.plant}_{self.path}"
+
+
+@dataclass
+class Plan:
+    """Every unit of a study, in the order they are listed in the tables."""
+
+    trainings: dict[str, Training]
+    episodes: dict[str, Episode]
+    videos: dict[str, Video]
+    path_configs: dict[str, dict]  # path name → [path] fields (built-in names and CSV stems)
+
+
+def with_path(cfg: Config, fields: dict) -> Config:
+    return dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, **fields))
+
+
+def with_phase(cfg: Config, random: bool) -> Config:
+    return dataclasses.replace(cfg, disturbance=dataclasses.replace(cfg.disturbance, random_phase=random))
+
+
+def with_controller(cfg: Config, controller: str, model: str = "") -> Config:
+    choice = cfg.controller.switch(controller)
+    if model:
+        choice = dataclasses.replace(choice, options=dataclasses.replace(choice.options, model=model))
+    return dataclasses.replace(cfg, controller=choice)
