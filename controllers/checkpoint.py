@@ -44,9 +44,11 @@ def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, 
         blob = torch.load(file, map_location="cpu", weights_only=True)
         header = json.loads(blob["header"])
         state = blob["state_dict"]
-    except Exception as exc:
+        if not isinstance(header, dict) or not isinstance(state, dict):
+            raise TypeError("header or state_dict of the wrong type")
+    except Exception:  # a CSV, a JSON file, a foreign torch file: the reason is that it is not ours
         raise UsageError(
-            f"cannot read checkpoint {file}: {type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+            f"cannot read checkpoint {file}: it is not an mjx-vehicle checkpoint (the model.pt that `train` writes)"
         ) from None
     if header.get("format") != CHECKPOINT_FORMAT:
         raise UsageError(f"checkpoint {file} has format {header.get('format')!r}, expected {CHECKPOINT_FORMAT}")

@@ -1,4 +1,4 @@
-"""The ``mjx-vehicle`` command line: ``list``, ``run``, ``train``, ``render``, ``study``, ``mismatch``, ``bench``.
+"""The mjx-vehicle command line: list, run, train, render, study, mismatch, bench.
 
 Exit codes: 0 done, 1 a failure while running, 2 bad usage or bad input (one line on stderr,
 nothing written).
@@ -20,7 +20,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _config_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="quick", help="quick (2-core CPU) or paper (Table I)")
+    p.add_argument("--preset", default="quick", help="quick (the default: sized for a 2-core CPU) or paper (Table I)")
     p.add_argument("--config", action="append", default=[], metavar="FILE.toml", help="config file(s), in order")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config key")
     p.add_argument("--seed", type=int, help="config seed")
@@ -201,7 +201,11 @@ def cmd_train(args) -> int:
     build_world(cfg)  # bad input fails here, before anything runs or is written
     report = write_training(cfg, args.out)
     held = report["held_out"]
-    parts = [f"{k}: one-step error {-v['normalised_reduction']:+.0%} vs nominal" for k, v in held.items()]
+    parts = [
+        f"{k}: held-out one-step error {abs(v['normalised_reduction']):.0%} "
+        f"{'below' if v['normalised_reduction'] >= 0 else 'above'} the nominal model's"
+        for k, v in held.items()
+    ]
     print(
         f"{report['kind']} on {report['plant']}/{report['path']}: {'; '.join(parts)} "
         f"({report['wall_s']:.0f} s) → {args.out / 'model.pt'}"

@@ -256,7 +256,9 @@ def parse_override(text: str) -> dict:
         raise UsageError(f"--set expects section.key=value, got {text!r}")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+    except tomllib.TOMLDecodeError as exc:
+        if raw.strip()[:1] in ("[", "{", '"', "'"):  # meant as a TOML list, table or string, and malformed
+            raise UsageError(f"--set {key}: {raw.strip()!r} is not a TOML value ({exc})") from None
         value = raw.strip()
     out: dict = value
     for part in reversed(key.split(".")):

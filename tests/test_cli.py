@@ -115,6 +115,8 @@ BAD_INPUTS = {
     "negative covariance": (["--set", "mppi.noise_cov=[-0.1,0.5]"], "mppi.noise_cov must be 2 positive"),
     "wrong list length": (["--set", "disturbance.amplitude=[1,2]"], "expected a list of 3 values"),
     "bad --set": (["--set", "mppi"], "--set expects section.key=value"),
+    "malformed TOML list": (["--set", "mppi.noise_cov=[0.1,"], "mppi.noise_cov: '[0.1,' is not a TOML value"),
+    "malformed TOML string": (["--set", "plant.name='kinematic"], "is not a TOML value"),
     "missing config": (["--config", "/nonexistent.toml"], "config file not found"),
     "unknown preset": (["--preset", "huge"], "unknown preset 'huge'"),
     "video on kinematic": (["--video"], "--video needs a renderable plant"),

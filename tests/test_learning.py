@@ -370,6 +370,11 @@ def test_learned_controllers_need_a_matching_model(cli, tmp_path):
     (tmp_path / "bad.pt").write_text("garbage")
     code, _, err = cli("run", "--controller", "node-mppi", "--model", tmp_path / "bad.pt", "--out", tmp_path / "b")
     assert code == 2 and "cannot read checkpoint" in err and not (tmp_path / "b").exists()
+    for name, text in (("path.csv", "t,x,y\n0,0,0\n"), ("m.json", '{"header": 1}')):  # what a new user tried
+        (tmp_path / name).write_text(text)
+        code, _, err = cli("run", "--controller", "icode-mppi", "--model", tmp_path / name, "--out", tmp_path / "c")
+        assert code == 2 and len(err.strip().splitlines()) == 1 and not (tmp_path / "c").exists()
+        assert "is not an mjx-vehicle checkpoint" in err and "weights_only" not in err and "Error" not in err
 
 
 def test_a_time_input_recovers_a_purely_time_varying_drift_that_autonomous_icode_cannot():
