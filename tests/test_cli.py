@@ -204,3 +204,47 @@ def test_mismatch_writes_its_tables_and_the_known_drift_explains_the_kinematic_p
     assert "delta-known" in (out / "mismatch.md").read_text()
     code, _, err = cli("mismatch", "--path-file", "x.csv", "--out", tmp_path / "bad")
     assert code == 2 and "registered paths" in err
+
+
+OTHER_BAD_INPUTS = {
+    "train: unknown residual": (["train", "--residual", "gru"], "invalid choice: 'gru'"),
+    "train: unknown plant": (["train", "--plant", "hovercraft"], "unknown plant 'hovercraft'"),
+    "train: epochs < 1": (["train", "--set", "training.epochs=0"], "training.epochs must be ≥ 1"),
+    "train: bad excitation": (["train", "--set", "training.excitation.hold=[5,2]"], "must be ordered ranges"),
+    "train: unknown key": (["train", "--set", "training.epoch=3"], "unknown config key training.epoch"),
+    "mismatch: a path file": (["mismatch", "--path-file", "x.csv"], "not --path-file"),
+    "mismatch: horizon < 1": (["mismatch", "--horizon", "0"], "--horizon must be ≥ 1"),
+    "mismatch: unknown path": (["mismatch", "--path", "loop"], "unknown path 'loop'"),
+    "mismatch: unknown controller": (["mismatch", "--controller", "pid"], "unknown controller 'pid'"),
+    "bench: steps < 5": (["bench", "--steps", "2"], "--steps must be ≥ 5"),
+    "bench: threads < 1": (["bench", "--threads", "0"], "--threads must be ≥ 1"),
+    "bench: unknown preset": (["bench", "--preset", "huge", "--steps", "5"], "unknown preset 'huge'"),
+    "bench: no CUDA": (["bench", "--device", "cuda", "--steps", "5", "--preset", "quick"], "sees no CUDA device"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(OTHER_BAD_INPUTS))
+def test_bad_input_to_train_mismatch_and_bench_is_one_line_exit_2_nothing_written(cli, tmp_path, case, monkeypatch):
+    args, message = OTHER_BAD_INPUTS[case]
+    monkeypatch.chdir(tmp_path)
+    out = ["--out", str(tmp_path / "out")] if args[0] != "bench" else ["--out", str(tmp_path / "out" / "b.json")]
+    code, _, err = cli(*args, *out)
+    assert code == 2, err
+    assert message in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_render_bad_input_is_one_line_exit_2_and_writes_nothing(cli, tmp_path):
+    code, _, err = cli("render", tmp_path / "missing")
+    assert code == 2 and "holds no run" in err and len(err.strip().splitlines()) == 1
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.toml").write_text("[nope]\nx = 1\n")
+    (run / "episode.npz").write_bytes(b"not an npz")
+    code, _, err = cli("render", run)
+    assert code == 2 and "unknown config key nope" in err and len(err.strip().splitlines()) == 1
+    (run / "config.toml").write_text("duration = 1.0\n")
+    code, _, err = cli("render", run)
+    assert code == 2 and "cannot read" in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in run.iterdir()) == ["config.toml", "episode.npz"]

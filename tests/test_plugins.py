@@ -138,3 +138,101 @@ def test_a_broken_plugin_is_named_in_one_line_and_the_rest_still_works(site, tmp
     run = mjx([site, broken], "run", "--path", "circle", "--controller", "pure-pursuit", "--duration", "1",
               "--out", "run", cwd=tmp_path)  # fmt: skip
     assert run.returncode == 0, run.stderr
+
+
+FAULTY = {
+    "pyproject.toml": """
+[build-system]
+requires = ["setuptools>=68"]
+build-backend = "setuptools.build_meta"
+[project]
+name = "mjxv-faulty-plugin"
+version = "0.1.0"
+[project.entry-points."mjx_vehicle.controllers"]
+faulty = "mjxv_faulty.parts"
+[project.entry-points."mjx_vehicle.residuals"]
+faulty = "mjxv_faulty.parts"
+[tool.setuptools]
+packages = ["mjxv_faulty"]
+""",
+    "mjxv_faulty/__init__.py": "",
+    "mjxv_faulty/parts.py": '''
+"""A controller that raises after three steps and a residual kind that raises when evaluated."""
+import numpy as np
+import torch
+
+from controllers.registry import CONTROLLERS
+from controllers.residuals import Residual, ResidualOptions, register_residual
+from mjx_vehicle.episode import Controller, StepInfo
+
+
+class Faulty(Controller):
+    def __init__(self):
+        self.last_info, self.steps = StepInfo(), 0
+
+    def reset(self):
+        self.steps = 0
+
+    def act(self, state, t, reference):
+        self.steps += 1
+        if self.steps > 3:
+            raise RuntimeError("the faulty controller gave up")
+        return np.zeros(2)
+
+
+CONTROLLERS.add("faulty", lambda ctx: Faulty(), "raises after three steps")
+
+
+@register_residual
+class FaultyResidual(Residual):
+    kind = "faulty"
+    summary = "raises when evaluated"
+
+    def __init__(self, options=None):
+        super().__init__(options or ResidualOptions())
+        self.net = torch.nn.Linear(1, 1)
+
+    def forward(self, x, u):
+        raise RuntimeError("the faulty residual cannot be evaluated")
+''',
+}
+
+
+def test_a_study_records_units_that_raise_marks_what_needs_them_and_finishes_the_rest(tmp_path):
+    """End to end, through `mjx-vehicle study`: a controller that raises mid-episode and a residual
+    whose training raises (from an installed plugin: someone else's code failing, not a fake)."""
+    source, site = tmp_path / "mjxv-faulty", tmp_path / "site"
+    for name, text in FAULTY.items():
+        (source / name).parent.mkdir(parents=True, exist_ok=True)
+        (source / name).write_text(text)
+    install(source, site, tmp_path)
+    proc = mjx(
+        [site], "study", "--duration", "1", "--set", "mppi.num_samples=32", "--set", "mppi.horizon=8",
+        "--set", "training.epochs=1", "--set", "training.rounds=0", "--set", "training.rand_episodes=2",
+        "--set", "training.rand_duration=1.0",
+        "--set", "study.plants=['kinematic']", "--set", "study.paths=['sine']",
+        "--set", "study.controllers=['mppi','faulty','faulty-mppi']", "--set", "study.residuals=['faulty']",
+        "--set", "study.seeds=[0,1]", "--set", "study.paper_seeds=[0]", "--set", "study.csv_paths=[]",
+        "--set", "study.variants=[]", "--set", "study.videos=false", "--workers", "2", "--out", "study",
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "study"
+    summary = json.loads((out / "summary.json").read_text())
+    errors = summary["errors"]
+    training = next(k for k in errors if k.startswith("train kinematic_sine_faulty-"))
+    assert "the faulty residual cannot be evaluated" in errors[training]
+    for name in ("s0", "s1", "paper_s0"):
+        name = f"kinematic_sine_faulty-mppi_{name}"
+        assert errors[f"episode {name}"] == f"needs {training}, which failed"  # marked, never run
+    for name in ("kinematic_sine_faulty_s0", "kinematic_sine_faulty_s1", "kinematic_sine_faulty_paper_s0"):
+        assert "the faulty controller gave up" in errors[f"episode {name}"]
+    assert len(errors) == 7
+    for name in ("kinematic_sine_mppi_s0", "kinematic_sine_mppi_s1", "kinematic_sine_mppi_paper_s0"):
+        assert summary["episodes"][name]["steps"] == 20  # the rest finished
+    rows = {(r["controller"], r["evaluation"]): r for r in summary["table"]}
+    assert rows[("faulty", "phases")]["errors"] == 2 and rows[("faulty-mppi", "phases")]["errors"] == 2
+    assert rows[("mppi", "phases")]["errors"] == 0 and rows[("mppi", "phases")]["rmse_x"]["mean"] is not None
+    full = (out / "tables" / "full.md").read_text()
+    assert "| kinematic | sine | 2 unseen phases | faulty | — |" in full and full.count("| 0/2 | 2 |") == 2
+    assert "ERROR RuntimeError: the faulty residual cannot be evaluated" in (out / "tables" / "training.md").read_text()

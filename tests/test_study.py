@@ -10,6 +10,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -199,29 +200,77 @@ def _study_cmd(out: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "experiments.cli", "study", *TINY, "--out", str(out), *extra]
 
 
-def test_kill_9_at_random_moments_then_resume_gives_the_same_tables(tmp_path):
-    env = {**os.environ, "PYTHONHASHSEED": "0"}
-    longer = ("--set", "study.seeds=[0,1,2]")
-    reference = tmp_path / "reference"
-    subprocess.run(_study_cmd(reference, *longer), cwd=REPO, env=env, check=True, capture_output=True, timeout=600)
-    out = tmp_path / "killed"
-    kills = 0
-    for delay in np.random.default_rng(7).uniform(2.5, 7.0, size=8):  # imports take ≈ 2 s
-        cmd = _study_cmd(out, *longer, "--workers", "2")
-        quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-        proc = subprocess.Popen(cmd, cwd=REPO, env=env, start_new_session=True, **quiet)
+def finished_units(out: Path) -> dict[str, tuple[int, int]]:
+    """Every finished unit of the study in ``out``, read from the folder (a unit's last file marks it
+    done): its marker file → (inode, mtime_ns), which change if the unit is ever computed again."""
+    markers = list((out / "models").glob("*/model.pt")) if (out / "models").is_dir() else []
+    markers += [f for f in (out / "episodes").glob("*.json") if not f.name.endswith(".error.json")]
+    markers += list((out / "videos").glob("*.mp4"))
+    found = {}
+    for f in markers:
         try:
-            proc.wait(timeout=delay)
-            break  # it finished before this kill
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)  # the driver and its workers, mid-write or not
-            proc.wait()
-            kills += 1
-    assert kills >= 3  # it really was interrupted, several times
+            st = f.stat()
+        except FileNotFoundError:  # replaced while we looked
+            continue
+        found[f.relative_to(out).as_posix()] = (st.st_ino, st.st_mtime_ns)
+    return found
+
+
+def _kill_when(cmd: list[str], out: Path, env: dict, ready) -> dict[str, tuple[int, int]]:
+    """Start ``cmd``, watch ``out`` and kill -9 the driver and its workers as soon as
+    ``ready(finished_units(out))`` holds; returns the finished units after the kill."""
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE}
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, start_new_session=True, **quiet)
+    try:
+        while proc.poll() is None and not ready(finished_units(out)):
+            time.sleep(0.02)
+        assert proc.poll() is None, f"the study finished before the kill: {proc.stderr.read().decode()[-1500:]}"
+        os.killpg(proc.pid, signal.SIGKILL)  # the driver and its workers, mid-write or not
+    finally:
+        proc.wait()
+        proc.stderr.close()
+    return finished_units(out)
+
+
+def test_kill_9_after_finished_units_then_resume_reuses_them_and_gives_the_same_tables(tmp_path):
+    """Killed three times, each after a number of finished units read from the folder: while a
+    training runs (one worker: the second training is the unit running when the first is done),
+    while episodes run, and while a video renders. Each resume starts from the units on disk, never
+    computes a finished unit again (its marker file keeps its inode and mtime), and the tables come
+    out byte-identical to an uninterrupted run."""
+    env = {**os.environ, "PYTHONHASHSEED": "0"}
+    videos = ("--set", "study.videos=true", "--set", "render.width=96", "--set", "render.height=72")
+    reference = tmp_path / "reference"
+    subprocess.run(_study_cmd(reference, *videos), cwd=REPO, env=env, check=True, capture_output=True, timeout=600)
+    expected = finished_units(reference)
+    models = sum(k.startswith("models/") for k in expected)
+    episodes = sum(k.startswith("episodes/") for k in expected)
+    assert models == 2 and episodes > 8 and sum(k.startswith("videos/") for k in expected) == 2
+
+    def count(units, kind):
+        return sum(k.startswith(kind) for k in units)
+
+    out = tmp_path / "killed"
+    stages = (
+        (("--workers", "1"), lambda u: count(u, "models/") == 1),  # the other training is running
+        (("--workers", "2"), lambda u: count(u, "models/") == 2 and 3 <= count(u, "episodes/") < episodes),
+        (("--workers", "2"), lambda u: count(u, "episodes/") == episodes and count(u, "videos/") == 0),
+    )
+    kept: dict[str, tuple[int, int]] = {}
+    for workers, ready in stages:
+        before = finished_units(out) if out.exists() else {}
+        after = _kill_when(_study_cmd(out, *videos, *workers), out, env, ready)
+        assert all(after[k] == v for k, v in before.items()), "a finished unit was computed again"
+        kept = after
+    assert count(kept, "models/") == 2 and count(kept, "episodes/") == episodes and count(kept, "videos/") == 0
     done = subprocess.run(
-        _study_cmd(out, *longer, "--workers", "2"), cwd=REPO, env=env, capture_output=True, text=True, timeout=600
+        _study_cmd(out, *videos, "--workers", "2"), cwd=REPO, env=env, capture_output=True, text=True, timeout=600
     )
     assert done.returncode == 0, done.stderr
+    assert f"resuming: {len(kept)}/{len(expected)} units already done" in done.stderr
+    final = finished_units(out)
+    assert set(final) == set(expected)
+    assert all(final[k] == v for k, v in kept.items()), "a finished unit was computed again"
     assert tables(out) == tables(reference)
     assert json.loads((out / "summary.json").read_text())["errors"] == {}
 
