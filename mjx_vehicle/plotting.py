@@ -15,8 +15,19 @@ from mjx_vehicle.episode import EpisodeLog
 from mjx_vehicle.paths import Path
 
 
+def _save(fig, file: str | FilePath, dpi: int) -> None:
+    fig.savefig(file, dpi=dpi)
+    plt.close(fig)
+
+
 def plot_trajectory(logs: dict[str, EpisodeLog], path: Path, file: str | FilePath, title: str = "") -> None:
-    """The reference path and each episode's driven trajectory in the x–y plane."""
+    """The reference path and each episode's driven trajectory in the x–y plane, saved to ``file``."""
+    _save(trajectory_figure(logs, path, title), file, dpi=120)
+
+
+def trajectory_figure(logs: dict[str, EpisodeLog], path: Path, title: str = ""):
+    """The figure of :func:`plot_trajectory`: one line per log, labelled with its key, whose data are
+    the logged (x, y); the reference as a dashed line labelled ``reference``."""
     fig, ax = plt.subplots(figsize=(6, 5))
     any_log = next(iter(logs.values()))
     line = path.polyline(0.0, float(any_log.meta.get("duration", any_log.t[-1])))
@@ -32,8 +43,7 @@ def plot_trajectory(logs: dict[str, EpisodeLog], path: Path, file: str | FilePat
     ax.legend(loc="best", fontsize=8)
     ax.set_title(title or path.name)
     fig.tight_layout()
-    fig.savefig(file, dpi=120)
-    plt.close(fig)
+    return fig
 
 
 def position_error(log: EpisodeLog) -> np.ndarray:
@@ -42,7 +52,12 @@ def position_error(log: EpisodeLog) -> np.ndarray:
 
 
 def plot_error_over_time(logs: dict[str, EpisodeLog], file: str | FilePath, title: str = "") -> None:
-    """Position error against the time-indexed reference over the episode, one line per log."""
+    """Position error against the time-indexed reference over the episode, one line per log, saved."""
+    _save(error_figure(logs, title), file, dpi=110)
+
+
+def error_figure(logs: dict[str, EpisodeLog], title: str = ""):
+    """The figure of :func:`plot_error_over_time`: one line per log (t, :func:`position_error`)."""
     fig, ax = plt.subplots(figsize=(7, 3.6))
     for label, log in logs.items():
         ax.plot(log.t, position_error(log), lw=1.2, label=label + (" (failed)" if log.failed else ""))
@@ -52,8 +67,7 @@ def plot_error_over_time(logs: dict[str, EpisodeLog], file: str | FilePath, titl
     ax.legend(loc="best", fontsize=8)
     ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(file, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 def plot_error_boxes(errors: dict[str, dict[str, np.ndarray]], file: str | FilePath, title: str = "") -> None:

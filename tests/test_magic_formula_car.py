@@ -73,6 +73,8 @@ def single_track_steady(p, delta, v):
 
 
 def test_the_tyre_forces_in_the_simulation_follow_the_librarys_tyre_curve():
+    """One instant, at the plant's own slip: the evaluation of the curve. The slip itself, recomputed
+    from MuJoCo's body velocities over a manoeuvre, is checked in test_tyre_kinematics.py."""
     plant = car()
     plant.reset(0, np.array([0.0, 0.0, 0.0, 6.0, 0.15]))
     drive(plant, [0.3, 0.0], 1.5)  # turning and accelerating: combined slip at every wheel
@@ -112,32 +114,36 @@ def test_the_wheel_loads_are_mujocos_contact_forces_at_the_computed_contact_poin
 def test_steady_cornering_follows_commonroads_single_track_model_below_04g():
     """CommonRoad's single-track model with load-proportional cornering stiffness (the same tyre on
     both axles) is exactly neutral: its steer angle for a given radius does not grow with lateral
-    acceleration. The car with a differential must be too (its steer within 15% of the model's up
-    to 0.4 g), and its body slip angle at 0.2 g must have the model's sign and size; a locked rear
-    axle scrubs and understeers."""
+    acceleration. The car with a differential must be too, and its body slip angle at 0.2 g must be
+    the model's; a locked rear axle scrubs and understeers, and must fail the same checks.
+
+    Measured (differential | locked): the steer the radius needs is 0.05–0.19% | 5.3–12% off the
+    model's at 0.04–0.49 g; the understeer gradient 8.1e-5 | 1.6e-3 rad/(m/s²) (the model's is 0);
+    the body slip at 0.2 g 0.2% | 1.7% off. The bounds below are ≈ 5× the differential's error and
+    below the locked axle's."""
     plant = car()
     p = single_track(plant)
-    gradients = {}
+    speeds = np.array([3.0, 6.0, 9.0, 11.0])
+    # the car is steered by 0.1: the steer its radius would need without slip vs what it got
+    st_radius = np.array([single_track_steady(p, 0.1, v)[0] for v in speeds])
+    st_needed = np.arctan(plant.geometry.wheelbase / st_radius)
+    st_gradient = np.polyfit(speeds**2 / st_radius, 0.1 - st_needed, 1)[0]
+    gradients, errors = {}, {}
     for drive_mode in ("differential", "locked"):
         plant = car(drive=drive_mode)
         points = []
-        for v in (3.0, 6.0, 9.0, 11.0):
+        for v in speeds:
             plant.reset(0, np.array([0.0, 0.0, 0.0, v, 0.1]))
             states = drive(plant, [0.0, 0.0], 12.0)
             radius = fit_circle(states[-80:, :2])
             points.append((v * v / radius, math.atan(plant.geometry.wheelbase / radius)))  # (a_y, steer for R)
         a_y, steer_needed = np.array(points).T
         assert a_y.max() > 0.38 * G
-        # the car was steered by 0.1: the steer its radius would need without slip vs what it got
-        st_radius = np.array([single_track_steady(p, 0.1, v)[0] for v in (3.0, 6.0, 9.0, 11.0)])
-        st_needed = np.arctan(plant.geometry.wheelbase / st_radius)
-        if drive_mode == "differential":
-            np.testing.assert_allclose(steer_needed, st_needed, rtol=0.15)
+        errors[drive_mode] = np.abs(steer_needed / st_needed - 1).max()
         gradients[drive_mode] = np.polyfit(a_y, 0.1 - steer_needed, 1)[0]  # rad per m/s²: understeer gradient
-    st_gradient = np.polyfit(np.array([3.0, 6.0, 9.0, 11.0]) ** 2 / st_radius, 0.1 - st_needed, 1)[0]
-    # within 15% of the steer at 0.4 g, spread over 0.4 g (the model's own gradient is ≈ 0)
-    assert abs(gradients["differential"] - st_gradient) < 0.15 * 0.1 / (0.4 * G)
-    assert gradients["locked"] > gradients["differential"] + 5e-4  # the locked axle understeers
+    assert errors["differential"] < 0.01  # measured 0.0019; the locked axle 0.12
+    assert abs(gradients["differential"] - st_gradient) < 4e-4  # measured 8.1e-5; the locked axle 1.6e-3
+    assert errors["locked"] > 0.04 and gradients["locked"] > gradients["differential"] + 1e-3  # it understeers
 
     plant = car()
     plant.reset(0, np.array([0.0, 0.0, 0.0, 7.0, 0.1]))  # ≈ 0.2 g
@@ -145,13 +151,13 @@ def test_steady_cornering_follows_commonroads_single_track_model_below_04g():
     velocity, _ = com_motion(plant)
     beta = math.atan2(velocity[1], velocity[0])
     _, beta_st = single_track_steady(p, 0.1, 7.0)
-    assert np.sign(beta) == np.sign(beta_st) and beta == pytest.approx(beta_st, rel=0.2)
+    assert beta == pytest.approx(beta_st, rel=0.01)  # measured −0.2% (0.0412 rad); the locked axle +1.7%
 
 
 @pytest.mark.parametrize("friction", [1.0, 0.5])
 def test_the_highest_steady_lateral_acceleration_is_mu_g(friction):
     plant = car(params=VehicleParams(a_max=20.0), friction=friction)
-    mu = plant.physics._formula.mu_y  # p_dy1 × λ_μ
+    mu = parameters_vehicle2().tire.p_dy1 * friction  # the library's tyre × λ_μ, not the plant's own number
     plant.reset(0, np.array([0.0, 0.0, 0.0, 4.0, 0.2]))
     lateral, slip = [], []
     previous = None
@@ -164,23 +170,31 @@ def test_the_highest_steady_lateral_acceleration_is_mu_g(friction):
             break  # past the limit: the car spins
         previous = velocity
     holding = np.convolve(lateral, np.ones(20) / 20, "valid")
-    assert holding.max() == pytest.approx(mu * G, rel=0.15)
+    # measured 1.063 μg (dry) and 1.052 μg (wet): the tyre's peak μ_y·F_z, a little over as the car
+    # lets go (|v|·ψ̇ overstates a_y once the slip angle grows); a tyre 10% off in friction fails
+    assert 1.0 <= holding.max() / (mu * G) <= 1.10
 
 
 def test_braking_and_acceleration_are_limited_by_mu():
-    """Rear-wheel drive, braking on the driven wheels too: on ice (μ scale 0.1) the commanded
-    ±2 m/s² cannot be reached and stays below μ·g; on a dry road it is."""
-    for friction, limited in ((0.1, True), (1.0, False)):
+    """Rear-wheel drive, braking on the driven wheels too. On a dry road the commanded ±2 m/s² is
+    reached (measured −2.009 and +1.965 m/s²). On ice (μ scale 0.1) it is not: the servos spin or
+    lock the rear wheels past the tyre's peak, so the car gets the sliding force of the rear axle
+    only, measured −0.414 m/s² braking and +0.333 m/s² driving (≈ 0.36 and 0.29 μ_x·g: a little over
+    half the car's weight, at F_x/F_z ≈ 0.065 of the slid tyre). Bounds: the measured value ± 7%
+    (a tyre 10% off in friction fails), and never above the rear axle's share (0.55) of μ_x·g."""
+    ice = {-2.0: -0.414, 2.0: 0.333}  # measured (m/s²)
+    for friction in (0.1, 1.0):
         plant = car(friction=friction)
-        mu_x = plant.physics._formula.mu_x
+        mu_x = parameters_vehicle2().tire.p_dx1 * friction  # the library's tyre × λ_μ
         for a, v0 in ((-2.0, 8.0), (2.0, 1.0)):
             plant.reset(0, np.array([0.0, 0.0, 0.0, v0, 0.0]))
             states = drive(plant, [a, 0.0], 1.5)
             achieved = (states[-1, 3] - states[5, 3]) / (len(states) - 6) / P.dt
-            if limited:
-                assert abs(achieved) <= mu_x * G and abs(achieved) < 0.7 * abs(a)
+            if friction < 1.0:
+                assert achieved == pytest.approx(ice[a], rel=0.07)
+                assert abs(achieved) <= 0.55 * mu_x * G
             else:
-                assert achieved == pytest.approx(a, rel=0.1)
+                assert achieved == pytest.approx(a, rel=0.03)  # measured 0.4% and 1.7% off
 
 
 def test_a_parked_car_stays_put_for_a_minute_on_its_tyre_springs():
@@ -233,7 +247,39 @@ def test_on_a_moving_road_speed_is_relative_to_the_road_and_the_car_starts_at_re
 def test_the_road_needs_slipping_tyres_and_the_gusts_still_work_on_contact_tyres():
     with pytest.raises(UsageError, match="needs plant.tyres = 'magic-formula'"):
         MujocoCarPlant(P, Disturbance(mode="road"), MujocoCarOptions(tyres="contact"))
-    MujocoCarPlant(P, Disturbance(mode="velocity"), MujocoCarOptions(tyres="contact"))
+    d = Disturbance(mode="velocity", phase=(0.3, -0.4, 0.2))
+    plant = MujocoCarPlant(P, d, MujocoCarOptions(tyres="contact"))
+    plant.reset(0, np.array([0.0, 0.0, 0.0, 3.0, 0.0]))
+    for _ in range(3):
+        plant.step(np.zeros(2))
+        # the last substep's chassis force is the one that gives a free body the drift: M·dδ_xy/dt
+        t = plant.time - plant.physics.h
+        expected = plant.mass * d.components_rate(t)[:2]
+        np.testing.assert_allclose(plant.record()["gust"][:2], expected, rtol=1e-9)
+        assert np.abs(expected).min() > 100.0  # hundreds of newtons: a real push
+
+
+def _other_car_runs(mode, tyres, amplitude):
+    """The other car's (disturbed, undisturbed) runs: 4 s from 3 m/s, speeding up and steering in."""
+    runs = []
+    for on in (True, False):
+        d = Disturbance(enabled=on, mode=mode, amplitude=amplitude)
+        plant = MujocoCarPlant(P, d, MujocoCarOptions(xml=str(OTHER_CAR), tyres=tyres))
+        assert len(plant.geometry.wheels.bodies) == 4
+        plant.reset(0, np.array([0.0, 0.0, 0.0, 3.0, 0.0]))
+        runs.append(drive(plant, [0.2, 0.05], 4.0))
+    return runs
+
+
+# the largest distance (m) between the other car's gusted and calm rear axles over the 4 s, measured:
+# the tyres take up most of the gust (a free body would drift 0.8 m in velocity mode, 2 m in force
+# mode). Bounds: measured ± 30%; with the gust off the gap is 0.
+GUST_GAP = {
+    ("velocity", "magic-formula"): 0.0237,
+    ("force", "magic-formula"): 0.0473,
+    ("velocity", "contact"): 0.1127,
+    ("force", "contact"): 0.1200,
+}
 
 
 @pytest.mark.parametrize(
@@ -247,14 +293,28 @@ def test_the_road_needs_slipping_tyres_and_the_gusts_still_work_on_contact_tyres
     ],
 )  # road mode on contact tyres is refused (above)
 def test_someone_elses_car_runs_under_every_disturbance_mode(mode, tyres):
+    """Each mode moves the car against the same run without δ. On a moving road the car rolls with
+    it: its displacement is the kinematic plant's under the same δ (2.4 m and 0.28 rad at the end),
+    measured within 0.051 m and 0.0015 rad over the run; bounds 0.15 m and 0.005 rad. A gust moves it by a few cm
+    (GUST_GAP). The commanded speed, 3.8 m/s at the end, is held within 0.1 m/s (measured 0.023)."""
     amplitude = (300.0, 300.0, 100.0) if mode == "force" else (0.5, 0.5, 0.1)
-    plant = MujocoCarPlant(
-        P, Disturbance(mode=mode, amplitude=amplitude), MujocoCarOptions(xml=str(OTHER_CAR), tyres=tyres)
-    )
-    plant.reset(0, np.array([0.0, 0.0, 0.0, 3.0, 0.0]))
-    states = drive(plant, [0.2, 0.05], 4.0)
-    assert np.isfinite(states).all() and 2.5 < states[-1, 3] < 4.5
-    assert len(plant.geometry.wheels.bodies) == 4
+    disturbed, calm = _other_car_runs(mode, tyres, amplitude)
+    assert np.isfinite(disturbed).all()
+    assert abs(disturbed[-1, 3] - 3.8) < 0.1 and abs(calm[-1, 3] - 3.8) < 0.1
+    effect = disturbed[:, :3] - calm[:, :3]
+    if mode == "road":
+        kinematic = []
+        for on in (True, False):
+            k = KinematicPlant(P, Disturbance(enabled=on, mode=mode, amplitude=amplitude))
+            k.reset(0, np.array([0.0, 0.0, 0.0, 3.0, 0.0]))
+            kinematic.append(drive(k, [0.2, 0.05], 4.0)[:, :3])
+        expected = kinematic[0] - kinematic[1]
+        assert np.hypot(*expected[-1, :2]) > 2.0  # metres of drift: a car that ignored the road fails
+        assert np.hypot(*(effect[:, :2] - expected[:, :2]).T).max() < 0.15
+        assert np.abs(effect[:, 2] - expected[:, 2]).max() < 0.005
+    else:
+        gap = np.hypot(effect[:, 0], effect[:, 1]).max()
+        assert gap == pytest.approx(GUST_GAP[mode, tyres], rel=0.3)
 
 
 def test_a_rollout_of_the_plants_own_physics_is_the_plant():

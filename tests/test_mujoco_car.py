@@ -43,8 +43,9 @@ def test_straight_line_speed_tracking(xml, tyres):
     drive(car, [1.0, 0.0], 3.0)  # commanded speed ramps to 3 m/s
     states = drive(car, [0.0, 0.0], 8.0)
     steady = states[-40:, 3]
-    assert abs(steady.mean() - 3.0) / 3.0 < 0.02
-    assert np.abs(states[-40:, 1]).max() < 0.05 and np.abs(states[-40:, 2]).max() < 0.01  # straight
+    assert abs(steady.mean() - 3.0) / 3.0 < 0.005  # measured ≤ 0.14% (both cars, both tyres)
+    # straight: measured ≤ 0.012 m and 5.4e-4 rad (the Magic Formula's κ-induced F_y, r_vy1), 1e-13 on contact tyres
+    assert np.abs(states[-40:, 1]).max() < 0.03 and np.abs(states[-40:, 2]).max() < 0.002
 
 
 def fit_circle(xy):
@@ -58,18 +59,23 @@ def fit_circle(xy):
 @pytest.mark.parametrize("tyres", TYRES)
 @pytest.mark.parametrize("steer", [0.15, -0.25])
 def test_low_speed_steady_turn_radius_matches_the_bicycle(steer, tyres):
+    """At 2 m/s the car turns on the bicycle's radius L / tan δ. Measured (differential drive): the
+    radius 0.03–0.07% off with Magic Formula tyres; 3.5–5.5% with contact tyres, whose cylinder
+    contact scrubs about the kingpin and costs 3.0–5.1% of the steering angle — for the angle the
+    wheels actually have, 0.07–0.28% off. A locked rear axle scrubs: 4.3–4.4% off with the Magic
+    Formula, 1.7–2.8% off the wheels' own angle with contact tyres; it fails the 1% bounds."""
     car = plant(tyres=tyres)
     car.reset(0, np.array([0.0, 0.0, 0.0, 2.0, steer]))
     states = drive(car, [0.0, 0.0], 20.0)
     radius = fit_circle(states[-200:, :2])
     expected = car.geometry.wheelbase / math.tan(abs(steer))
-    assert abs(radius - expected) / expected < 0.10
-    # the servo holds the commanded angle; MuJoCo's cylinder contact scrubs about the kingpin, which
-    # costs the contact-tyre car ≈ 5% of 0.15 rad (5.1% measured with the differential drive)
-    assert states[-1, 4] == pytest.approx(steer, rel=0.05 if tyres == "magic-formula" else 0.06)
-    # the geometry is exact for the angle the wheels actually have (tyre scrub costs a little angle)
+    assert abs(radius - expected) / expected < (0.01 if tyres == "magic-formula" else 0.08)
+    # the servo holds the commanded angle: exactly (1e-8 measured) on the frictionless-contact Magic
+    # Formula wheels, 3.0–5.1% short on contact tyres (scrub)
+    assert states[-1, 4] == pytest.approx(steer, rel=1e-4 if tyres == "magic-formula" else 0.06)
+    # the geometry is exact for the angle the wheels actually have
     measured = car.geometry.wheelbase / math.tan(abs(states[-1, 4]))
-    assert abs(radius - measured) / measured < 0.05
+    assert abs(radius - measured) / measured < 0.01
 
 
 @pytest.mark.parametrize("tyres", TYRES)
@@ -108,8 +114,9 @@ def test_velocity_mode_wrench_gives_a_free_body_exactly_the_drift():
         drive(car, [0.0, 0.0], 1.5)
         lin, yaw_rate = com_velocity(car)
         expected = d.components(car.time) - start
-        assert np.abs(lin[:2] - expected[:2]).max() <= 0.02 * max(d.amplitude[:2])
-        assert abs(yaw_rate - expected[2]) <= 0.02 * d.amplitude[2]
+        # measured ≤ 0.22% and ≤ 0.29% of the amplitudes
+        assert np.abs(lin[:2] - expected[:2]).max() <= 0.01 * max(d.amplitude[:2])
+        assert abs(yaw_rate - expected[2]) <= 0.01 * d.amplitude[2]
 
 
 def test_force_mode_reads_amplitudes_as_newtons():
@@ -119,7 +126,7 @@ def test_force_mode_reads_amplitudes_as_newtons():
     lin, _ = com_velocity(car)
     T, M = car.time, car.mass
     expected = np.array([500.0 * (1 - math.cos(0.5 * T)) / 0.5, 300.0 * math.sin(0.5 * T) / 0.5]) / M
-    np.testing.assert_allclose(lin[:2], expected, rtol=0.02, atol=2e-3)
+    np.testing.assert_allclose(lin[:2], expected, rtol=0.005, atol=2e-3)  # measured 0.08% and 0.19%
 
 
 # ---------------------------------------------------------------------------------- the contract
@@ -199,7 +206,8 @@ def test_variants_change_mass_friction_wheelbase_and_steering_stiffness():
     # a longer wheelbase turns wider at the same bicycle angle
     var_radius = fit_circle(_turn(plant(wheelbase=3.0), 0.2))
     base_radius = fit_circle(_turn(base, 0.2))
-    assert var_radius / base_radius == pytest.approx(3.0 / 2.5, rel=0.08)
+    # measured 5e-5 off; a locked rear axle (which scrubs more on the shorter car) 1.1%
+    assert var_radius / base_radius == pytest.approx(3.0 / 2.5, rel=0.005)
 
 
 def _turn(car, steer):
