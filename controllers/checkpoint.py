@@ -35,6 +35,12 @@ def save_checkpoint(file: str | FilePath, residual: Residual, vehicle: VehiclePa
         torch.save({"header": json.dumps(header), "state_dict": residual.state_dict()}, tmp)
 
 
+def checkpoint_header(file: str | FilePath) -> dict:
+    """The header of a checkpoint (its kind, options, plant, dt, wheelbase, …), checked like
+    :func:`load_checkpoint` checks it, without building the residual."""
+    return load_checkpoint(file)[1]
+
+
 def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, kind: str | None = None):
     """``(residual, header)`` from a checkpoint; a corrupt or mismatched one raises UsageError."""
     file = FilePath(file)
@@ -56,7 +62,11 @@ def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, 
         raise UsageError(f"checkpoint {file} holds a {header.get('kind')!r} residual; this controller needs {kind!r}")
     if vehicle is not None:
         for key in ("dt", "wheelbase"):
-            if abs(float(header.get(key, math.nan)) - getattr(vehicle, key)) > 1e-12:
+            try:
+                trained = float(header.get(key))
+            except (TypeError, ValueError, OverflowError):  # missing, a list, a word: no number
+                trained = math.nan
+            if not abs(trained - getattr(vehicle, key)) <= 1e-12:  # NaN too is a mismatch
                 raise UsageError(
                     f"checkpoint {file} was trained with vehicle.{key}={header.get(key)}, "
                     f"config has {getattr(vehicle, key)}"
@@ -67,7 +77,9 @@ def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, 
         options = cls.Options(**{k: tuple(v) if isinstance(v, list) else v for k, v in header.items() if k in known})
         residual = cls(options)
         residual.load_state_dict(state)
-    except (KeyError, RuntimeError, TypeError) as exc:
+    except UsageError:  # the options' own checks name the key
+        raise
+    except (KeyError, RuntimeError, TypeError, ValueError, OverflowError) as exc:  # 10**400 for a float
         raise UsageError(f"checkpoint {file} does not match its header: {' '.join(str(exc).split())[:200]}") from None
     residual.eval()
     return residual, header

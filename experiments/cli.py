@@ -45,7 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--controller", help="a registered controller (see `list`)")
     run.add_argument("--model", metavar="CKPT", help="a trained residual checkpoint")
     _config_options(run)
-    run.add_argument("--video", action="store_true", help="also write video.mp4 (renderable plants)")
+    run.add_argument(
+        "--video", action="store_true", help="also write video.mp4 (a plant with no scene: drawn as the MuJoCo car)"
+    )
     run.add_argument("--gl", choices=("egl", "osmesa"), help="offscreen GL backend for --video (default egl)")
     run.add_argument("--camera", default="chase", help="camera for --video (chase or top)")
     run.add_argument("--out", required=True, type=FilePath, help="a new directory for the results")
@@ -177,11 +179,9 @@ def cmd_run(args) -> int:
     cfg = _resolve(args)
     check_out_dir(args.out)
     parts = build_parts(cfg)  # bad input fails here, before anything runs or is written
-    if args.video and parts.plant.renderable is None:
-        raise UsageError(f"--video needs a renderable plant; plant {cfg.plant.name} has no scene")
     log, metrics = run_config(cfg, record_horizon=args.video, parts=parts)
-    model = parts.plant.renderable[0] if args.video else None
-    write_run(cfg, args.out, log, metrics, parts.path, video_model=model, camera=args.camera)
+    video_plant = parts.plant if args.video else None  # a plant with no scene is drawn as the MuJoCo car
+    write_run(cfg, args.out, log, metrics, parts.path, video_plant=video_plant, camera=args.camera)
     status = f"FAILED ({log.failure_reason})" if log.failed else "ok"
     print(
         f"{cfg.controller.name} on {parts.path.name} ({cfg.plant.name}, seed {cfg.seed}): {status}; "

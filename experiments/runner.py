@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+import sys
 from dataclasses import dataclass
 from pathlib import Path as FilePath
 
 import torch
 
+from controllers.checkpoint import checkpoint_header
+from controllers.families.learned import residual_kind
 from controllers.registry import CONTROLLERS, ControllerContext
 from controllers.residuals import Residual
 from experiments.config import Config, dumps
@@ -31,9 +35,11 @@ class World:
 
 @dataclass
 class EpisodeParts(World):
-    """A :class:`World` and the controller that drives it (whose context saw the same realisation)."""
+    """A :class:`World` and the controller that drives it (whose context saw the same realisation);
+    ``model_plant``: the plant a learned controller's checkpoint was trained on (None without one)."""
 
     controller: Controller
+    model_plant: str | None = None
 
 
 def build_path(cfg: Config) -> Path:
@@ -73,7 +79,17 @@ def build_parts(cfg: Config) -> EpisodeParts:
     """Everything one episode of ``cfg`` needs, built once (``run``, ``study`` and ``train`` share it)."""
     world = build_world(cfg)
     controller = CONTROLLERS.get(cfg.controller.name)(controller_context(cfg, world))
-    return EpisodeParts(world.path, world.disturbance, world.plant, controller)
+    model_plant = None
+    model = getattr(cfg.controller.options, "model", "") if residual_kind(cfg.controller.name) else ""
+    if model:
+        model_plant = checkpoint_header(model).get("plant")
+        if model_plant != cfg.plant.name:
+            print(
+                f"mjx-vehicle: note: the model {model} was trained on plant {model_plant}; "
+                f"it now runs on plant {cfg.plant.name}",
+                file=sys.stderr,
+            )
+    return EpisodeParts(world.path, world.disturbance, world.plant, controller, model_plant)
 
 
 def run_config(cfg: Config, record_horizon: bool = False, parts: EpisodeParts | None = None) -> tuple[EpisodeLog, dict]:
@@ -85,7 +101,10 @@ def run_config(cfg: Config, record_horizon: bool = False, parts: EpisodeParts | 
     parts.controller.record_horizon = record_horizon
     meta = {"plant": cfg.plant.name, "controller": cfg.controller.name}
     log = run_episode(parts.plant, parts.controller, parts.path, cfg.duration, cfg.seed, cfg.episode, meta)
-    return log, episode_metrics(log, parts.path)
+    metrics = episode_metrics(log, parts.path)
+    if parts.model_plant is not None:
+        metrics["model_plant"] = parts.model_plant  # the plant the checkpoint was trained on
+    return log, metrics
 
 
 def check_out_dir(out: FilePath) -> None:
@@ -95,10 +114,10 @@ def check_out_dir(out: FilePath) -> None:
 
 
 def write_run(
-    cfg: Config, out: FilePath, log: EpisodeLog, metrics: dict, path: Path, video_model=None, camera: str = "chase"
+    cfg: Config, out: FilePath, log: EpisodeLog, metrics: dict, path: Path, video_plant=None, camera: str = "chase"
 ) -> None:
     """Write ``config.toml``, ``episode.npz``, ``metrics.json``, ``trajectory.png`` (and
-    ``video.mp4`` when ``video_model`` is given) — all or nothing."""
+    ``video.mp4`` of ``video_plant``'s scene, :func:`scene_for`, when one is given) — all or nothing."""
     from mjx_vehicle.plotting import plot_trajectory
 
     check_out_dir(out)
@@ -108,10 +127,39 @@ def write_run(
         (tmp / "metrics.json").write_text(json_dumps(metrics))
         title = f"{cfg.controller.name} on {path.name} ({cfg.plant.name})"
         plot_trajectory({cfg.controller.name: log}, path, tmp / "trajectory.png", title=title)
-        if video_model is not None:
+        if video_plant is not None:
             from mjx_vehicle.render import render_video
 
-            render_video(video_model, log, path, tmp / "video.mp4", cfg.render, camera=camera)
+            video_log = dataclasses.replace(log, extras=dict(log.extras))  # the saved log stays as it ran
+            model = scene_for(cfg, video_plant, {"run": video_log})
+            render_video(
+                model, video_log, path, tmp / "video.mp4", cfg.render, camera=camera, label=cfg.controller.name
+            )
+
+
+def pose_stand_in(cfg: Config, logs: dict[str, EpisodeLog]) -> object:
+    """Draw episodes of a plant that has no scene with the default MuJoCo car: each log gains the
+    car's ``qpos`` posed at every logged state (rear axle at x, y; yaw θ; steering δ, clamped to
+    the car's lock). Returns the car's MjModel."""
+    import numpy as np
+
+    car = PLANTS.get("mujoco-car")(cfg.vehicle, Disturbance(enabled=False), None)
+    for log in logs.values():
+        poses = []
+        for state in log.state:
+            car.physics.reset(np.asarray(state, dtype=float))
+            poses.append(np.array(car.physics.bound("qpos")[0]))
+        log.extras["qpos"] = np.stack(poses)
+    return car.renderable[0]
+
+
+def scene_for(cfg: Config, plant: Plant, logs: dict[str, EpisodeLog]) -> object:
+    """The MjModel to draw ``logs`` with: the plant's own scene, or for a plant with none (the
+    kinematic bicycle) the default MuJoCo car posed at each logged state (:func:`pose_stand_in`;
+    the logs gain its ``qpos``). ``run --video``, ``render`` and the study's videos share it."""
+    if plant.renderable is not None:
+        return plant.renderable[0]
+    return pose_stand_in(cfg, logs)
 
 
 def render_dir(run_dir: FilePath, camera: str = "chase") -> FilePath:
@@ -128,8 +176,9 @@ def render_dir(run_dir: FilePath, camera: str = "chase") -> FilePath:
     except (OSError, ValueError, KeyError) as exc:
         raise UsageError(f"cannot read {log_file}: {exc}") from None
     world = build_world(cfg)
-    if world.plant.renderable is None:
-        raise UsageError(f"plant {cfg.plant.name} has no scene to render")
     out = run_dir / "video.mp4"
-    render_video(world.plant.renderable[0], log, world.path, out, cfg.render, camera=camera)
+    if out.exists():
+        print(f"mjx-vehicle: replacing the existing {out}", file=sys.stderr)
+    model = scene_for(cfg, world.plant, {"run": log})
+    render_video(model, log, world.path, out, cfg.render, camera=camera, label=cfg.controller.name)
     return out

@@ -26,6 +26,7 @@ from mjx_vehicle.episode import EpisodeLog
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.gl import GL_PACKAGES
 from mjx_vehicle.io import atomic_path
+from mjx_vehicle.overlay import Overlay
 from mjx_vehicle.paths import Path
 
 
@@ -155,8 +156,26 @@ def _renderer(model, width: int, height: int):
         ) from None
 
 
-def _frames(model, renderer, log: EpisodeLog, path: Path, fps: int, camera: str, length: int):
-    """``length`` RGB frames of ``log`` (the last state held once the episode has ended)."""
+def legend(log: EpisodeLog) -> list[tuple[tuple[float, float, float], str]]:
+    """The key to what a frame of ``log`` draws (only what this log has)."""
+    rows = [(PATH_RGBA[:3], "reference path")]
+    if log.extras.get("horizon") is not None and len(log.extras["horizon"]):
+        rows.append((HORIZON_RGBA[:3], "MPPI horizon"))
+    if "tyre_force" in log.extras:
+        rows += [(slip_colour(0.0)[:3], "tyre force, low slip"), (slip_colour(PEAK_SLIP)[:3], "tyre force, peak slip")]
+    if "road" in log.extras or "gust" in log.extras:
+        rows.append((DISTURBANCE_RGBA[:3], "road motion" if "road" in log.extras else "gust force"))
+    return rows
+
+
+def overlay_for(log: EpisodeLog, label: str, height: int) -> Overlay:
+    """The text on a ``height``-px-tall panel of ``log``: its label, the time, the legend."""
+    return Overlay(label=label, legend=legend(log), height=max(8, height // 22))
+
+
+def _frames(model, renderer, log: EpisodeLog, path: Path, fps: int, camera: str, length: int, label: str = ""):
+    """``length`` RGB frames of ``log`` (the last state held once the episode has ended), each
+    with ``label``, the simulated time and the legend written on it (:mod:`mjx_vehicle.overlay`)."""
     import mujoco
 
     if "qpos" not in log.extras:
@@ -167,6 +186,7 @@ def _frames(model, renderer, log: EpisodeLog, path: Path, fps: int, camera: str,
     duration = float(log.meta.get("duration", log.t[-1]))
     line = path.polyline(0.0, duration, step=0.1)
     indices = frame_indices(log, fps)
+    overlay = overlay_for(log, label, renderer.height)
     for k in range(length):
         i = indices[min(k, len(indices) - 1)]
         data.qpos[:] = qpos[i]
@@ -178,7 +198,9 @@ def _frames(model, renderer, log: EpisodeLog, path: Path, fps: int, camera: str,
             _add_polyline(renderer.scene, predicted, z=1.7, width=0.05, rgba=HORIZON_RGBA)
         rear = np.array([log.state[i, X], log.state[i, Y], 0.0])
         add_forces(renderer.scene, log.extras, i, rear)
-        yield renderer.render()
+        frame = np.array(renderer.render())
+        overlay.apply(frame, float(log.t[i]))
+        yield frame
 
 
 def _encode(frames, width: int, height: int, fps: int, file: str | FilePath) -> int:
@@ -210,9 +232,16 @@ def _check_size(width: int, height: int) -> None:
 
 
 def render_video(
-    model, log: EpisodeLog, path: Path, file: str | FilePath, config: RenderConfig, camera: str = "chase"
+    model,
+    log: EpisodeLog,
+    path: Path,
+    file: str | FilePath,
+    config: RenderConfig,
+    camera: str = "chase",
+    label: str = "",
 ) -> int:
-    """Write ``file`` (MP4, H.264) from ``log``; returns the number of frames. Written atomically."""
+    """Write ``file`` (MP4, H.264) from ``log``, ``label`` (the controller) written on every frame
+    with the time and a legend; returns the number of frames. Written atomically."""
     width, height, fps = config.width, config.height, config.fps
     if "qpos" not in log.extras:
         raise UsageError("this episode has no recorded qpos (only MuJoCo plants can be rendered)")
@@ -220,7 +249,11 @@ def render_video(
     renderer = _renderer(model, width, height)
     try:
         return _encode(
-            _frames(model, renderer, log, path, fps, camera, len(frame_indices(log, fps))), width, height, fps, file
+            _frames(model, renderer, log, path, fps, camera, len(frame_indices(log, fps)), label),
+            width,
+            height,
+            fps,
+            file,
         )
     finally:
         renderer.close()
@@ -230,15 +263,15 @@ def render_side_by_side(
     model, logs: dict[str, EpisodeLog], path: Path, file: str | FilePath, config: RenderConfig, camera: str = "chase"
 ) -> int:
     """Write ``file``: the episodes ``logs`` side by side (left to right in their order), each
-    ``render.width / len(logs)`` wide, in step; an episode that ended early holds its last frame.
-    Returns the number of frames."""
+    ``render.width / len(logs)`` wide, in step, each labelled with its key (the controller), the
+    time and a legend; an episode that ended early holds its last frame. Returns the number of frames."""
     n = len(logs)
     width, height, fps = (config.width // n) // 2 * 2, config.height, config.fps
     _check_size(width, height)
     length = max(len(frame_indices(log, fps)) for log in logs.values())
     renderer = _renderer(model, width, height)
     try:
-        streams = [_frames(model, renderer, log, path, fps, camera, length) for log in logs.values()]
+        streams = [_frames(model, renderer, log, path, fps, camera, length, label) for label, log in logs.items()]
 
         def stacked():
             for frames in zip(*streams, strict=True):

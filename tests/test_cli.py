@@ -119,7 +119,6 @@ BAD_INPUTS = {
     "malformed TOML string": (["--set", "plant.name='kinematic"], "is not a TOML value"),
     "missing config": (["--config", "/nonexistent.toml"], "config file not found"),
     "unknown preset": (["--preset", "huge"], "unknown preset 'huge'"),
-    "video on kinematic": (["--video"], "--video needs a renderable plant"),
     "model for mppi": (["--model", "m.pt"], "unknown config key controller.model: controller mppi has no options"),
     "bad seed": (["--seed", "x"], "invalid int value"),
     "negative seed": (["--seed", "-1"], "seed must be ≥ 0"),

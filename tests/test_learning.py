@@ -347,6 +347,15 @@ def test_train_then_run_end_to_end(cli, tmp_path, plant):
     assert code == 0, err
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert "fallback_fraction" in metrics and len(metrics["one_step_rmse"]) == 5
+    assert metrics["model_plant"] == plant and "trained on plant" not in err
+    other = "kinematic" if plant == "mujoco-car" else "mujoco-car"
+    code, _, err = cli(
+        "run", "--plant", other, "--path", "sine", "--controller", "icode-mppi", "--model", out / "model.pt",
+        "--duration", "0.5", "--set", "mppi.num_samples=32", "--out", tmp_path / "elsewhere",
+    )  # fmt: skip
+    assert code == 0, err  # allowed, and said: a model of one plant on another
+    assert f"was trained on plant {plant}; it now runs on plant {other}" in err
+    assert json.loads((tmp_path / "elsewhere" / "metrics.json").read_text())["model_plant"] == plant
     code, _, err = cli(
         "run", "--plant", plant, "--path", "sine", "--controller", "icode-dob-mppi", "--model", out / "model.pt",
         "--duration", "1.0", "--set", "mppi.num_samples=64", "--out", tmp_path / "observed",

@@ -145,6 +145,18 @@ def test_a_study_refuses_another_config_and_force_starts_over(cli, tmp_path):
     assert code == 2 and "holds no study" in err and (tmp_path / "other" / "notes.txt").exists()
 
 
+def test_a_study_trains_no_residual_that_no_selected_controller_uses():
+    from experiments.config import load_config
+    from experiments.study.plan import plan
+
+    def trainings(controllers: str) -> list[str]:
+        cfg = load_config("quick", overrides=[f"study.controllers={controllers}", "study.plants=['kinematic']"])
+        return sorted(t.kind for t in plan(cfg, {"kinematic": cfg}).trainings.values())
+
+    assert trainings("['mppi','dob-mppi']") == []  # study.residuals still names icode
+    assert trainings("['mppi','icode-dob-mppi']") == ["icode"] * 3
+
+
 def test_a_study_validates_before_writing(cli, tmp_path):
     for setting, message in (
         ("study.controllers=['mppi','nope']", "unknown controller 'nope'"),

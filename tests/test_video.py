@@ -88,19 +88,78 @@ def test_run_video_with_each_backend_then_rerender(tmp_path, gl):
     assert decode(out / "video.mp4").shape == (30, H, W, 3)
 
 
-def test_render_refuses_a_kinematic_run_and_reports_a_missing_gl_context(tmp_path):
+def test_a_kinematic_run_gets_a_video_of_the_car_posed_at_its_states_and_render_says_it_replaces(tmp_path):
+    """``run --video`` and ``render`` on the kinematic plant draw it as the study does: the MuJoCo
+    car posed at each logged state; the saved episode stays as it ran (no car poses in it)."""
     out = tmp_path / "kin"
-    assert (
-        cli("run", "--path", "sine", "--duration", "0.5", "--set", "mppi.num_samples=32", "--out", out).returncode == 0
-    )
+    proc = cli("run", "--path", "sine", *SMALL, "--duration", "0.5", "--video", "--gl", "egl", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    assert decode(out / "video.mp4").shape == (10, H, W, 3)
+    assert "extra_qpos" not in np.load(out / "episode.npz").files
     proc = cli("render", out, "--gl", "egl")
-    assert proc.returncode == 2 and "no scene to render" in proc.stderr
+    assert proc.returncode == 0, proc.stderr
+    assert f"replacing the existing {out / 'video.mp4'}" in proc.stderr  # said, not silent
+    assert decode(out / "video.mp4").shape == (10, H, W, 3)
+
+
+def test_render_reports_a_missing_gl_context(tmp_path):
     car = tmp_path / "car"
     assert cli("run", "--plant", "mujoco-car", "--path", "sine", *SMALL, "--out", car).returncode == 0
     proc = cli("render", car, env_extra={"MUJOCO_GL": "glfw"})  # no display here: no context
     assert proc.returncode == 1
     assert "cannot create an offscreen OpenGL context" in proc.stderr and "apt-get install" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not (car / "video.mp4").exists()
+
+
+def test_the_overlay_writes_its_text_where_it_says_and_nothing_else():
+    """On a raw frame: the label, the time and the legend change only the boxes the overlay
+    reports; inside them the text is white on a darkened box, each legend swatch is its colour,
+    and another label or time changes the text."""
+    from mjx_vehicle.overlay import Overlay, text_mask
+    from mjx_vehicle.render import HORIZON_RGBA, PATH_RGBA
+
+    rng = np.random.default_rng(0)
+    frame = rng.integers(60, 200, size=(240, 320, 3), dtype=np.uint8)
+    overlay = Overlay("icode-mppi", [(PATH_RGBA[:3], "reference path"), (HORIZON_RGBA[:3], "MPPI horizon")], 12)
+    drawn = frame.copy()
+    boxes = overlay.apply(drawn, 3.25)
+    assert len(boxes) == 4
+    inside = np.zeros(frame.shape[:2], dtype=bool)
+    for b in boxes:
+        inside[b.slices()] = True
+    assert (drawn[~inside] == frame[~inside]).all()  # nothing outside the boxes
+    label, clock = boxes[0], boxes[1]
+    assert label.top < 10 and label.left < 10 and clock.left + clock.width > 310  # top left, top right
+    pad = 12 // 6
+    mask = text_mask("icode-mppi", 12)
+    region = drawn[label.slices()][pad : pad + mask.shape[0], pad : pad + mask.shape[1]]
+    assert (region[mask > 0.99] == 255).all()  # the glyphs' cores are white
+    background = region[mask < 0.01].astype(float)
+    assert background.mean() < 0.5 * frame.astype(float).mean()  # on a darkened box
+    for (colour, _), box in zip(overlay.legend, boxes[2:], strict=True):
+        swatch = drawn[box.top + box.height // 4, box.left + 3]
+        np.testing.assert_array_equal(swatch, np.rint(255 * np.asarray(colour)).astype(np.uint8))
+    other = frame.copy()
+    Overlay("mppi", overlay.legend, 12).apply(other, 7.5)
+    assert (other[label.slices()] != drawn[label.slices()]).any()
+    assert (other[clock.slices()] != drawn[clock.slices()]).any()
+
+
+def test_a_video_frame_carries_the_label_and_the_time(tmp_path):
+    """The encoded video's frames have the overlay's dark box with white text at the top left and
+    top right, and the time box changes from the first frame to the last."""
+    out = tmp_path / "car"
+    proc = cli("run", "--plant", "mujoco-car", "--path", "sine", *SMALL, "--video", "--gl", "egl", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    frames = decode(out / "video.mp4").astype(float)
+    from mjx_vehicle.overlay import Overlay
+
+    boxes = Overlay("mppi", [], max(8, H // 22)).apply(np.zeros((H, W, 3), dtype=np.uint8), 0.0)
+    for box in boxes:
+        region = frames[0][box.slices()].max(-1)
+        assert region.max() > 200 and np.median(region) < 110  # white text on a dark box
+    clock = boxes[1]
+    assert np.abs(frames[0][clock.slices()] - frames[-1][clock.slices()]).max() > 100  # the time moved
 
 
 def test_the_magic_formula_cars_log_carries_the_forces_a_video_draws():

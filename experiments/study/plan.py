@@ -81,7 +81,7 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
     trainings: dict[tuple[str, str, str], Training] = {}
     for plant in study.plants:
         for path in study.paths:
-            for kind in study.residuals:
+            for kind in (k for k in study.residuals if k in needs.values()):  # only what a controller uses
                 tc = training_config(plant_configs[plant], path_configs[path], kind, study.train_seed)
                 trainings[(plant, path, kind)] = Training(plant, path, kind, training_key(tc, plant, path, kind), tc)
 

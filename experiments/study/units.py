@@ -8,11 +8,10 @@ import tempfile
 import traceback
 from pathlib import Path as FilePath
 
-from experiments.config import Config, loads
+from experiments.config import loads
 from experiments.runner import run_config
 from experiments.study.vocabulary import with_controller
 from mjx_vehicle.io import json_dumps
-from mjx_vehicle.plants import PLANTS
 
 
 def unit_error(exc: BaseException) -> dict[str, bytes]:
@@ -57,7 +56,7 @@ def video_unit(cfg_text: str, logs: dict[str, bytes]) -> dict[str, bytes]:
     The GL backend is ``MUJOCO_GL`` as this process imported MuJoCo (the CLI sets it before
     anything imports MuJoCo; workers inherit it, Ray workers through the runtime environment)."""
     try:
-        from experiments.runner import build_world
+        from experiments.runner import build_world, scene_for
         from mjx_vehicle.episode import EpisodeLog
         from mjx_vehicle.render import render_side_by_side
 
@@ -68,30 +67,9 @@ def video_unit(cfg_text: str, logs: dict[str, bytes]) -> dict[str, bytes]:
             for label, data in logs.items():
                 (FilePath(tmp) / f"{label}.npz").write_bytes(data)
                 loaded[label] = EpisodeLog.load(FilePath(tmp) / f"{label}.npz")
-            if world.plant.renderable is not None:
-                model = world.plant.renderable[0]
-            else:  # a plant with no scene (the kinematic bicycle): the MuJoCo car posed at each state
-                model = pose_stand_in(cfg, loaded)
+            model = scene_for(cfg, world.plant, loaded)
             out = FilePath(tmp) / "video.mp4"
             render_side_by_side(model, loaded, world.path, out, cfg.render)
             return {"video.mp4": out.read_bytes()}
     except Exception as exc:
         return unit_error(exc)
-
-
-def pose_stand_in(cfg: Config, logs: dict) -> object:
-    """Draw episodes of a plant that has no scene with the default MuJoCo car: each log gains the
-    car's ``qpos`` posed at every logged state (rear axle at x, y; yaw θ; steering δ, clamped to
-    the car's lock). Returns the car's MjModel."""
-    import numpy as np
-
-    from mjx_vehicle.disturbance import Disturbance
-
-    car = PLANTS.get("mujoco-car")(cfg.vehicle, Disturbance(enabled=False), None)
-    for log in logs.values():
-        poses = []
-        for state in log.state:
-            car.physics.reset(np.asarray(state, dtype=float))
-            poses.append(np.array(car.physics.bound("qpos")[0]))
-        log.extras["qpos"] = np.stack(poses)
-    return car.renderable[0]
