@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import warnings
 from pathlib import Path as FilePath
 
 import torch
@@ -47,7 +48,9 @@ def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, 
     if not file.is_file():
         raise UsageError(f"checkpoint not found: {file}")
     try:
-        blob = torch.load(file, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch's own (a damaged pickle header) would be a second line
+            warnings.simplefilter("ignore")
+            blob = torch.load(file, map_location="cpu", weights_only=True)
         header = json.loads(blob["header"])
         state = blob["state_dict"]
         if not isinstance(header, dict) or not isinstance(state, dict):

@@ -301,8 +301,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         return COMMANDS[args.command](args)
-    except UsageError as exc:
-        print(f"mjx-vehicle: error: {exc}", file=sys.stderr)
+    except UsageError as exc:  # one line, even where a name or file name holds a line break
+        message = str(exc).replace("\r", "\\r").replace("\n", "\\n")
+        print(f"mjx-vehicle: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("mjx-vehicle: interrupted", file=sys.stderr)
@@ -310,7 +311,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a failure while running: one line unless debugging
         if os.environ.get("MJX_VEHICLE_DEBUG"):
             raise
-        print(f"mjx-vehicle: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        message = str(exc).replace("\r", "\\r").replace("\n", "\\n")
+        print(f"mjx-vehicle: failed: {type(exc).__name__}: {message}", file=sys.stderr)
         return 1
 
 

@@ -10,6 +10,7 @@ name. Unknown keys, wrong types and out-of-range values raise :class:`UsageError
 from __future__ import annotations
 
 import dataclasses
+import sys
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -138,8 +139,8 @@ class Config:
             raise UsageError(f"duration must be > 0, got {self.duration}")
         if self.seed < 0:
             raise UsageError(f"seed must be ≥ 0, got {self.seed}")
-        if self.threads < 1:
-            raise UsageError(f"threads must be ≥ 1, got {self.threads}")
+        if not 1 <= self.threads <= 2**31 - 1:  # torch.set_num_threads takes a C int
+            raise UsageError(f"threads must be in [1, 2147483647], got {self.threads}")
 
 
 # ----------------------------------------------------------------------------- building from dicts
@@ -158,10 +159,14 @@ def _convert(value, hint, key: str):
         raise UsageError(f"config key {key}: expected true or false, got {_describe(value)}")
     if hint is int:
         if isinstance(value, int) and not isinstance(value, bool):
+            if not -(2**63) <= value < 2**63:  # TOML integers are 64-bit (tomllib reads any size)
+                raise UsageError(f"config key {key}: {value} is out of the 64-bit integer range")
             return value
         raise UsageError(f"config key {key}: expected an integer, got {_describe(value)}")
     if hint is float:
         if isinstance(value, int | float) and not isinstance(value, bool):
+            if not abs(value) <= sys.float_info.max:  # nan, ±inf, an integer too big for a float
+                raise UsageError(f"config key {key}: expected a finite number, got {value!r:.40}")
             return float(value)
         raise UsageError(f"config key {key}: expected a number, got {_describe(value)}")
     if hint is str:
@@ -298,7 +303,26 @@ def load_config(
         keys = {f.name for f in dataclasses.fields(options)} if options is not None else set()
         mine = user.get("plant", {}) if isinstance(user.get("plant"), dict) else {}
         user = {**user, "plant": {**{k: v for k, v in mine.items() if k in keys}, "name": plant}}
-    return _build(Config, _merge(_merge(base, plant_scenario(_merge(base, user))), user))
+    cfg = _build(Config, _merge(_merge(base, plant_scenario(_merge(base, user))), user))
+    check_device(cfg.mppi.device)
+    return cfg
+
+
+def check_device(device: str) -> None:
+    """``mppi.device`` must be a torch device that this machine has: an unknown or absent one is
+    bad input, refused before anything runs (not a failure in the first rollout)."""
+    import torch
+
+    try:
+        kind = torch.device(device)
+    except (RuntimeError, ValueError, TypeError):
+        raise UsageError(f"mppi.device must be cpu, cuda or cuda:N, got {device!r}") from None
+    if kind.type == "cpu":
+        return
+    if kind.type != "cuda":
+        raise UsageError(f"mppi.device must be cpu, cuda or cuda:N, got {device!r}")
+    if not torch.cuda.is_available() or (kind.index is not None and kind.index >= torch.cuda.device_count()):
+        raise UsageError(f"mppi.device {device!r}: torch {torch.__version__} sees no such CUDA device here")
 
 
 def plant_scenario(data: dict) -> dict:

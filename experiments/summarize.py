@@ -25,8 +25,15 @@ def load_study(root: Path):
     cfg_file = root / "config.toml"
     if not cfg_file.is_file():
         raise UsageError(f"{root} holds no study (no config.toml)")
-    cfg = loads(cfg_file.read_text())
-    plant_configs = {p: loads((root / "configs" / f"{p}.toml").read_text()) for p in cfg.study.plants}
+
+    def text(file: Path) -> str:
+        try:
+            return file.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UsageError(f"{root} is not a whole study: cannot read {file.relative_to(root)} ({exc})") from None
+
+    cfg = loads(text(cfg_file))
+    plant_configs = {p: loads(text(root / "configs" / f"{p}.toml")) for p in cfg.study.plants}
     return cfg, plan(cfg, plant_configs), Store(root, root / "models"), plant_configs
 
 

@@ -209,10 +209,13 @@ def load_csv_path(file: str | FilePath) -> Path:
     t, xy = data[:, 0], data[:, 1:]
     if not (np.diff(t) > 0).all():
         raise UsageError(f"path file {file}: column t must increase strictly")
-    if len(t) >= 5:
-        splines = [make_smoothing_spline(t, xy[:, i]) for i in range(2)]
-    else:
-        splines = [CubicSpline(t, xy[:, i]) for i in range(2)]
+    try:
+        if len(t) >= 5:
+            splines = [make_smoothing_spline(t, xy[:, i]) for i in range(2)]
+        else:
+            splines = [CubicSpline(t, xy[:, i]) for i in range(2)]
+    except ValueError as exc:  # scipy's "ill-posed" (times 1e-9 s apart), a singular system (LinAlgError)
+        raise UsageError(f"path file {file}: no smoothing spline fits these points ({exc})") from None
     d1 = [s.derivative() for s in splines]
     d2 = [s.derivative() for s in d1]
     t0 = float(t[0])

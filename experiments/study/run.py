@@ -14,6 +14,7 @@ from experiments.study.report.write import write_outputs
 from experiments.study.scheduler import execute, make_units
 from experiments.study.store import Store, prepare
 from experiments.study.vocabulary import with_path
+from mjx_vehicle.errors import UsageError
 
 
 def run_study(
@@ -39,9 +40,12 @@ def run_study(
             build_path(ep.config)
     for path in plan_.path_configs.values():
         build_path(with_path(cfg, path))
+    cache = FilePath(models) if models else out / "models"
+    if cache.exists() and not cache.is_dir() and not (force and not models):
+        raise UsageError(f"the model cache {cache} is a file, not a folder")
     pool = make_executor(executor, workers, ray_address)
     prepare(cfg, plant_configs, out, force)
-    store = Store(out, FilePath(models) if models else out / "models")
+    store = Store(out, cache)
     store.models.mkdir(parents=True, exist_ok=True)
     epochs_bar = executor == "local" and workers == 1 and sys.stderr.isatty()  # one process: bars nest cleanly
     units = make_units(plan_, store, plant_configs, epochs_bar)

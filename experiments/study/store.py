@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import zipfile
 from pathlib import Path as FilePath
 
 from experiments.config import Config, dumps
@@ -18,25 +19,58 @@ def prepare(cfg: Config, plant_configs: dict[str, Config], out: FilePath, force:
     texts = {FilePath("config.toml"): dumps(cfg)}
     texts.update({FilePath("configs") / f"{p}.toml": dumps(c) for p, c in plant_configs.items()})
     saved = out / "config.toml"
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file, not a directory")
     if out.exists() and any(out.iterdir()) and not saved.exists():
         raise UsageError(f"--out {out} exists, is not empty and holds no study; choose a new directory")
     if saved.exists() and force:
-        shutil.rmtree(out)
+        shutil.rmtree(out) if out.is_dir() else out.unlink()
     elif saved.exists():
-        if any(not (out / f).is_file() or (out / f).read_text() != text for f, text in texts.items()):
+        if any(_read(out / f) != text for f, text in texts.items()):
             raise UsageError(
                 f"{out} holds a study with a different config; resume with the same options, "
                 "use --force to start over, or use a new --out"
             )
-    for sub in ("episodes", "tables", "figures", "configs", "videos"):
+    subs = ("episodes", "tables", "figures", "configs", "videos")
+    blocked = [sub for sub in subs if (out / sub).exists() and not (out / sub).is_dir()]
+    if blocked:  # checked before anything is written
+        raise UsageError(f"{out} is damaged: {', '.join(blocked)} should be folders; use --force to start over")
+    for sub in subs:
         (out / sub).mkdir(parents=True, exist_ok=True)
     for f, text in sorted(texts.items(), key=lambda item: item[0].name == "config.toml"):  # config.toml last
         if not (out / f).exists():
             atomic_write_text(out / f, text)
 
 
+def _read(file: FilePath) -> str | None:
+    """The text of ``file``, or None when it is missing, not a file or not UTF-8."""
+    try:
+        return file.read_text() if file.is_file() else None
+    except (OSError, UnicodeDecodeError):
+        return None
+
+
+def _json(file: FilePath) -> object | None:
+    """The JSON in ``file``, or None when it is missing or damaged."""
+    text = _read(file)
+    try:
+        return json.loads(text) if text is not None else None
+    except ValueError:
+        return None
+
+
+EPISODE_KEYS = ("failed", "failure_reason", "rmse_x", "rmse_y", "rmse_yaw")
+"""What a finished episode's metrics file must hold (the tables and the progress lines read them)."""
+TRAINING_KEYS = ("rounds", "held_out", "wall_s")
+
+
 class Store:
-    """Where each unit's files live, and whether a unit is done (its last file exists)."""
+    """Where each unit's files live, and whether a unit is done: its last file exists and is whole.
+
+    A damaged file of a finished unit (truncated or foreign JSON, an empty ``.npz``, a model folder
+    that lost its ``model.pt``) makes the unit not done, so a resumed study computes it again and
+    replaces its files; a damaged ``.error.json`` is no record of an error.
+    """
 
     def __init__(self, out: FilePath, models: FilePath):
         self.out, self.models = out, models
@@ -45,31 +79,35 @@ class Store:
         return self.models / key
 
     def done(self, kind: str, name: str) -> bool:
-        return (
-            self.error(kind, name) is not None
-            or {
-                "train": lambda: (self.model_dir(name) / "model.pt").is_file(),
-                "episode": lambda: (
-                    (self.out / "episodes" / f"{name}.json").is_file()
-                    and (self.out / "episodes" / f"{name}.npz").is_file()
-                ),
-                "video": lambda: (self.out / "videos" / f"{name}.mp4").is_file(),
-            }[kind]()
-        )
+        if self.error(kind, name) is not None:
+            return True
+        if kind == "train":
+            report = _json(self.model_dir(name) / "training.json")
+            whole = isinstance(report, dict) and all(k in report for k in TRAINING_KEYS)
+            return whole and (self.model_dir(name) / "model.pt").is_file()
+        if kind == "episode":
+            npz = self.out / "episodes" / f"{name}.npz"
+            return self.metrics(name) is not None and npz.is_file() and zipfile.is_zipfile(npz)
+        video = self.out / "videos" / f"{name}.mp4"
+        return video.is_file() and video.stat().st_size > 0
 
     def error_file(self, kind: str, name: str) -> FilePath:
         folder = {"train": self.models, "episode": self.out / "episodes", "video": self.out / "videos"}[kind]
         return folder / f"{name}.error.json"
 
     def error(self, kind: str, name: str) -> str | None:
-        f = self.error_file(kind, name)
-        return json.loads(f.read_text())["error"] if f.is_file() else None
+        record = _json(self.error_file(kind, name))
+        return record["error"] if isinstance(record, dict) and isinstance(record.get("error"), str) else None
 
     def write(self, kind: str, name: str, files: dict[str, bytes]) -> None:
         if "error.json" in files:
             with atomic_path(self.error_file(kind, name)) as tmp:
                 tmp.write_bytes(files["error.json"])
-        elif kind == "train":
+            return
+        self.error_file(kind, name).unlink(missing_ok=True)  # a damaged record the unit has now replaced
+        if kind == "train":
+            if self.model_dir(name).exists():  # a damaged model folder, replaced whole
+                shutil.rmtree(self.model_dir(name)) if self.model_dir(name).is_dir() else self.model_dir(name).unlink()
             with atomic_dir(self.model_dir(name)) as tmp:
                 for fname, data in files.items():
                     (tmp / fname).write_bytes(data)
@@ -84,5 +122,6 @@ class Store:
                 tmp.write_bytes(files["video.mp4"])
 
     def metrics(self, name: str) -> dict | None:
-        f = self.out / "episodes" / f"{name}.json"
-        return json.loads(f.read_text()) if f.is_file() else None
+        """A finished episode's metrics, or None when it has none (or they are damaged)."""
+        m = _json(self.out / "episodes" / f"{name}.json")
+        return m if isinstance(m, dict) and all(k in m for k in EPISODE_KEYS) else None

@@ -6,6 +6,8 @@ edits the Magic Formula tyres need. What the plant reads off the compiled model 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path as FilePath
 from typing import Protocol
@@ -37,6 +39,19 @@ class CarSpecOptions(Protocol):
     friction: float
     wheelbase: float
     steer_kp: float
+
+
+@contextmanager
+def mujoco_warnings() -> Iterator[list[str]]:
+    """Collect MuJoCo's warnings (``XML contains a 'NaN'``, which it would print on stderr itself)
+    while the block runs, so that the caller decides when to show them: not before a one-line error."""
+    notes: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(notes.append)
+    try:
+        yield notes
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 
 LOAD_SENSOR = "mjxv_load_"

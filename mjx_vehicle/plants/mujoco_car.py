@@ -16,6 +16,7 @@ controller that plans on the true physics (``mujoco-mppi``) gets K more copies f
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import mujoco
@@ -27,7 +28,7 @@ from mjx_vehicle.errors import UsageError
 from mjx_vehicle.plants.base import PLANTS, Plant
 from mjx_vehicle.plants.car_geometry import inspect_car
 from mjx_vehicle.plants.car_physics import CarPhysics, TyreModel
-from mjx_vehicle.plants.mjcf import build_spec, resolve_xml
+from mjx_vehicle.plants.mjcf import build_spec, mujoco_warnings, resolve_xml
 from mjx_vehicle.tyres import TyreParams
 
 TYRES = ("contact", "magic-formula")
@@ -117,7 +118,12 @@ class MujocoCarPlant(Plant):
         self.disturbance = disturbance
         self.options = options
         self.xml = resolve_xml(options.xml)
-        self.model = build_spec(options).compile()
+        with mujoco_warnings() as notes:  # shown once the car is known to be good (below)
+            spec = build_spec(options)
+            try:
+                self.model = spec.compile()
+            except ValueError as exc:  # MuJoCo's compiler: a bad value, a missing asset, a repeated name
+                raise UsageError(f"cannot compile plant xml {self.xml}: {' '.join(str(exc).split())}") from None
         self.geometry = inspect_car(self.model, params.dt, str(self.xml))
         if disturbance.enabled and disturbance.mode == "road" and options.tyres != "magic-formula":
             raise UsageError(
@@ -129,6 +135,8 @@ class MujocoCarPlant(Plant):
             mu = float(self.model.geom_friction[self.geometry.wheels.geoms[0], 0])  # the file's, or plant.friction
             self.tyres = TyreModel(TyreParams.from_commonroad(2), mu=mu, relaxation=options.relaxation)
         self.physics = self._physics(1, 1)
+        for note in notes:
+            warnings.warn(f"plant xml {self.xml}: MuJoCo: {note}", RuntimeWarning, stacklevel=2)
 
     def _physics(self, nsim: int, nthread: int) -> CarPhysics:
         differential = self.options.drive == "differential"

@@ -155,21 +155,23 @@ def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
     body = []
     for key, t in plan_.trainings.items():
         err = store.error("train", key)
-        report_file = store.model_dir(key) / "training.json"
-        if err is not None or not report_file.is_file():
+        if err is not None or not store.done("train", key):
             body.append([t.plant, t.path, t.kind, f"ERROR {err}" if err else "not run", "—", "—"])
             continue
-        rep = json.loads(report_file.read_text())
-        rounds = []
-        for entry in rep["rounds"][1:]:
-            ep = entry["task_episode"]
-            rounds.append(
-                f"{ep['rmse_x']:.2f} / {ep['rmse_y']:.2f} ({ep['fallback_fraction']:.0%})"
-                + (" FAILED" if ep["failed"] else "")
-            )
-        held = [
-            f"{-rep['held_out'][s]['normalised_reduction']:+.0%}" if s in rep["held_out"] else "—"
-            for s in ("D_rand", "D_task")
-        ]
+        rep = json.loads((store.model_dir(key) / "training.json").read_text())
+        try:
+            rounds = []
+            for entry in rep["rounds"][1:]:
+                ep = entry["task_episode"]
+                rounds.append(
+                    f"{ep['rmse_x']:.2f} / {ep['rmse_y']:.2f} ({ep['fallback_fraction']:.0%})"
+                    + (" FAILED" if ep["failed"] else "")
+                )
+            held = [
+                f"{-rep['held_out'][s]['normalised_reduction']:+.0%}" if s in rep["held_out"] else "—"
+                for s in ("D_rand", "D_task")
+            ]
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError):  # edited by hand, not by `train`
+            rounds, held = ["damaged training.json"], ["—", "—"]
         body.append([t.plant, t.path, t.kind, "; ".join(rounds) or "—", *held])
     return head, body

@@ -51,7 +51,7 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
         "train_wall_s": {
             k: json.loads((store.model_dir(k) / "training.json").read_text())["wall_s"]
             for k in plan_.trainings
-            if (store.model_dir(k) / "training.json").is_file()
+            if store.error("train", k) is None and store.done("train", k)
         },
     }
     atomic_write_text(out / "summary.json", json_dumps(summary))
