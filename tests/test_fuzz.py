@@ -808,6 +808,8 @@ def _damage(root: Path, edits) -> None:
     for op, entry, arg in edits:
         p = root / entry
         if op == "stray":
+            if any(q.exists() and not q.is_dir() for q in p.parents if root in q.parents):
+                continue  # an earlier edit made its folder a file: nothing to put there
             p.parent.mkdir(parents=True, exist_ok=True)
             if not p.is_dir():
                 p.write_bytes(arg)
