@@ -36,15 +36,8 @@ def save_checkpoint(file: str | FilePath, residual: Residual, vehicle: VehiclePa
         torch.save({"header": json.dumps(header), "state_dict": residual.state_dict()}, tmp)
 
 
-def checkpoint_header(file: str | FilePath) -> dict:
-    """The header of a checkpoint (its kind, options, plant, dt, wheelbase, …), checked like
-    :func:`load_checkpoint` checks it, without building the residual."""
-    return load_checkpoint(file)[1]
-
-
-def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, kind: str | None = None):
-    """``(residual, header)`` from a checkpoint; a corrupt or mismatched one raises UsageError."""
-    file = FilePath(file)
+def _read(file: FilePath) -> tuple[dict, dict]:
+    """``(header, state_dict)`` of a checkpoint file; one that is not ours raises UsageError."""
     if not file.is_file():
         raise UsageError(f"checkpoint not found: {file}")
     try:
@@ -59,6 +52,19 @@ def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, 
         raise UsageError(
             f"cannot read checkpoint {file}: it is not an mjx-vehicle checkpoint (the model.pt that `train` writes)"
         ) from None
+    return header, state
+
+
+def checkpoint_header(file: str | FilePath) -> dict:
+    """The header of a checkpoint (its kind, options, plant, dt, wheelbase, …), without building
+    the residual; a file that is not a checkpoint raises UsageError."""
+    return _read(FilePath(file))[0]
+
+
+def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, kind: str | None = None):
+    """``(residual, header)`` from a checkpoint; a corrupt or mismatched one raises UsageError."""
+    file = FilePath(file)
+    header, state = _read(file)
     if header.get("format") != CHECKPOINT_FORMAT:
         raise UsageError(f"checkpoint {file} has format {header.get('format')!r}, expected {CHECKPOINT_FORMAT}")
     if kind is not None and header.get("kind") != kind:
