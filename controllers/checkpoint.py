@@ -19,7 +19,7 @@ from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_path
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2  # 2: the gate β; a format-1 checkpoint must be retrained
 
 
 def save_checkpoint(file: str | FilePath, residual: Residual, vehicle: VehicleParams, plant: str, extra: dict) -> None:
@@ -66,7 +66,10 @@ def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, 
     file = FilePath(file)
     header, state = _read(file)
     if header.get("format") != CHECKPOINT_FORMAT:
-        raise UsageError(f"checkpoint {file} has format {header.get('format')!r}, expected {CHECKPOINT_FORMAT}")
+        raise UsageError(
+            f"checkpoint {file} has format {header.get('format')!r}, expected {CHECKPOINT_FORMAT} "
+            "(retrain it with this version's `train`)"
+        )
     if kind is not None and header.get("kind") != kind:
         raise UsageError(f"checkpoint {file} holds a {header.get('kind')!r} residual; this controller needs {kind!r}")
     if vehicle is not None:

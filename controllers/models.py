@@ -11,6 +11,7 @@ from collections.abc import Iterator
 import torch
 
 from controllers.residuals import Residual
+from controllers.residuals.base import body_to_world
 from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
 from mjx_vehicle.conventions import STATE_DIM, VehicleParams
 from mjx_vehicle.disturbance import Disturbance
@@ -37,21 +38,22 @@ class PredictiveModel(torch.nn.Module):
         self.network = network if network is not None else residual
         self._wheelbase = vehicle.wheelbase
         # Resolved once so that the rollout loop has no branches.
-        if residual is None:
-            self._derivative = self._nominal
-        elif residual.uses_time:
-            self._derivative = self._with_timed_residual
-        else:
-            self._derivative = self._with_residual
+        self._derivative = self._nominal if residual is None else self._with_residual
+        self._timed = residual is not None and residual.uses_time
+        self._body = residual is not None and residual.body
+
+    def residual_term(self, x: torch.Tensor, u: torch.Tensor, t) -> torch.Tensor:
+        """The residual's contribution ``[B, 5]`` in the world frame, scaled by its gate β."""
+        r = self.network(x, u, t) if self._timed else self.network(x, u)
+        if self._body:
+            r = body_to_world(x, r)
+        return r * self.residual.gate
 
     def _nominal(self, x, u, t):
         return bicycle_derivative(x, u, self._wheelbase)
 
     def _with_residual(self, x, u, t):
-        return bicycle_derivative(x, u, self._wheelbase) + self.network(x, u)
-
-    def _with_timed_residual(self, x, u, t):
-        return bicycle_derivative(x, u, self._wheelbase) + self.network(x, u, t)
+        return bicycle_derivative(x, u, self._wheelbase) + self.residual_term(x, u, t)
 
     def derivative(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         """ẋ ``[B, 5]`` for ``x [B, 5]``, ``u [B, 2]`` at time t (s; a float, or ``[B]`` per sample)."""
@@ -94,7 +96,7 @@ class DiscreteResidualModel(PredictiveModel):
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         nominal = rk4_step(self._nominal, x, u, t, self.vehicle.dt)
-        return clamp_steer(nominal + self.network(x, u), self.vehicle.delta_max)
+        return clamp_steer(nominal + self.residual_term(x, u, t), self.vehicle.delta_max)
 
 
 class HeldResidualModel(PredictiveModel):
@@ -103,7 +105,7 @@ class HeldResidualModel(PredictiveModel):
     the cost of the residual's change within one period (a test bounds it)."""
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
-        held = self.network(x, u, t) if self.residual.uses_time else self.network(x, u)
+        held = self.residual_term(x, u, t)
 
         def derivative(s, a, _t):
             return bicycle_derivative(s, a, self._wheelbase) + held

@@ -19,12 +19,28 @@ import torch
 from controllers.models import PredictiveModel, learned_model
 from controllers.residuals import Residual
 from controllers.transitions import RANDOM, TASK, Transitions
-from mjx_vehicle.conventions import STATE_NAMES, VehicleParams
+from controllers.validation import (
+    _tensor,
+    error_report,
+    fit_gate,
+    horizon_errors,
+    horizon_report,
+    one_step_errors,
+    position_mse_h,
+    window_starts,
+)
+from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
 
 SPLITS = ("episode", "transition")
+PROTOCOLS = ("transfer", "paper")
+NORMALISATIONS = ("source", "pooled")
+EXCITATIONS = ("uniform", "plan")
 
-__all__ = ["RANDOM", "TASK", "Excitation", "Trainer", "TrainingConfig", "Transitions"]
+__all__ = [
+    "RANDOM", "TASK", "Excitation", "Trainer", "TrainingConfig", "Transitions", "error_report", "fit_gate",
+    "horizon_errors", "horizon_report", "one_step_errors", "position_mse_h", "source_weights", "window_starts",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -32,11 +48,16 @@ class Excitation:
     """Section ``[training.excitation]``: how D_rand's episodes start and what controls they get.
 
     Each episode starts at a random point of the path with a random heading offset, speed and
-    steering; controls are piecewise-constant, uniform over the full bounds (a in ±a_max, ω in
-    ±ω_max — beyond Σ's std of 0.71 rad/s), held for a random number of control periods, and biased
-    back when the speed or the steering leaves its band.
+    steering. With ``mode = "uniform"`` controls are piecewise-constant, uniform over the full
+    bounds (a in ±a_max, ω in ±ω_max — beyond Σ's std of 0.71 rad/s), held for a random number of
+    control periods, and biased back when the speed or the steering leaves its band. With ``mode =
+    "plan"`` nominal MPPI tracks the path from the start point and its control is perturbed by
+    Gaussian noise of MPPI's own Σ (``[mppi] noise_cov``), each draw held for a random number of
+    periods: the controls MPPI's samples visit around the task, with a perturbation that does not
+    depend on δ(t).
 
     Attributes:
+        mode: ``uniform`` or ``plan`` (above).
         heading: start heading offset, uniform in ±heading (rad).
         speed: start speed, uniform in [speed[0], speed[1]] × the path's top speed.
         steer: start steering, uniform in ±steer (rad).
@@ -46,6 +67,7 @@ class Excitation:
         max_distance: an episode ends when the car is farther than this from the path (m).
     """
 
+    mode: str = "uniform"
     heading: float = 0.6
     speed: tuple[float, float] = (0.3, 1.3)
     steer: float = 0.3
@@ -60,6 +82,8 @@ class Excitation:
                 "training.excitation.speed and .hold must be ordered ranges (speed ≥ 0, hold ≥ 1), "
                 f"got {list(self.speed)}, {list(self.hold)}"
             )
+        if self.mode not in EXCITATIONS:
+            raise UsageError(f"training.excitation.mode must be one of {', '.join(EXCITATIONS)}, got {self.mode!r}")
         for key in ("heading", "steer", "speed_max", "steer_max", "max_distance"):
             if getattr(self, key) < 0:
                 raise UsageError(f"training.excitation.{key} must be ≥ 0, got {getattr(self, key)}")
@@ -70,24 +94,53 @@ class TrainingConfig:
     """Section ``[training]`` (read by ``train``).
 
     Attributes:
+        protocol: ``transfer`` — D_rand and the D_task laps run under random realisations of δ(t)
+            (phases drawn from training seeds, never an evaluation's), and the held-out laps under
+            phases no training lap saw: a model for unseen realisations, other paths and a user's
+            own paths; ``paper`` — everything under the one realisation the config names (the
+            paper's protocol: trained and tested under the same δ(t)), held-out laps at other seeds.
         lr: Adam learning rate (Table I). batch_size, epochs: mini-batch size and the most epochs.
         rounds: data-aggregation rounds after the first fit on D_rand (paper Fig. 3).
-        val_fraction: held-out share of the data; split: how it is held out — ``episode`` (whole
-            episodes of each source: a held-out lap, so validation never sees a neighbour of a
-            training step) or ``transition`` (random transitions, the previous default);
-            task_weight: weight of a D_task transition in the loss against 1 for D_rand;
-            patience: epochs without a better validation loss before stopping; rollout_steps: k of
+        val_laps: held-out task laps collected in every round (round 0 with nominal MPPI, later
+            rounds with the current model), never trained on: early stopping, model selection and
+            the gate use their H-step prediction error. 0: validation on held-out D_rand episodes.
+        horizon: H of that H-step error (0: the ``[mppi]`` horizon).
+        lap_noise: the D_task and held-out laps' controls are perturbed by Gaussian noise of
+            ``lap_noise`` × MPPI's Σ, each draw held for ``excitation.hold`` periods — a part of the
+            control that does not depend on δ(t), so that the controller's reaction to δ(t) is not
+            learned as an effect of the control and the held-out laps expose a model that did
+            (0: unperturbed closed-loop laps, the paper's D_task).
+        gate: fit β ∈ [0, 1] per state component on the held-out laps after training.
+        accept_laps: then the closed-loop acceptance test on that many more laps (the learned
+            controller against nominal MPPI; β halved while it tracks worse, at last 0; 0: no test).
+        val_fraction: held-out share of D_rand (and of D_task when ``val_laps = 0``); split: how it
+            is held out — ``episode`` (whole episodes of each source) or ``transition`` (random
+            transitions, an early default).
+        normalise: ``source`` — each source's errors are divided by that source's own spread of the
+            nominal one-step error, and each source's mean counts with its weight (D_rand 1,
+            D_task ``task_weight``), whatever its size; ``pooled`` — one spread over all
+            transitions and ``task_weight`` per D_task transition (the earlier loss, in which
+            D_rand's larger errors drown the task).
+        patience: epochs without a better validation loss before stopping; rollout_steps: k of
             the k-step loss (1 = the paper's Eq. 12); weight_decay: Adam's L2 penalty.
         rand_episodes, rand_duration: size of D_rand (random-excitation episodes of that many seconds).
         excitation: how D_rand excites the plant (:class:`Excitation`).
     """
 
+    protocol: str = "transfer"
+
     lr: float = 5e-4
     batch_size: int = 256
     epochs: int = 50
     rounds: int = 3
+    val_laps: int = 1
+    horizon: int = 0
+    lap_noise: float = 1.0
+    gate: bool = True
+    accept_laps: int = 1
     val_fraction: float = 0.2
     split: str = "episode"
+    normalise: str = "source"
     task_weight: float = 1.0
     patience: int = 10
     rollout_steps: int = 1
@@ -106,6 +159,13 @@ class TrainingConfig:
             raise UsageError(f"training.rounds must be ≥ 0, got {self.rounds}")
         if not 0 <= self.val_fraction < 1:
             raise UsageError(f"training.val_fraction must be in [0, 1), got {self.val_fraction}")
+        for key, allowed in (("protocol", PROTOCOLS), ("normalise", NORMALISATIONS)):
+            if getattr(self, key) not in allowed:
+                raise UsageError(f"training.{key} must be one of {', '.join(allowed)}, got {getattr(self, key)!r}")
+        if not (self.lap_noise >= 0 and math.isfinite(self.lap_noise)):
+            raise UsageError(f"training.lap_noise must be ≥ 0, got {self.lap_noise}")
+        if self.val_laps < 0 or self.horizon < 0 or self.accept_laps < 0:
+            raise UsageError("training.val_laps, .horizon and .accept_laps must be ≥ 0")
         if self.split not in SPLITS:
             raise UsageError(f"training.split must be one of {', '.join(SPLITS)}, got {self.split!r}")
         if not self.task_weight > 0:
@@ -117,49 +177,57 @@ class TrainingConfig:
             raise UsageError("training.weight_decay must be ≥ 0 and training.rand_duration > 0")
 
 
-def _tensor(a, dtype=torch.float32) -> torch.Tensor:
-    return torch.as_tensor(np.asarray(a), dtype=dtype)
+def source_weights(data: Transitions, idx: np.ndarray, config: TrainingConfig) -> np.ndarray:
+    """The loss weight of each transition of ``data`` (zero outside ``idx``). ``source``: each
+    source's rows of ``idx`` together weigh 1 (D_rand) or ``task_weight`` (D_task), spread evenly
+    over them; ``pooled``: 1 per D_rand row and ``task_weight`` per D_task row."""
+    w = np.zeros(len(data))
+    for source, total in ((RANDOM, 1.0), (TASK, config.task_weight)):
+        rows = idx[data.source[idx] == source]
+        if len(rows):
+            w[rows] = total / len(rows) if config.normalise == "source" else total
+    return w
 
 
-def one_step_errors(model: PredictiveModel, data: Transitions, dt: float) -> np.ndarray:
-    """``[N, 5]`` errors x_{t+1} − model(x_t, u_t) (yaw continuous, as in the logs)."""
-    with torch.no_grad():
-        pred = model.step(_tensor(data.x), _tensor(data.u), _tensor(data.t)).double().cpu().numpy()
-    return data.x_next - pred
-
-
-def error_report(model: PredictiveModel, nominal: PredictiveModel, data: Transitions, dt: float) -> dict:
-    """One-step RMSE per state component, learned vs nominal, and the relative reduction."""
-    if len(data) == 0:
-        return {}
-    e_l, e_n = one_step_errors(model, data, dt), one_step_errors(nominal, data, dt)
-    rl, rn = np.sqrt((e_l**2).mean(0)), np.sqrt((e_n**2).mean(0))
-    out = {name: {"learned": float(a), "nominal": float(b)} for name, a, b in zip(STATE_NAMES, rl, rn, strict=True)}
-    # components the nominal model already predicts to float precision (v, δ on the kinematic plant)
-    # carry no information; the reduction is taken over the others, each in units of its nominal RMSE
-    active = rn > 1e-5 * max(float(rn.max()), 1e-12)
-    scale = rn[active]
-    learned = np.sqrt(((e_l[:, active] / scale) ** 2).mean())
-    out["normalised_reduction"] = float(1.0 - learned / np.sqrt(((e_n[:, active] / scale) ** 2).mean()))
-    out["components"] = [name for name, a in zip(STATE_NAMES, active, strict=True) if a]
-    return out
+def error_scales(errors: torch.Tensor, data: Transitions, idx: np.ndarray, config: TrainingConfig) -> torch.Tensor:
+    """``[N, 5]`` per-row units of the loss: the spread of the nominal one-step error over the rows
+    of ``idx`` of the row's own source (``source``) or of all of them (``pooled``)."""
+    if config.normalise == "pooled":
+        return errors[idx].std(0).clamp_min(1e-6).expand(len(data), -1).clone()
+    scale = torch.ones(len(data), errors.shape[1])
+    for source in np.unique(data.source):
+        rows = idx[data.source[idx] == source]
+        if len(rows) > 1:
+            scale[torch.as_tensor(data.source == source)] = errors[rows].std(0).clamp_min(1e-6)
+    return scale
 
 
 class Trainer:
     """Fits a residual through its predictive model with the RK4 one-step (or k-step) loss.
 
-    ``L(θ) = mean_i Σ_c ((x_{t+1} − Φ_RK4(x_t, u_t; f_nom, f_res))_c / s_c)²`` with ``s_c`` the
-    spread of the nominal model's one-step error in component c (so metres, radians and m/s count
-    alike). Mini-batches with Adam; a held-out validation split; early stopping on it; the best
-    weights are kept. Deterministic given ``seed`` on CPU.
+    ``L(θ) = Σ_i w_i Σ_c ((x_{t+1} − Φ_RK4(x_t, u_t; f_nom, f_res))_c / s_c)² / Σ_i w_i``: ``s_c``
+    the spread of the nominal model's one-step error in component c (so metres, radians and m/s
+    count alike) and ``w_i`` the transition's weight (:func:`source_weights`, :func:`error_scales`).
+    The residual starts at exactly zero (the bicycle). Mini-batches with Adam; early stopping and
+    the choice of the best weights on the H-step position error over held-out task laps (or, with
+    none, on the loss over held-out D_rand episodes), where the zero residual is the first
+    candidate — so the kept model is never worse than the bicycle there; then the gate β.
+    Deterministic given ``seed`` on CPU.
+
+    Args:
+        horizon: H of the H-step validation error (the MPPI horizon).
     """
 
-    def __init__(self, vehicle: VehicleParams, config: TrainingConfig, seed: int = 0, progress: bool = True):
+    def __init__(
+        self, vehicle: VehicleParams, config: TrainingConfig, seed: int = 0, progress: bool = True, horizon: int = 20
+    ):
         self.vehicle, self.config, self.seed, self.progress = vehicle, config, seed, progress
+        self.horizon = config.horizon or horizon
 
-    def split(self, data: Transitions) -> tuple[np.ndarray, np.ndarray]:
+    def split(self, data: Transitions, holdout: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(train, validation) row indices of ``data``. By episode: of each source's episodes,
-        ``val_fraction`` of them (at least one when the source has two or more) are held out whole."""
+        ``val_fraction`` of them (at least one when the source has two or more) are held out whole;
+        with ``holdout`` (separate held-out task laps exist) D_task is not split."""
         rng = np.random.default_rng([self.seed, 1])
         n = len(data)
         if self.config.split == "transition":
@@ -169,68 +237,72 @@ class Trainer:
         held = np.zeros(n, dtype=bool)
         if self.config.val_fraction > 0:
             for source in np.unique(data.source):
+                if holdout and source == TASK:
+                    continue
                 episodes = np.unique(data.episode[data.source == source])
                 n_val = max(1, round(self.config.val_fraction * len(episodes))) if len(episodes) > 1 else 0
                 chosen = rng.permutation(episodes)[:n_val]
                 held |= (data.source == source) & np.isin(data.episode, chosen)
         return np.flatnonzero(~held), np.flatnonzero(held)
 
-    def windows(self, data: Transitions, idx: np.ndarray, k: int) -> np.ndarray:
-        """Those of ``idx`` that start k consecutive steps of one episode in consecutive rows."""
-        if k == 1:
-            return idx
-        n = len(data)
-        ok = [
-            i
-            for i in idx
-            if i + k <= n
-            and (data.episode[i : i + k] == data.episode[i]).all()
-            and (np.diff(data.step[i : i + k]) == 1).all()
-        ]
-        return np.array(ok, dtype=int)
-
-    def fit(self, residual: Residual, data: Transitions) -> dict:
-        """Train ``residual`` in place from fresh normalisation. Returns the loss history."""
+    def fit(self, residual: Residual, data: Transitions, holdout: Transitions | None = None) -> dict:
+        """Train ``residual`` in place from fresh normalisation and zero output. ``holdout``: the
+        held-out task laps (never trained on). Returns the loss history."""
         torch.manual_seed(self.seed)
-        cfg, dt = self.config, self.vehicle.dt
-        train_idx, val_idx = self.split(data)
+        cfg, dt, horizon = self.config, self.vehicle.dt, self.horizon
+        val_windows = window_starts(holdout, np.arange(len(holdout)), horizon) if holdout is not None else []
+        train_idx, val_idx = self.split(data, holdout=len(val_windows) > 0)
         self.last_val_idx = val_idx
         nominal = PredictiveModel(self.vehicle)
         x, u, xn, tt = _tensor(data.x), _tensor(data.u), _tensor(data.x_next), _tensor(data.t)
         with torch.no_grad():
             nominal_next = nominal.step(x, u, 0.0)
-        nominal_err = (xn - nominal_next)[train_idx]
-        target = nominal_err if residual.discrete else nominal_err / dt
+        errors = xn - nominal_next
+        target = errors[train_idx] if residual.discrete else errors[train_idx] / dt
         residual.fit_normalisation(x[train_idx], u[train_idx], target)
         residual.fit_times(tt[train_idx])
-        for p in residual.parameters():  # fresh weights each (re)training, seeded
-            if p.dim() > 1:
-                torch.nn.init.xavier_uniform_(p)
-            else:
-                torch.nn.init.zeros_(p)
-        scale = nominal_err.std(0).clamp_min(1e-6)
+        residual.reset_parameters()  # zero output: the fit starts from the bicycle
+        scale = error_scales(errors, data, train_idx, cfg)
+        weight = torch.as_tensor(
+            source_weights(data, train_idx, cfg) + source_weights(data, val_idx, cfg), dtype=torch.float32
+        )
         model = learned_model(self.vehicle, residual)
         k = max(1, cfg.rollout_steps)
-        train_starts, val_starts = self.windows(data, train_idx, k), self.windows(data, val_idx, k)
+        train_starts, val_starts = window_starts(data, train_idx, k), window_starts(data, val_idx, k)
         opt = torch.optim.Adam(residual.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         gen = torch.Generator().manual_seed(self.seed)
 
-        weight = torch.where(
-            torch.as_tensor(data.source == TASK), torch.tensor(float(cfg.task_weight)), torch.tensor(1.0)
-        )
-
-        # consecutive transitions in `data` are consecutive steps of an episode (windows() checks it)
+        # consecutive transitions in `data` are consecutive steps of an episode (window_starts checks it)
         def loss_on(starts: np.ndarray) -> torch.Tensor:
             s = torch.as_tensor(starts)
-            state, w = x[s], weight[s]
+            state, w, sc = x[s], weight[s], scale[s]
             total = 0.0
             for j in range(k):
                 state = model.step(state, u[s + j], tt[s + j])
-                total = total + ((((xn[s + j] - state) / scale) ** 2).sum(-1) * w).sum() / w.sum()
+                total = total + ((((xn[s + j] - state) / sc) ** 2).sum(-1) * w).sum() / w.sum()
             return total / k
 
-        history = {"train_loss": [], "val_loss": [], "epochs": 0}
-        best, best_state, stale = math.inf, copy.deepcopy(residual.state_dict()), 0
+        if len(val_windows):
+            nominal_mse = max(position_mse_h(nominal, holdout, val_windows, horizon), 1e-12)
+
+            def validate() -> float:  # H-step position MSE on the held-out laps, ÷ the bicycle's
+                return position_mse_h(model, holdout, val_windows, horizon) / nominal_mse
+
+            criterion, nominal_val = f"H-step position MSE on held-out task laps ÷ the bicycle's (H = {horizon})", 1.0
+        else:
+
+            def validate() -> float:
+                with torch.no_grad():
+                    return float(loss_on(val_starts)) if len(val_starts) else math.nan
+
+            criterion = "normalised one-step loss on held-out D_rand episodes"
+            with torch.no_grad():
+                nominal_val = validate()  # the zero residual is the bicycle
+
+        history = {"train_loss": [], "val_loss": [], "epochs": 0, "criterion": criterion}
+        best, best_state, stale = nominal_val, copy.deepcopy(residual.state_dict()), 0
+        if not math.isfinite(best):  # nothing held out: the last epoch's training loss decides
+            best = math.inf
         start = time.perf_counter()
         bar = None
         if self.progress and sys.stderr.isatty():
@@ -248,8 +320,9 @@ class Trainer:
                 loss.backward()
                 opt.step()
                 running, batches = running + float(loss.detach()), batches + 1
-            with torch.no_grad():
-                val = float(loss_on(val_starts)) if len(val_starts) else running / max(batches, 1)
+            val = validate()
+            if not math.isfinite(val):
+                val = running / max(batches, 1)
             history["train_loss"].append(running / max(batches, 1))
             history["val_loss"].append(val)
             history["epochs"] = epoch + 1
@@ -263,7 +336,7 @@ class Trainer:
                     file=sys.stderr,
                     flush=True,
                 )
-            if val < best - 1e-6:
+            if val < best - 1e-6 * abs(best) or (math.isinf(best) and math.isfinite(val)):
                 best, best_state, stale = val, copy.deepcopy(residual.state_dict()), 0
             else:
                 stale += 1
@@ -273,9 +346,12 @@ class Trainer:
             bar.close()
         residual.load_state_dict(best_state)
         history["best_val_loss"] = best
-        history["nominal_val_loss"] = (
-            float(((((xn - nominal_next) / scale) ** 2).sum(-1))[val_idx].mean()) if len(val_idx) else math.nan
+        history["nominal_val_loss"] = nominal_val
+        history["kept_bicycle"] = all(
+            int(torch.count_nonzero(p)) == 0 for ly in residual.output_layers() for p in ly.parameters()
         )
+        if cfg.gate and len(val_windows):
+            history["gate"] = fit_gate(model, holdout, val_windows, horizon)
         history["wall_s"] = time.perf_counter() - start
         history["val_errors"] = error_report(model, nominal, data.select(val_idx), dt) if len(val_idx) else {}
         return history

@@ -9,6 +9,8 @@ from pathlib import Path as FilePath
 import numpy as np
 
 RANDOM, TASK = 0, 1  # transition sources
+TRAINING_SEEDS = 1_000_000  # `train` seeds its episodes and phases from here on; evaluation seeds stay below
+HELD_OUT = 20_000  # a saved dataset's task laps with episode ids from here on were held out (never trained on)
 
 
 @dataclass

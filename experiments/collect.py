@@ -1,52 +1,117 @@
 """Data collection that drives a plant: D_rand (random excitation around the task path, covering
-the envelope MPPI explores) and the D_task rounds of data aggregation (the current learned model
-controls the task). The trainer (:mod:`controllers.trainer`) only sees the transitions.
+the envelope MPPI explores), the D_task rounds of data aggregation (the current learned model
+controls the task) and the held-out task laps. The trainer (:mod:`controllers.trainer`) only sees
+the transitions.
+
+Seeds: everything ``train`` draws — D_rand's episodes, the D_task laps, the held-out laps and,
+under the transfer protocol, the phases of δ(t) they run under — comes from seeds at or above
+:data:`TRAINING_SEEDS` (``TRAINING_SEEDS + 1000 × seed + …``), so an evaluation seed below it is a
+realisation no training lap saw.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
+
 import numpy as np
 
 from controllers.families.learned import learned_name
-from controllers.registry import CONTROLLERS
+from controllers.registry import CONTROLLERS, NOMINAL
 from controllers.residuals import Residual
 from controllers.trainer import Excitation
-from controllers.transitions import RANDOM, TASK, Transitions
+from controllers.transitions import HELD_OUT, RANDOM, TASK, TRAINING_SEEDS, Transitions
 from experiments.config import Config
-from experiments.runner import World, controller_context
+from experiments.runner import World, build_path, build_world, controller_context
 from mjx_vehicle.conventions import POSITION, SPEED, STEER, YAW, VehicleParams, X, Y
 from mjx_vehicle.episode import EpisodeLog, run_episode
-from mjx_vehicle.paths import Path
+
+RAND, LAP, HELD, ACCEPT = 0, 100, 500, 700  # offsets: D_rand episodes, D_task laps, held-out laps, acceptance laps
+
+
+class Perturbed:
+    """A controller whose every control is moved by Gaussian noise of variances ``noise_cov`` (MPPI's
+    Σ, scaled), each draw held for a random number of periods in ``hold`` and clipped to the bounds:
+    controls with a part that does not depend on the realisation of δ(t), so a residual cannot
+    mistake the controller's reaction to δ(t) for an effect of the control.
+
+    Args:
+        controller: what is perturbed (``act(state, t, reference)``, ``reset()``, ``last_info``).
+        vehicle: the control bounds.
+        noise_cov: the noise's variances ``[2]``; hold: ``(low, high)`` periods a draw is held.
+        seed: seeds the draws.
+    """
+
+    def __init__(self, controller, vehicle: VehicleParams, noise_cov, hold: tuple[int, int], seed: int):
+        self.controller, self.vehicle, self.hold = controller, vehicle, hold
+        self.std = np.sqrt(np.asarray(noise_cov, dtype=float))
+        self.seed = seed
+        self.reset()
+
+    def reset(self) -> None:
+        self.controller.reset()
+        self.rng, self.noise, self.left = np.random.default_rng([self.seed, 11]), np.zeros(2), 0
+
+    @property
+    def last_info(self):
+        return self.controller.last_info
+
+    def act(self, state: np.ndarray, t: float, reference) -> np.ndarray:
+        if self.left <= 0:
+            self.noise = self.rng.normal(0.0, self.std)
+            self.left = int(self.rng.integers(self.hold[0], self.hold[1] + 1))
+        self.left -= 1
+        u = self.controller.act(state, t, reference) + self.noise
+        return np.clip(u, self.vehicle.u_min, self.vehicle.u_max)
+
+
+def training_seed(seed: int, offset: int) -> int:
+    return TRAINING_SEEDS + 1000 * seed + offset
+
+
+def world_for(cfg: Config, seed: int) -> World:
+    """The world a training episode of seed ``seed`` runs in: under the transfer protocol a new
+    realisation of δ(t) drawn from that seed, under the paper's the config's own."""
+    transfer = cfg.training.protocol == "transfer"
+    dist = dataclasses.replace(cfg.disturbance, random_phase=transfer or cfg.disturbance.random_phase)
+    return build_world(dataclasses.replace(cfg, seed=seed, disturbance=dist))
 
 
 def collect_random(
-    plant,
-    path: Path,
+    worlds: Callable[[int], World],
     vehicle: VehicleParams,
     excitation: Excitation,
     episodes: int,
     duration: float,
     span: float,
     seed: int,
+    tracker: Callable[[World, int], object] | None = None,
+    noise_cov=None,
 ) -> Transitions:
     """D_rand: ``episodes`` random-excitation episodes of ``duration`` seconds each.
 
     Args:
-        plant: anything with ``reset(seed, state)``, ``step(u)`` and ``time``.
-        path: the task path; episodes start at a random time in [0, ``span``] along it.
+        worlds: the world (plant with ``reset(seed, state)``, ``step(u)``, ``time``; path) of an
+            episode's seed; episodes start at a random time in [0, ``span``] along the path.
         vehicle: control bounds and period.
-        excitation: start-state and control distributions.
+        excitation: start-state and control distributions (``mode``: uniform or around the plan).
         episodes, duration: how many episodes, and the most simulated seconds of each.
         span: the part of the path (s) that starts are drawn from (the task's duration).
-        seed: seeds every draw (episode e uses the generator ``[seed, 7, e]``).
+        seed: seeds every draw (episode e uses the generator ``[seed, 7, e]`` and the plant seed
+            ``training_seed(seed, e)``).
+        tracker: for ``mode = "plan"``, ``tracker(world, seed)`` builds the controller (nominal
+            MPPI) whose control is perturbed; noise_cov: the perturbation's variances (MPPI's Σ).
     """
     ex, dt = excitation, vehicle.dt
-    ref_speed = path.sample(np.linspace(0.0, span, 200))[:, SPEED].max()
-    distance = path.projector(0.0, span + 1.0)
     parts = []
     for e in range(episodes):
         rng = np.random.default_rng([seed, 7, e])
-        ref = path.sample([rng.uniform(0.0, span)])[0]
+        world = worlds(training_seed(seed, RAND + e))
+        plant, path = world.plant, world.path
+        ref_speed = path.sample(np.linspace(0.0, span, 200))[:, SPEED].max()
+        distance = path.projector(0.0, span + 1.0)
+        t0 = rng.uniform(0.0, span)
+        ref = path.sample([t0])[0]
         x0 = np.array(
             [
                 ref[X],
@@ -56,15 +121,23 @@ def collect_random(
                 rng.uniform(-ex.steer, ex.steer),
             ]
         )
-        state = plant.reset(int(seed * 1000 + e), x0)
+        state = plant.reset(training_seed(seed, RAND + e), x0)
+        plan = ex.mode == "plan"
+        if plan:
+            ep_seed = training_seed(seed, RAND + e)
+            controller = Perturbed(tracker(world, ep_seed), vehicle, noise_cov, ex.hold, ep_seed)
+            shifted = path.shifted(t0)
         states, controls, times = [state], [], [0.0]
         u, hold = np.zeros(2), 0
         for _ in range(round(duration / dt)):
-            if hold <= 0:
-                u = rng.uniform(vehicle.u_min, vehicle.u_max)
-                hold = int(rng.integers(ex.hold[0], ex.hold[1] + 1))
-            hold -= 1
-            a, w = u
+            if plan:
+                a, w = controller.act(state, plant.time, shifted)
+            else:
+                if hold <= 0:
+                    u = rng.uniform(vehicle.u_min, vehicle.u_max)
+                    hold = int(rng.integers(ex.hold[0], ex.hold[1] + 1))
+                hold -= 1
+                a, w = u
             if state[SPEED] > ex.speed_max * ref_speed:
                 a = -abs(a)
             elif state[SPEED] < 0.0:
@@ -85,15 +158,79 @@ def collect_random(
     return Transitions.concat(parts)
 
 
-def collect_task(cfg: Config, world: World, residual: Residual, round_: int) -> tuple[EpisodeLog, Transitions]:
-    """One D_task round: the learned-model controller of ``residual`` (its current weights) drives
-    the task on ``world`` for ``cfg.duration`` seconds at seed ``cfg.seed + round_``.
-
-    Returns ``(log, transitions)``: the episode log and its transitions (source TASK, episode id
-    ``10_000 + round_``).
-    """
-    name = learned_name(cfg.residual.kind)
-    controller = CONTROLLERS.get(name)(controller_context(cfg, world, seed=cfg.seed + round_, residual=residual))
+def run_lap(
+    cfg: Config, residual: Residual | None, seed: int, episode: int, noise: float | None = None
+) -> tuple[EpisodeLog, Transitions]:
+    """One task lap of ``cfg.duration`` seconds at ``seed`` in :func:`world_for` its seed, driven by
+    the learned-model controller of ``residual`` (its current weights), or by nominal MPPI when
+    ``residual`` is None, its controls perturbed (:class:`Perturbed`) by ``noise`` × MPPI's Σ
+    (default ``training.lap_noise``; 0: not perturbed). Returns the log and its transitions
+    (source TASK, id ``episode``)."""
+    world = world_for(cfg, seed)
+    name = NOMINAL if residual is None else learned_name(cfg.residual.kind)
+    controller = CONTROLLERS.get(name)(controller_context(cfg, world, seed=seed, residual=residual))
+    noise = cfg.training.lap_noise if noise is None else noise
+    if noise > 0:
+        cov = noise * np.asarray(cfg.mppi.noise_cov, dtype=float)
+        controller = Perturbed(controller, cfg.vehicle, cov, cfg.training.excitation.hold, seed)
     meta = {"plant": cfg.plant.name, "controller": name}
-    log = run_episode(world.plant, controller, world.path, cfg.duration, cfg.seed + round_, cfg.episode, meta)
-    return log, Transitions.from_trajectory(log.state, log.control, log.t, TASK, 10_000 + round_)
+    log = run_episode(world.plant, controller, world.path, cfg.duration, seed, cfg.episode, meta)
+    return log, Transitions.from_trajectory(log.state, log.control, log.t, TASK, episode)
+
+
+def collect_task(cfg: Config, residual: Residual, round_: int) -> tuple[EpisodeLog, Transitions]:
+    """One D_task round: the current model drives the task lap of seed ``training_seed(seed, 100 +
+    round)`` (episode id ``10_000 + round``)."""
+    return run_lap(cfg, residual, training_seed(cfg.seed, LAP + round_), 10_000 + round_)
+
+
+def collect_held_out(cfg: Config, residual: Residual | None, round_: int) -> list[tuple[EpisodeLog, Transitions]]:
+    """The held-out laps of one round (``training.val_laps`` of them; nominal MPPI in round 0):
+    seeds ``training_seed(seed, 500 + 10 × round + j)``, episode ids ``HELD_OUT + 10 × round + j``.
+    Under the transfer protocol their phases are ones no training lap ran under."""
+    return [
+        run_lap(
+            cfg,
+            residual if round_ > 0 else None,
+            training_seed(cfg.seed, HELD + 10 * round_ + j),
+            HELD_OUT + 10 * round_ + j,
+        )
+        for j in range(cfg.training.val_laps)
+    ]
+
+
+def accept(cfg: Config, residual: Residual) -> dict:
+    """The closed-loop acceptance test of a trained residual: its learned-model MPPI and nominal MPPI
+    drive ``training.accept_laps`` laps at seeds ``training_seed(seed, 700 + j)`` (unperturbed;
+    under the transfer protocol at phases no other training lap saw); while the learned controller
+    tracks them worse than nominal MPPI (mean position RMSE), β is halved — twice at most, then
+    β = 0, the bicycle. Sets ``residual.gate``; returns what it measured."""
+    from mjx_vehicle.metrics import episode_metrics
+
+    n = cfg.training.accept_laps
+    seeds = [training_seed(cfg.seed, ACCEPT + j) for j in range(n)]
+
+    def rmse(model: Residual | None) -> tuple[float, int]:
+        runs = [run_lap(cfg, model, s, 40_000 + j, noise=0.0) for j, s in enumerate(seeds)]
+        path = build_path(cfg)
+        metrics = [episode_metrics(log, path) for log, _ in runs]
+        return float(np.mean([m["rmse_position"] for m in metrics])), sum(bool(m["failed"]) for m in metrics)
+
+    nominal, nominal_failed = rmse(None)
+    beta = residual.gate.clone()
+    tries = []
+    for scale in (1.0, 0.5, 0.25):
+        residual.gate.copy_(beta * scale)
+        learned, failed = rmse(residual)
+        tries.append({"scale": scale, "rmse_position": learned, "failed": failed})
+        if learned <= nominal and failed <= nominal_failed:
+            break
+    else:
+        residual.gate.zero_()
+        tries.append({"scale": 0.0, "rmse_position": nominal, "failed": nominal_failed})
+    return {
+        "laps": n,
+        "nominal": {"rmse_position": nominal, "failed": nominal_failed},
+        "tries": tries,
+        "gate": [float(b) for b in residual.gate],
+    }

@@ -25,6 +25,7 @@ from controllers.observers import ObserverConfig
 from controllers.registry import ControllerConfig
 from controllers.residuals import ResidualConfig
 from controllers.trainer import TrainingConfig
+from controllers.transitions import TRAINING_SEEDS
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import EpisodeConfig
@@ -54,14 +55,18 @@ class PathConfig:
 class StudyConfig:
     """Section ``[study]``: what ``mjx-vehicle study`` trains and crosses.
 
-    For every plant × path × residual kind in ``residuals`` it trains one model (under the paper's
-    fixed phase of δ(t), training seed ``train_seed``); then it runs every controller on every plant
+    For every plant × path × residual kind in ``residuals`` it trains one model under the transfer
+    protocol (``training.protocol``; random phases of δ(t) from training seeds, training seed
+    ``train_seed``), and on the plants in ``paper_protocol`` a second one under the paper's
+    protocol (trained under the paper's fixed phase); then it runs every controller on every plant
     and path under these evaluations:
 
     - ``seeds``: unseen realisations of δ(t) — seed s draws a random phase for each component
-      (``disturbance.random_phase``) and seeds the controller; the main table's rows;
-    - ``paper_seeds``: the paper's fixed phase, the realisation the models were trained under
-      (the paper's protocol; empty: none);
+      (``disturbance.random_phase``) and seeds the controller; the main table's rows (learned
+      controllers with the transfer model, and on ``paper_protocol`` plants also with the paper
+      model, tagged ``paper-model``: the paper's method off its phase);
+    - ``paper_seeds``: the paper's fixed phase (empty: none): on ``paper_protocol`` plants the
+      realisation the paper model was trained under (the paper's protocol, Table II);
     - ``transfer``: each learned controller on the study's other paths and on the ``csv_paths``
       (models trained on one path, run on another, at the paper's phase and ``paper_seeds``);
     - ``variants``: ``"PLANT:section.key=value"`` — that plant with one setting changed (a road
@@ -82,6 +87,7 @@ class StudyConfig:
     seeds: tuple[int, ...] = (0, 1, 2)
     paper_seeds: tuple[int, ...] = (0,)
     train_seed: int = 0
+    paper_protocol: tuple[str, ...] = ("kinematic",)
     transfer: bool = True
     csv_paths: tuple[str, ...] = ()
     variants: tuple[str, ...] = ()
@@ -100,6 +106,8 @@ class StudyConfig:
                 raise UsageError(f"study.{key} has duplicates: {list(values)}")
         if any(s < 0 for s in (*self.seeds, *self.reduced_seeds, *self.paper_seeds, self.train_seed)):
             raise UsageError("study seeds must be ≥ 0")
+        if any(s >= TRAINING_SEEDS for s in (*self.seeds, *self.reduced_seeds, *self.paper_seeds)):
+            raise UsageError(f"study evaluation seeds must be < {TRAINING_SEEDS} (training draws phases from there on)")
         for spec in self.variants:
             plant, sep, setting = spec.partition(":")
             if not sep or not plant or "=" not in setting:

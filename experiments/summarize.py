@@ -65,10 +65,11 @@ def _trained(root: Path):
 
 
 def held_out(root: Path) -> str:
-    """Held-out one-step error of every ``model.pt`` under ``root`` (same split as its training),
-    learned vs nominal, on D_rand and on D_task separately."""
+    """Held-out one-step error of every ``model.pt`` under ``root`` (D_rand: the same split as its
+    training; D_task: its held-out laps), learned vs nominal."""
     from controllers.models import PredictiveModel, learned_model
     from controllers.trainer import RANDOM, TASK, Trainer, error_report
+    from controllers.transitions import HELD_OUT
 
     lines = [
         "| plant | path | residual | D_rand: one-step error vs nominal | D_task: one-step error vs nominal "
@@ -76,9 +77,10 @@ def held_out(root: Path) -> str:
         "|---|---|---|---|---|---|",
     ]
     for cfg, residual, header, data in _trained(root):
-        _, val = Trainer(cfg.vehicle, cfg.training, cfg.seed, progress=False).split(data)
-        held = np.zeros(len(data), dtype=bool)
-        held[val] = True
+        laps = data.episode >= HELD_OUT
+        _, val = Trainer(cfg.vehicle, cfg.training, cfg.seed, progress=False).split(data.select(~laps), laps.any())
+        held = laps.copy()
+        held[np.flatnonzero(~laps)[val]] = True
         cells = []
         for source in (RANDOM, TASK):
             rep = error_report(

@@ -1,5 +1,7 @@
 """``mjx-vehicle train``: D_rand → fit → N rounds of (run the learned controller on the task, add
-D_task, refit) — the paper's data-aggregation loop (Fig. 3) — for any plant and any residual kind.
+D_task, refit) — the paper's data-aggregation loop (Fig. 3) — for any plant and any residual kind,
+under the paper's protocol or the transfer protocol (``training.protocol``), validated on held-out
+task laps that are never trained on.
 """
 
 from __future__ import annotations
@@ -13,87 +15,116 @@ import torch
 
 from controllers.checkpoint import save_checkpoint
 from controllers.models import PredictiveModel, learned_model
+from controllers.registry import CONTROLLERS, NOMINAL
 from controllers.residuals import make_residual
-from controllers.trainer import RANDOM, TASK, Trainer, Transitions, error_report
-from experiments.collect import collect_random, collect_task
+from controllers.residuals.base import resolve_inputs
+from controllers.trainer import RANDOM, TASK, Trainer, Transitions, error_report, horizon_report
+from experiments.collect import accept, collect_held_out, collect_random, collect_task, world_for
 from experiments.config import Config, dumps
-from experiments.runner import build_world, check_out_dir
+from experiments.runner import build_world, check_out_dir, controller_context
 from mjx_vehicle.io import atomic_dir, json_dumps
 from mjx_vehicle.metrics import episode_metrics
 
+HISTORY_KEYS = (
+    "criterion", "train_loss", "val_loss", "epochs", "best_val_loss", "nominal_val_loss", "kept_bicycle", "wall_s",
+    "val_errors",
+)  # fmt: skip
+EPISODE_KEYS = ("rmse_x", "rmse_y", "rmse_yaw", "cross_track_rmse", "fallback_fraction", "failed")
 
-def split_report(residual, cfg: Config, data: Transitions, val_idx: np.ndarray) -> dict:
-    """Held-out one-step errors, learned vs nominal, on D_rand and on D_task separately."""
+
+def split_report(
+    residual, cfg: Config, data: Transitions, val_idx: np.ndarray, holdout: Transitions, horizon: int
+) -> dict:
+    """Held-out errors, learned vs nominal: one-step per component and the H-step position RMSE
+    (``position_rmse_h``), on D_rand's held-out episodes and on the held-out task laps."""
     model, nominal = learned_model(cfg.vehicle, residual), PredictiveModel(cfg.vehicle)
     held = np.zeros(len(data), dtype=bool)
     held[val_idx] = True
     out = {}
-    for name, source in (("D_rand", RANDOM), ("D_task", TASK)):
-        mask = held & (data.source == source)
-        if mask.any():
+    for name, part in (("D_rand", data.select(held & (data.source == RANDOM))), ("D_task", holdout)):
+        if len(part):
             out[name] = {
-                "transitions": int(mask.sum()),
-                **error_report(model, nominal, data.select(mask), cfg.vehicle.dt),
+                "transitions": len(part),
+                **error_report(model, nominal, part, cfg.vehicle.dt),
+                "position_rmse_h": horizon_report(model, nominal, part, horizon),
             }
     return out
 
 
 def train(cfg: Config, progress: bool = True):
-    """Run the aggregation loop. Returns ``(residual, data, report)``."""
+    """Run the aggregation loop. Returns ``(residual, data, report)``; ``data`` holds the training
+    transitions and, as source TASK with episode ids ≥ 20 000, the held-out laps."""
     torch.set_num_threads(cfg.threads)
     start = time.perf_counter()
     world = build_world(cfg)
-    plant, path = world.plant, world.path
-    kind, tr = cfg.residual.kind, cfg.training
+    path, tr = world.path, cfg.training
+    worlds = (lambda seed: world_for(cfg, seed)) if tr.protocol == "transfer" else (lambda seed: world)
+    options = resolve_inputs(cfg.residual.options, tr.protocol, world.plant.pose_invariant)
+    kind, horizon = cfg.residual.kind, tr.horizon or cfg.mppi.horizon
     say = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress else (lambda msg: None)
-    say(f"collecting D_rand: {tr.rand_episodes} episodes × {tr.rand_duration:g} s on {cfg.plant.name}")
-    data = collect_random(
-        plant, path, cfg.vehicle, tr.excitation, tr.rand_episodes, tr.rand_duration, cfg.duration, cfg.seed
+    say(
+        f"collecting D_rand: {tr.rand_episodes} episodes × {tr.rand_duration:g} s on {cfg.plant.name} "
+        f"({tr.excitation.mode} excitation, {tr.protocol} protocol, {options.inputs} inputs)"
     )
-    residual = make_residual(kind, cfg.residual.options)
-    trainer = Trainer(cfg.vehicle, tr, seed=cfg.seed, progress=progress)
-    rounds = []
+
+    def tracker(w, seed):
+        return CONTROLLERS.get(NOMINAL)(controller_context(cfg, w, seed=seed))
+
+    data = collect_random(
+        worlds, cfg.vehicle, tr.excitation, tr.rand_episodes, tr.rand_duration, cfg.duration, cfg.seed,
+        tracker=tracker, noise_cov=cfg.mppi.noise_cov,
+    )  # fmt: skip
+    residual = make_residual(kind, options)
+    trainer = Trainer(cfg.vehicle, tr, seed=cfg.seed, progress=progress, horizon=horizon)
+    rounds, held_parts = [], []
     for r in range(tr.rounds + 1):
+        entry: dict = {"round": r}
         if r > 0:
-            log, task = collect_task(cfg, world, residual, r)
+            log, task = collect_task(cfg, residual, r)
             data = Transitions.concat([data, task])
             m = episode_metrics(log, path)
+            entry["task_episode"] = {k: m[k] for k in EPISODE_KEYS}
             say(
                 f"round {r}: {kind}-mppi on the task: x {m['rmse_x']:.3f} y {m['rmse_y']:.3f} m, "
                 f"fallback {m['fallback_fraction']:.0%}{' FAILED' if m['failed'] else ''}; D = {len(data)} transitions"
             )
-        say(f"fit {r}: {kind} on {len(data)} transitions")
-        history = trainer.fit(residual, data)
-        entry = {
-            "round": r,
+        held = collect_held_out(cfg, residual, r)
+        held_parts += [t for _, t in held]
+        entry["held_out_laps"] = [{k: episode_metrics(lg, path)[k] for k in EPISODE_KEYS} for lg, _ in held]
+        holdout = Transitions.concat(held_parts) if held_parts else None
+        say(
+            f"fit {r}: {kind} on {len(data)} transitions"
+            + (f", {len(holdout)} held out on task laps" if holdout else "")
+        )
+        history = trainer.fit(residual, data, holdout)
+        entry |= {
             "transitions": len(data),
             "task_transitions": int((data.source == TASK).sum()),
-            **{
-                k: history[k]
-                for k in (
-                    "train_loss",
-                    "val_loss",
-                    "epochs",
-                    "best_val_loss",
-                    "nominal_val_loss",
-                    "wall_s",
-                    "val_errors",
-                )
-            },
+            **{k: history[k] for k in HISTORY_KEYS},
         }
-        if r > 0:
-            entry["task_episode"] = {
-                k: m[k] for k in ("rmse_x", "rmse_y", "rmse_yaw", "cross_track_rmse", "fallback_fraction", "failed")
-            }
+        if "gate" in history:
+            entry["gate"] = history["gate"]
         rounds.append(entry)
+    holdout = Transitions.concat(held_parts) if held_parts else data.select(np.zeros(len(data), bool))
+    acceptance = {}
+    if tr.accept_laps > 0:
+        say(f"acceptance: {kind}-mppi against mppi on {tr.accept_laps} held-out lap(s)")
+        acceptance = accept(cfg, residual)
     report = {
         "kind": kind,
         "plant": cfg.plant.name,
         "path": path.name,
+        "protocol": tr.protocol,
+        "inputs": options.inputs,
+        "horizon": horizon,
+        "gate": [float(b) for b in residual.gate],
         "rounds": rounds,
-        "held_out": split_report(residual, cfg, data, trainer.last_val_idx),
+        "acceptance": acceptance,
+        "held_out": split_report(residual, cfg, data, trainer.last_val_idx, holdout, horizon),
         "wall_s": time.perf_counter() - start,
     }
+    if held_parts:
+        data = Transitions.concat([data, holdout])
     return residual, data, report
 
 
@@ -109,7 +140,7 @@ def plot_curves(report: dict, file: FilePath) -> None:
         ax.axhline(entry["nominal_val_loss"], ls=":", lw=0.8, color="grey")
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("normalised one-step loss")
+    ax.set_ylabel("validation (see training.json: criterion)")
     ax.set_title(f"{report['kind']} on {report['plant']} / {report['path']} (dotted: nominal model)")
     ax.legend(fontsize=8)
     fig.tight_layout()

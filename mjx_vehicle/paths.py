@@ -93,6 +93,19 @@ class Path:
             t_end=None if self.t_end is None else self.t_end / s,
         )
 
+    def shifted(self, t0: float) -> Path:
+        """The same path started ``t0`` seconds in: p(t0 + t) (0 returns this path)."""
+        if t0 == 0.0:
+            return self
+        d = float(t0)
+        return Path(
+            self.name,
+            lambda t: self._position(d + t),
+            lambda t: self._velocity(d + t),
+            lambda t: self._acceleration(d + t),
+            t_end=None if self.t_end is None else max(self.t_end - d, 0.0),
+        )
+
     def polyline(self, t0: float, t1: float, step: float = 0.01) -> np.ndarray:
         """Dense points ``[M, 2]`` of the path between t0 and t1, for nearest-point projection."""
         if self.t_end is not None:

@@ -17,10 +17,11 @@ from controllers.models import PredictiveModel, learned_model
 from controllers.mppi import MPPIConfig
 from controllers.registry import ControllerContext
 from controllers.residuals import ICODE, RESIDUALS, ICODEOptions, ResidualOptions, make_residual
-from controllers.trainer import RANDOM, Trainer, TrainingConfig, Transitions
+from controllers.trainer import RANDOM, TASK, Trainer, TrainingConfig, Transitions, window_starts
+from controllers.transitions import HELD_OUT
 from experiments.collect import collect_random
 from experiments.config import load_config
-from experiments.runner import run_config
+from experiments.runner import World, run_config
 from mjx_vehicle.bicycle import bicycle_derivative
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
@@ -103,8 +104,9 @@ def test_training_cuts_the_one_step_error_on_a_drag_and_steering_gain_plant():
     )
     plant = KinematicPlant(cfg.vehicle, cfg.disturbance, KinematicOptions(drag=0.06, steer_gain=0.8))
     tr = cfg.training
+    world = World(PATHS.get("ellipse")(), cfg.disturbance, plant)
     data = collect_random(
-        plant, PATHS.get("ellipse")(), cfg.vehicle, tr.excitation, tr.rand_episodes, tr.rand_duration, cfg.duration, 0
+        lambda seed: world, cfg.vehicle, tr.excitation, tr.rand_episodes, tr.rand_duration, cfg.duration, 0
     )
     assert np.abs(data.u[:, 1]).max() > 1.5 and np.abs(data.x[:, 4]).max() > 0.6  # the envelope MPPI explores
     residual = ICODE(ICODEOptions(hidden=(64, 64), features=("heading", "speed", "steer")))
@@ -128,7 +130,7 @@ def test_k_step_windows_stay_inside_episodes():
     a = Transitions.from_trajectory(states, np.zeros((10, 2)), np.arange(11.0), RANDOM, 0)
     b = Transitions.from_trajectory(states, np.zeros((10, 2)), np.arange(11.0), RANDOM, 1)
     data = Transitions.concat([a, b])
-    starts = Trainer(P, TrainingConfig(rollout_steps=3), progress=False).windows(data, np.arange(20), 3)
+    starts = window_starts(data, np.arange(20), 3)
     assert list(starts) == [*range(0, 8), *range(10, 18)]
 
 
@@ -326,7 +328,11 @@ def test_train_then_run_end_to_end(cli, tmp_path, plant):
     assert [r["round"] for r in report["rounds"]] == [0, 1] and "D_rand" in report["held_out"]
     assert report["rounds"][1]["task_transitions"] == 60
     data, meta = Transitions.load(out / "dataset.npz")
-    assert meta["plant"] == plant and len(data) == report["rounds"][1]["transitions"]
+    held = data.episode >= HELD_OUT  # the held-out laps, saved beside the training transitions
+    assert meta["plant"] == plant and (~held).sum() == report["rounds"][1]["transitions"]
+    assert held.sum() == 2 * 60 and set(data.source[held]) == {TASK}  # one lap per round, 1 s each
+    assert report["held_out"]["D_task"]["transitions"] == 120
+    assert report["held_out"]["D_task"]["position_rmse_h"]["steps"] == 20
     code, _, err = cli(
         "run",
         "--plant",

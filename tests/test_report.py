@@ -61,6 +61,7 @@ def _row(controller, x, y, *, failed=0, fallback=None, steer=1.0, evaluation="ph
     return {
         "plant": "kinematic", "path": path, "controller": controller, "evaluation": evaluation,
         "trained_on": trained_on if trained_on or controller in ("mppi", "dob-mppi") else path,
+        "model": "" if controller in ("mppi", "dob-mppi") else "transfer",
         "seeds": 4, "failed": failed, "errors": 0, "episodes": [],
         "rmse_x": _stat(x), "rmse_y": _stat(y), "rmse_yaw": _stat(0.1), "rmse_position": _stat(math.hypot(x, y)),
         "cross_track_rmse": _stat(0.1), "cross_track_max": _stat(0.2), "steer_rate_std": _stat(steer),

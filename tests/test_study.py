@@ -50,19 +50,25 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     code, _, err = cli("study", *TINY, "--workers", "2", "--out", out)
     assert code == 0, err
     models = sorted(p.name for p in (out / "models").iterdir() if p.is_dir())
-    assert [m.rsplit("-", 1)[0] for m in models] == ["kinematic_ellipse_icode", "kinematic_sine_icode"]
+    assert [m.rsplit("-", 1)[0] for m in models] == [  # the transfer model, and the paper's on this plant
+        "kinematic_ellipse_icode-paper",
+        "kinematic_ellipse_icode-transfer",
+        "kinematic_sine_icode-paper",
+        "kinematic_sine_icode-transfer",
+    ]
     assert all(
         (out / "models" / m / "model.pt").is_file() and (out / "models" / m / "training.json").is_file() for m in models
     )
     names = {p.stem for p in (out / "episodes").glob("*.json")}
     assert "kinematic_sine_icode-mppi_s1" in names  # (b) an unseen phase
+    assert "kinematic_sine_icode-mppi_paper-model_s1" in names  # (b′) the paper's model there
     assert "kinematic_sine_icode-dob-mppi_paper_s0" in names  # (a) the trained realisation
     assert "kinematic_sine_icode-mppi_paper_from-ellipse_s0" in names  # (c) another path
     assert "kinematic_lane_change_icode-mppi_paper_from-sine_s0" in names  # (c) a CSV path
     assert "kinematic_lane_change_dob-mppi_paper_s0" in names  # its baselines
-    # 2 paths × (4 controllers × 2 seeds + 4 at the paper's phase) + 2 learned × 2 other-path runs
-    # per built-in path + the CSV path (2 baselines + 2 learned × 2 models)
-    assert len(names) == 2 * (8 + 4) + 2 * 2 + (2 + 4)
+    # 2 paths × (4 controllers × 2 seeds + the paper's model: 2 learned × 2 seeds + 4 at the paper's
+    # phase) + 2 learned × 2 other-path runs per built-in path + the CSV path (2 baselines + 2 learned × 2 models)
+    assert len(names) == 2 * (8 + 4 + 4) + 2 * 2 + (2 + 4)
 
     t = tables(out)
     for name in TABLES:
@@ -70,7 +76,7 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     assert "| kinematic | Ellipse | ICODE-MPPI (paper) | 0.448 | 0.171 | 0.244 | published |" in t["table2.md"]
     assert "ICODE-MPPI, unseen phases" in t["table2.md"] and "MPPI, paper's phase" in t["table2.md"]
     transfer = t["transfer.md"]
-    for evaluation in ("(a) trained δ(t)", "(b) unseen δ(t)", "(c) path not trained on"):
+    for evaluation in ("(a) trained δ(t)", "(b) unseen δ(t)", "(b′) the paper's model", "(c) path not trained on"):
         assert evaluation in transfer
     assert "÷ dob-mppi" in transfer and "lane_change" in transfer
     assert "better than the observer in" in t["where_icode_loses.md"]
@@ -106,8 +112,8 @@ def test_trained_models_are_cached_by_the_config_that_made_them(cli, tmp_path):
     assert "train " not in err and {p.name: p.stat().st_mtime_ns for p in cache.iterdir()} == made
     # a change to what the model depends on trains new ones beside them
     code, _, err = cli("study", *TINY, "--set", "training.lr=1e-3", "--models", cache, "--out", tmp_path / "c")
-    assert code == 0 and err.count("train kinematic_") == 2
-    assert len([p for p in cache.iterdir() if p.is_dir()]) == 4
+    assert code == 0 and err.count("train kinematic_") == 4  # 2 paths × the transfer and the paper protocol
+    assert len([p for p in cache.iterdir() if p.is_dir()]) == 8
 
 
 def test_a_failed_unit_is_recorded_and_what_needs_it_fails_without_running(tmp_path):
@@ -154,7 +160,7 @@ def test_a_study_trains_no_residual_that_no_selected_controller_uses():
         return sorted(t.kind for t in plan(cfg, {"kinematic": cfg}).trainings.values())
 
     assert trainings("['mppi','dob-mppi']") == []  # study.residuals still names icode
-    assert trainings("['mppi','icode-dob-mppi']") == ["icode"] * 3
+    assert trainings("['mppi','icode-dob-mppi']") == ["icode"] * 6  # 3 paths × the transfer and the paper protocol
 
 
 def test_a_study_validates_before_writing(cli, tmp_path):
@@ -209,7 +215,8 @@ def test_a_study_runs_each_controller_where_it_applies_and_each_plant_in_its_sce
 
 
 def _study_cmd(out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "experiments.cli", "study", *TINY, "--out", str(out), *extra]
+    paper = ("--set", "study.paper_protocol=[]")  # one model per path: the transfer model
+    return [sys.executable, "-m", "experiments.cli", "study", *TINY, *paper, "--out", str(out), *extra]
 
 
 def finished_units(out: Path) -> dict[str, tuple[int, int]]:

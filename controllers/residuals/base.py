@@ -2,7 +2,9 @@
 the options every kind reads, and the registry of kinds.
 
 φ(x) are the features the config names (``residual.features``): ``xy`` (position), ``heading``
-(sin θ, cos θ — never the raw, unbounded yaw), ``speed``, ``steer``. Normalisation statistics come
+(sin θ, cos θ — never the raw, unbounded yaw), ``speed``, ``steer``. With ``residual.inputs =
+"body"`` the networks see only (v, δ) and u, and their x, y outputs are the residual in the car's
+frame, rotated by θ into the world frame by the predictive model. Normalisation statistics come
 from the training data and live in the module's buffers (saved with its weights). Normalised
 inputs are clamped to ±``clip`` standard deviations, so a network queried far outside its data (as
 MPPI will do) sees the edge of its data, not an extrapolation.
@@ -35,12 +37,18 @@ class ResidualOptions:
         features: what the networks see of the state — ``xy`` (position), ``heading`` (sin θ, cos θ),
             ``speed``, ``steer``. The default is the whole state, as in the paper's f(x).
         clip: normalised inputs are clamped to ±clip standard deviations of the training data.
+        inputs: ``pose`` — the networks see ``features`` and answer in the world frame (the paper's
+            f(x)); ``body`` — they see (v, δ) only and answer in the car's frame (x forward, y left),
+            which the model rotates by θ: a residual of a road that is the same everywhere;
+            ``auto`` — ``train`` picks one by the rule in :func:`resolve_inputs` and the checkpoint
+            records the choice (a residual built directly with ``auto`` is ``pose``).
     """
 
     hidden: tuple[int, ...] = (256, 256)
     activation: str = "softplus"
     features: tuple[str, ...] = ("xy", "heading", "speed", "steer")
     clip: float = 4.0
+    inputs: str = "auto"
 
     def __post_init__(self):
         f = self.features
@@ -52,6 +60,42 @@ class ResidualOptions:
             raise UsageError(f"residual.hidden must be a non-empty list of positive widths, got {list(self.hidden)}")
         if self.activation not in ACTIVATIONS:
             raise UsageError(f"residual.activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
+        if self.inputs not in INPUTS:
+            raise UsageError(f"residual.inputs must be one of {', '.join(INPUTS)}, got {self.inputs!r}")
+
+
+INPUTS = ("auto", "pose", "body")
+BODY_FEATURES = ("speed", "steer")
+
+
+def resolve_inputs(options: ResidualOptions, protocol: str, pose_invariant: bool) -> ResidualOptions:
+    """``inputs = "auto"`` made concrete by the rule written down before any measurement
+    (README, "What the networks see"): under the paper's protocol (one realisation of δ(t), one
+    path) a state-only residual can only learn δ where the lap meets it, so it sees the pose alone
+    (x, y, sin θ, cos θ: the place on the lap; speed and steering, which MPPI's samples vary, would
+    only let it mistake them for the place); under the transfer protocol it can only learn the
+    car's own physics, and on a plant whose dynamics do not depend on where the car is or which
+    way it points (``pose_invariant``: a uniform road) that physics is a function of (v, δ, u) in
+    the car's frame; otherwise it sees ``features`` in the world frame."""
+    if options.inputs != "auto":
+        return options
+    if protocol == "paper":
+        return dataclasses.replace(options, inputs="pose", features=("xy", "heading"))
+    return dataclasses.replace(options, inputs="body" if pose_invariant else "pose")
+
+
+def world_to_body(x: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
+    """``vec [B, 5]`` with its x, y components rotated by −θ (world → the car's frame)."""
+    c, s = torch.cos(x[:, YAW]), torch.sin(x[:, YAW])
+    bx, by = c * vec[:, X] + s * vec[:, X + 1], -s * vec[:, X] + c * vec[:, X + 1]
+    return torch.cat((bx[:, None], by[:, None], vec[:, X + 2 :]), -1)
+
+
+def body_to_world(x: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
+    """``vec [B, 5]`` with its x, y components rotated by θ (the car's frame → world)."""
+    c, s = torch.cos(x[:, YAW]), torch.sin(x[:, YAW])
+    wx, wy = c * vec[:, X] - s * vec[:, X + 1], s * vec[:, X] + c * vec[:, X + 1]
+    return torch.cat((wx[:, None], wy[:, None], vec[:, X + 2 :]), -1)
 
 
 RESIDUALS: Registry[type[Residual]] = Registry(
@@ -112,8 +156,12 @@ class Residual(nn.Module):
         uses_time: True when ``forward`` takes the time t as a third argument.
         Options: the options dataclass it is built from.
 
+    Buffers every kind has: the normalisation statistics, ``y_scale`` and ``gate`` — β ∈ [0, 1]
+    per state component, fitted after training on held-out task laps (1 until then); the
+    predictive model multiplies the residual by it, so β = 0 is the bicycle.
+
     Args:
-        options: hidden widths, activation, features and input clamp.
+        options: hidden widths, activation, features, input clamp and inputs (pose or body).
         extra_inputs: network inputs beyond φ(x) that a subclass appends.
     """
 
@@ -127,13 +175,16 @@ class Residual(nn.Module):
         super().__init__()
         self.options = options
         self.hidden, self.activation = tuple(options.hidden), options.activation
-        self.features, self.clip = tuple(options.features), float(options.clip)
+        self.body = options.inputs == "body"
+        self.features = BODY_FEATURES if self.body else tuple(options.features)
+        self.clip = float(options.clip)
         n_in = sum(FEATURES[f] for f in self.features)
         self.register_buffer("x_mean", torch.zeros(n_in))
         self.register_buffer("x_std", torch.ones(n_in))
         self.register_buffer("u_mean", torch.zeros(CONTROL_DIM))
         self.register_buffer("u_std", torch.ones(CONTROL_DIM))
         self.register_buffer("y_scale", torch.ones(STATE_DIM))  # output units: the residual's spread in the data
+        self.register_buffer("gate", torch.ones(STATE_DIM))  # β: 0 scales a component away
         self.n_in = n_in + extra_inputs
 
     def normalised_state(self, x: torch.Tensor) -> torch.Tensor:
@@ -146,13 +197,37 @@ class Residual(nn.Module):
     @torch.no_grad()
     def fit_normalisation(self, x: torch.Tensor, u: torch.Tensor, target: torch.Tensor) -> None:
         """Set the buffers from training data: inputs ``x [N, 5]``, ``u [N, 2]`` and the residual
-        the network must produce, ``target [N, 5]`` (ẋ_res, or Δx for a discrete kind)."""
+        the network must produce, ``target [N, 5]`` (ẋ_res, or Δx for a discrete kind), in the
+        world frame (turned into the car's frame here for a body-frame residual)."""
+        if self.body:
+            target = world_to_body(x, target)
         feats = state_features(x, self.features)
         self.x_mean.copy_(feats.mean(0))
         self.x_std.copy_(feats.std(0).clamp_min(1e-6))
         self.u_mean.copy_(u.mean(0))
         self.u_std.copy_(u.std(0).clamp_min(1e-6))
         self.y_scale.copy_(target.std(0).clamp_min(1e-6))
+
+    def output_layers(self) -> list[nn.Linear]:
+        """The linear layers whose outputs are the residual (zero-initialised, so a fresh residual
+        is exactly zero): by default the last linear layer; a kind with several heads overrides it."""
+        linears = [m for m in self.modules() if isinstance(m, nn.Linear)]
+        return linears[-1:]
+
+    @torch.no_grad()
+    def reset_parameters(self) -> None:
+        """Fresh weights from torch's generator (seed it first): Xavier-uniform matrices, zero biases,
+        zero output layers, β = 1 — a residual that predicts exactly zero and can still learn."""
+        for p in self.parameters():
+            if p.dim() > 1:
+                nn.init.xavier_uniform_(p)
+            else:
+                nn.init.zeros_(p)
+        for layer in self.output_layers():
+            nn.init.zeros_(layer.weight)
+            if layer.bias is not None:
+                nn.init.zeros_(layer.bias)
+        self.gate.fill_(1.0)
 
     def flops(self) -> int:
         """Floating-point operations of one forward per sample: 2 × the multiply-adds of its linear

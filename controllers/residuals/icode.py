@@ -54,6 +54,11 @@ class ICODE(Residual):
             self.f_net = mlp([self.n_in, *hidden, STATE_DIM], activation)
             self.g_net = mlp([self.n_in, *hidden, STATE_DIM * CONTROL_DIM], activation)
 
+    def output_layers(self) -> list[nn.Linear]:
+        if self.shared:
+            return [self.f_head, self.g_head]
+        return [self.f_net[-1], self.g_net[-1]]
+
     def _drift_and_gain(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.shared:
             h = self.trunk(z)

@@ -13,7 +13,9 @@ from controllers.registry import CONTROLLERS, NOMINAL, ControllerConfig
 from experiments.config import Config, StudyConfig, dumps, with_setting
 from experiments.study.vocabulary import (
     PAPER,
+    PAPER_MODEL,
     PHASES,
+    TRANSFER_MODEL,
     Episode,
     Plan,
     Training,
@@ -50,12 +52,18 @@ def training_key(cfg: Config, plant: str, path: str, kind: str) -> str:
     return f"{plant}_{path}_{kind}-{digest}"
 
 
-def training_config(base: Config, path_fields: dict, kind: str, seed: int) -> Config:
-    """What ``train`` gets for one residual: the plant's config on that path, the paper's phase,
-    the training seed; the study and controller sections reset (they do not affect the model)."""
+def training_config(base: Config, path_fields: dict, kind: str, seed: int, protocol: str = TRANSFER_MODEL) -> Config:
+    """What ``train`` gets for one residual: the plant's config on that path, the paper's phase
+    (the realisation of the paper protocol; the transfer protocol draws its own), the protocol, the
+    training seed; the study and controller sections reset (they do not affect the model)."""
     cfg = with_phase(with_path(base, path_fields), random=False)
     return dataclasses.replace(
-        cfg, seed=seed, residual=cfg.residual.switch(kind), controller=ControllerConfig(), study=StudyConfig()
+        cfg,
+        seed=seed,
+        residual=cfg.residual.switch(kind),
+        training=dataclasses.replace(cfg.training, protocol=protocol),
+        controller=ControllerConfig(),
+        study=StudyConfig(),
     )
 
 
@@ -78,16 +86,21 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
             raise UsageError(f"study.csv_paths: {file} has the name of another path ({stem})")
         path_configs[stem] = {"name": stem, "file": file}
     learned = [c for c in study.controllers if needs[c]]
-    trainings: dict[tuple[str, str, str], Training] = {}
+    trainings: dict[tuple[str, str, str, str], Training] = {}
     for plant in study.plants:
+        protocols = (TRANSFER_MODEL, PAPER_MODEL) if plant in study.paper_protocol else (TRANSFER_MODEL,)
         for path in study.paths:
             for kind in (k for k in study.residuals if k in needs.values()):  # only what a controller uses
-                tc = training_config(plant_configs[plant], path_configs[path], kind, study.train_seed)
-                trainings[(plant, path, kind)] = Training(plant, path, kind, training_key(tc, plant, path, kind), tc)
+                for protocol in protocols:
+                    tc = training_config(plant_configs[plant], path_configs[path], kind, study.train_seed, protocol)
+                    key = training_key(tc, plant, path, f"{kind}-{protocol}")
+                    trainings[(plant, path, kind, protocol)] = Training(plant, path, kind, protocol, key, tc)
 
     episodes: dict[str, Episode] = {}
 
-    def add(plant: str, path: str, controller: str, seed: int, evaluation: str, trained_on: str = "") -> None:
+    def add(
+        plant: str, path: str, controller: str, seed: int, evaluation: str, trained_on: str = "", model: str = ""
+    ) -> None:
         base = plant_configs[plant]
         if evaluation not in (PHASES, PAPER):
             base = with_setting(base, evaluation.partition(":")[2])
@@ -95,10 +108,12 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
         ec = dataclasses.replace(ec, seed=seed)
         key = ""
         if needs[controller]:
-            training = trainings[(plant, trained_on or path, needs[controller])]
+            own = evaluation == PAPER and not trained_on and plant in study.paper_protocol
+            model = model or (PAPER_MODEL if own else TRANSFER_MODEL)  # the paper's protocol at its phase
+            training = trainings[(plant, trained_on or path, needs[controller], model)]
             key, trained_on = training.key, trained_on or path
             ec = with_controller(ec, controller, model=f"models/{key}/model.pt")
-        ep = Episode(plant, path, controller, seed, evaluation, trained_on, ec, key)
+        ep = Episode(plant, path, controller, seed, evaluation, trained_on, ec, key, model)
         episodes[ep.name] = ep
 
     for plant in study.plants:
@@ -107,6 +122,8 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
             for c in usable:
                 for s in seeds_of(study, c):
                     add(plant, path, c, s, PHASES)
+                    if needs[c] and plant in study.paper_protocol:  # the paper's model off its phase
+                        add(plant, path, c, s, PHASES, model=PAPER_MODEL)
             for c in (c for c in usable if c not in study.reduced):
                 for s in study.paper_seeds:
                     add(plant, path, c, s, PAPER)
@@ -130,7 +147,11 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
     if study.videos and learned and study.paper_seeds:
         for plant in study.plants:  # a plant with no scene is drawn with the MuJoCo car (pose_stand_in)
             for path in study.paths:
-                names = tuple(episode_name(plant, path, c, study.paper_seeds[0], PAPER) for c in (NOMINAL, learned[0]))
+                names = tuple(
+                    episode_name(plant, path, c, study.paper_seeds[0], PAPER, path if c != NOMINAL else "",
+                                 PAPER_MODEL if plant in study.paper_protocol else TRANSFER_MODEL)
+                    for c in (NOMINAL, learned[0])
+                )  # fmt: skip
                 if all(n in episodes for n in names):
                     v = Video(plant, path, names, (NOMINAL, learned[0]))
                     videos[v.name] = v

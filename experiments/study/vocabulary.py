@@ -17,18 +17,34 @@ PAPER = "paper"
 """Evaluation at the paper's fixed phase of δ(t): the realisation the models were trained under."""
 
 
+TRANSFER_MODEL, PAPER_MODEL = "transfer", "paper"
+"""A learned controller's model: trained under the transfer protocol or under the paper's."""
+
+PAPER_MODEL_TAG = "paper-model"
+"""The name tag of a paper-protocol model's run away from the paper's phase."""
+
+
 OBSERVER = "dob-mppi"
 """The observer baseline every learned controller is also compared with."""
 
 
 def episode_name(
-    plant: str, path: str, controller: str, seed: int, evaluation: str = PHASES, trained_on: str = ""
+    plant: str,
+    path: str,
+    controller: str,
+    seed: int,
+    evaluation: str = PHASES,
+    trained_on: str = "",
+    model: str = "",
 ) -> str:
     """The one spelling of an episode's name (``episodes/NAME.npz``): the unseen-phase runs keep
-    the short name; other evaluations and a model from another path are spelled out."""
+    the short name; other evaluations, a model from another path and the paper-protocol model
+    away from the paper's phase (``paper-model``) are spelled out."""
     parts = [plant, path, controller]
     if evaluation != PHASES:
         parts.append(slug(evaluation))
+    if model == PAPER_MODEL and evaluation != PAPER:
+        parts.append(PAPER_MODEL_TAG)
     if trained_on and trained_on != path:
         parts.append(f"from-{trained_on}")
     return "_".join(parts) + f"_s{seed}"
@@ -42,11 +58,12 @@ def slug(text: str) -> str:
 
 @dataclass(frozen=True)
 class Training:
-    """One residual trained on one plant and path (under the paper's phase)."""
+    """One residual trained on one plant and path under one protocol (``transfer`` or ``paper``)."""
 
     plant: str
     path: str
     kind: str
+    protocol: str
     key: str  # models/KEY: names plant, path, kind and the hash of the config that affects the model
     config: Config
 
@@ -63,15 +80,18 @@ class Episode:
     trained_on: str = ""  # the path the learned model was trained on ("" when none is needed)
     config: Config | None = field(default=None, compare=False)
     training: str = ""  # Training.key this episode needs
+    model: str = ""  # TRANSFER_MODEL or PAPER_MODEL for a learned controller ("" for the others)
 
     @property
     def name(self) -> str:
-        return episode_name(self.plant, self.path, self.controller, self.seed, self.evaluation, self.trained_on)
+        return episode_name(
+            self.plant, self.path, self.controller, self.seed, self.evaluation, self.trained_on, self.model
+        )
 
     @property
-    def group(self) -> tuple[str, str, str, str, str]:
+    def group(self) -> tuple[str, str, str, str, str, str]:
         """What the tables aggregate over seeds."""
-        return (self.plant, self.path, self.controller, self.evaluation, self.trained_on)
+        return (self.plant, self.path, self.controller, self.evaluation, self.trained_on, self.model)
 
 
 @dataclass(frozen=True)

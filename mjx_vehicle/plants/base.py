@@ -36,11 +36,15 @@ class Plant(abc.ABC):
             plant's current state (``mujoco-mppi``), or None.
         bicycle: True when the plant *is* the kinematic bicycle moved by δ(t) added to ẋ, so that the
             bicycle plus δ(t) (``oracle-mppi``) is its model.
+        pose_invariant: True when its own dynamics do not depend on where the car is or which way it
+            points (a uniform, flat road; δ(t) aside); ``train`` then gives a transfer-protocol
+            residual body-frame inputs (``residual.inputs = "auto"``). False, the safe default.
     """
 
     params: VehicleParams
     renderable = None
     bicycle: bool = False
+    pose_invariant: bool = False
 
     def simulator(self, nsim: int, nthread: int = 0):
         """K = ``nsim`` copies of this plant, each started from its current state by ``rollout(controls

@@ -46,6 +46,7 @@ class KinematicPlant(Plant):
     """
 
     bicycle = True
+    pose_invariant = True
 
     def __init__(self, params: VehicleParams, disturbance: Disturbance, options: KinematicOptions | None = None):
         if disturbance.enabled and disturbance.mode not in ("velocity", "road"):

@@ -135,6 +135,8 @@ class MujocoCarPlant(Plant):
             mu = float(self.model.geom_friction[self.geometry.wheels.geoms[0], 0])  # the file's, or plant.friction
             self.tyres = TyreModel(TyreParams.from_commonroad(2), mu=mu, relaxation=options.relaxation)
         self.physics = self._physics(1, 1)
+        # a floor that is a height field (or anything but planes) makes the dynamics depend on the pose
+        self.pose_invariant = not (self.model.geom_type == mujoco.mjtGeom.mjGEOM_HFIELD).any()
         for note in notes:
             warnings.warn(f"plant xml {self.xml}: MuJoCo: {note}", RuntimeWarning, stacklevel=2)
 

@@ -1,5 +1,5 @@
 """Rows of numbers from a study's episodes: mean and std over seeds of every table metric per
-(plant, path, controller, evaluation, trained_on), and each learned controller's ratios against
+(plant, path, controller, evaluation, trained_on, model), and each learned controller's ratios against
 nominal MPPI and the observer in the same evaluation."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
 from experiments.config import Config
-from experiments.study.vocabulary import OBSERVER, PAPER, PHASES
+from experiments.study.vocabulary import OBSERVER, PAPER, PAPER_MODEL, PHASES
 
 TABLE_METRICS = (
     ("rmse_x", "X error (m)"),
@@ -34,13 +34,13 @@ def stat(values: list) -> dict:
 
 
 def aggregate(plan_, store) -> list[dict]:
-    """One row per (plant, path, controller, evaluation, trained_on) in plan order: mean and std
+    """One row per (plant, path, controller, evaluation, trained_on, model) in plan order: mean and std
     over the seeds that ran of every table metric, with counts of seeds, failed and errored runs."""
     groups: dict[tuple, list] = defaultdict(list)
     for name, ep in plan_.episodes.items():
         groups[ep.group].append(name)
     rows = []
-    for (plant, path, controller, evaluation, trained_on), names in groups.items():
+    for (plant, path, controller, evaluation, trained_on, model), names in groups.items():
         runs = [store.metrics(n) for n in names]
         ok = [r for r in runs if r is not None]
         row = {
@@ -49,6 +49,7 @@ def aggregate(plan_, store) -> list[dict]:
             "controller": controller,
             "evaluation": evaluation,
             "trained_on": trained_on,
+            "model": model,
             "seeds": len(names),
             "failed": sum(bool(r["failed"]) for r in ok),
             "errors": len(names) - len(ok),
@@ -63,7 +64,8 @@ def aggregate(plan_, store) -> list[dict]:
 def evaluation_label(row: dict) -> str:
     """How a row's evaluation reads in the tables."""
     if row["evaluation"] == PHASES:
-        return f"{row['seeds']} unseen phase{'s' if row['seeds'] > 1 else ''}"
+        label = f"{row['seeds']} unseen phase{'s' if row['seeds'] > 1 else ''}"
+        return label + (", the paper's model" if row.get("model") == PAPER_MODEL else "")
     if row["evaluation"] == PAPER and row["trained_on"] and row["trained_on"] != row["path"]:
         return f"model from {row['trained_on']}"
     if row["evaluation"] == PAPER:
@@ -92,14 +94,18 @@ def transfer_rows(cfg: Config, rows: list[dict]) -> list[dict]:
         if residual_kind(r["controller"]) is None:
             continue
         evaluation = r["evaluation"]
-        base = {"plant": r["plant"], "path": r["path"], "evaluation": evaluation, "trained_on": ""}
+        base = {"plant": r["plant"], "path": r["path"], "evaluation": evaluation, "trained_on": "", "model": ""}
         nominal = find_row(rows, controller=NOMINAL, **base)
         observer = find_row(rows, controller=OBSERVER, **base)
         if evaluation == PAPER and r["trained_on"] != r["path"]:
             kind = "(c) path not trained on"
-        elif evaluation == PAPER:
+        elif evaluation == PAPER and r["model"] == PAPER_MODEL:
             kind = "(a) trained δ(t)"
-        elif evaluation == "phases":
+        elif evaluation == PAPER:
+            kind = "(a′) the paper's phase, transfer model"
+        elif evaluation == PHASES and r["model"] == PAPER_MODEL:
+            kind = "(b′) the paper's model, unseen δ(t)"
+        elif evaluation == PHASES:
             kind = "(b) unseen δ(t)"
         else:
             kind = "(d) plant variant"
@@ -116,5 +122,12 @@ def transfer_rows(cfg: Config, rows: list[dict]) -> list[dict]:
                 "observer_failed": observer["failed"] if observer else None,
             }
         )
-    order = {"(a) trained δ(t)": 0, "(b) unseen δ(t)": 1, "(c) path not trained on": 2, "(d) plant variant": 3}
+    order = {
+        "(a) trained δ(t)": 0,
+        "(a′) the paper's phase, transfer model": 1,
+        "(b) unseen δ(t)": 1,
+        "(b′) the paper's model, unseen δ(t)": 2,
+        "(c) path not trained on": 3,
+        "(d) plant variant": 4,
+    }
     return sorted(out, key=lambda t: (t["row"]["plant"], order[t["kind"]], t["row"]["controller"]))

@@ -10,7 +10,7 @@ import numpy as np
 
 from experiments.config import Config
 from experiments.runner import build_path
-from experiments.study.vocabulary import PAPER, PHASES, with_path
+from experiments.study.vocabulary import PAPER, PAPER_MODEL, PHASES, with_path
 from mjx_vehicle.io import atomic_path
 
 
@@ -37,9 +37,10 @@ def write_figures(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
             evaluation, seed = (PAPER, study.paper_seeds[0]) if study.paper_seeds else (PHASES, study.seeds[0])
             logs = {}
             for ep in plan_.episodes.values():
-                if (ep.plant, ep.path, ep.evaluation, ep.seed) == (plant, path, evaluation, seed) and ep.trained_on in (
-                    "",
-                    path,
+                if (
+                    (ep.plant, ep.path, ep.evaluation, ep.seed) == (plant, path, evaluation, seed)
+                    and ep.trained_on in ("", path)
+                    and (ep.model != PAPER_MODEL or evaluation == PAPER)
                 ):
                     log = _load(store, ep.name)
                     if log is not None:
@@ -59,7 +60,7 @@ def write_figures(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
                     written.append(file)
             panel: dict[str, list] = defaultdict(list)
             for ep in plan_.episodes.values():
-                if (ep.plant, ep.path, ep.evaluation) == (plant, path, PHASES):
+                if (ep.plant, ep.path, ep.evaluation) == (plant, path, PHASES) and ep.model != PAPER_MODEL:
                     log = _load(store, ep.name)
                     if log is None:
                         continue

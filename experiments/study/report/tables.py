@@ -9,7 +9,7 @@ from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
 from experiments.config import Config
 from experiments.study.report.aggregate import TABLE_METRICS, evaluation_label, find_row, transfer_rows
-from experiments.study.vocabulary import PAPER, PHASES
+from experiments.study.vocabulary import PAPER, PAPER_MODEL, PHASES, TRANSFER_MODEL
 
 PAPER_TABLE_II = {
     "ellipse": {"mppi": (0.589, 0.557, 0.231), "icode-mppi": (0.448, 0.171, 0.244)},
@@ -50,7 +50,9 @@ def csv_text(head: list[str], body: list[list[str]]) -> str:
 
 def table2(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
     """The paper's Table II layout: per plant and path, MPPI against ICODE-MPPI — the paper's
-    published numbers (kinematic plant only), ours at the paper's phase, ours over unseen phases."""
+    published numbers (kinematic plant only), ours at the paper's phase (the paper-protocol model
+    on ``study.paper_protocol`` plants, else the transfer model), ours over unseen phases (the
+    transfer model)."""
     study = cfg.study
     head = ["Plant", "Trajectory", "Method", "X Error (m)", "Y Error (m)", "Yaw Error (rad)", "Runs"]
     body = []
@@ -66,13 +68,16 @@ def table2(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
                     )
             for evaluation, label in ((PAPER, "paper's phase"), (PHASES, "unseen phases")):
                 for c in methods:
+                    learned = residual_kind(c) is not None
+                    paper_model = evaluation == PAPER and plant in study.paper_protocol
                     r = find_row(
                         rows,
                         plant=plant,
                         path=path,
                         controller=c,
                         evaluation=evaluation,
-                        trained_on=path if residual_kind(c) else "",
+                        trained_on=path if learned else "",
+                        model=(PAPER_MODEL if paper_model else TRANSFER_MODEL) if learned else "",
                     )
                     if r is None:
                         continue
@@ -140,23 +145,29 @@ def transfer_table(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[
     return head, body
 
 
+def _horizon(rep: dict, source: str) -> str:
+    h = rep["held_out"].get(source, {}).get("position_rmse_h") or {}
+    if not h:
+        return "—"
+    return f"{h['learned']:.3f} / {h['nominal']:.3f} ({h['learned'] / max(h['nominal'], 1e-12):.2f}×)"
+
+
 def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
-    """Per trained model: the task episode of each aggregation round (X / Y RMSE, fallback share)
-    and the held-out one-step error against the nominal model. (Wall times are timings, not
-    results: they are in ``summary.json``, so that the tables are functions of config and seeds.)"""
+    """Per trained model: its protocol and inputs, the task episode of each aggregation round
+    (X / Y RMSE, fallback share), the held-out one-step error against the nominal model, the H-step
+    position RMSE (learned / bicycle, m) on the held-out task laps and D_rand episodes, and the
+    gate β. (Wall times are timings, not results: they are in ``summary.json``, so that the tables
+    are functions of config and seeds.)"""
     head = [
-        "Plant",
-        "Trajectory",
-        "Residual",
-        "Rounds: task X / Y (fallback)",
-        "Held-out D_rand",
-        "Held-out D_task",
-    ]
+        "Plant", "Trajectory", "Residual", "Protocol", "Inputs", "Rounds: task X / Y (fallback)",
+        "One-step, held-out D_rand", "One-step, held-out task laps", "H-step position RMSE, held-out task laps",
+        "H-step position RMSE, held-out D_rand", "Gate β (x, y, θ, v, δ)",
+    ]  # fmt: skip
     body = []
     for key, t in plan_.trainings.items():
         err = store.error("train", key)
         if err is not None or not store.done("train", key):
-            body.append([t.plant, t.path, t.kind, f"ERROR {err}" if err else "not run", "—", "—"])
+            body.append([t.plant, t.path, t.kind, t.protocol, f"ERROR {err}" if err else "not run", *["—"] * 6])
             continue
         rep = json.loads((store.model_dir(key) / "training.json").read_text())
         try:
@@ -171,7 +182,9 @@ def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
                 f"{-rep['held_out'][s]['normalised_reduction']:+.0%}" if s in rep["held_out"] else "—"
                 for s in ("D_rand", "D_task")
             ]
+            cells = [rep["inputs"], "; ".join(rounds) or "—", *held, _horizon(rep, "D_task"), _horizon(rep, "D_rand")]
+            cells.append(", ".join(f"{b:g}" for b in rep["gate"]))
         except (KeyError, TypeError, ValueError, IndexError, AttributeError):  # edited by hand, not by `train`
-            rounds, held = ["damaged training.json"], ["—", "—"]
-        body.append([t.plant, t.path, t.kind, "; ".join(rounds) or "—", *held])
+            cells = ["—", "damaged training.json", *["—"] * 5]
+        body.append([t.plant, t.path, t.kind, t.protocol, *cells])
     return head, body

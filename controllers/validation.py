@@ -1,0 +1,110 @@
+"""What a trained model is judged by: one-step errors per component, H-step open-loop position
+errors over windows of logged episodes (what MPPI's rollouts see), and the gate β fitted on them."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from controllers.models import PredictiveModel
+from controllers.transitions import Transitions
+from mjx_vehicle.conventions import STATE_NAMES
+
+GATE_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def _tensor(a, dtype=torch.float32) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(a), dtype=dtype)
+
+
+def one_step_errors(model: PredictiveModel, data: Transitions, dt: float) -> np.ndarray:
+    """``[N, 5]`` errors x_{t+1} − model(x_t, u_t) (yaw continuous, as in the logs)."""
+    with torch.no_grad():
+        pred = model.step(_tensor(data.x), _tensor(data.u), _tensor(data.t)).double().cpu().numpy()
+    return data.x_next - pred
+
+
+def error_report(model: PredictiveModel, nominal: PredictiveModel, data: Transitions, dt: float) -> dict:
+    """One-step RMSE per state component, learned vs nominal, and the relative reduction."""
+    if len(data) == 0:
+        return {}
+    e_l, e_n = one_step_errors(model, data, dt), one_step_errors(nominal, data, dt)
+    rl, rn = np.sqrt((e_l**2).mean(0)), np.sqrt((e_n**2).mean(0))
+    out = {name: {"learned": float(a), "nominal": float(b)} for name, a, b in zip(STATE_NAMES, rl, rn, strict=True)}
+    # components the nominal model already predicts to float precision (v, δ on the kinematic plant)
+    # carry no information; the reduction is taken over the others, each in units of its nominal RMSE
+    active = rn > 1e-5 * max(float(rn.max()), 1e-12)
+    scale = rn[active]
+    learned = np.sqrt(((e_l[:, active] / scale) ** 2).mean())
+    out["normalised_reduction"] = float(1.0 - learned / np.sqrt(((e_n[:, active] / scale) ** 2).mean()))
+    out["components"] = [name for name, a in zip(STATE_NAMES, active, strict=True) if a]
+    return out
+
+
+def window_starts(data: Transitions, idx: np.ndarray, k: int) -> np.ndarray:
+    """Those of ``idx`` that start k consecutive steps of one episode in consecutive rows."""
+    idx = np.asarray(idx, dtype=int)
+    if k == 1 or len(idx) == 0:
+        return idx
+    end = idx + k - 1
+    ok = end < len(data)
+    end = np.where(ok, end, idx)
+    ok &= (data.episode[end] == data.episode[idx]) & (data.source[end] == data.source[idx])
+    ok &= data.step[end] - data.step[idx] == k - 1
+    return idx[ok]
+
+
+def horizon_errors(model: PredictiveModel, data: Transitions, starts: np.ndarray, horizon: int) -> torch.Tensor:
+    """``[W, H, 5]`` errors of H-step open-loop predictions: from each start's state, ``model``
+    rolls the logged controls forward H periods; compared with the logged states."""
+    s = torch.as_tensor(starts)
+    x, u, xn, tt = _tensor(data.x), _tensor(data.u), _tensor(data.x_next), _tensor(data.t)
+    state, errors = x[s], []
+    with torch.no_grad():
+        for j in range(horizon):
+            state = model.step(state, u[s + j], tt[s + j])
+            errors.append(xn[s + j] - state)
+    return torch.stack(errors, 1)
+
+
+def position_mse_h(model: PredictiveModel, data: Transitions, starts: np.ndarray, horizon: int) -> float:
+    """Mean squared position error (m²) over every step 1…H of the H-step predictions."""
+    e = horizon_errors(model, data, starts, horizon)
+    return float((e[..., 0] ** 2 + e[..., 1] ** 2).mean())
+
+
+def horizon_report(model: PredictiveModel, nominal: PredictiveModel, data: Transitions, horizon: int) -> dict:
+    """``{learned, nominal, steps, windows}``: the H-step position RMSE (m, over steps 1…H of every
+    window of ``data``) of ``model`` and of the bicycle; ``{}`` when ``data`` has no such window."""
+    starts = window_starts(data, np.arange(len(data)), horizon)
+    if len(starts) == 0:
+        return {}
+    return {
+        "learned": math.sqrt(position_mse_h(model, data, starts, horizon)),
+        "nominal": math.sqrt(position_mse_h(nominal, data, starts, horizon)),
+        "steps": horizon,
+        "windows": len(starts),
+    }
+
+
+def fit_gate(model: PredictiveModel, data: Transitions, starts: np.ndarray, horizon: int, sweeps: int = 2) -> list:
+    """β ∈ GATE_GRID per state component, by coordinate descent from β = 1 on the H-step position
+    MSE over the windows ``starts`` of ``data`` (β = 0 in every component is the bicycle, so the
+    result is never worse than it there). Sets ``model.residual.gate``; returns β as a list."""
+    gate = model.residual.gate
+    gate.fill_(1.0)
+    best = position_mse_h(model, data, starts, horizon)
+    for _ in range(sweeps):
+        for c in range(len(gate)):
+            keep = float(gate[c])
+            for beta in GATE_GRID:
+                if beta == keep:
+                    continue
+                gate[c] = beta
+                mse = position_mse_h(model, data, starts, horizon)
+                if mse < best - 1e-9 * best:
+                    best, keep = mse, beta
+            gate[c] = keep
+    return [float(b) for b in gate]

@@ -1,0 +1,123 @@
+"""``python -m experiments.learner_sweep``: how the learner's settings compare, measured on laps that
+neither training nor model selection saw.
+
+Each variant (``NAME:section.key=value,…``) trains one residual with ``train`` (quick preset unless
+``--preset``), then predicts ``--test-laps`` test laps — driven by nominal MPPI with its controls
+perturbed by Σ-noise (``training.lap_noise`` of the base config), so the same laps for every
+variant, at seeds ``training_seed(seed, 900 + j)`` (under the transfer protocol, phases of δ(t) no
+training or held-out lap ran under) — H steps ahead, and drives ``--closed-loop`` laps itself (its
+learned-model MPPI, unperturbed, at seeds ``training_seed(seed, 950 + j)``) beside nominal MPPI on
+the same laps. One JSON line per variant: the H-step position RMSE of the learned model (with its
+gate β, and with β = 1) and of the bicycle on the test laps, the same on the held-out laps that
+chose the model (biased toward the model: they picked it), and the closed-loop position RMSE
+ratio against nominal MPPI.
+
+The defaults of ``[training]`` and ``[residual]`` that docs/results.md ("The learner's defaults")
+names were chosen with this command on the ellipse with training seed 0 — never on the laps or
+seeds the study reports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+import torch
+
+from controllers.models import PredictiveModel, learned_model
+from controllers.trainer import Transitions, horizon_report
+from experiments.collect import run_lap, training_seed
+from experiments.config import load_config
+from experiments.runner import build_path
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.metrics import episode_metrics
+
+TEST, CLOSED = 900, 950  # offsets of the test laps' seeds (see experiments.collect)
+
+
+def variant(text: str) -> tuple[str, list[str]]:
+    name, _, settings = text.partition(":")
+    if not name:
+        raise UsageError(f"a variant is NAME:section.key=value,…, got {text!r}")
+    return name, [s for s in settings.split(",") if s]
+
+
+def measure(cfg, test: Transitions, horizon: int, nominal_laps: list[dict], seed: int) -> dict:
+    from experiments.train import train
+
+    start = time.perf_counter()
+    residual, _, report = train(cfg, progress=False)
+    model, nominal = learned_model(cfg.vehicle, residual), PredictiveModel(cfg.vehicle)
+    gated = horizon_report(model, nominal, test, horizon)
+    gate = residual.gate.clone()
+    with torch.no_grad():
+        residual.gate.fill_(1.0)
+    ungated = horizon_report(model, nominal, test, horizon)
+    residual.gate.copy_(gate)
+    held = report["held_out"].get("D_task", {}).get("position_rmse_h", {})
+    path = build_path(cfg)
+    closed = [
+        episode_metrics(run_lap(cfg, residual, training_seed(seed, CLOSED + j), 31_000 + j, noise=0.0)[0], path)
+        for j in range(len(nominal_laps))
+    ]
+    return {
+        "closed_loop": {
+            "ratio": float(np.mean([c["rmse_position"] for c in closed]))
+            / float(np.mean([n["rmse_position"] for n in nominal_laps])),
+            "learned": [c["rmse_position"] for c in closed],
+            "nominal": [n["rmse_position"] for n in nominal_laps],
+            "failed": [bool(c["failed"]) for c in closed],
+            "fallback": [c["fallback_fraction"] for c in closed],
+        },
+        "test": {**gated, "ratio": gated["learned"] / gated["nominal"]},
+        "test_ungated": {**ungated, "ratio": ungated["learned"] / ungated["nominal"]},
+        "held_out": {**held, "ratio": held["learned"] / held["nominal"]} if held else {},
+        "gate": [float(b) for b in gate],
+        "inputs": report["inputs"],
+        "epochs": [e["epochs"] for e in report["rounds"]],
+        "kept_bicycle": [e["kept_bicycle"] for e in report["rounds"]],
+        "tasks": [e["task_episode"] for e in report["rounds"][1:]],
+        "wall_s": time.perf_counter() - start,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.learner_sweep", description=__doc__.split("\n\n")[0])
+    p.add_argument("--plant", default="kinematic")
+    p.add_argument("--path", default="ellipse")
+    p.add_argument("--preset", default="quick")
+    p.add_argument("--seed", type=int, default=0, help="training seed")
+    p.add_argument("--test-laps", type=int, default=2)
+    p.add_argument("--closed-loop", type=int, default=2, help="closed-loop laps per variant")
+    p.add_argument("--set", action="append", default=[], help="section.key=value for every variant")
+    p.add_argument("variants", nargs="+", help="NAME:section.key=value,… (NAME: alone is the base)")
+    args = p.parse_args(argv)
+    try:
+        runs = [variant(v) for v in args.variants]
+        flags = {"plant": {"name": args.plant}, "path": {"name": args.path}, "seed": args.seed}
+        base = load_config(args.preset, overrides=args.set, flags=flags, plant=args.plant)
+        horizon = base.training.horizon or base.mppi.horizon
+        test = Transitions.concat(
+            [run_lap(base, None, training_seed(args.seed, TEST + j), 30_000 + j)[1] for j in range(args.test_laps)]
+        )
+        path = build_path(base)
+        nominal_laps = [
+            episode_metrics(run_lap(base, None, training_seed(args.seed, CLOSED + j), 31_000 + j, noise=0.0)[0], path)
+            for j in range(args.closed_loop)
+        ]
+        for name, settings in runs:
+            cfg = load_config(args.preset, overrides=[*args.set, *settings], flags=flags, plant=args.plant)
+            line = {"variant": name, "settings": settings, "plant": args.plant, "path": args.path, "seed": args.seed}
+            line |= {"protocol": cfg.training.protocol, **measure(cfg, test, horizon, nominal_laps, args.seed)}
+            print(json.dumps(line), flush=True)
+    except UsageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,215 @@
+"""The learner cannot make the model worse than the bicycle where it is validated: a fresh residual
+is exactly zero, β = 0 is the bicycle, a residual that only hurts on the held-out laps is not kept
+(or is gated away), the sources weigh as configured, the body frame rotates with the car, and the
+held-out laps are laps (and, under the transfer protocol, phases) that training never saw."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from controllers.models import PredictiveModel, inference_model, learned_model
+from controllers.residuals import RESIDUALS
+from controllers.residuals.base import resolve_inputs
+from controllers.trainer import (
+    RANDOM,
+    TASK,
+    Trainer,
+    TrainingConfig,
+    Transitions,
+    fit_gate,
+    horizon_report,
+    source_weights,
+    window_starts,
+)
+from experiments.collect import HELD, LAP, RAND, training_seed, world_for
+from experiments.config import load_config
+from mjx_vehicle.bicycle import bicycle_derivative
+from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.integrators import rk4_step
+from tests.problems import affine_truth, random_states
+
+P = VehicleParams()
+
+
+def laps(n: int, length: int, seed: int, residual, source: int = RANDOM, first: int = 0) -> Transitions:
+    """``n`` trajectories of ``length`` steps of ẋ = f_nom + residual under smooth random controls."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for e in range(n):
+        x = random_states(rng, 1, speed=(2.0, 4.0), steer=0.2)
+        states, controls = [x[0]], []
+        u = np.zeros(2)
+        for _ in range(length):
+            u = np.clip(0.8 * u + 0.2 * rng.uniform(P.u_min, P.u_max), P.u_min, P.u_max)
+            x = rk4_step(lambda s, a, t: bicycle_derivative(s, a, P.wheelbase) + residual(s, a), x, u[None], 0.0, P.dt)
+            states.append(x[0])
+            controls.append(u.copy())
+        t = np.arange(length + 1) * P.dt
+        parts.append(Transitions.from_trajectory(np.array(states), np.array(controls), t, source, first + e))
+    return Transitions.concat(parts)
+
+
+@pytest.mark.parametrize("inputs", ["pose", "body"])
+@pytest.mark.parametrize("kind", RESIDUALS.names())
+def test_a_fresh_residual_predicts_exactly_the_bicycle(kind, inputs):
+    cls = RESIDUALS.get(kind)
+    r = cls(cls.Options(hidden=(16, 16), inputs=inputs))
+    x = torch.as_tensor(random_states(np.random.default_rng(0), 64), dtype=torch.float32)
+    u = torch.rand(64, 2) * 4 - 2
+    r.fit_normalisation(x, u, torch.randn(64, 5))
+    torch.manual_seed(0)
+    r.reset_parameters()
+    nominal = PredictiveModel(P)
+    for hold in ("stage", "step"):
+        model = inference_model(P, r, hold)
+        torch.testing.assert_close(model.step(x, u, 0.0), nominal.step(x, u, 0.0), atol=0, rtol=0)
+    assert any(p.abs().sum() > 0 for p in r.parameters())  # the hidden layers are not zero: it can learn
+
+
+def test_beta_zero_gives_the_nominal_rollout_and_beta_scales_the_residual():
+    cls = RESIDUALS.get("icode")
+    r = cls(cls.Options(hidden=(16, 16), inputs="pose")).double()
+    torch.manual_seed(1)
+    for p in r.parameters():
+        torch.nn.init.normal_(p, std=0.3)  # a residual that is far from zero
+    x = torch.as_tensor(random_states(np.random.default_rng(1), 32))
+    v = torch.rand(10, 32, 2, dtype=torch.float64) * 2 - 1
+    model, nominal = learned_model(P, r), PredictiveModel(P)
+    assert (model.step(x, v[0], 0.0) - nominal.step(x, v[0], 0.0)).abs().max() > 1e-3
+    with torch.no_grad():
+        r.gate.zero_()
+    for a, b in zip(model.rollout(x, v, 0.0), nominal.rollout(x, v, 0.0), strict=True):
+        torch.testing.assert_close(a, b, atol=0, rtol=0)
+    with torch.no_grad():
+        r.gate.copy_(torch.tensor([0.5, 0.0, 1.0, 0.0, 0.0]))
+    full = r(x, v[0])
+    torch.testing.assert_close(model.residual_term(x, v[0], 0.0), full * r.gate)
+
+
+def test_a_body_frame_residual_turns_with_the_car():
+    cls = RESIDUALS.get("icode")
+    r = cls(cls.Options(hidden=(16, 16), inputs="body")).double()
+    torch.manual_seed(2)
+    for p in r.parameters():
+        torch.nn.init.normal_(p, std=0.3)
+    model = learned_model(P, r)
+    x = torch.as_tensor(random_states(np.random.default_rng(2), 16))
+    u = torch.rand(16, 2, dtype=torch.float64)
+    turned = x.clone()
+    turned[:, :2] += torch.tensor([5.0, -3.0], dtype=torch.float64)  # moved: the same answer
+    turned[:, 2] += 0.7  # turned by 0.7 rad: the world-frame x, y answer turns by 0.7 rad
+    a, b = model.residual_term(x, u, 0.0), model.residual_term(turned, u, 0.0)
+    c, s = math.cos(0.7), math.sin(0.7)
+    torch.testing.assert_close(b[:, 0], c * a[:, 0] - s * a[:, 1])
+    torch.testing.assert_close(b[:, 1], s * a[:, 0] + c * a[:, 1])
+    torch.testing.assert_close(b[:, 2:], a[:, 2:])
+
+
+def test_inputs_auto_follow_the_written_rule():
+    opts = RESIDUALS.get("icode").Options()
+    assert resolve_inputs(opts, "transfer", pose_invariant=True).inputs == "body"
+    assert resolve_inputs(opts, "transfer", pose_invariant=False).inputs == "pose"
+    paper = resolve_inputs(opts, "paper", pose_invariant=True)
+    assert paper.inputs == "pose" and paper.features == ("xy", "heading")
+    assert resolve_inputs(dataclasses.replace(opts, inputs="pose"), "transfer", True).inputs == "pose"
+    with pytest.raises(UsageError, match="residual.inputs"):
+        dataclasses.replace(opts, inputs="world")
+
+
+def test_the_sources_weigh_as_configured():
+    data = Transitions.concat([laps(5, 40, 0, affine_truth), laps(1, 30, 1, affine_truth, TASK)])
+    idx = np.arange(len(data))
+    for w in (0.25, 1.0, 4.0):
+        weights = source_weights(data, idx, TrainingConfig(task_weight=w))
+        rand, task = weights[data.source == RANDOM].sum(), weights[data.source == TASK].sum()
+        assert task / rand == pytest.approx(w)  # whatever the sizes: 200 D_rand rows, 30 D_task rows
+        pooled = source_weights(data, idx, TrainingConfig(task_weight=w, normalise="pooled"))
+        assert pooled[data.source == TASK].sum() / pooled[data.source == RANDOM].sum() == pytest.approx(w * 30 / 200)
+    assert (source_weights(data, idx[:10], TrainingConfig())[10:] == 0).all()  # rows outside idx: no weight
+    with pytest.raises(UsageError, match="training.normalise"):
+        TrainingConfig(normalise="global")
+
+
+def test_a_residual_that_hurts_on_the_held_out_laps_is_not_kept():
+    """Training data from one residual, held-out laps from its opposite: every epoch makes the
+    held-out H-step error worse, so the zero residual — the bicycle — is what is kept."""
+    train = laps(6, 60, 3, affine_truth)
+    holdout = laps(2, 60, 4, lambda x, u: -affine_truth(x, u), TASK, first=20_000)
+    r = RESIDUALS.get("icode")(RESIDUALS.get("icode").Options(hidden=(16, 16), inputs="pose"))
+    cfg = TrainingConfig(lr=3e-3, epochs=8, patience=8)
+    history = Trainer(P, cfg, seed=0, progress=False, horizon=10).fit(r, train, holdout)
+    assert history["kept_bicycle"] and history["best_val_loss"] == 1.0
+    rep = horizon_report(learned_model(P, r), PredictiveModel(P), holdout, 10)
+    assert rep["learned"] == rep["nominal"] and rep["windows"] == 2 * 51
+
+
+def test_the_gate_scales_away_what_does_not_help_and_never_ends_worse_than_the_bicycle():
+    """The held-out laps carry the truth's x, y residual but not its yaw and speed parts: a model of
+    the whole truth is helped by β = 1 in x, y and hurt elsewhere."""
+
+    def xy_only(x, u):
+        out = affine_truth(x, u)
+        out[:, 2:] = 0.0
+        return out
+
+    holdout = laps(2, 60, 5, xy_only, TASK)
+    r = RESIDUALS.get("node")(RESIDUALS.get("node").Options(hidden=(8,), inputs="pose")).double()
+    model = learned_model(P, r)
+    # the residual's forward replaced by the truth: a perfect model of all of affine_truth
+    r.forward = lambda x, u: torch.as_tensor(affine_truth(x.numpy(), u.numpy()))
+    starts = window_starts(holdout, np.arange(len(holdout)), 10)
+    before = horizon_report(model, PredictiveModel(P), holdout, 10)
+    beta = fit_gate(model, holdout, starts, 10)
+    after = horizon_report(model, PredictiveModel(P), holdout, 10)
+    assert beta[0] == 1.0 and beta[1] == 1.0 and beta[3] == 0.0  # the speed part only hurts here
+    assert after["learned"] < before["learned"] and after["learned"] < after["nominal"]
+
+
+def test_training_seeds_and_phases_are_never_an_evaluation_s_and_held_out_laps_are_not_training_laps():
+    cfg = load_config("quick", overrides=["path.name='ellipse'"])
+    seeds = {"rand": training_seed(0, RAND), "lap": training_seed(0, LAP + 1), "held": training_seed(0, HELD + 10)}
+    assert len(set(seeds.values())) == 3 and min(seeds.values()) >= 1_000_000
+    phases = {k: world_for(cfg, s).disturbance.phase for k, s in seeds.items()}
+    assert len(set(phases.values())) == 3  # transfer: each lap its own realisation of δ(t)
+    evaluation = {dataclasses.replace(cfg.disturbance, random_phase=True).realize(s).phase for s in range(10)}
+    assert not set(phases.values()) & evaluation
+    paper = dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, protocol="paper"))
+    assert {world_for(paper, s).disturbance.phase for s in seeds.values()} == {cfg.disturbance.realize(0).phase}
+    with pytest.raises(UsageError, match="evaluation seeds must be <"):
+        load_config("quick", overrides=["study.seeds=[1000000]"])
+
+
+def test_the_acceptance_test_scales_away_a_residual_that_tracks_worse_than_nominal_mppi():
+    """A residual that pushes the model's car sideways at 2 m/s makes its MPPI track worse than
+    nominal MPPI on the acceptance lap: β is halved twice, then set to 0 (the bicycle). (The guard,
+    off here, would otherwise fall back to the nominal model within a second.)"""
+    from experiments.collect import accept
+
+    cfg = load_config(
+        "quick",
+        overrides=[
+            "duration=3.0",
+            "mppi.num_samples=64",
+            "mppi.horizon=10",
+            "path.name='sine'",
+            "guard.enabled=false",
+            "disturbance.enabled=false",
+        ],
+    )
+    cls = RESIDUALS.get("icode")
+    r = cls(cls.Options(hidden=(8, 8), inputs="pose"))
+    r.reset_parameters()
+    with torch.no_grad():
+        r.f_net[-1].bias.copy_(torch.tensor([0.0, 2.0, 0.0, 0.0, 0.0]))  # ẏ_res = 2 m/s, everywhere
+    report = accept(cfg, r)
+    assert [t["scale"] for t in report["tries"]] == [1.0, 0.5, 0.25, 0.0]
+    assert all(t["rmse_position"] > report["nominal"]["rmse_position"] for t in report["tries"][:3])
+    assert report["gate"] == [0.0] * 5 and float(r.gate.abs().sum()) == 0.0
+    r.reset_parameters()  # the zero residual is nominal MPPI itself: accepted as it is
+    assert accept(cfg, r)["tries"] == [{"scale": 1.0, "rmse_position": report["nominal"]["rmse_position"], "failed": 0}]
