@@ -283,10 +283,11 @@ class Trainer:
             return total / k
 
         if len(val_windows):
-            nominal_mse = max(position_mse_h(nominal, holdout, val_windows, horizon), 1e-12)
+            every_other = val_windows[::2]  # neighbouring windows overlap in H − 1 steps: half of them suffice
+            nominal_mse = max(position_mse_h(nominal, holdout, every_other, horizon), 1e-12)
 
             def validate() -> float:  # H-step position MSE on the held-out laps, ÷ the bicycle's
-                return position_mse_h(model, holdout, val_windows, horizon) / nominal_mse
+                return position_mse_h(model, holdout, every_other, horizon) / nominal_mse
 
             criterion, nominal_val = f"H-step position MSE on held-out task laps ÷ the bicycle's (H = {horizon})", 1.0
         else:

@@ -84,6 +84,30 @@ def measure(cfg, test: Transitions, horizon: int, nominal_laps: list[dict], seed
     }
 
 
+def table(files: list[str]) -> str:
+    """The Markdown table of one or more sweeps' JSON lines (``--table``)."""
+    head = (
+        "| Plant | Variant | Settings | Test laps: H-step position ÷ bicycle (β / β = 1) | Held-out laps "
+        "(chose it) | Closed loop: position ÷ mppi (failed) | Guard fallback | Gate β | Epochs per round |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
+    )
+    lines = []
+    for file in files:
+        with open(file) as f:
+            for text in f:
+                d = json.loads(text)
+                cl, held = d["closed_loop"], d["held_out"].get("ratio")
+                lines.append(
+                    f"| {d['plant']} | {d['variant']} | {', '.join(d['settings']) or 'defaults'} "
+                    f"| {d['test']['ratio']:.3f} / {d['test_ungated']['ratio']:.3f} "
+                    f"| {'—' if held is None else f'{held:.3f}'} "
+                    f"| {cl['ratio']:.3f} ({sum(cl['failed'])}/{len(cl['failed'])}) "
+                    f"| {', '.join(f'{x:.0%}' for x in cl['fallback'])} "
+                    f"| {', '.join(f'{b:g}' for b in d['gate'])} | {', '.join(map(str, d['epochs']))} |"
+                )
+    return head + "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.learner_sweep", description=__doc__.split("\n\n")[0])
     p.add_argument("--plant", default="kinematic")
@@ -93,8 +117,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--test-laps", type=int, default=2)
     p.add_argument("--closed-loop", type=int, default=2, help="closed-loop laps per variant")
     p.add_argument("--set", action="append", default=[], help="section.key=value for every variant")
-    p.add_argument("variants", nargs="+", help="NAME:section.key=value,… (NAME: alone is the base)")
+    p.add_argument("--table", nargs="+", metavar="JSONL", help="print the Markdown table of earlier sweeps")
+    p.add_argument("variants", nargs="*", help="NAME:section.key=value,… (NAME: alone is the base)")
     args = p.parse_args(argv)
+    if args.table:
+        print(table(args.table), end="")
+        return 0
     try:
         runs = [variant(v) for v in args.variants]
         flags = {"plant": {"name": args.plant}, "path": {"name": args.path}, "seed": args.seed}

@@ -213,7 +213,8 @@ def test_a_study_records_units_that_raise_marks_what_needs_them_and_finishes_the
         "--set", "study.plants=['kinematic']", "--set", "study.paths=['sine']",
         "--set", "study.controllers=['mppi','faulty','faulty-mppi']", "--set", "study.residuals=['faulty']",
         "--set", "study.seeds=[0,1]", "--set", "study.paper_seeds=[0]", "--set", "study.csv_paths=[]",
-        "--set", "study.variants=[]", "--set", "study.videos=false", "--workers", "2", "--out", "study",
+        "--set", "study.variants=[]", "--set", "study.videos=false", "--set", "study.paper_protocol=[]",
+        "--workers", "2", "--out", "study",
         cwd=tmp_path,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
