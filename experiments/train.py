@@ -155,7 +155,11 @@ def write_training(cfg: Config, out: FilePath, progress: bool = True) -> dict:
     with atomic_dir(out) as tmp:
         (tmp / "config.toml").write_text(dumps(cfg))
         save_checkpoint(
-            tmp / "model.pt", residual, cfg.vehicle, cfg.plant.name, {"path": report["path"], "transitions": len(data)}
+            tmp / "model.pt",
+            residual,
+            cfg.vehicle,
+            cfg.plant.name,
+            {"path": report["path"], "transitions": report["rounds"][-1]["transitions"]},
         )
         data.save(tmp / "dataset.npz", {"plant": cfg.plant.name, "path": report["path"], "config": dumps(cfg)})
         (tmp / "training.json").write_text(json_dumps(report))
