@@ -213,3 +213,24 @@ def test_the_acceptance_test_scales_away_a_residual_that_tracks_worse_than_nomin
     assert report["gate"] == [0.0] * 5 and float(r.gate.abs().sum()) == 0.0
     r.reset_parameters()  # the zero residual is nominal MPPI itself: accepted as it is
     assert accept(cfg, r)["tries"] == [{"scale": 1.0, "rmse_position": report["nominal"]["rmse_position"], "failed": 0}]
+
+
+def test_the_learner_sweep_tabulates_its_lines_and_refuses_a_nameless_variant(tmp_path, capsys):
+    import json
+
+    from experiments.learner_sweep import main
+
+    line = {
+        "variant": "base", "settings": [], "plant": "kinematic",
+        "test": {"ratio": 0.8}, "test_ungated": {"ratio": 0.9}, "held_out": {"ratio": 0.7},
+        "closed_loop": {"ratio": 1.2, "failed": [False, True], "fallback": [0.25, 0.5]},
+        "gate": [1.0, 0.5, 0.0, 1.0, 1.0], "epochs": [20, 30],
+    }  # fmt: skip
+    (tmp_path / "a.jsonl").write_text(json.dumps(line) + "\n")
+    assert main(["--table", str(tmp_path / "a.jsonl")]) == 0
+    row = capsys.readouterr().out.splitlines()[-1]
+    assert (
+        row
+        == "| kinematic | base | defaults | 0.800 / 0.900 | 0.700 | 1.200 (1/2) | 25%, 50% | 1, 0.5, 0, 1, 1 | 20, 30 |"
+    )
+    assert main([":training.lr=1"]) == 2 and "NAME:section.key=value" in capsys.readouterr().err
