@@ -111,6 +111,8 @@ class CarGeometry:
         limits = [delta_max]
         L = self.wheelbase
         for y, lim in zip(self.steer_offsets, self.steer_limits, strict=True):
+            if not math.isfinite(lim):  # a knuckle with neither a joint range nor a control range
+                continue
             for sign in (1.0, -1.0):
                 t = math.tan(sign * lim)
                 denom = L + y * t
