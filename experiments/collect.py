@@ -199,21 +199,26 @@ def collect_held_out(cfg: Config, residual: Residual | None, round_: int) -> lis
     ]
 
 
+def closed_loop_laps(cfg: Config, residual: Residual | None, offset: int, n: int, first_episode: int) -> list[dict]:
+    """The metrics of ``n`` unperturbed laps at seeds ``training_seed(seed, offset + j)``, driven by
+    the learned-model MPPI of ``residual`` (nominal MPPI when None)."""
+    from mjx_vehicle.metrics import episode_metrics
+
+    path = build_path(cfg)
+    laps = (run_lap(cfg, residual, training_seed(cfg.seed, offset + j), first_episode + j, noise=0.0) for j in range(n))
+    return [episode_metrics(log, path) for log, _ in laps]
+
+
 def accept(cfg: Config, residual: Residual) -> dict:
     """The closed-loop acceptance test of a trained residual: its learned-model MPPI and nominal MPPI
     drive ``training.accept_laps`` laps at seeds ``training_seed(seed, 700 + j)`` (unperturbed;
     under the transfer protocol at phases no other training lap saw); while the learned controller
     tracks them worse than nominal MPPI (mean position RMSE), β is halved — twice at most, then
     β = 0, the bicycle. Sets ``residual.gate``; returns what it measured."""
-    from mjx_vehicle.metrics import episode_metrics
-
     n = cfg.training.accept_laps
-    seeds = [training_seed(cfg.seed, ACCEPT + j) for j in range(n)]
 
     def rmse(model: Residual | None) -> tuple[float, int]:
-        runs = [run_lap(cfg, model, s, 40_000 + j, noise=0.0) for j, s in enumerate(seeds)]
-        path = build_path(cfg)
-        metrics = [episode_metrics(log, path) for log, _ in runs]
+        metrics = closed_loop_laps(cfg, model, ACCEPT, n, 40_000)
         return float(np.mean([m["rmse_position"] for m in metrics])), sum(bool(m["failed"]) for m in metrics)
 
     nominal, nominal_failed = rmse(None)

@@ -29,11 +29,9 @@ import torch
 
 from controllers.models import PredictiveModel, learned_model
 from controllers.trainer import Transitions, horizon_report
-from experiments.collect import run_lap, training_seed
+from experiments.collect import closed_loop_laps, run_lap, training_seed
 from experiments.config import load_config
-from experiments.runner import build_path
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.metrics import episode_metrics
 
 TEST, CLOSED = 900, 950  # offsets of the test laps' seeds (see experiments.collect)
 
@@ -45,7 +43,7 @@ def variant(text: str) -> tuple[str, list[str]]:
     return name, [s for s in settings.split(",") if s]
 
 
-def measure(cfg, test: Transitions, horizon: int, nominal_laps: list[dict], seed: int) -> dict:
+def measure(cfg, test: Transitions, horizon: int, nominal_laps: list[dict]) -> dict:
     from experiments.train import train
 
     start = time.perf_counter()
@@ -58,11 +56,7 @@ def measure(cfg, test: Transitions, horizon: int, nominal_laps: list[dict], seed
     ungated = horizon_report(model, nominal, test, horizon)
     residual.gate.copy_(gate)
     held = report["held_out"].get("D_task", {}).get("position_rmse_h", {})
-    path = build_path(cfg)
-    closed = [
-        episode_metrics(run_lap(cfg, residual, training_seed(seed, CLOSED + j), 31_000 + j, noise=0.0)[0], path)
-        for j in range(len(nominal_laps))
-    ]
+    closed = closed_loop_laps(cfg, residual, CLOSED, len(nominal_laps), 31_000)
     return {
         "closed_loop": {
             "ratio": float(np.mean([c["rmse_position"] for c in closed]))
@@ -131,15 +125,11 @@ def main(argv: list[str] | None = None) -> int:
         test = Transitions.concat(
             [run_lap(base, None, training_seed(args.seed, TEST + j), 30_000 + j)[1] for j in range(args.test_laps)]
         )
-        path = build_path(base)
-        nominal_laps = [
-            episode_metrics(run_lap(base, None, training_seed(args.seed, CLOSED + j), 31_000 + j, noise=0.0)[0], path)
-            for j in range(args.closed_loop)
-        ]
+        nominal_laps = closed_loop_laps(base, None, CLOSED, args.closed_loop, 31_000)
         for name, settings in runs:
             cfg = load_config(args.preset, overrides=[*args.set, *settings], flags=flags, plant=args.plant)
             line = {"variant": name, "settings": settings, "plant": args.plant, "path": args.path, "seed": args.seed}
-            line |= {"protocol": cfg.training.protocol, **measure(cfg, test, horizon, nominal_laps, args.seed)}
+            line |= {"protocol": cfg.training.protocol, **measure(cfg, test, horizon, nominal_laps)}
             print(json.dumps(line), flush=True)
     except UsageError as exc:
         print(f"error: {exc}", file=sys.stderr)

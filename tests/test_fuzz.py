@@ -159,6 +159,15 @@ def check_exit(argv, code: int, stdout: str, stderr: str) -> None:
         assert stderr.endswith("\n") and len(lines(stderr)) == 1, f"not one line on stderr for {argv!r}: {stderr!r}"
 
 
+def check_run_on_file(tally: tuple[str, str], name: str, data: bytes, args) -> int:
+    """:func:`check_run` with ``data`` written to a file ``name`` in a fresh directory; ``args(file)``
+    gives the arguments."""
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / name
+        f.write_bytes(data)
+        return check_run(tally, args(f), Path(tmp) / "run")
+
+
 def check_run(tally: tuple[str, str], args, out: Path) -> int:
     """``mjx-vehicle run ARGS --out OUT``, and the property (``out`` must not exist before);
     ``tally``: (test, size) whose exit codes it counts."""
@@ -534,11 +543,9 @@ def test_fuzz_csv_paths(size):
     @example(ILL_POSED_CSV, "input.csv", 1.0)  # found: exit 1 (scipy: "the problem is ill-posed") before
     def case(data, name, speed_scale):
         CASES["csv", size] += 1
-        with tempfile.TemporaryDirectory() as tmp:
-            f = Path(tmp) / name
-            f.write_bytes(data)
-            args = [*FAST, "--set", f"path.speed_scale={speed_scale}", "--path-file", f]
-            check_run(("csv", size), args, Path(tmp) / "run")
+        check_run_on_file(
+            ("csv", size), name, data, lambda f: [*FAST, "--set", f"path.speed_scale={speed_scale}", "--path-file", f]
+        )
 
     case()
     report_count("csv", size)
@@ -625,11 +632,9 @@ def test_fuzz_mjcf_files(size):
     @example(car.replace(b'mass="1200"', b'mass="nan"'), "input.xml", ())
     def case(data, name, variant):
         CASES["mjcf", size] += 1
-        with tempfile.TemporaryDirectory() as tmp:
-            f = Path(tmp) / name
-            f.write_bytes(data)
-            args = [*FAST, "--plant", "mujoco-car", "--plant-xml", f, *variant]
-            check_run(("mjcf", size), args, Path(tmp) / "run")
+        check_run_on_file(
+            ("mjcf", size), name, data, lambda f: [*FAST, "--plant", "mujoco-car", "--plant-xml", f, *variant]
+        )
 
     case()
     report_count("mjcf", size)
@@ -738,11 +743,9 @@ def test_fuzz_checkpoints(size, checkpoints):
         kind, data = claimed
         if other == 0:  # the controller of another kind than the checkpoint's
             kind = sorted(real)[(sorted(real).index(kind) + 1) % len(real)]
-        with tempfile.TemporaryDirectory() as tmp:
-            f = Path(tmp) / name
-            f.write_bytes(data)
-            args = [*FAST, "--controller", f"{kind}-{family}", "--model", f]
-            check_run(("checkpoint", size), args, Path(tmp) / "run")
+        check_run_on_file(
+            ("checkpoint", size), name, data, lambda f: [*FAST, "--controller", f"{kind}-{family}", "--model", f]
+        )
 
     case()
     report_count("checkpoint", size)
