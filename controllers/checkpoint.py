@@ -13,7 +13,7 @@ from pathlib import Path as FilePath
 
 import torch
 
-from controllers.residuals import RESIDUALS, Residual
+from controllers.residuals import RESIDUALS, Residual, make_residual
 from mjx_vehicle import __version__
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
@@ -87,7 +87,7 @@ def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, 
         cls = RESIDUALS.get(header["kind"])
         known = {f.name for f in dataclasses.fields(cls.Options)}
         options = cls.Options(**{k: tuple(v) if isinstance(v, list) else v for k, v in header.items() if k in known})
-        residual = cls(options)
+        residual = make_residual(header["kind"], options)
         residual.load_state_dict(state)
     except UsageError:  # the options' own checks name the key
         raise

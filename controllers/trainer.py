@@ -137,7 +137,7 @@ class TrainingConfig:
     horizon: int = 0
     lap_noise: float = 1.0
     gate: bool = True
-    accept_laps: int = 1
+    accept_laps: int = 2
     val_fraction: float = 0.2
     split: str = "episode"
     normalise: str = "source"
@@ -267,20 +267,24 @@ class Trainer:
             source_weights(data, train_idx, cfg) + source_weights(data, val_idx, cfg), dtype=torch.float32
         )
         model = learned_model(self.vehicle, residual)
+        # an ensemble's members learn each on its own loss (their mean is the model validated)
+        members = [learned_model(self.vehicle, m) for m in getattr(residual, "members", [])] or [model]
         k = max(1, cfg.rollout_steps)
         train_starts, val_starts = window_starts(data, train_idx, k), window_starts(data, val_idx, k)
         opt = torch.optim.Adam(residual.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         gen = torch.Generator().manual_seed(self.seed)
 
         # consecutive transitions in `data` are consecutive steps of an episode (window_starts checks it)
-        def loss_on(starts: np.ndarray) -> torch.Tensor:
+        def loss_on(starts: np.ndarray, models: list = members) -> torch.Tensor:
             s = torch.as_tensor(starts)
-            state, w, sc = x[s], weight[s], scale[s]
+            w, sc = weight[s], scale[s]
             total = 0.0
-            for j in range(k):
-                state = model.step(state, u[s + j], tt[s + j])
-                total = total + ((((xn[s + j] - state) / sc) ** 2).sum(-1) * w).sum() / w.sum()
-            return total / k
+            for m in models:
+                state = x[s]
+                for j in range(k):
+                    state = m.step(state, u[s + j], tt[s + j])
+                    total = total + ((((xn[s + j] - state) / sc) ** 2).sum(-1) * w).sum() / w.sum()
+            return total / (k * len(models))
 
         if len(val_windows):
             every_other = val_windows[::2]  # neighbouring windows overlap in H − 1 steps: half of them suffice
@@ -294,7 +298,7 @@ class Trainer:
 
             def validate() -> float:
                 with torch.no_grad():
-                    return float(loss_on(val_starts)) if len(val_starts) else math.nan
+                    return float(loss_on(val_starts, [model])) if len(val_starts) else math.nan
 
             criterion = "normalised one-step loss on held-out D_rand episodes"
             with torch.no_grad():

@@ -65,13 +65,19 @@ class StudyConfig:
       (``disturbance.random_phase``) and seeds the controller; the main table's rows (learned
       controllers with the transfer model, and on ``paper_protocol`` plants also with the paper
       model, tagged ``paper-model``: the paper's method off its phase);
-    - ``paper_seeds``: the paper's fixed phase (empty: none): on ``paper_protocol`` plants the
-      realisation the paper model was trained under (the paper's protocol, Table II);
+    - ``paper_seeds``: the paper's fixed phase (empty: none) on ``paper_protocol`` plants: the
+      realisation the paper model was trained under (the paper's protocol, Table II); on the
+      other plants the paper's phase is one more phase the transfer model never saw, run at
+      ``other_seeds`` (and not at all when ``paper_seeds`` is empty);
     - ``transfer``: each learned controller on the study's other paths and on the ``csv_paths``
-      (models trained on one path, run on another, at the paper's phase and ``paper_seeds``);
+      (models trained on one path, run on another, at the paper's phase and ``other_seeds``);
     - ``variants``: ``"PLANT:section.key=value"`` — that plant with one setting changed (a road
-      friction or a speed the models were not trained on), every controller, ``paper_seeds``
+      friction or a speed the models were not trained on), every controller, ``other_seeds``
       (skipped when the plant is not in ``plants``).
+
+    ``other_seeds`` (empty: no other-path, CSV-path or variant episodes) is a list of its own so
+    that Table II's seeds at the paper's phase do not multiply every transfer cell; with
+    ``paper_seeds`` empty nothing runs at the paper's phase.
 
     A controller runs on the plants that offer what it requires (``oracle-mppi`` on the kinematic
     plant, ``mujoco-mppi`` on MJCF plants). The expensive ones listed in ``reduced`` run only the
@@ -86,6 +92,7 @@ class StudyConfig:
     residuals: tuple[str, ...] = ()
     seeds: tuple[int, ...] = (0, 1, 2)
     paper_seeds: tuple[int, ...] = (0,)
+    other_seeds: tuple[int, ...] = (0,)
     train_seed: int = 0
     paper_protocol: tuple[str, ...] = ("kinematic",)
     transfer: bool = True
@@ -100,13 +107,24 @@ class StudyConfig:
             values = getattr(self, key)
             if not values:
                 raise UsageError(f"study.{key} must not be empty")
-        for key in ("plants", "paths", "controllers", "residuals", "seeds", "paper_seeds", "csv_paths", "variants"):
+        for key in (
+            "plants",
+            "paths",
+            "controllers",
+            "residuals",
+            "seeds",
+            "paper_seeds",
+            "other_seeds",
+            "csv_paths",
+            "variants",
+        ):
             values = getattr(self, key)
             if len(set(values)) != len(values):
                 raise UsageError(f"study.{key} has duplicates: {list(values)}")
-        if any(s < 0 for s in (*self.seeds, *self.reduced_seeds, *self.paper_seeds, self.train_seed)):
+        evaluation_seeds = (*self.seeds, *self.reduced_seeds, *self.paper_seeds, *self.other_seeds)
+        if any(s < 0 for s in (*evaluation_seeds, self.train_seed)):
             raise UsageError("study seeds must be ≥ 0")
-        if any(s >= TRAINING_SEEDS for s in (*self.seeds, *self.reduced_seeds, *self.paper_seeds)):
+        if any(s >= TRAINING_SEEDS for s in evaluation_seeds):
             raise UsageError(f"study evaluation seeds must be < {TRAINING_SEEDS} (training draws phases from there on)")
         for spec in self.variants:
             plant, sep, setting = spec.partition(":")

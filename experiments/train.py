@@ -16,7 +16,7 @@ import torch
 from controllers.checkpoint import save_checkpoint
 from controllers.models import PredictiveModel, learned_model
 from controllers.registry import CONTROLLERS, NOMINAL
-from controllers.residuals import make_residual
+from controllers.residuals import Ensemble, make_residual
 from controllers.residuals.base import resolve_inputs
 from controllers.trainer import RANDOM, TASK, Trainer, Transitions, error_report, horizon_report
 from experiments.collect import accept, collect_held_out, collect_random, collect_task, world_for
@@ -48,7 +48,24 @@ def split_report(
                 **error_report(model, nominal, part, cfg.vehicle.dt),
                 "position_rmse_h": horizon_report(model, nominal, part, horizon),
             }
+            if isinstance(residual, Ensemble):
+                out[name]["ensemble"] = disagreement(residual, part)
     return out
+
+
+@torch.no_grad()
+def disagreement(ensemble: Ensemble, part: Transitions) -> dict:
+    """How much an ensemble's members disagree on ``part``, per state component and in the
+    residual's own units (ẋ_res, or Δx; the car's frame for a body-frame residual): the RMS of their
+    standard deviation (``spread_rms``) beside the RMS of their mean (``mean_rms``)."""
+    x, u = torch.as_tensor(part.x, dtype=torch.float32), torch.as_tensor(part.u, dtype=torch.float32)
+    t = (torch.as_tensor(part.t, dtype=torch.float32),) if ensemble.uses_time else ()
+    outs = ensemble.member_outputs(x, u, *t)
+    return {
+        "members": len(ensemble.members),
+        "spread_rms": outs.std(0).pow(2).mean(0).sqrt().tolist(),
+        "mean_rms": outs.mean(0).pow(2).mean(0).sqrt().tolist(),
+    }
 
 
 def train(cfg: Config, progress: bool = True):

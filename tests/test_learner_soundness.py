@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 import torch
 
+from controllers.checkpoint import load_checkpoint, save_checkpoint
 from controllers.models import PredictiveModel, inference_model, learned_model
-from controllers.residuals import RESIDUALS
+from controllers.residuals import RESIDUALS, Ensemble, make_residual
 from controllers.residuals.base import resolve_inputs
 from controllers.trainer import (
     RANDOM,
@@ -55,11 +56,11 @@ def laps(n: int, length: int, seed: int, residual, source: int = RANDOM, first: 
     return Transitions.concat(parts)
 
 
+@pytest.mark.parametrize("members", [1, 3])
 @pytest.mark.parametrize("inputs", ["pose", "body"])
 @pytest.mark.parametrize("kind", RESIDUALS.names())
-def test_a_fresh_residual_predicts_exactly_the_bicycle(kind, inputs):
-    cls = RESIDUALS.get(kind)
-    r = cls(cls.Options(hidden=(16, 16), inputs=inputs))
+def test_a_fresh_residual_predicts_exactly_the_bicycle(kind, inputs, members):
+    r = make_residual(kind, RESIDUALS.get(kind).Options(hidden=(16, 16), inputs=inputs, members=members))
     x = torch.as_tensor(random_states(np.random.default_rng(0), 64), dtype=torch.float32)
     u = torch.rand(64, 2) * 4 - 2
     r.fit_normalisation(x, u, torch.randn(64, 5))
@@ -147,6 +148,31 @@ def test_a_residual_that_hurts_on_the_held_out_laps_is_not_kept():
     assert history["kept_bicycle"] and history["best_val_loss"] == 1.0
     rep = horizon_report(learned_model(P, r), PredictiveModel(P), holdout, 10)
     assert rep["learned"] == rep["nominal"] and rep["windows"] == 2 * 51
+
+
+def test_an_ensemble_trains_each_member_on_its_own_loss_and_predicts_their_mean(tmp_path):
+    """Three ICODEs from three starts, one loss each: after training they differ (their spread is
+    not zero but small beside what they learned), the model is their mean — in the fused inference
+    too — and a checkpoint gives back the same ensemble."""
+    train, holdout = laps(6, 60, 3, affine_truth), laps(2, 60, 4, affine_truth, TASK, first=20_000)
+    cls = RESIDUALS.get("icode")
+    r = make_residual("icode", cls.Options(hidden=(16, 16), inputs="pose", members=3))
+    assert isinstance(r, Ensemble) and len(r.members) == 3 and r.kind == "icode"
+    history = Trainer(P, TrainingConfig(lr=1e-2, epochs=40, patience=40, gate=False), seed=0, progress=False,
+                      horizon=10).fit(r, train, holdout)  # fmt: skip
+    assert not history["kept_bicycle"] and history["best_val_loss"] < 0.5
+    x, u = torch.as_tensor(holdout.x, dtype=torch.float32), torch.as_tensor(holdout.u, dtype=torch.float32)
+    with torch.no_grad():
+        outs = r.member_outputs(x, u)
+        mean, spread = r(x, u), r.spread(x, u)
+        torch.testing.assert_close(mean, outs.mean(0))
+        assert 0 < float(spread[:, :3].pow(2).mean()) < 0.1 * float(mean[:, :3].pow(2).mean())
+        torch.testing.assert_close(r.inference()(x, u), mean, atol=1e-5, rtol=1e-4)
+    save_checkpoint(tmp_path / "model.pt", r, P, "kinematic", {})
+    back, header = load_checkpoint(tmp_path / "model.pt", P, "icode")
+    assert isinstance(back, Ensemble) and header["members"] == 3
+    with torch.no_grad():
+        torch.testing.assert_close(back(x, u), mean, atol=0, rtol=0)
 
 
 def test_the_gate_scales_away_what_does_not_help_and_never_ends_worse_than_the_bicycle():

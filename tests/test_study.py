@@ -163,6 +163,26 @@ def test_a_study_trains_no_residual_that_no_selected_controller_uses():
     assert trainings("['mppi','icode-dob-mppi']") == ["icode"] * 6  # 3 paths × the transfer and the paper protocol
 
 
+def test_table_ii_seeds_run_the_paper_models_and_other_seeds_every_other_cell_at_the_paper_s_phase():
+    from experiments.config import load_config
+    from experiments.study.plan import plan
+    from experiments.study.vocabulary import PAPER
+
+    cfg = load_config("quick", overrides=["study.paper_seeds=[0,1,2]", "study.other_seeds=[4]"])
+    plants = {p: load_config("quick", plant=p) for p in cfg.study.plants}
+    seeds: dict[tuple, set] = {}
+    for ep in plan(cfg, plants).episodes.values():
+        if ep.evaluation != "phases":
+            own = ep.evaluation == PAPER and ep.trained_on in ("", ep.path) and ep.path in cfg.study.paths
+            cell = (ep.plant, own)
+            seeds.setdefault(cell, set()).add(ep.seed)
+    assert seeds[("kinematic", True)] == {0, 1, 2}  # Table II: the paper model at its phase
+    assert seeds[("kinematic", False)] == {4}  # other paths, the CSV path
+    assert seeds[("mujoco-car", True)] == seeds[("mujoco-car", False)] == {4}  # no paper model: (a′), variants
+    bare = load_config("quick", overrides=["study.paper_seeds=[]"])
+    assert all(ep.evaluation == "phases" for ep in plan(bare, plants).episodes.values())
+
+
 def test_a_study_validates_before_writing(cli, tmp_path):
     for setting, message in (
         ("study.controllers=['mppi','nope']", "unknown controller 'nope'"),

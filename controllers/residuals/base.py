@@ -42,6 +42,9 @@ class ResidualOptions:
             which the model rotates by θ: a residual of a road that is the same everywhere;
             ``auto`` — ``train`` picks one by the rule in :func:`resolve_inputs` and the checkpoint
             records the choice (a residual built directly with ``auto`` is ``pose``).
+        members: an ensemble of that many residuals of the kind (:class:`Ensemble`), each from its
+            own initialisation and trained on its own loss; the predictive model uses their mean
+            and ``train`` reports their disagreement (1: a single residual).
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -49,6 +52,7 @@ class ResidualOptions:
     features: tuple[str, ...] = ("xy", "heading", "speed", "steer")
     clip: float = 4.0
     inputs: str = "auto"
+    members: int = 1
 
     def __post_init__(self):
         f = self.features
@@ -62,6 +66,8 @@ class ResidualOptions:
             raise UsageError(f"residual.activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
         if self.inputs not in INPUTS:
             raise UsageError(f"residual.inputs must be one of {', '.join(INPUTS)}, got {self.inputs!r}")
+        if self.members < 1:
+            raise UsageError(f"residual.members must be ≥ 1, got {self.members}")
 
 
 INPUTS = ("auto", "pose", "body")
@@ -251,10 +257,74 @@ def _plain(value):
     return list(value) if isinstance(value, tuple) else value
 
 
+class Ensemble(Residual):
+    """``members`` residuals of one kind (Lakshminarayanan et al. 2017): each has its own
+    initialisation and normalisation and, in :class:`~controllers.trainer.Trainer`, its own loss
+    (the members share only the mini-batches); ``forward`` is their mean, :meth:`spread` their
+    standard deviation — how much they disagree where the model is queried. The gate β is the
+    ensemble's; the members' own stay 1. Built by :func:`make_residual` when
+    ``options.members > 1``; saved and loaded like any residual (the header records ``members``).
+    """
+
+    def __init__(self, cls: type[Residual], options: ResidualOptions):
+        super().__init__(options)
+        single = dataclasses.replace(options, members=1)
+        self.members = nn.ModuleList(cls(single) for _ in range(options.members))
+        self.kind, self.summary = cls.kind, cls.summary
+        self.discrete, self.uses_time = cls.discrete, cls.uses_time
+
+    def member_outputs(self, x: torch.Tensor, u: torch.Tensor, *t) -> torch.Tensor:
+        return torch.stack([m(x, u, *t) for m in self.members])
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor, *t) -> torch.Tensor:
+        return self.member_outputs(x, u, *t).mean(0)
+
+    def spread(self, x: torch.Tensor, u: torch.Tensor, *t) -> torch.Tensor:
+        """``[B, 5]``: the members' standard deviation, in the residual's units (the car's frame
+        for a body-frame residual)."""
+        return self.member_outputs(x, u, *t).std(0)
+
+    def fit_normalisation(self, x: torch.Tensor, u: torch.Tensor, target: torch.Tensor) -> None:
+        for m in self.members:
+            m.fit_normalisation(x, u, target)
+        self.y_scale.copy_(self.members[0].y_scale)
+
+    def fit_times(self, t: torch.Tensor) -> None:
+        for m in self.members:
+            m.fit_times(t)
+
+    def output_layers(self) -> list[nn.Linear]:
+        return [layer for m in self.members for layer in m.output_layers()]
+
+    @torch.no_grad()
+    def reset_parameters(self) -> None:
+        for m in self.members:  # one generator, drawn in turn: every member its own start
+            m.reset_parameters()
+        self.gate.fill_(1.0)
+
+    def flops(self) -> int:
+        return sum(m.flops() for m in self.members)
+
+    def inference(self) -> nn.Module:
+        return _MeanOf([m.inference() for m in self.members])
+
+
+class _MeanOf(nn.Module):
+    """The mean of some modules' outputs (an ensemble's inference)."""
+
+    def __init__(self, modules: list[nn.Module]):
+        super().__init__()
+        self.parts = nn.ModuleList(modules)
+
+    def forward(self, *args) -> torch.Tensor:
+        return torch.stack([m(*args) for m in self.parts]).mean(0)
+
+
 def make_residual(kind: str, options: ResidualOptions | None = None) -> Residual:
-    """A residual of a registered ``kind`` (its default options when none are given)."""
+    """A residual of a registered ``kind`` (its default options when none are given), an
+    :class:`Ensemble` of them when ``options.members > 1``."""
     cls = RESIDUALS.get(kind)
     options = options or cls.Options()
     if type(options) is not cls.Options:
         raise UsageError(f"residual kind {kind} takes {cls.Options.__name__}, got {type(options).__name__}")
-    return cls(options)
+    return cls(options) if options.members == 1 else Ensemble(cls, options)

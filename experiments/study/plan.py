@@ -39,6 +39,19 @@ def seeds_of(study: StudyConfig, controller: str) -> tuple[int, ...]:
     return study.reduced_seeds if controller in study.reduced else study.seeds
 
 
+def paper_phase_seeds(study: StudyConfig, plant: str) -> tuple[int, ...]:
+    """The seeds of ``plant``'s runs at the paper's phase: Table II's ``paper_seeds`` where the
+    paper model is trained, else ``other_seeds`` (there the phase is one the transfer model never
+    saw: a transfer cell, (a′)); none on any plant when ``paper_seeds`` is empty."""
+    return study.paper_seeds if plant in study.paper_protocol else other_seeds(study)
+
+
+def other_seeds(study: StudyConfig) -> tuple[int, ...]:
+    """The seeds of the other cells at the paper's phase (other paths, CSV paths, variants):
+    ``other_seeds``, none when ``paper_seeds`` is empty (no runs at the paper's phase at all)."""
+    return study.other_seeds if study.paper_seeds else ()
+
+
 def csv_file(file: str) -> FilePath:
     """A ``study.csv_paths`` entry: relative to the working directory, else to this package (the
     CSV paths that ship with it, ``paths/lane_change.csv``)."""
@@ -125,30 +138,31 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
                     if needs[c] and plant in study.paper_protocol:  # the paper's model off its phase
                         add(plant, path, c, s, PHASES, model=PAPER_MODEL)
             for c in (c for c in usable if c not in study.reduced):
-                for s in study.paper_seeds:
+                for s in paper_phase_seeds(study, plant):
                     add(plant, path, c, s, PAPER)
         if study.transfer:
             for path in path_configs:
                 if path not in study.paths:  # a CSV path: the baselines on it too
                     for c in (c for c in usable if c not in study.reduced and not needs[c]):
-                        for s in study.paper_seeds:
+                        for s in other_seeds(study):
                             add(plant, path, c, s, PAPER)
                 for c in (c for c in usable if needs[c]):
                     for trained_on in (p for p in study.paths if p != path):
-                        for s in study.paper_seeds:
+                        for s in other_seeds(study):
                             add(plant, path, c, s, PAPER, trained_on)
         for spec in (v for v in study.variants if v.partition(":")[0] == plant):
             for path in study.paths:
                 for c in (c for c in usable if c not in study.reduced):
-                    for s in study.paper_seeds:
+                    for s in other_seeds(study):
                         add(plant, path, c, s, spec)
 
     videos: dict[str, Video] = {}
-    if study.videos and learned and study.paper_seeds:
-        for plant in study.plants:  # a plant with no scene is drawn with the MuJoCo car (pose_stand_in)
+    if study.videos and learned:
+        for plant in (p for p in study.plants if paper_phase_seeds(study, p)):  # no scene: the car posed
+            seed = paper_phase_seeds(study, plant)[0]
             for path in study.paths:
                 names = tuple(
-                    episode_name(plant, path, c, study.paper_seeds[0], PAPER, path if c != NOMINAL else "",
+                    episode_name(plant, path, c, seed, PAPER, path if c != NOMINAL else "",
                                  PAPER_MODEL if plant in study.paper_protocol else TRANSFER_MODEL)
                     for c in (NOMINAL, learned[0])
                 )  # fmt: skip

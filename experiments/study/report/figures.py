@@ -10,6 +10,7 @@ import numpy as np
 
 from experiments.config import Config
 from experiments.runner import build_path
+from experiments.study.plan import paper_phase_seeds
 from experiments.study.vocabulary import PAPER, PAPER_MODEL, PHASES, with_path
 from mjx_vehicle.io import atomic_path
 
@@ -34,7 +35,8 @@ def write_figures(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
         rates: dict[str, list] = defaultdict(list)
         paper_rates: dict[str, list] = defaultdict(list)
         for path in study.paths:
-            evaluation, seed = (PAPER, study.paper_seeds[0]) if study.paper_seeds else (PHASES, study.seeds[0])
+            at_paper = paper_phase_seeds(study, plant)
+            evaluation, seed = (PAPER, at_paper[0]) if at_paper else (PHASES, study.seeds[0])
             logs = {}
             for ep in plan_.episodes.values():
                 if (

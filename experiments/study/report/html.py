@@ -52,7 +52,8 @@ def report_html(
         "<h1>mjx-vehicle study</h1>",
         f"<p>Plants: {_list(cfg.study.plants)}; paths: {_list(cfg.study.paths)}; "
         f"controllers: {_list(cfg.study.controllers)}; residuals: {_list(cfg.study.residuals) or 'none'}; "
-        f"{len(cfg.study.seeds)} unseen-phase seeds, {len(cfg.study.paper_seeds)} at the paper's phase. "
+        f"{len(cfg.study.seeds)} unseen-phase seeds, {len(cfg.study.paper_seeds)} at the paper's phase (Table II), "
+        f"{len(cfg.study.other_seeds)} for the other cells at the paper's phase. "
         "Mean ± std over seeds. Every number on this page is computed from the study directory.</p>",
         "<h2>Table II (the paper's layout)</h2>",
         _html_table(*tables["table2"]),
