@@ -82,6 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
     mismatch.add_argument("--controller", help="the controller that drives the plant (default: config, mppi)")
     _config_options(mismatch)
     mismatch.add_argument("--horizon", type=int, help="steps of the open-loop prediction (default: mppi.horizon)")
+    mismatch.add_argument(
+        "--fit-laps", type=int, default=6,
+        help="laps the decomposition's regressor is fitted on, beside D_rand (default 6; 0: no decomposition)",
+    )  # fmt: skip
+    mismatch.add_argument("--test-laps", type=int, default=2, help="laps the decomposition is judged on (default 2)")
     mismatch.add_argument("--out", required=True, type=FilePath, help="a new directory for the results")
 
     bench = sub.add_parser("bench", help="control-step latency of MPPI vs pytorch-mppi")
@@ -258,11 +263,13 @@ def cmd_mismatch(args) -> int:
         raise UsageError("mismatch runs the registered paths (--path NAME, or all when omitted), not --path-file")
     if args.horizon is not None and args.horizon < 1:
         raise UsageError(f"--horizon must be ≥ 1, got {args.horizon}")
+    if args.fit_laps < 0 or args.test_laps < 1:
+        raise UsageError(f"--fit-laps must be ≥ 0 and --test-laps ≥ 1, got {args.fit_laps}, {args.test_laps}")
     cfg = _resolve(args)
     check_out_dir(args.out)
     build_world(cfg)  # bad input fails here, before anything runs or is written
     paths = [cfg.path.name] if args.path else PATHS.names()
-    report = write_mismatch(cfg, args.out, paths, args.horizon)
+    report = write_mismatch(cfg, args.out, paths, args.horizon, args.fit_laps, args.test_laps)
     print(f"mismatch of the nominal model on {report['plant']} ({len(report['results'])} episodes) → {args.out}")
     return 0
 

@@ -1,6 +1,8 @@
 """``mjx-vehicle mismatch``: the nominal kinematic model's prediction error on a plant, along each
 path, one step and H steps ahead, per state component, with the disturbance on and off, against
-speed and lateral acceleration — and how much of it is left when δ(t) is known.
+speed and lateral acceleration — how much of it is left when δ(t) is known, and the decomposition
+of its H-step error into the clock's share, the state's share (what a strong state-only regressor
+removes) and the rest (:mod:`experiments.decomposition`).
 
 The plant is driven by the config's controller (nominal MPPI by default) for one episode per path
 and disturbance setting; the errors come from those logs (:mod:`mjx_vehicle.mismatch`).
@@ -15,12 +17,14 @@ from pathlib import Path as FilePath
 import numpy as np
 
 from experiments.config import Config, dumps
+from experiments.decomposition import decompose
 from experiments.runner import build_parts, check_out_dir, run_config
 from mjx_vehicle.conventions import STATE_NAMES, STATE_UNITS, X, Y
 from mjx_vehicle.io import atomic_dir, json_dumps
 from mjx_vehicle.mismatch import binned_rms, lateral_acceleration, prediction_errors
 
 MODELS = ("nominal", "delta-known")
+SHARES = ("clock_share", "state_share", "unexplained_share")
 SPEED_BINS = 6
 LATERAL_BINS = 6
 
@@ -29,10 +33,25 @@ def _position(errors: np.ndarray) -> np.ndarray:
     return np.hypot(errors[:, X], errors[:, Y])
 
 
-def measure(cfg: Config, paths: list[str], horizon: int, progress: bool = True) -> dict:
-    """Drive each path with the disturbance on and off and measure the nominal model's errors."""
-    results = []
+def measure(
+    cfg: Config, paths: list[str], horizon: int, progress: bool = True, fit_laps: int = 6, test_laps: int = 2
+) -> dict:
+    """Drive each path with the disturbance on and off and measure the nominal model's errors;
+    with ``fit_laps`` > 0 also the decomposition of its H-step error on each path
+    (:mod:`experiments.decomposition`)."""
+    results, decomposition = [], {}
     for path in paths:
+        if fit_laps > 0:
+            path_cfg = dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, name=path, file=""))
+            d = decomposition[path] = decompose(path_cfg, horizon, fit_laps, test_laps)
+            if progress:
+                print(
+                    f"{path}: of the bicycle's {horizon}-step position MSE ({d['nominal_mse']:.4f} m²) knowing δ(t) "
+                    f"removes {d['clock_share']:.0%}, a state-only regressor {d['state_share']:.0%} "
+                    f"(unexplained {d['unexplained_share']:.0%}; {d['windows']} windows)",
+                    file=sys.stderr,
+                    flush=True,
+                )
         for on in (True, False):
             run_cfg = dataclasses.replace(
                 cfg,
@@ -80,7 +99,10 @@ def measure(cfg: Config, paths: list[str], horizon: int, progress: bool = True) 
                     file=sys.stderr,
                     flush=True,
                 )
-    return {"plant": cfg.plant.name, "horizon": horizon, "dt": cfg.vehicle.dt, "results": results}
+    report = {"plant": cfg.plant.name, "horizon": horizon, "dt": cfg.vehicle.dt, "results": results}
+    if decomposition:
+        report["decomposition"] = decomposition
+    return report
 
 
 def table_markdown(report: dict) -> str:
@@ -96,6 +118,26 @@ def table_markdown(report: dict) -> str:
                 cells += [f"{v:.4f}" for v in m["rmse"]]
                 lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
+    if "decomposition" in report:
+        lines += [
+            f"| path | nominal {h}-step position MSE (m²) | clock_share | state_share | unexplained_share | windows |",
+            "|---|---|---|---|---|---|",
+        ]
+        for path, d in report["decomposition"].items():
+            cells = [f"{d['nominal_mse']:.4f}", *(f"{d[k]:.2f}" for k in SHARES), str(d["windows"])]
+            lines.append(f"| {path} | " + " | ".join(cells) + " |")
+        first = next(iter(report["decomposition"].values()))
+        lines += [
+            "",
+            f"The decomposition (δ(t) as configured): of the bicycle's {h}-step position MSE from the branches of "
+            f"{first['test_laps']} held-out laps (at phases no fit lap ran under, each branch driven open loop by "
+            "another lap's controls plus Σ-noise), `clock_share` is what knowing δ(t) removes and `state_share` what "
+            f"a regressor of the one-step residual on the state and control removes ({first['regressor']}; sees "
+            f"{first['features']}; fitted on D_rand and {first['fit_laps']} Σ-perturbed nominal-MPPI laps at other "
+            "phases): the ceiling of a state-only residual. `unexplained_share` = 1 − the two (negative where both "
+            "explain the same part).",
+            "",
+        ]
     lines.append(
         f"RMSE over every step of one episode per row; `steps` = 1 (one control period, {report['dt']} s) or H = {h} "
         "(the bicycle rolled out open loop under the applied controls). `delta-known`: the bicycle plus the realised "
@@ -156,10 +198,15 @@ def plot(report: dict, file: FilePath) -> None:
     plt.close(fig)
 
 
-def write_mismatch(cfg: Config, out: FilePath, paths: list[str], horizon: int | None = None) -> dict:
+def write_mismatch(
+    cfg: Config, out: FilePath, paths: list[str], horizon: int | None = None, fit_laps: int = 6, test_laps: int = 2
+) -> dict:
     """``mismatch`` into a new directory: mismatch.md, mismatch.csv, mismatch.json, mismatch.png, config.toml."""
+    import torch
+
     check_out_dir(out)
-    report = measure(cfg, paths, horizon or cfg.mppi.horizon)
+    torch.set_num_threads(cfg.threads)
+    report = measure(cfg, paths, horizon or cfg.mppi.horizon, fit_laps=fit_laps, test_laps=test_laps)
     with atomic_dir(out) as tmp:
         (tmp / "config.toml").write_text(dumps(cfg))
         (tmp / "mismatch.md").write_text(table_markdown(report))

@@ -1,6 +1,7 @@
 """`mjx-vehicle run` and `list`: outputs, determinism, and every kind of bad input → exit 2."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -201,6 +202,10 @@ def test_mismatch_writes_its_tables_and_the_known_drift_explains_the_kinematic_p
         )
         assert off["models"]["nominal"][steps]["position_rmse"] < 1e-9  # the kinematic plant is the nominal model
     assert "delta-known" in (out / "mismatch.md").read_text()
+    d = report["decomposition"]["sine"]  # the kinematic plant's mismatch is the clock: knowing δ(t) removes it all
+    assert d["clock_share"] > 0.999 and d["windows"] == 2 * 4  # 20 steps, a branch every 5th with 5 steps left
+    assert math.isclose(d["clock_share"] + d["state_share"] + d["unexplained_share"], 1.0)
+    assert "state_share" in (out / "mismatch.md").read_text()
     code, _, err = cli("mismatch", "--path-file", "x.csv", "--out", tmp_path / "bad")
     assert code == 2 and "registered paths" in err
 
@@ -213,6 +218,7 @@ OTHER_BAD_INPUTS = {
     "train: unknown key": (["train", "--set", "training.epoch=3"], "unknown config key training.epoch"),
     "mismatch: a path file": (["mismatch", "--path-file", "x.csv"], "not --path-file"),
     "mismatch: horizon < 1": (["mismatch", "--horizon", "0"], "--horizon must be ≥ 1"),
+    "mismatch: no test lap": (["mismatch", "--test-laps", "0"], "--test-laps ≥ 1"),
     "mismatch: unknown path": (["mismatch", "--path", "loop"], "unknown path 'loop'"),
     "mismatch: unknown controller": (["mismatch", "--controller", "pid"], "unknown controller 'pid'"),
     "bench: steps < 5": (["bench", "--steps", "2"], "--steps must be ≥ 5"),

@@ -1,0 +1,41 @@
+"""The mismatch decomposition measured where the answer is known: on the kinematic plant whose only
+mismatch is the clock δ(t) a state-only regressor removes (almost) nothing, and where the plant's
+own steering gain is the mismatch it removes almost all of it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from experiments.config import load_config
+from experiments.decomposition import ResidualRegressor, decompose, features, rollout
+from mjx_vehicle.conventions import VehicleParams
+
+
+def _sine(*overrides: str):
+    cfg = load_config("quick", overrides=list(overrides), plant="kinematic")
+    return dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, name="sine"))
+
+
+@pytest.mark.slow
+def test_the_state_share_is_near_zero_for_the_clock_and_near_one_for_the_plant_s_own_steering_gain():
+    clock = decompose(_sine(), 20)  # δ(t) at random phases, nothing else
+    assert clock["clock_share"] > 0.999 and abs(clock["state_share"]) <= 0.1, clock
+    own = decompose(_sine("plant.steer_gain=0.6", "disturbance.enabled=false"), 20)
+    assert own["clock_share"] == 0.0 and own["state_share"] >= 0.8, own
+
+
+def test_the_regressor_sees_the_pose_only_where_the_plant_depends_on_it_and_rolls_out_batched_windows():
+    rng = np.random.default_rng(0)
+    x, u = rng.normal(size=(50, 5)), rng.normal(size=(50, 2))
+    assert features(x, u, pose=False).shape == (50, 4) and features(x, u, pose=True).shape == (50, 8)
+    p = VehicleParams()
+    x[:, 3] = np.abs(x[:, 3]) + 1.0
+    xn = rollout(x, np.zeros((50, 1, 2)), np.zeros(50), p)  # one bicycle step, unforced
+    xn[:, 2] += 0.01  # a constant yaw residual, the same everywhere
+    reg = ResidualRegressor(p, pose=False).fit(x, np.zeros((50, 2)), np.zeros(50), xn)
+    np.testing.assert_allclose(reg.residual(x, np.zeros((50, 2)))[:, 2], 0.01, atol=1e-4)
+    two = rollout(x, np.zeros((50, 2, 2)), np.zeros(50), p, regressor=reg)
+    np.testing.assert_allclose(two[:, 2] - rollout(x, np.zeros((50, 2, 2)), np.zeros(50), p)[:, 2], 0.02, atol=2e-4)
