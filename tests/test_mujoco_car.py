@@ -241,3 +241,70 @@ def test_plant_is_registered_and_kinematic_refuses_variant_keys():
     assert PLANTS.entry("mujoco-car").options is MujocoCarOptions
     with pytest.raises(UsageError, match="unknown config key plant.mass_scale for plant kinematic"):
         load_config("quick", overrides=["plant.mass_scale=2.0"])
+
+
+@pytest.mark.parametrize("xml", ["", str(OTHER_CAR)])
+def test_the_steering_actuator_saturates_the_rate_and_lags_the_command(xml):
+    """ω = 1.2 rad/s for 0.4 s at 4 m/s. With ``steer_rate = 0.5`` the measured (bicycle-equivalent)
+    steering turns at 0.5 rad/s; with ``steer_lag = 0.1 s`` it trails the lag-free car's by
+    ω·τ = 0.12 rad once the ramp is under way (a first-order lag behind a ramp), then catches up."""
+
+    def ramp(**steering):
+        car = plant(xml=xml, **steering)
+        car.reset(0, np.array([0.0, 0.0, 0.0, 4.0, 0.0]))
+        during = drive(car, [0.0, 1.2], 0.4)
+        after = drive(car, [0.0, 0.0], 0.6)
+        return during[:, 4], after[:, 4]
+
+    free, free_after = ramp()
+    limited, _ = ramp(steer_rate=0.5)
+    lagging, lagging_after = ramp(steer_lag=0.1)
+    rate = np.polyfit(np.arange(4, 8) * P.dt, limited[3:7], 1)[0]
+    assert abs(rate - 0.5) < 0.05, rate  # the knuckles follow the slewed set-point
+    assert abs(np.polyfit(np.arange(4, 8) * P.dt, free[3:7], 1)[0] - 1.2) < 0.1
+    assert 0.8 * 0.12 < free[-1] - lagging[-1] < 1.2 * 0.12  # behind the ramp by ω·τ, to ±20%
+    assert abs(lagging_after[-1] - free_after[-1]) < 0.01  # and no offset once the command holds still
+    with pytest.raises(UsageError, match="plant.steer_lag must be ≥ 0"):
+        plant(steer_lag=-0.1)
+
+
+def _acceleration(car, v0: float, a: float, seconds: float = 1.0) -> tuple[float, float]:
+    """Mean dv/dt and mean speed over ``seconds`` of command ``[a, 0]`` from rolling at ``v0``."""
+    car.reset(0, np.array([0.0, 0.0, 0.0, v0, 0.0]))
+    states = drive(car, [a, 0.0], seconds)
+    speeds = np.concatenate(([v0], states[:, 3]))
+    return (speeds[-1] - speeds[1]) / (seconds - P.dt), float(speeds.mean())
+
+
+@pytest.mark.parametrize("tyres", TYRES)
+def test_a_power_limited_torque_drive_gives_p_over_m_v_and_drag_slows_the_car_by_its_force(tyres):
+    """Torque drivetrain. Each check compares two runs of the same car, so the car's own rolling
+    losses and its wheels' inertia (≈ 5% of its mass) cancel out:
+    - with P = 20 kW the command a = 2 m/s² at 15 m/s gives what an unlimited demand of
+      F = P / v gives (the power limit binds: a ≤ P / (M v) ≈ 1 m/s² there);
+    - coasting from 20 m/s, C_rr = 0.015 and C_d·A = 0.7 m² add (C_rr M g + ½ ρ C_d A v²) / M_eff
+      to the deceleration, M_eff the car's mass with its wheels' inertia (from the a = 1 run)."""
+    limited = plant(tyres=tyres, drivetrain="torque", power=20_000.0)
+    free = plant(tyres=tyres, drivetrain="torque")
+    a_limited, v_mean = _acceleration(limited, 15.0, 2.0)
+    a_demand, _ = _acceleration(free, 15.0, 20_000.0 / (free.mass * v_mean))
+    a_full, _ = _acceleration(free, 15.0, 2.0)
+    assert abs(a_limited - a_demand) < 0.05 * a_demand and a_limited < 0.5 * a_full, (a_limited, a_demand, a_full)
+    a_one, _ = _acceleration(free, 10.0, 1.0, 2.0)
+    a_zero, _ = _acceleration(free, 10.0, 0.0, 2.0)
+    inertia = 1.0 / (a_one - a_zero)  # M_eff / M
+    resisting = plant(tyres=tyres, drivetrain="torque", rolling_resistance=0.015, drag_area=0.7)
+    slow, v_mean = _acceleration(resisting, 20.0, 0.0)
+    coast, _ = _acceleration(free, 20.0, 0.0)
+    expected = (0.015 * free.mass * 9.81 + 0.5 * 1.2 * 0.7 * v_mean**2) / (free.mass * inertia)
+    assert abs((coast - slow) - expected) < 0.05 * expected, (coast - slow, expected, inertia)
+    assert 1.0 < inertia < 1.1
+
+
+def test_the_torque_drive_brakes_to_a_stop_and_stays_stopped():
+    car = plant(drivetrain="torque")
+    car.reset(0, np.array([0.0, 0.0, 0.0, 10.0, 0.0]))
+    states = drive(car, [-2.0, 0.0], 8.0)
+    assert abs(states[-1, 3]) < 0.01 and np.ptp(states[-20:, 0]) < 0.01  # no reversing, no creep on the flat
+    with pytest.raises(UsageError, match="plant.drivetrain must be one of"):
+        plant(drivetrain="electric")

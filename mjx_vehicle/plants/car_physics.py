@@ -44,8 +44,49 @@ UP = np.array([0.0, 0.0, 1.0])
 STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL
 MUJOCO_STATE = ("qpos", "qvel", "act", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied", "time")
 """The batch's own state fields (mjSTATE_INTEGRATION): what a copy needs to continue bit for bit."""
-OWN_STATE = ("speed_cmd", "steer_cmd", "yaw", "load", "deflection")
-"""This class's per-copy state beside MuJoCo's: set-points, continuous yaw, wheel loads, tyre deflections."""
+OWN_STATE = ("speed_cmd", "steer_cmd", "steer_act", "yaw", "load", "deflection")
+"""This class's per-copy state beside MuJoCo's: set-points (the commanded steering and the steering
+actuator's output), continuous yaw, wheel loads, tyre deflections."""
+
+
+@dataclass(frozen=True)
+class SteeringActuator:
+    """What stands between the steering-rate command ω and the knuckles' set-point: the command
+    is realised at most at ``rate`` (rad/s of the bicycle-equivalent angle; 0: no limit), and the
+    set-point follows it through a first-order lag of time constant ``lag`` (s; 0: none) — an
+    electric power steering's slew limit and bandwidth. The knuckles' own servos then follow the
+    set-point (their stiffness: ``plant.steer_kp``)."""
+
+    rate: float = 0.0
+    lag: float = 0.0
+
+
+DRIVETRAINS = ("servo", "torque")
+AIR_DENSITY = 1.2  # kg/m³
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class Drivetrain:
+    """How the acceleration command a reaches the road, and what resists the car's motion.
+
+    ``mode``: ``servo`` — the driven wheels' speed servos hold the speed ∫a dt, an ideal drive that
+    delivers any a its torque allows whatever the load; ``torque`` — a is a force demand F = M·a
+    (M the car's mass), as a pedal is: the driven wheels get F·r/n together, at most ``power``/v
+    while driving (W; 0: no limit; v ≥ 1 m/s in the quotient), and a < 0 brakes every wheel
+    against its spin (F·r/4 each, faded in over the first 0.5 rad/s of spin), so the command's effect
+    falls with speed and a load slows the car. In both modes ``rolling`` (C_rr, F = C_rr·M·g) and
+    ``drag_area`` (C_d·A in m², F = ½ρ C_d A v², ρ = 1.2 kg/m³) push against the chassis's forward
+    motion (at its centre of mass)."""
+
+    mode: str = "servo"
+    power: float = 0.0
+    rolling: float = 0.0
+    drag_area: float = 0.0
+
+    @property
+    def resists(self) -> bool:
+        return self.rolling > 0 or self.drag_area > 0
 
 
 @dataclass(frozen=True)
@@ -75,6 +116,14 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a.take(_NEXT, -1) * b.take(_PREV, -1) - a.take(_PREV, -1) * b.take(_NEXT, -1)
 
 
+def torque_drive(model: mujoco.MjModel, geometry: CarGeometry) -> None:
+    """Switch ``model``'s drive actuators off (no gain, no bias: their speed servos exert nothing),
+    for the ``torque`` drivetrain, which applies the wheel torques itself."""
+    for act in geometry.drive_actuators:
+        model.actuator_gainprm[act, :] = 0.0
+        model.actuator_biasprm[act, :] = 0.0
+
+
 class CarPhysics:
     """``nsim`` copies of one car.
 
@@ -89,6 +138,9 @@ class CarPhysics:
             (:meth:`CarGeometry.drive_speeds`); False drives every wheel at v/r (a locked axle, which
             scrubs in turns and understeers).
         nsim, nthread: copies, and the threads that step them (0: all CPUs).
+        steering: the steering actuator's rate limit and lag (none by default).
+        drivetrain: the drive (speed servos or torque; in torque mode the model's drive actuators
+            must have been switched off, :func:`torque_drive`) and the resistances.
     """
 
     def __init__(
@@ -101,8 +153,12 @@ class CarPhysics:
         differential: bool = True,
         nsim: int = 1,
         nthread: int = 1,
+        steering: SteeringActuator | None = None,
+        drivetrain: Drivetrain | None = None,
     ):
         self.model, self.geometry, self.vehicle, self.tyres = model, geometry, vehicle, tyres
+        self.steering = steering or SteeringActuator()
+        self.drivetrain = drivetrain or Drivetrain()
         self.differential = differential
         self.disturbance = disturbance
         self.nsim = nsim
@@ -119,11 +175,14 @@ class CarPhysics:
         self._steer_qpos = np.array([model.jnt_qposadr[j] for j in g.steer_joints], dtype=int)
         self._steer_act = np.array(g.steer_actuators, dtype=int)
         self._drive_act = np.array(g.drive_actuators, dtype=int)
+        driven = {int(model.jnt_dofadr[j]) for j in g.drive_joints}
+        self._driven = np.array([d in driven for d in w.dofs])  # per wheel
         self._subtree = np.array([b for b in range(model.nbody) if model.body_rootid[b] == self.root], dtype=int)
         self.time = 0.0
         self.yaw_inertia = 0.0
         self.speed_cmd = np.zeros(nsim)
         self.steer_cmd = np.zeros(nsim)
+        self.steer_act = np.zeros(nsim)
         self.yaw = np.zeros(nsim)
         self.load = np.zeros((nsim, len(w.bodies)))
         self.deflection = np.zeros((nsim, len(w.bodies), 2))
@@ -188,7 +247,7 @@ class CarPhysics:
         forward = self.wheel_frames()[0]
         rolling = v * heading + yaw_rate * _cross(UP, centre - rear[:, None])
         qvel[:, w.dofs] = w.sign * np.sum(rolling * forward, -1) / w.radius
-        self.speed_cmd[:], self.steer_cmd[:] = v, delta
+        self.speed_cmd[:], self.steer_cmd[:], self.steer_act[:] = v, delta, delta
         self.yaw[:] = yaw
         self.deflection[:] = 0.0
         self._live["time"][:] = 0.0
@@ -214,9 +273,9 @@ class CarPhysics:
 
     def _apply_setpoints(self) -> None:
         ctrl, g = self._live["ctrl"], self.geometry
-        ctrl[:, self._steer_act] = g.wheel_angles(self.steer_cmd)
+        ctrl[:, self._steer_act] = g.wheel_angles(self.steer_act)
         if self.differential:
-            ctrl[:, self._drive_act] = g.drive_speeds(self.speed_cmd, self.steer_cmd) / g.wheel_radius
+            ctrl[:, self._drive_act] = g.drive_speeds(self.speed_cmd, self.steer_act) / g.wheel_radius
         else:
             ctrl[:, self._drive_act] = (self.speed_cmd / g.wheel_radius)[:, None]
 
@@ -224,21 +283,50 @@ class CarPhysics:
         """One control period: ``u [nsim, 2]`` (clipped to the bounds) held over every substep."""
         u = np.clip(np.asarray(u, dtype=float).reshape(self.nsim, 2), self.vehicle.u_min, self.vehicle.u_max)
         a, omega, h = u[:, 0], u[:, 1], self.h
+        steering = self.steering
+        if steering.rate > 0:
+            omega = np.clip(omega, -steering.rate, steering.rate)
+        follow = -math.expm1(-h / steering.lag) if steering.lag > 0 else 1.0  # the lag's share per substep
         xfrc = self._live["xfrc_applied"]
         wheels = self.geometry.wheels
         for _ in range(self.geometry.substeps):
             self.speed_cmd += a * h
             self.steer_cmd = np.clip(self.steer_cmd + omega * h, -self.delta_limit, self.delta_limit)
+            self.steer_act += follow * (self.steer_cmd - self.steer_act)
             self._apply_setpoints()
             xfrc[:] = 0.0
             if self.drift_on and self.mode != "road":
                 xfrc[:, self.geometry.chassis] = self._gust(self.time)
             if self.tyres is not None:
                 xfrc[:, wheels.bodies] += self._tyre_wrench(self.time)
+            if self.drivetrain.mode == "torque":
+                self._live["qfrc_applied"][:, wheels.dofs] = self._wheel_torques(a)
+            if self.drivetrain.resists:
+                heading, speed = self.forward_velocity(relative=False)
+                xfrc[:, self.geometry.chassis, :3] -= self._resistance(speed)[:, None] * heading
             self.batch.step(nstep=1, stage=STAGE_VEL)
             if len(wheels.loads):
                 self.load[:] = self.bound("sensordata")[:, wheels.loads]
             self.time += h
+
+    def _wheel_torques(self, a: np.ndarray) -> np.ndarray:
+        """Torque mode: the spin torques ``[nsim, W]`` (about each hinge's own axis) for the demand
+        F = M·a — drive on the driven wheels within the power limit, brakes on every wheel."""
+        w, dt = self.geometry.wheels, self.drivetrain
+        spin = self._live["qvel"][:, w.dofs] * w.sign  # forward-rolling positive
+        force = self.mass * a
+        if dt.power > 0:
+            rolling = np.mean(np.abs(spin[:, self._driven]) * w.radius[self._driven], -1)
+            force = np.minimum(force, dt.power / np.maximum(rolling, 1.0))
+        drive = np.where(self._driven, np.maximum(force, 0.0)[:, None] / self._driven.sum(), 0.0)
+        brake = np.minimum(force, 0.0)[:, None] / len(w.dofs) * np.tanh(spin / 0.5)
+        return (drive + brake) * w.radius * w.sign
+
+    def _resistance(self, speed: np.ndarray) -> np.ndarray:
+        """Rolling resistance and aerodynamic drag ``[nsim]`` (N, against the forward motion)."""
+        dt = self.drivetrain
+        rolling = dt.rolling * self.mass * GRAVITY * np.tanh(speed / 0.1)
+        return rolling + 0.5 * AIR_DENSITY * dt.drag_area * speed * np.abs(speed)
 
     def _gust(self, t: float) -> np.ndarray:
         """The chassis wrench ``[nsim, 6]`` (world frame, force then torque at the chassis CoM): in
@@ -332,6 +420,20 @@ class CarPhysics:
 
     # ------------------------------------------------------------------------------ reading
 
+    def forward_velocity(self, relative: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """The rear axle's forward direction ``[nsim, 3]`` and its speed along it ``[nsim]`` —
+        relative to the road in road mode when ``relative``, else over the ground."""
+        g = self.geometry
+        pos = self.bound("site_xpos")[:, g.rear_axle]
+        heading = self.bound("site_xmat")[:, g.rear_axle].reshape(-1, 3, 3)[:, :, 0]
+        cvel = self.bound("cvel")[:, self.site_body]
+        com = self.bound("subtree_com")[:, self.root]
+        velocity = cvel[:, 3:] + _cross(cvel[:, :3], pos - com)
+        if self.road and relative:
+            d = self._drift_now(self.time)
+            velocity = velocity - np.array([d[0], d[1], 0.0])
+        return heading, np.sum(heading * velocity, -1)
+
     def observe(self) -> np.ndarray:
         """The state ``[nsim, 5]``: rear-axle position, continuous yaw, forward speed of the rear
         axle relative to the road, bicycle-equivalent steering of the measured steer joints."""
@@ -340,12 +442,6 @@ class CarPhysics:
         R = self.bound("site_xmat")[:, g.rear_axle].reshape(-1, 3, 3)
         raw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
         self.yaw += np.remainder(raw - self.yaw + math.pi, 2.0 * math.pi) - math.pi
-        cvel = self.bound("cvel")[:, self.site_body]
-        com = self.bound("subtree_com")[:, self.root]
-        velocity = cvel[:, 3:] + _cross(cvel[:, :3], pos - com)
-        if self.road:
-            d = self._drift_now(self.time)
-            velocity = velocity - np.array([d[0], d[1], 0.0])
-        speed = np.sum(R[:, :, 0] * velocity, -1)
+        speed = self.forward_velocity()[1]
         delta = g.bicycle_angle(self._live["qpos"][:, self._steer_qpos])
         return np.column_stack((pos[:, 0], pos[:, 1], self.yaw, speed, delta))

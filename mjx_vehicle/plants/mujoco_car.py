@@ -16,6 +16,7 @@ controller that plans on the true physics (``mujoco-mppi``) gets K more copies f
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -27,7 +28,14 @@ from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.plants.base import PLANTS, Plant
 from mjx_vehicle.plants.car_geometry import inspect_car
-from mjx_vehicle.plants.car_physics import CarPhysics, TyreModel
+from mjx_vehicle.plants.car_physics import (
+    DRIVETRAINS,
+    CarPhysics,
+    Drivetrain,
+    SteeringActuator,
+    TyreModel,
+    torque_drive,
+)
 from mjx_vehicle.plants.mjcf import build_spec, mujoco_warnings, resolve_xml
 from mjx_vehicle.tyres import TyreParams
 
@@ -68,6 +76,15 @@ class MujocoCarOptions:
             λ_μ: 1 is the tyre data's dry road, ≈ 0.5 a wet one).
         wheelbase: moves the steered axle to this distance (m) (0: as in the file).
         steer_kp: stiffness of the steering servos (N·m/rad) (0: as in the file).
+        steer_rate, steer_lag: the steering actuator (:class:`~mjx_vehicle.plants.car_physics.
+            SteeringActuator`): the most steering rate it realises (rad/s, bicycle-equivalent; 0: the
+            command's) and the time constant of its lag (s; 0: none). A road car's electric power
+            steering turns the road wheels at up to ≈ 0.5–1 rad/s with a bandwidth of a few Hz.
+        drivetrain, power, rolling_resistance, drag_area: the drive (:class:`~mjx_vehicle.plants.
+            car_physics.Drivetrain`): ``servo`` — the file's wheel-speed servos hold ∫a dt (an ideal
+            drive); ``torque`` — a is a force demand M·a on the driven wheels within ``power`` (W; 0:
+            none) and brakes on every wheel; and the resistances, in either mode: C_rr and C_d·A (m²).
+            A mid-size road car: ≈ 60–100 kW, C_rr ≈ 0.01–0.015, C_d·A ≈ 0.6–0.7 m².
     """
 
     xml: str = ""
@@ -78,6 +95,12 @@ class MujocoCarOptions:
     friction: float = 0.0
     wheelbase: float = 0.0
     steer_kp: float = 0.0
+    steer_rate: float = 0.0
+    steer_lag: float = 0.0
+    drivetrain: str = "servo"
+    power: float = 0.0
+    rolling_resistance: float = 0.0
+    drag_area: float = 0.0
 
     def __post_init__(self):
         if self.tyres not in TYRES:
@@ -91,6 +114,11 @@ class MujocoCarOptions:
         for key in ("friction", "wheelbase", "steer_kp"):
             if getattr(self, key) < 0:
                 raise UsageError(f"plant.{key} must be ≥ 0 (0 keeps the file's value), got {getattr(self, key)}")
+        if self.drivetrain not in DRIVETRAINS:
+            raise UsageError(f"plant.drivetrain must be one of {', '.join(DRIVETRAINS)}, got {self.drivetrain!r}")
+        for key in ("steer_rate", "steer_lag", "power", "rolling_resistance", "drag_area"):
+            if not (getattr(self, key) >= 0 and math.isfinite(getattr(self, key))):
+                raise UsageError(f"plant.{key} must be ≥ 0 (0: none), got {getattr(self, key)}")
 
 
 @PLANTS.register(
@@ -125,6 +153,8 @@ class MujocoCarPlant(Plant):
             except ValueError as exc:  # MuJoCo's compiler: a bad value, a missing asset, a repeated name
                 raise UsageError(f"cannot compile plant xml {self.xml}: {' '.join(str(exc).split())}") from None
         self.geometry = inspect_car(self.model, params.dt, str(self.xml))
+        if options.drivetrain == "torque":
+            torque_drive(self.model, self.geometry)
         if disturbance.enabled and disturbance.mode == "road" and options.tyres != "magic-formula":
             raise UsageError(
                 "disturbance.mode 'road' moves the road under slipping tyres: it needs plant.tyres = 'magic-formula' "
@@ -142,9 +172,13 @@ class MujocoCarPlant(Plant):
 
     def _physics(self, nsim: int, nthread: int) -> CarPhysics:
         differential = self.options.drive == "differential"
+        o = self.options
+        steering = SteeringActuator(o.steer_rate, o.steer_lag)
+        drivetrain = Drivetrain(o.drivetrain, o.power, o.rolling_resistance, o.drag_area)
         return CarPhysics(
-            self.model, self.geometry, self.params, self.disturbance, self.tyres, differential, nsim, nthread
-        )
+            self.model, self.geometry, self.params, self.disturbance, self.tyres, differential, nsim, nthread,
+            steering, drivetrain,
+        )  # fmt: skip
 
     @property
     def mass(self) -> float:
