@@ -39,3 +39,25 @@ def test_the_regressor_sees_the_pose_only_where_the_plant_depends_on_it_and_roll
     np.testing.assert_allclose(reg.residual(x, np.zeros((50, 2)))[:, 2], 0.01, atol=1e-4)
     two = rollout(x, np.zeros((50, 2, 2)), np.zeros(50), p, regressor=reg)
     np.testing.assert_allclose(two[:, 2] - rollout(x, np.zeros((50, 2, 2)), np.zeros(50), p)[:, 2], 0.02, atol=2e-4)
+
+
+@pytest.mark.parametrize("plant", ["kinematic", "mujoco-car"])
+def test_a_branch_is_the_plant_itself_driven_by_the_branch_s_controls(plant):
+    """The judged truth: a branch from the plant's state now (its copies where it has them, else a
+    deep copy) ends exactly where the plant itself ends under the same controls, and leaves the
+    plant where it was."""
+    from experiments.decomposition import _Brancher
+    from experiments.runner import build_world
+
+    cfg = load_config("quick", plant=plant)
+    world = build_world(cfg)
+    car = world.plant
+    car.reset(0, world.path.initial_state(cfg.vehicle.wheelbase))
+    for _ in range(5):
+        car.step(np.array([0.5, 0.2]))
+    controls = np.random.default_rng(0).uniform(-1.0, 1.0, size=(8, 2))
+    brancher = _Brancher(None, car, 8, 1, lambda i: controls)
+    branch = brancher._drive(controls)
+    assert (brancher.sim is None) == (plant == "kinematic")
+    itself = np.array([car.step(u) for u in controls])
+    np.testing.assert_allclose(branch, itself, rtol=0, atol=1e-12)
