@@ -180,7 +180,7 @@ def decompose(cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, 
     regressor = ResidualRegressor(cfg.vehicle, pose, cfg.seed).fit(x, u, t, xn)
 
     std = np.sqrt(max(noise, 0.0) * np.asarray(cfg.mppi.noise_cov, dtype=float))
-    errors = {"nominal": [], "clock": [], "state": []}
+    errors, failed = {"nominal": [], "clock": [], "state": []}, 0
     for j in range(test_laps):
         seed = training_seed(cfg.seed, TEST + j)
         source = fits[j % len(fits)].control  # another lap's controls: chosen under another realisation
@@ -192,9 +192,10 @@ def decompose(cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, 
             noise_steps = rng.normal(0.0, std, size=(horizon, 2))  # per step, as MPPI's samples
             return np.clip(source[i : i + horizon] + noise_steps, cfg.vehicle.u_min, cfg.vehicle.u_max)
 
-        _, world, brancher = _lap(
+        log, world, brancher = _lap(
             cfg, seed, 0.0, lambda c, plant, controls=controls: _Brancher(c, plant, horizon, stride, controls)
         )
+        failed += bool(log.failed)
         if brancher.branches:
             x0, t0, us, truth = (np.array(a) for a in zip(*brancher.branches, strict=True))
             for name, known, learned in (("nominal", None, None), ("clock", world.disturbance, None),
@@ -214,6 +215,8 @@ def decompose(cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, 
         "horizon": horizon,
         "fit_laps": fit_laps,
         "test_laps": test_laps,
+        "test_laps_failed": failed,  # a failed lap is branched until it ends (off the path, at the limit)
+        "fit_laps_failed": sum(bool(lg.failed) for lg in fits),
         "regressor": REGRESSOR,
         "features": "x, y, sin θ, cos θ, v, δ, a, ω" if pose else "v, δ, a, ω (a pose-invariant plant)",
     }

@@ -120,11 +120,13 @@ def table_markdown(report: dict) -> str:
     lines.append("")
     if "decomposition" in report:
         lines += [
-            f"| path | nominal {h}-step position MSE (m²) | clock_share | state_share | unexplained_share | windows |",
-            "|---|---|---|---|---|---|",
+            f"| path | nominal {h}-step position MSE (m²) | clock_share | state_share | unexplained_share | windows "
+            "| laps failed (fit, test) |",
+            "|---|---|---|---|---|---|---|",
         ]
         for path, d in report["decomposition"].items():
             cells = [f"{d['nominal_mse']:.4f}", *(f"{d[k]:.2f}" for k in SHARES), str(d["windows"])]
+            cells.append(f"{d['fit_laps_failed']} of {d['fit_laps']}, {d['test_laps_failed']} of {d['test_laps']}")
             lines.append(f"| {path} | " + " | ".join(cells) + " |")
         first = next(iter(report["decomposition"].values()))
         lines += [
