@@ -20,7 +20,8 @@ from controllers.cost import TrackingCost
 from controllers.crosscheck import make_pytorch_mppi
 from controllers.models import PredictiveModel
 from controllers.mppi import DTYPES, MPPI
-from experiments.config import Config, load_config, with_device
+from experiments.config import Config, load_config
+from experiments.devices import with_device
 from mjx_vehicle.io import atomic_write_text
 from mjx_vehicle.paths import PATHS
 

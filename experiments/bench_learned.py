@@ -19,7 +19,8 @@ from controllers.cost import TrackingCost
 from controllers.models import inference_model
 from controllers.mppi import DTYPES, MPPI
 from controllers.residuals import RESIDUALS
-from experiments.config import Config, load_config, with_device
+from experiments.config import Config, load_config
+from experiments.devices import with_device
 from mjx_vehicle.paths import PATHS
 
 VARIANTS = (

@@ -26,6 +26,7 @@ from controllers.registry import ControllerConfig
 from controllers.residuals import ResidualConfig
 from controllers.trainer import TrainingConfig
 from controllers.transitions import TRAINING_SEEDS
+from experiments.devices import check_device
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import EpisodeConfig
@@ -334,23 +335,6 @@ def load_config(
     return cfg
 
 
-def check_device(device: str) -> None:
-    """``mppi.device`` must be a torch device that this machine has: an unknown or absent one is
-    bad input, refused before anything runs (not a failure in the first rollout)."""
-    import torch
-
-    try:
-        kind = torch.device(device)
-    except (RuntimeError, ValueError, TypeError):
-        raise UsageError(f"mppi.device must be cpu, cuda or cuda:N, got {device!r}") from None
-    if kind.type == "cpu":
-        return
-    if kind.type != "cuda":
-        raise UsageError(f"mppi.device must be cpu, cuda or cuda:N, got {device!r}")
-    if not torch.cuda.is_available() or (kind.index is not None and kind.index >= torch.cuda.device_count()):
-        raise UsageError(f"mppi.device {device!r}: torch {torch.__version__} sees no such CUDA device here")
-
-
 def plant_scenario(data: dict) -> dict:
     """The chosen plant's default scenario (its registered config overlay), applied beneath the
     user's settings so that ``run --plant NAME`` with no other flags gets it; {} for an unknown name
@@ -391,12 +375,3 @@ def loads(text: str) -> Config:
 def with_setting(cfg: Config, text: str) -> Config:
     """``cfg`` with one ``section.key=value`` setting changed (as ``--set`` would), validated."""
     return _build(Config, _merge(to_dict(cfg), parse_override(text)))
-
-
-def with_device(cfg: Config, device: str) -> Config:
-    """``cfg`` with its rollouts on ``device``; a clear error when CUDA is asked for and absent."""
-    import torch
-
-    if device != "cpu" and not torch.cuda.is_available():
-        raise UsageError(f"--device {device}: torch {torch.__version__} sees no CUDA device here")
-    return dataclasses.replace(cfg, mppi=dataclasses.replace(cfg.mppi, device=device))

@@ -37,6 +37,7 @@ from mujoco import batch as mjbatch
 
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
+from mjx_vehicle.plants.car_drive import Drivetrain, SteeringActuator
 from mjx_vehicle.plants.car_geometry import CarGeometry
 from mjx_vehicle.tyres import MagicFormula, TyreParams
 
@@ -47,46 +48,6 @@ MUJOCO_STATE = ("qpos", "qvel", "act", "qacc_warmstart", "ctrl", "qfrc_applied",
 OWN_STATE = ("speed_cmd", "steer_cmd", "steer_act", "yaw", "load", "deflection")
 """This class's per-copy state beside MuJoCo's: set-points (the commanded steering and the steering
 actuator's output), continuous yaw, wheel loads, tyre deflections."""
-
-
-@dataclass(frozen=True)
-class SteeringActuator:
-    """What stands between the steering-rate command ω and the knuckles' set-point: the command
-    is realised at most at ``rate`` (rad/s of the bicycle-equivalent angle; 0: no limit), and the
-    set-point follows it through a first-order lag of time constant ``lag`` (s; 0: none) — an
-    electric power steering's slew limit and bandwidth. The knuckles' own servos then follow the
-    set-point (their stiffness: ``plant.steer_kp``)."""
-
-    rate: float = 0.0
-    lag: float = 0.0
-
-
-DRIVETRAINS = ("servo", "torque")
-AIR_DENSITY = 1.2  # kg/m³
-GRAVITY = 9.81
-
-
-@dataclass(frozen=True)
-class Drivetrain:
-    """How the acceleration command a reaches the road, and what resists the car's motion.
-
-    ``mode``: ``servo`` — the driven wheels' speed servos hold the speed ∫a dt, an ideal drive that
-    delivers any a its torque allows whatever the load; ``torque`` — a is a force demand F = M·a
-    (M the car's mass), as a pedal is: the driven wheels get F·r/n together, at most ``power``/v
-    while driving (W; 0: no limit; v ≥ 1 m/s in the quotient), and a < 0 brakes every wheel
-    against its spin (F·r/4 each, faded in over the first 0.5 rad/s of spin), so the command's effect
-    falls with speed and a load slows the car. In both modes ``rolling`` (C_rr, F = C_rr·M·g) and
-    ``drag_area`` (C_d·A in m², F = ½ρ C_d A v², ρ = 1.2 kg/m³) push against the chassis's forward
-    motion (at its centre of mass)."""
-
-    mode: str = "servo"
-    power: float = 0.0
-    rolling: float = 0.0
-    drag_area: float = 0.0
-
-    @property
-    def resists(self) -> bool:
-        return self.rolling > 0 or self.drag_area > 0
 
 
 @dataclass(frozen=True)
@@ -114,14 +75,6 @@ _NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product over the last axis (np.cross costs 10× more on the small arrays of the hot loop)."""
     return a.take(_NEXT, -1) * b.take(_PREV, -1) - a.take(_PREV, -1) * b.take(_NEXT, -1)
-
-
-def torque_drive(model: mujoco.MjModel, geometry: CarGeometry) -> None:
-    """Switch ``model``'s drive actuators off (no gain, no bias: their speed servos exert nothing),
-    for the ``torque`` drivetrain, which applies the wheel torques itself."""
-    for act in geometry.drive_actuators:
-        model.actuator_gainprm[act, :] = 0.0
-        model.actuator_biasprm[act, :] = 0.0
 
 
 class CarPhysics:
@@ -303,30 +256,16 @@ class CarPhysics:
                 self._live["qfrc_applied"][:, wheels.dofs] = self._wheel_torques(a)
             if self.drivetrain.resists:
                 heading, speed = self.forward_velocity(relative=False)
-                xfrc[:, self.geometry.chassis, :3] -= self._resistance(speed)[:, None] * heading
+                xfrc[:, self.geometry.chassis, :3] -= self.drivetrain.resistance(self.mass, speed)[:, None] * heading
             self.batch.step(nstep=1, stage=STAGE_VEL)
             if len(wheels.loads):
                 self.load[:] = self.bound("sensordata")[:, wheels.loads]
             self.time += h
 
     def _wheel_torques(self, a: np.ndarray) -> np.ndarray:
-        """Torque mode: the spin torques ``[nsim, W]`` (about each hinge's own axis) for the demand
-        F = M·a — drive on the driven wheels within the power limit, brakes on every wheel."""
-        w, dt = self.geometry.wheels, self.drivetrain
-        spin = self._live["qvel"][:, w.dofs] * w.sign  # forward-rolling positive
-        force = self.mass * a
-        if dt.power > 0:
-            rolling = np.mean(np.abs(spin[:, self._driven]) * w.radius[self._driven], -1)
-            force = np.minimum(force, dt.power / np.maximum(rolling, 1.0))
-        drive = np.where(self._driven, np.maximum(force, 0.0)[:, None] / self._driven.sum(), 0.0)
-        brake = np.minimum(force, 0.0)[:, None] / len(w.dofs) * np.tanh(spin / 0.5)
-        return (drive + brake) * w.radius * w.sign
-
-    def _resistance(self, speed: np.ndarray) -> np.ndarray:
-        """Rolling resistance and aerodynamic drag ``[nsim]`` (N, against the forward motion)."""
-        dt = self.drivetrain
-        rolling = dt.rolling * self.mass * GRAVITY * np.tanh(speed / 0.1)
-        return rolling + 0.5 * AIR_DENSITY * dt.drag_area * speed * np.abs(speed)
+        """Torque mode: the spin torques ``[nsim, W]`` for the demand M·a (:meth:`Drivetrain.torques`)."""
+        w = self.geometry.wheels
+        return self.drivetrain.torques(self.mass * a, self._live["qvel"][:, w.dofs], w.radius, w.sign, self._driven)
 
     def _gust(self, t: float) -> np.ndarray:
         """The chassis wrench ``[nsim, 6]`` (world frame, force then torque at the chassis CoM): in

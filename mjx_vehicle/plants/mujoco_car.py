@@ -27,15 +27,9 @@ from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.plants.base import PLANTS, Plant
+from mjx_vehicle.plants.car_drive import DRIVETRAINS, Drivetrain, SteeringActuator, torque_drive
 from mjx_vehicle.plants.car_geometry import inspect_car
-from mjx_vehicle.plants.car_physics import (
-    DRIVETRAINS,
-    CarPhysics,
-    Drivetrain,
-    SteeringActuator,
-    TyreModel,
-    torque_drive,
-)
+from mjx_vehicle.plants.car_physics import CarPhysics, TyreModel
 from mjx_vehicle.plants.mjcf import build_spec, mujoco_warnings, resolve_xml
 from mjx_vehicle.tyres import TyreParams
 
@@ -76,12 +70,12 @@ class MujocoCarOptions:
             λ_μ: 1 is the tyre data's dry road, ≈ 0.5 a wet one).
         wheelbase: moves the steered axle to this distance (m) (0: as in the file).
         steer_kp: stiffness of the steering servos (N·m/rad) (0: as in the file).
-        steer_rate, steer_lag: the steering actuator (:class:`~mjx_vehicle.plants.car_physics.
+        steer_rate, steer_lag: the steering actuator (:class:`~mjx_vehicle.plants.car_drive.
             SteeringActuator`): the most steering rate it realises (rad/s, bicycle-equivalent; 0: the
             command's) and the time constant of its lag (s; 0: none). A road car's electric power
             steering turns the road wheels at up to ≈ 0.5–1 rad/s with a bandwidth of a few Hz.
         drivetrain, power, rolling_resistance, drag_area: the drive (:class:`~mjx_vehicle.plants.
-            car_physics.Drivetrain`): ``servo`` — the file's wheel-speed servos hold ∫a dt (an ideal
+            car_drive.Drivetrain`): ``servo`` — the file's wheel-speed servos hold ∫a dt (an ideal
             drive); ``torque`` — a is a force demand M·a on the driven wheels within ``power`` (W; 0:
             none) and brakes on every wheel; and the resistances, in either mode: C_rr and C_d·A (m²).
             A mid-size road car: ≈ 60–100 kW, C_rr ≈ 0.01–0.015, C_d·A ≈ 0.6–0.7 m².
