@@ -202,6 +202,9 @@ def cmd_train(args) -> int:
     from experiments.train import write_training
 
     cfg = _resolve(args)
+    horizon, steps = args.horizon or cfg.mppi.horizon, round(cfg.duration / cfg.vehicle.dt)
+    if horizon >= steps:
+        raise UsageError(f"the {horizon}-step prediction needs episodes longer than {steps} steps (--duration)")
     check_out_dir(args.out)
     build_world(cfg)  # bad input fails here, before anything runs or is written
     report = write_training(cfg, args.out)
@@ -266,6 +269,9 @@ def cmd_mismatch(args) -> int:
     if args.fit_laps < 0 or args.test_laps < 1:
         raise UsageError(f"--fit-laps must be ≥ 0 and --test-laps ≥ 1, got {args.fit_laps}, {args.test_laps}")
     cfg = _resolve(args)
+    horizon, steps = args.horizon or cfg.mppi.horizon, round(cfg.duration / cfg.vehicle.dt)
+    if horizon >= steps:
+        raise UsageError(f"the {horizon}-step prediction needs episodes longer than {steps} steps (--duration)")
     check_out_dir(args.out)
     build_world(cfg)  # bad input fails here, before anything runs or is written
     paths = [cfg.path.name] if args.path else PATHS.names()

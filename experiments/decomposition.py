@@ -202,14 +202,17 @@ def decompose(cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, 
                                          ("state", None, regressor)):  # fmt: skip
                 end = rollout(x0, us, t0, cfg.vehicle, known, learned)
                 errors[name] += np.sum((truth[:, -1, :2] - end[:, :2]) ** 2, -1).tolist()
-    mse = {name: float(np.mean(v)) for name, v in errors.items()}
-    nominal = max(mse["nominal"], 1e-300)
-    clock, state = 1.0 - mse["clock"] / nominal, 1.0 - mse["state"] / nominal
+    if not errors["nominal"]:  # every lap too short for one window: nothing to judge (shares None)
+        mse, clock, state = dict.fromkeys(errors), None, None
+    else:
+        mse = {name: float(np.mean(v)) for name, v in errors.items()}
+        nominal = max(mse["nominal"], 1e-300)
+        clock, state = 1.0 - mse["clock"] / nominal, 1.0 - mse["state"] / nominal
     return {
         "nominal_mse": mse["nominal"],
         "clock_share": clock,
         "state_share": state,
-        "unexplained_share": 1.0 - clock - state,
+        "unexplained_share": None if clock is None else 1.0 - clock - state,
         "mse": mse,
         "windows": len(errors["nominal"]),
         "horizon": horizon,

@@ -44,7 +44,7 @@ def measure(
         if fit_laps > 0:
             path_cfg = dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, name=path, file=""))
             d = decomposition[path] = decompose(path_cfg, horizon, fit_laps, test_laps)
-            if progress:
+            if progress and d["windows"]:
                 print(
                     f"{path}: of the bicycle's {horizon}-step position MSE ({d['nominal_mse']:.4f} m²) knowing δ(t) "
                     f"removes {d['clock_share']:.0%}, a state-only regressor {d['state_share']:.0%} "
@@ -125,7 +125,10 @@ def table_markdown(report: dict) -> str:
             "|---|---|---|---|---|---|---|",
         ]
         for path, d in report["decomposition"].items():
-            cells = [f"{d['nominal_mse']:.4f}", *(f"{d[k]:.2f}" for k in SHARES), str(d["windows"])]
+            if d["windows"] == 0:
+                cells = ["—", "—", "—", "—", "0"]
+            else:
+                cells = [f"{d['nominal_mse']:.4f}", *(f"{d[k]:.2f}" for k in SHARES), str(d["windows"])]
             cells.append(f"{d['fit_laps_failed']} of {d['fit_laps']}, {d['test_laps_failed']} of {d['test_laps']}")
             lines.append(f"| {path} | " + " | ".join(cells) + " |")
         first = next(iter(report["decomposition"].values()))
