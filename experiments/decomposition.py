@@ -30,7 +30,9 @@ import copy
 import dataclasses
 
 import numpy as np
+import torch
 
+from controllers.residuals.base import body_to_world, world_to_body
 from experiments.collect import Perturbed, collect_random, training_seed, world_for
 from experiments.config import Config
 from experiments.runner import controller_context
@@ -51,11 +53,11 @@ def features(x: np.ndarray, u: np.ndarray, pose: bool) -> np.ndarray:
     return np.column_stack(own)
 
 
-def _rotate(x: np.ndarray, vec: np.ndarray, sign: float) -> np.ndarray:
-    c, s = np.cos(x[:, YAW]), sign * np.sin(x[:, YAW])
-    out = vec.copy()
-    out[:, X], out[:, Y] = c * vec[:, X] + s * vec[:, Y], -s * vec[:, X] + c * vec[:, Y]
-    return out
+def _rotate(x: np.ndarray, vec: np.ndarray, into_body: bool) -> np.ndarray:
+    """``vec``'s x, y turned into the car's frame (``into_body``) or back into the world's: the
+    residuals' own rotations (:func:`~controllers.residuals.base.world_to_body`), on numpy arrays."""
+    turn = world_to_body if into_body else body_to_world
+    return turn(torch.as_tensor(x), torch.as_tensor(vec)).numpy()
 
 
 class ResidualRegressor:
@@ -71,7 +73,7 @@ class ResidualRegressor:
 
         err = x_next - predict(x, u, t, self.vehicle)
         err[:, YAW] = wrap_angle(err[:, YAW])
-        target = _rotate(x, err, 1.0)  # world → the car's frame
+        target = _rotate(x, err, into_body=True)
         self.scale = target.std(0) + 1e-12
         phi = features(x, u, self.pose)
         self.models = [
@@ -83,7 +85,7 @@ class ResidualRegressor:
     def residual(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         phi = features(x, u, self.pose)
         body = np.column_stack([m.predict(phi) * s for m, s in zip(self.models, self.scale, strict=True)])
-        return _rotate(x, body, -1.0)
+        return _rotate(x, body, into_body=False)
 
     def step(self, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:
         u = np.clip(u, self.vehicle.u_min, self.vehicle.u_max)
@@ -114,6 +116,7 @@ class _Brancher:
             controller, plant, horizon, stride, controls
         )  # fmt: skip
         self.sim = plant.simulator(1, 1) if plant.offers("simulator") else None
+        self.step_index = 0
         self.branches: list[tuple[np.ndarray, float, np.ndarray, np.ndarray]] = []
 
     @property
