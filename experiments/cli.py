@@ -202,9 +202,6 @@ def cmd_train(args) -> int:
     from experiments.train import write_training
 
     cfg = _resolve(args)
-    horizon, steps = args.horizon or cfg.mppi.horizon, round(cfg.duration / cfg.vehicle.dt)
-    if horizon >= steps:
-        raise UsageError(f"the {horizon}-step prediction needs episodes longer than {steps} steps (--duration)")
     check_out_dir(args.out)
     build_world(cfg)  # bad input fails here, before anything runs or is written
     report = write_training(cfg, args.out)
