@@ -30,6 +30,7 @@ def _config_options(p: argparse.ArgumentParser) -> None:
 def _episode_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", help="a registered plant (see `list`)")
     p.add_argument("--plant-xml", metavar="FILE", help="an MJCF file for an MJCF plant")
+    p.add_argument("--scenario", metavar="NAME", help="the plant's named scenario (see `list`; default: its default)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--path", help="a registered path (see `list`)")
     group.add_argument("--path-file", metavar="CSV", help="a CSV path with header t,x,y")
@@ -102,6 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 FLAG_KEYS = {
     "seed": ("seed",),
+    "scenario": ("scenario",),
     "duration": ("duration",),
     "plant": ("plant", "name"),
     "plant_xml": ("plant", "xml"),
@@ -157,13 +159,13 @@ def cmd_list(args) -> int:
             if entry.options is not None:
                 keys = ", ".join(f.name for f in dataclasses.fields(entry.options))
                 print(f"  {'':{width}s}  options: {keys}")
-            if entry.scenario:
-                overlay = "; ".join(
-                    f"{section}.{key}={value}"
-                    for section, table in entry.scenario.items()
-                    for key, value in table.items()
+            default = entry.scenario()[0]
+            for scenario, overlay in entry.scenarios.items():
+                keys = "; ".join(
+                    f"{section}.{key}={value}" for section, table in overlay.items() for key, value in table.items()
                 )
-                print(f"  {'':{width}s}  default scenario: {overlay}")
+                tag = " (default)" if scenario == default else ""
+                print(f"  {'':{width}s}  scenario {scenario}{tag}: {keys}")
     print("presets:")
     print("  " + ", ".join(presets()))
     broken = [line for _, registry in registries for line in registry.broken]

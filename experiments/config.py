@@ -139,11 +139,15 @@ class Config:
 
     Attributes:
         duration: simulated time of an episode (s).
+        scenario: the plant's named scenario applied beneath the user's keys ("" or absent: the
+            plant's default; ``mjx-vehicle list`` shows each plant's); the resolved config records
+            the one applied.
         seed: seeds the controller's noise and the plant.
         threads: torch intra-op threads per process (1 is fastest for K ≤ 10⁴ here).
     """
 
     duration: float = 30.0
+    scenario: str = ""
     seed: int = 0
     threads: int = 1
     vehicle: VehicleParams = field(default_factory=VehicleParams)
@@ -305,8 +309,8 @@ def load_config(
     flags: dict | None = None,
     plant: str | None = None,
 ) -> Config:
-    """Resolve a :class:`Config`: defaults ← preset ← the plant's default scenario ← files ←
-    overrides ← flags.
+    """Resolve a :class:`Config`: defaults ← preset ← the plant's scenario (``scenario``, else its
+    default) ← files ← overrides ← flags.
 
     Args:
         preset: a name from :func:`presets`.
@@ -330,18 +334,27 @@ def load_config(
         keys = {f.name for f in dataclasses.fields(options)} if options is not None else set()
         mine = user.get("plant", {}) if isinstance(user.get("plant"), dict) else {}
         user = {**user, "plant": {**{k: v for k, v in mine.items() if k in keys}, "name": plant}}
-    cfg = _build(Config, _merge(_merge(base, plant_scenario(_merge(base, user))), user))
+    name, overlay = plant_scenario(_merge(base, user))
+    cfg = _build(Config, _merge(_merge(_merge(base, overlay), user), {"scenario": name}))
     check_device(cfg.mppi.device)
     return cfg
 
 
-def plant_scenario(data: dict) -> dict:
-    """The chosen plant's default scenario (its registered config overlay), applied beneath the
-    user's settings so that ``run --plant NAME`` with no other flags gets it; {} for an unknown name
-    (the build then reports it)."""
+def plant_scenario(data: dict) -> tuple[str, dict]:
+    """The chosen plant's scenario named by ``data["scenario"]`` (or its default): its name and
+    config overlay, applied beneath the user's settings so that ``run --plant NAME`` with no other
+    flags gets it; ("", {}) for an unknown plant (the build then reports it)."""
     plant = data.get("plant", {})
     name = plant.get("name", PlantConfig.name) if isinstance(plant, dict) else None
-    return PLANTS.entry(name).scenario if isinstance(name, str) and name in PLANTS else {}
+    scenario = data.get("scenario", "")
+    if not isinstance(scenario, str):
+        raise UsageError(f"config key scenario must be a name (str), got {_describe(scenario)}")
+    if not (isinstance(name, str) and name in PLANTS):
+        return "", {}
+    chosen, overlay = PLANTS.entry(name).scenario(scenario)
+    if "scenario" in overlay:
+        raise ValueError(f"plant {name}: a scenario's overlay cannot name a scenario")
+    return chosen, overlay
 
 
 def to_dict(cfg) -> dict:

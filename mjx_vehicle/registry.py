@@ -41,8 +41,10 @@ class Entry(Generic[T]):
         factory: what builds it (a class or a function).
         doc: one line for ``mjx-vehicle list``.
         options: the frozen dataclass of the config keys this entry reads, or None.
-        scenario: a config overlay (nested dict, as TOML) that choosing this entry applies beneath
-            the user's own settings — a plant's default scenario (``mjx-vehicle list`` shows it).
+        scenarios: named config overlays (nested dicts, as TOML), one of which choosing this entry
+            applies beneath the user's own settings — a plant's scenarios (``mjx-vehicle list``
+            shows them; the config's ``scenario`` key, ``--scenario NAME``, picks one).
+        default_scenario: the one applied when none is named ("": the first).
         requires: what the entry needs of the other parts — for a controller, the plant attributes
             that must be true (``bicycle``, ``simulator``); a study skips the pairs that lack them.
     """
@@ -51,8 +53,24 @@ class Entry(Generic[T]):
     factory: T
     doc: str = ""
     options: type | None = None
-    scenario: dict = field(default_factory=dict)
+    scenarios: dict[str, dict] = field(default_factory=dict)
+    default_scenario: str = ""
     requires: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if self.default_scenario and self.default_scenario not in self.scenarios:
+            raise ValueError(f"{self.name}: default scenario {self.default_scenario!r} is not one of its scenarios")
+
+    def scenario(self, name: str = "") -> tuple[str, dict]:
+        """The scenario ``name`` (its name and overlay), or the default one when ``name`` is "";
+        ("", {}) for an entry without scenarios asked for none."""
+        name = name or self.default_scenario or next(iter(self.scenarios), "")
+        if not name:
+            return "", {}
+        if name not in self.scenarios:
+            known = ", ".join(self.scenarios) or "none"
+            raise UsageError(f"unknown scenario {name!r} for {self.name}; its scenarios: {known}")
+        return name, self.scenarios[name]
 
 
 class Registry(Generic[T]):
@@ -97,7 +115,8 @@ class Registry(Generic[T]):
 
     def register(self, name: str, doc: str = "", **kwargs) -> Callable[[T], T]:
         """Decorator: register ``factory`` under ``name`` (``doc`` defaults to its docstring's first
-        line); ``kwargs`` are :class:`Entry`'s ``options``, ``scenario``, ``requires``."""
+        line); ``kwargs`` are :class:`Entry`'s ``options``, ``scenarios``, ``default_scenario``,
+        ``requires``."""
 
         def decorator(factory: T) -> T:
             self.add(name, factory, doc, **kwargs)

@@ -57,7 +57,16 @@ class RenderError(RuntimeError):
     """Rendering cannot run here (no GL context, no ffmpeg); the message says what to install."""
 
 
-def _add_polyline(scene, points: np.ndarray, z: float, width: float, rgba) -> None:
+def above_ground(terrain, points: np.ndarray, lift: float) -> np.ndarray:
+    """``points [n, 2]`` raised to ``lift`` m above the ground: the ``terrain`` (a
+    :class:`~mjx_vehicle.plants.terrain.Terrain`, the model's height field), or the level floor at
+    z = 0 when it is None. Returns ``[n, 3]``."""
+    points = np.asarray(points, dtype=float)
+    ground = terrain.height(points[:, 0], points[:, 1]) if terrain is not None else np.zeros(len(points))
+    return np.column_stack((points[:, :2], ground + lift))
+
+
+def _add_polyline(scene, points: np.ndarray, width: float, rgba) -> None:
     import mujoco
 
     for a, b in itertools.pairwise(points):
@@ -72,9 +81,7 @@ def _add_polyline(scene, points: np.ndarray, z: float, width: float, rgba) -> No
             np.eye(3).ravel(),
             np.asarray(rgba, dtype=np.float32),
         )
-        mujoco.mjv_connector(
-            geom, mujoco.mjtGeom.mjGEOM_CAPSULE, width, np.array([a[0], a[1], z]), np.array([b[0], b[1], z])
-        )
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, width, a, b)
         scene.ngeom += 1
 
 
@@ -184,7 +191,10 @@ def _frames(model, renderer, log: EpisodeLog, path: Path, fps: int, camera: str,
     data = mujoco.MjData(model)
     qpos, horizon = log.extras["qpos"], log.extras.get("horizon")
     duration = float(log.meta.get("duration", log.t[-1]))
-    line = path.polyline(0.0, duration, step=0.1)
+    from mjx_vehicle.plants.terrain import Terrain
+
+    ground = Terrain.from_model(model)
+    line = above_ground(ground, path.polyline(0.0, duration, step=0.1), 0.03)
     indices = frame_indices(log, fps)
     overlay = overlay_for(log, label, renderer.height)
     for k in range(length):
@@ -192,11 +202,11 @@ def _frames(model, renderer, log: EpisodeLog, path: Path, fps: int, camera: str,
         data.qpos[:] = qpos[i]
         mujoco.mj_forward(model, data)
         renderer.update_scene(data, camera=view)
-        _add_polyline(renderer.scene, line, z=0.03, width=0.06, rgba=PATH_RGBA)
+        _add_polyline(renderer.scene, line, width=0.06, rgba=PATH_RGBA)
         if horizon is not None and len(horizon):
-            predicted = horizon[min(i, len(horizon) - 1)][:, POSITION]
-            _add_polyline(renderer.scene, predicted, z=1.7, width=0.05, rgba=HORIZON_RGBA)
-        rear = np.array([log.state[i, X], log.state[i, Y], 0.0])
+            predicted = above_ground(ground, horizon[min(i, len(horizon) - 1)][:, POSITION], 1.7)
+            _add_polyline(renderer.scene, predicted, width=0.05, rgba=HORIZON_RGBA)
+        rear = above_ground(ground, log.state[i : i + 1, [X, Y]], 0.0)[0]
         add_forces(renderer.scene, log.extras, i, rear)
         frame = np.array(renderer.render())
         overlay.apply(frame, float(log.t[i]))

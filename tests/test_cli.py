@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from experiments.config import loads
+from experiments.config import dumps, load_config, loads
 from mjx_vehicle.metrics import TIMING_KEYS
 
 FAST = ("--duration", "1.0", "--set", "mppi.num_samples=64", "--set", "mppi.horizon=10")
@@ -177,6 +177,34 @@ def test_the_mujoco_car_gets_its_default_scenario_and_the_user_overrides_it(cli,
     assert loads((tmp_path / "a" / "config.toml").read_text()) != loads((tmp_path / "b" / "config.toml").read_text())
     kinematic = cli("run", *FAST, "--out", tmp_path / "c")
     assert kinematic[0] == 0 and loads((tmp_path / "c" / "config.toml").read_text()).disturbance.mode == "velocity"
+
+
+def test_named_scenarios_are_listed_chosen_by_flag_and_recorded(cli, tmp_path):
+    code, out, _ = cli("list")
+    assert code == 0
+    for name in ("clock (default)", "car", "both"):
+        assert f"scenario {name}:" in out
+    code, _, err = cli("run", "--plant", "mujoco-car", "--scenario", "car", *FAST, "--out", tmp_path / "car")
+    assert code == 0, err
+    cfg = loads((tmp_path / "car" / "config.toml").read_text())
+    assert cfg.scenario == "car" and not cfg.disturbance.enabled and cfg.plant.options.terrain == "hills"
+    assert cfg.plant.options.drivetrain == "torque" and cfg.plant.options.steer_rate > 0
+    code, _, err = cli("run", "--plant", "mujoco-car", "--scenario", "both", *FAST, "--set", "plant.power=80000",
+                       "--out", tmp_path / "both")  # fmt: skip
+    assert code == 0, err
+    cfg = loads((tmp_path / "both" / "config.toml").read_text())
+    assert cfg.disturbance.enabled and cfg.disturbance.mode == "road" and cfg.plant.options.power == 80000
+    default = loads(dumps(load_config("quick", plant="mujoco-car")))
+    assert default.scenario == "clock" and default.plant.options.terrain == ""
+    for args, message in (
+        (
+            ("--plant", "mujoco-car", "--scenario", "moon"),
+            "unknown scenario 'moon' for mujoco-car; its scenarios: clock, car, both",
+        ),
+        (("--scenario", "car"), "unknown scenario 'car' for kinematic; its scenarios: none"),
+    ):
+        code, _, err = cli("run", *args, *FAST, "--out", tmp_path / "bad")
+        assert code == 2 and err.strip() == f"mjx-vehicle: error: {message}" and not (tmp_path / "bad").exists()
 
 
 def test_oracle_mppi_on_an_mjcf_plant_points_to_mujoco_mppi(cli, tmp_path):

@@ -35,8 +35,9 @@ class Drivetrain:
     ``mode``: ``servo`` — the driven wheels' speed servos hold the speed ∫a dt, an ideal drive that
     delivers any a its torque allows whatever the load; ``torque`` — a is a force demand F = M·a
     (M the car's mass), as a pedal is: the driven wheels get F·r/n together, at most ``power``/v
-    while driving (W; 0: no limit; v ≥ 1 m/s in the quotient), and a < 0 brakes every wheel
-    against its spin (F·r/4 each, faded in over the first 0.5 rad/s of spin), so the command's effect
+    while driving (W; 0: no limit; v ≥ 1 m/s in the quotient), and a < 0 brakes every wheel with
+    up to |F|·r/n each (n wheels; :func:`brake_torque`: a brake that slides above that torque and
+    holds below it, so a braked car stays put on a grade it can hold), so the command's effect
     falls with speed and a load slows the car. In both modes ``rolling`` (C_rr, F = C_rr·M·g) and
     ``drag_area`` (C_d·A in m², F = ½ρ C_d A v², ρ = 1.2 kg/m³) push against the chassis's forward
     motion (at its centre of mass)."""
@@ -50,23 +51,34 @@ class Drivetrain:
     def resists(self) -> bool:
         return self.rolling > 0 or self.drag_area > 0
 
-    def torques(self, force, spin, radius, sign, driven) -> np.ndarray:
-        """Torque mode: the spin torques ``[nsim, W]`` (about each hinge's own axis) for the force
-        demand ``force [nsim]`` (N) — drive on the ``driven`` wheels within the power limit, brakes
-        on every wheel; ``spin [nsim, W]`` the hinges' velocities, ``radius``, ``sign`` per wheel
-        (:class:`~mjx_vehicle.plants.car_geometry.Wheels`)."""
-        rolling = spin * sign  # forward-rolling positive
+    def torques(self, force, spin, radius, sign, driven) -> tuple[np.ndarray, np.ndarray]:
+        """Torque mode, for the force demand ``force [nsim]`` (N): the drive's spin torques
+        ``[nsim, W]`` (about each hinge's own axis) on the ``driven`` wheels within the power limit,
+        and each wheel's brake capacity ``[nsim, W]`` (N·m, ≥ 0); ``spin [nsim, W]`` the hinges'
+        velocities, ``radius``, ``sign`` per wheel (:class:`~mjx_vehicle.plants.car_geometry.Wheels`)."""
         if self.power > 0:
-            speed = np.mean(np.abs(rolling[:, driven]) * radius[driven], -1)
+            speed = np.mean(np.abs(spin[:, driven]) * radius[driven], -1)
             force = np.minimum(force, self.power / np.maximum(speed, 1.0))
         drive = np.where(driven, np.maximum(force, 0.0)[:, None] / driven.sum(), 0.0)
-        brake = np.minimum(force, 0.0)[:, None] / len(sign) * np.tanh(rolling / 0.5)
-        return (drive + brake) * radius * sign
+        capacity = np.maximum(-force, 0.0)[:, None] / len(sign) * radius
+        return drive * radius * sign, np.broadcast_to(capacity, spin.shape)
 
     def resistance(self, mass: float, speed: np.ndarray) -> np.ndarray:
         """Rolling resistance and aerodynamic drag ``[nsim]`` (N, against the forward ``speed``)."""
         rolling = self.rolling * mass * GRAVITY * np.tanh(speed / 0.1)
         return rolling + 0.5 * AIR_DENSITY * self.drag_area * speed * np.abs(speed)
+
+
+def brake_torque(capacity, angle, spin, anchor, stiffness, damping) -> np.ndarray:
+    """A brake that holds and slides (an elasto-plastic friction element per wheel): a spring of
+    ``stiffness`` and a damper of ``damping`` tie the wheel's hinge ``angle`` to an ``anchor``,
+    the torque saturates at ``capacity`` (all ``[nsim, W]``), and the anchor slides (updated in
+    place) so that the spring alone never exceeds it. Released (capacity 0) the anchor follows the
+    wheel. Below the capacity a wheel is held still (a parked car stays put); above it the brake
+    exerts −capacity·sign(spin), as a sliding brake does."""
+    reach = capacity / stiffness
+    anchor[:] = angle + np.clip(anchor - angle, -reach, reach)
+    return np.clip(stiffness * (anchor - angle) - damping * spin, -capacity, capacity)
 
 
 def torque_drive(model: mujoco.MjModel, geometry: CarGeometry) -> None:

@@ -37,17 +37,22 @@ from mujoco import batch as mjbatch
 
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
-from mjx_vehicle.plants.car_drive import Drivetrain, SteeringActuator
+from mjx_vehicle.plants.car_drive import Drivetrain, SteeringActuator, brake_torque
 from mjx_vehicle.plants.car_geometry import CarGeometry
+from mjx_vehicle.plants.terrain import Terrain
 from mjx_vehicle.tyres import MagicFormula, TyreParams
 
 UP = np.array([0.0, 0.0, 1.0])
+GRAVITY = 9.81
 STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL
 MUJOCO_STATE = ("qpos", "qvel", "act", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied", "time")
 """The batch's own state fields (mjSTATE_INTEGRATION): what a copy needs to continue bit for bit."""
-OWN_STATE = ("speed_cmd", "steer_cmd", "steer_act", "yaw", "load", "deflection")
+OWN_STATE = ("speed_cmd", "steer_cmd", "steer_act", "yaw", "load", "deflection", "brake_anchor")
 """This class's per-copy state beside MuJoCo's: set-points (the commanded steering and the steering
-actuator's output), continuous yaw, wheel loads, tyre deflections."""
+actuator's output), continuous yaw, wheel loads, tyre deflections, the brakes' anchors."""
+BRAKE_BANDWIDTH = 60.0
+"""rad/s: the holding brake's spring and damper per wheel, k = I·ω², c = 2·I·ω with I the wheel's
+own spin inertia (critically damped on the wheel alone, ω·h ≪ 2 for explicit stepping at 5 ms)."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +65,8 @@ class TyreModel:
         relaxation: relaxation length σ (m), longitudinal and lateral.
         low_speed: below this rolling speed (m/s) the low-speed damping fades in (full at standstill).
         damping: low-speed damping of the slip velocity (N·s/m), longitudinal and lateral, at standstill.
+        radial_stiffness, radial_damping: the tyre's vertical spring (N/m) and damper (N·s/m),
+            which carry the car on a terrain (:class:`CarPhysics`); a road car's tyre: ≈ 200–300 kN/m.
     """
 
     params: TyreParams
@@ -67,6 +74,8 @@ class TyreModel:
     relaxation: float = 0.4
     low_speed: float = 1.0
     damping: tuple[float, float] = (1000.0, 5000.0)
+    radial_stiffness: float = 250_000.0
+    radial_damping: float = 500.0
 
 
 _NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
@@ -94,6 +103,14 @@ class CarPhysics:
         steering: the steering actuator's rate limit and lag (none by default).
         drivetrain: the drive (speed servos or torque; in torque mode the model's drive actuators
             must have been switched off, :func:`torque_drive`) and the resistances.
+        terrain: the ground when it is a height field (``Terrain.from_model(model)``), else None (a
+            level floor at z = 0): the car is placed on it at reset, and the tyres' frames, contact
+            points and the road's motion follow its normal. With the Magic Formula tyres the tyre
+            itself carries the load there (``radial``): MuJoCo's height-field contact gives a wheel
+            0–3 contacts that come and go as it rolls from prism to prism (the load jumps by ±25%),
+            so the wheel–floor contacts are excluded (``mjcf.exclude_tyres``) and each tyre is a
+            radial spring and damper on the terrain's surface, pushing along its normal at the
+            contact point, with the load it computes.
     """
 
     def __init__(
@@ -108,8 +125,11 @@ class CarPhysics:
         nthread: int = 1,
         steering: SteeringActuator | None = None,
         drivetrain: Drivetrain | None = None,
+        terrain: Terrain | None = None,
     ):
         self.model, self.geometry, self.vehicle, self.tyres = model, geometry, vehicle, tyres
+        self.terrain = terrain
+        self.radial = terrain is not None and tyres is not None
         self.steering = steering or SteeringActuator()
         self.drivetrain = drivetrain or Drivetrain()
         self.differential = differential
@@ -139,12 +159,35 @@ class CarPhysics:
         self.yaw = np.zeros(nsim)
         self.load = np.zeros((nsim, len(w.bodies)))
         self.deflection = np.zeros((nsim, len(w.bodies), 2))
+        self.brake_anchor = np.zeros((nsim, len(w.bodies)))
+        self._wheel_qpos = np.array([model.jnt_qposadr[j] for j in w.joints], dtype=int)
+        self._reference(model)
         self._live = {name: self.batch.bind(name) for name in MUJOCO_STATE}
         # what the last substep applied, for videos: tyre force and contact point (world), slip (κ, α)
         self.tyre_force = np.zeros((nsim, len(w.bodies), 3))
         self.tyre_contact = np.zeros((nsim, len(w.bodies), 3))
         self.tyre_slip = np.zeros((nsim, len(w.bodies), 2))
         self._formula = MagicFormula(tyres.params, tyres.mu) if tyres is not None else None
+
+    def _reference(self, model: mujoco.MjModel) -> None:
+        """What the file's reference pose (qpos0) tells: each wheel's spin inertia (the brakes'
+        gains), and the wheels' footprint and the rear axle's height above it, in the car's frame
+        (to place the car on a terrain)."""
+        g, w = self.geometry, self.geometry.wheels
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        full = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, full)
+        inertia = np.diag(full)[w.dofs]
+        self._brake = (inertia * BRAKE_BANDWIDTH**2, 2.0 * inertia * BRAKE_BANDWIDTH)
+        R = data.xmat[g.chassis].reshape(3, 3)
+        rear = data.site_xpos[g.rear_axle]
+        low = data.geom_xpos[w.geoms] - rear
+        low[:, 2] -= w.radius
+        local = low @ R  # rows: Rᵀ·p
+        self._footprint = local[:, :2]
+        self._clearance = -float(np.mean(local[:, 2]))
+        self._axle_offset = (data.site_xpos[g.rear_axle] - data.xpos[g.chassis]) @ R
 
     # ------------------------------------------------------------------------------ state
 
@@ -170,6 +213,7 @@ class CarPhysics:
         self.time = float(snap["clock"])
         self.yaw_inertia = float(snap["yaw_inertia"])
         self.batch.forward(stage=STAGE_VEL)
+        self._update_ground()
 
     def reset(self, state: np.ndarray) -> None:
         """Place every copy at ``state`` (rear axle at (x, y), yaw θ, speed v relative to the road,
@@ -180,26 +224,33 @@ class CarPhysics:
         qpos, qvel = self._live["qpos"], self._live["qvel"]
         delta = max(-self.delta_limit, min(self.delta_limit, delta))
         c, s = math.cos(yaw), math.sin(yaw)
-        ox, oy = tuple(m.site_pos[g.rear_axle][:2]) if self.site_body == g.chassis else (0.0, 0.0)
         a = g.qpos_adr
-        qpos[:, a : a + 3] = [x - (c * ox - s * oy), y - (s * ox + c * oy), m.qpos0[a + 2]]
-        qpos[:, a + 3 : a + 7] = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
+        if self.terrain is None:
+            ox, oy = tuple(m.site_pos[g.rear_axle][:2]) if self.site_body == g.chassis else (0.0, 0.0)
+            qpos[:, a : a + 3] = [x - (c * ox - s * oy), y - (s * ox + c * oy), m.qpos0[a + 2]]
+            qpos[:, a + 3 : a + 7] = [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
+            normal, heading = UP, np.array([c, s, 0.0])
+        else:
+            origin, quat, normal, heading = self._on_ground(x, y, yaw)
+            qpos[:, a : a + 3], qpos[:, a + 3 : a + 7] = origin, quat
         qpos[:, self._steer_qpos] = g.wheel_angles(delta)
         self.batch.forward(stage=mujoco.mjtStage.mjSTAGE_POS)
+        self._update_ground()
         drift = self._drift_now(0.0) if self.road else np.zeros(3)  # the road's motion; gusts start at rest
         yaw_rate = v * math.tan(delta) / g.wheelbase
         rear = self.bound("site_xpos")[:, g.rear_axle]  # [n, 3]
-        heading = np.array([c, s, 0.0])
         omega = yaw_rate + drift[2]  # the road turns the car with it
         origin = self.bound("xpos")[:, g.chassis]
-        lin_rear = v * heading + np.array([drift[0], drift[1], 0.0])
-        qvel[:, g.dof_adr : g.dof_adr + 3] = lin_rear + omega * _cross(UP, origin - rear)
-        qvel[:, g.dof_adr + 3 : g.dof_adr + 6] = [0.0, 0.0, omega]  # body frame z = world z (level)
+        road = np.array([drift[0], drift[1], 0.0])
+        lin_rear = v * heading + road - np.dot(road, normal) * normal  # the road moves along the ground
+        qvel[:, g.dof_adr : g.dof_adr + 3] = lin_rear + omega * _cross(normal, origin - rear)
+        qvel[:, g.dof_adr + 3 : g.dof_adr + 6] = [0.0, 0.0, omega]  # body frame: z is the ground's normal
         # each wheel spins at its own rolling speed relative to the road (no slip at t = 0)
         centre = self.bound("geom_xpos")[:, w.geoms]
         forward = self.wheel_frames()[0]
-        rolling = v * heading + yaw_rate * _cross(UP, centre - rear[:, None])
+        rolling = v * heading + yaw_rate * _cross(np.broadcast_to(normal, centre.shape), centre - rear[:, None])
         qvel[:, w.dofs] = w.sign * np.sum(rolling * forward, -1) / w.radius
+        self.brake_anchor[:] = qpos[:, self._wheel_qpos]
         self.speed_cmd[:], self.steer_cmd[:], self.steer_act[:] = v, delta, delta
         self.yaw[:] = yaw
         self.deflection[:] = 0.0
@@ -208,8 +259,31 @@ class CarPhysics:
         self._apply_setpoints()
         self.batch.forward()  # everything, sensors included: the loads at t = 0
         self.load[:] = self.bound("sensordata")[:, w.loads] if len(w.loads) else 0.0
+        if self.radial:
+            self.load[:] = self._radial_load(self.slip_kinematics(0.0))
         self.yaw_inertia = self._composite_yaw_inertia()
         self.batch.forward(stage=STAGE_VEL)
+
+    def _on_ground(self, x: float, y: float, yaw: float):
+        """The chassis pose that stands the car on the terrain with its rear axle over (x, y) at
+        yaw θ: the plane through the ground under its wheels (least squares), the car's forward
+        direction in it with heading θ seen from above, the rear axle at its reference clearance
+        above the plane. Returns the chassis origin, its quaternion, the plane's normal and the
+        forward direction."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        fx, fy = self._footprint[:, 0], self._footprint[:, 1]
+        px, py = x + c * fx - s * fy, y + s * fx + c * fy
+        A = np.column_stack((np.ones_like(px), px - x, py - y))
+        h0, gx, gy = np.linalg.lstsq(A, self.terrain.height(px, py), rcond=None)[0]
+        normal = np.array([-gx, -gy, 1.0]) / math.sqrt(1.0 + gx * gx + gy * gy)
+        forward = np.array([c, s, -(normal[0] * c + normal[1] * s) / normal[2]])
+        forward /= np.linalg.norm(forward)
+        R = np.column_stack((forward, np.cross(normal, forward), normal))
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, R.ravel())
+        sink = self.mass * GRAVITY / len(self._footprint) / self.tyres.radial_stiffness if self.radial else 0.0
+        rear = np.array([x, y, h0 + (self._clearance - sink) / normal[2]])
+        return rear - R @ self._axle_offset, quat, normal, forward
 
     def _composite_yaw_inertia(self) -> float:
         """I_zz of the whole car (copy 0) about the vertical through its centre of mass."""
@@ -227,6 +301,8 @@ class CarPhysics:
     def _apply_setpoints(self) -> None:
         ctrl, g = self._live["ctrl"], self.geometry
         ctrl[:, self._steer_act] = g.wheel_angles(self.steer_act)
+        if self.drivetrain.mode == "torque":  # the drive servos are off
+            return
         if self.differential:
             ctrl[:, self._drive_act] = g.drive_speeds(self.speed_cmd, self.steer_act) / g.wheel_radius
         else:
@@ -242,6 +318,7 @@ class CarPhysics:
         follow = -math.expm1(-h / steering.lag) if steering.lag > 0 else 1.0  # the lag's share per substep
         xfrc = self._live["xfrc_applied"]
         wheels = self.geometry.wheels
+        self._update_ground()
         for _ in range(self.geometry.substeps):
             self.speed_cmd += a * h
             self.steer_cmd = np.clip(self.steer_cmd + omega * h, -self.delta_limit, self.delta_limit)
@@ -258,14 +335,20 @@ class CarPhysics:
                 heading, speed = self.forward_velocity(relative=False)
                 xfrc[:, self.geometry.chassis, :3] -= self.drivetrain.resistance(self.mass, speed)[:, None] * heading
             self.batch.step(nstep=1, stage=STAGE_VEL)
-            if len(wheels.loads):
+            if len(wheels.loads) and not self.radial:
                 self.load[:] = self.bound("sensordata")[:, wheels.loads]
             self.time += h
 
     def _wheel_torques(self, a: np.ndarray) -> np.ndarray:
         """Torque mode: the spin torques ``[nsim, W]`` for the demand M·a (:meth:`Drivetrain.torques`)."""
         w = self.geometry.wheels
-        return self.drivetrain.torques(self.mass * a, self._live["qvel"][:, w.dofs], w.radius, w.sign, self._driven)
+        spin = self._live["qvel"][:, w.dofs]
+        drive, capacity = self.drivetrain.torques(self.mass * a, spin, w.radius, w.sign, self._driven)
+        angle = self._live["qpos"][:, self._wheel_qpos]
+        if not (a < 0).any():  # no brakes: their anchors follow the wheels
+            self.brake_anchor[:] = angle
+            return drive
+        return drive + brake_torque(capacity, angle, spin, self.brake_anchor, *self._brake)
 
     def _gust(self, t: float) -> np.ndarray:
         """The chassis wrench ``[nsim, 6]`` (world frame, force then torque at the chassis CoM): in
@@ -297,11 +380,30 @@ class CarPhysics:
         return w
 
     def wheel_frames(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Each wheel's forward, left and down directions ``[nsim, W, 3]`` now: forward = a × ẑ (its
-        sign such that positive spin rolls forward), left = ẑ × forward, down = −(ẑ − a_z a)/|…|,
-        with a the spin axis; |a × ẑ| = |ẑ − a_z a| for |a| = 1."""
+        """Each wheel's forward, left and down directions ``[nsim, W, 3]`` now: forward = a × n (its
+        sign such that positive spin rolls forward), left = n × forward, down = −(n − (a·n) a)/|…|,
+        with a the spin axis and n the ground's normal below the wheel (ẑ on a level floor);
+        |a × n| = |n − (a·n) a| for unit a and n."""
+        return self._wheel_frames()[:3]
+
+    def _update_ground(self) -> None:
+        """The terrain's normal under each wheel centre ``[nsim, W, 3]``, taken once per control
+        period (and at reset and restore): in a period a wheel moves ≤ 0.5 m at 10 m/s, over which
+        the built-in hills' normal turns by < 0.4°."""
+        if self.terrain is not None:
+            centre = self.bound("geom_xpos")[:, self.geometry.wheels.geoms]
+            self._ground_normal = self.terrain.normal(centre[..., 0], centre[..., 1])
+
+    def _wheel_frames(self):
         w = self.geometry.wheels
         axis = self.bound("xaxis")[:, w.joints]
+        if self.terrain is not None:
+            n = self._ground_normal
+            forward = w.sign[:, None] * _cross(axis, n)
+            norm = np.linalg.norm(forward, axis=-1, keepdims=True)
+            forward /= norm
+            down = np.sum(axis * n, -1, keepdims=True) * axis - n
+            return forward, _cross(n, forward), down / norm, n
         norm = np.hypot(axis[..., 0], axis[..., 1])
         forward = np.zeros_like(axis)
         forward[..., 0], forward[..., 1] = w.sign * axis[..., 1] / norm, -w.sign * axis[..., 0] / norm
@@ -309,23 +411,26 @@ class CarPhysics:
         left[..., 0], left[..., 1] = -forward[..., 1], forward[..., 0]
         down = axis * (axis[..., 2:] / norm[..., None])
         down[..., 2] -= 1.0 / norm
-        return forward, left, down
+        return forward, left, down, None
 
     def slip_kinematics(self, t: float) -> dict[str, np.ndarray]:
         """Per copy and wheel ``[nsim, W, ...]``: the contact point, the wheel's forward and left
         directions, and in them the rolling (centre) and slip (material point) velocities relative
-        to the road."""
+        to the road; on a terrain also the ground's normal and the centre's velocity."""
         w = self.geometry.wheels
         centre = self.bound("geom_xpos")[:, w.geoms]
-        forward, left, down = self.wheel_frames()
+        forward, left, down, normal = self._wheel_frames()
         contact = centre + w.radius[:, None] * down
         cvel = self.bound("cvel")[:, w.bodies]
         com = self.bound("subtree_com")[:, self.root][:, None]
         arms = np.stack((centre, contact)) - com  # [2, nsim, W, 3]
         v = cvel[..., 3:] + _cross(np.broadcast_to(cvel[..., :3], arms.shape), arms)
         if self.road:
-            v = v - self.road_velocity(contact, t)
-        return {
+            road = self.road_velocity(contact, t)
+            if normal is not None:  # the road moves along the ground
+                road = road - np.sum(road * normal, -1, keepdims=True) * normal
+            v = v - road
+        out = {
             "contact": contact,
             "forward": forward,
             "left": left,
@@ -333,10 +438,25 @@ class CarPhysics:
             "vsx": np.sum(v[1] * forward, -1),
             "vsy": np.sum(v[1] * left, -1),
         }
+        if normal is not None:  # on a terrain: the ground's normal, the centre's velocity
+            out["normal"], out["centre_velocity"] = normal, v[0]
+        return out
+
+    def _radial_load(self, k: dict) -> np.ndarray:
+        """On a terrain, each tyre's normal load ``[nsim, W]`` (N, ≥ 0): its radial spring and
+        damper, compressed by how far the contact point lies below the ground (measured along the
+        ground's normal), at the rate the wheel centre approaches it."""
+        p, n = k["contact"], k["normal"]
+        depth = (self.terrain.height(p[..., 0], p[..., 1]) - p[..., 2]) * n[..., 2]
+        rate = -np.sum(k["centre_velocity"] * n, -1)
+        load = self.tyres.radial_stiffness * depth + self.tyres.radial_damping * rate
+        return np.where(depth > 0, np.maximum(load, 0.0), 0.0)
 
     def _tyre_wrench(self, t: float) -> np.ndarray:
         """The tyre forces as wheel-body wrenches ``[nsim, W, 6]``; advances the tyre deflections by h."""
         tm, h, k = self.tyres, self.h, self.slip_kinematics(t)
+        if self.radial:
+            self.load[:] = self._radial_load(k)
         rolling = np.abs(k["vcx"])
         rate = rolling * (h / tm.relaxation)
         decay = np.exp(-rate)
@@ -354,6 +474,8 @@ class CarPhysics:
         force = fx[..., None] * k["forward"] + fy[..., None] * k["left"]
         self.tyre_force, self.tyre_contact = force, k["contact"]
         self.tyre_slip[..., 0], self.tyre_slip[..., 1] = slip[..., 0], np.arctan(slip[..., 1])
+        if self.radial:  # and the ground's support, along its normal
+            force = force + self.load[..., None] * k["normal"]
         lever = k["contact"] - self.bound("xipos")[:, self.geometry.wheels.bodies]
         return np.concatenate((force, _cross(lever, force)), -1)
 

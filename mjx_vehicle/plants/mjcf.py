@@ -39,6 +39,8 @@ class CarSpecOptions(Protocol):
     friction: float
     wheelbase: float
     steer_kp: float
+    suspension: float
+    suspension_damping: float
 
 
 @contextmanager
@@ -67,6 +69,8 @@ def build_spec(config: CarSpecOptions) -> mujoco.MjSpec:
     except Exception as exc:  # mujoco raises ValueError with the XML line; keep it to one line
         raise UsageError(f"cannot parse plant xml {file}: {' '.join(str(exc).split())}") from None
     apply_variant(spec, config)
+    if config.suspension:
+        add_suspension(spec, config.suspension, config.suspension_damping)
     if config.tyres == "magic-formula":
         support_only(spec)
     return spec
@@ -113,6 +117,14 @@ def support_only(spec: mujoco.MjSpec) -> None:
         sensor.objtype, sensor.objname = mujoco.mjtObj.mjOBJ_SITE, site.name
 
 
+def exclude_tyres(spec: mujoco.MjSpec) -> None:
+    """No contact between the wheels and the world body's geoms (the floor): on a terrain the
+    Magic Formula tyres carry the car themselves (``CarPhysics``, ``radial``)."""
+    for body in spec_wheels(spec):
+        exclude = spec.add_exclude()
+        exclude.bodyname1, exclude.bodyname2 = "world", body.name
+
+
 def apply_variant(spec: mujoco.MjSpec, config: CarSpecOptions) -> None:
     """Model mismatch without writing XML.
 
@@ -154,3 +166,69 @@ def apply_variant(spec: mujoco.MjSpec, config: CarSpecOptions) -> None:
                 gain, bias = list(act.gainprm), list(act.biasprm)
                 gain[0], bias[1] = config.steer_kp, -config.steer_kp
                 act.gainprm, act.biasprm = gain, bias
+
+
+JOINT_FIELDS = (
+    "name", "type", "axis", "pos", "ref", "range", "limited", "stiffness", "springref", "springdamper",
+    "damping", "armature", "frictionloss", "group", "margin", "actfrclimited", "actfrcrange", "actgravcomp",
+    "solref_limit", "solimp_limit", "solref_friction", "solimp_friction",
+)  # fmt: skip
+SUSPENSION = "mjxv_suspension_"
+TRAVEL = 0.15  # m either way from the static ride height, then the bump stops (joint limits)
+
+
+def add_suspension(spec: mujoco.MjSpec, frequency: float, damping: float) -> None:
+    """A vertical spring and damper at each wheel: a slide joint (axis z of the chassis, the
+    first joint of the wheel's branch off the chassis — the knuckle of a steered wheel), whose
+    stiffness gives the sprung mass on that corner a ride frequency of ``frequency`` Hz with a
+    damping ratio ``damping``, preloaded so that the car rests at the file's reference pose
+    (every spring compressed by the static sag g/(2πf)², the same for each corner), with
+    ±``TRAVEL`` m of travel. The corner loads come from the centre of mass between the axles."""
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    chassis = spec.body("chassis")
+    if chassis is None:
+        raise UsageError("plant.suspension needs the contract's body 'chassis'")
+    corners = []
+    for wheel in spec_wheels(spec):
+        body = wheel
+        while body.parent is not None and body.parent.name != "chassis":
+            body = body.parent
+        if body.parent is None:
+            raise UsageError(f"plant.suspension: wheel {wheel.name!r} is not carried by the chassis")
+        corners.append(body)
+    corner_id = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b.name) for b in corners])
+    chassis_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "chassis")
+    gravity = float(-model.opt.gravity[2])
+    # static corner loads: each axle (wheels grouped by their x) carries the weight by the lever rule
+    R = data.xmat[chassis_id].reshape(3, 3)
+    x = (data.xpos[corner_id] - data.xpos[chassis_id]) @ R[:, 0]
+    x_com = float((data.subtree_com[chassis_id] - data.xpos[chassis_id]) @ R[:, 0])
+    axles = sorted({round(float(v), 3) for v in x})
+    if len(axles) != 2:
+        raise UsageError(f"plant.suspension needs the wheels on two axles, found {len(axles)}")
+    rear, front = axles
+    weight = float(model.body_subtreemass[chassis_id]) * gravity
+    share = {front: (x_com - rear) / (front - rear), rear: (front - x_com) / (front - rear)}
+    omega = 2.0 * math.pi * frequency
+    for body, bid, xi in zip(corners, corner_id, x, strict=True):
+        axle = round(float(xi), 3)
+        on_axle = sum(1 for v in x if round(float(v), 3) == axle)
+        sprung = share[axle] * weight / on_axle / gravity - float(model.body_subtreemass[bid])
+        if sprung <= 0:
+            raise UsageError(f"plant.suspension: corner {body.name!r} carries no sprung mass")
+        kept = [{f: getattr(j, f) for f in JOINT_FIELDS} for j in body.joints]
+        for joint in list(body.joints):
+            spec.delete(joint)
+        spring = body.add_joint()
+        spring.name, spring.type = f"{SUSPENSION}{body.name}", mujoco.mjtJoint.mjJNT_SLIDE
+        spring.axis = [0.0, 0.0, 1.0]  # the corner body's own z (upright in the reference pose)
+        spring.stiffness = [sprung * omega**2, 0.0, 0.0]  # linear spring and damper
+        spring.damping = [2.0 * damping * sprung * omega, 0.0, 0.0]
+        spring.springref = -gravity / omega**2
+        spring.limited, spring.range = mujoco.mjtLimited.mjLIMITED_TRUE, [-TRAVEL, TRAVEL]
+        for attrs in kept:
+            joint = body.add_joint()
+            for f, v in attrs.items():
+                setattr(joint, f, v)

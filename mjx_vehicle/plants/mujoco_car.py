@@ -30,24 +30,53 @@ from mjx_vehicle.plants.base import PLANTS, Plant
 from mjx_vehicle.plants.car_drive import DRIVETRAINS, Drivetrain, SteeringActuator, torque_drive
 from mjx_vehicle.plants.car_geometry import inspect_car
 from mjx_vehicle.plants.car_physics import CarPhysics, TyreModel
-from mjx_vehicle.plants.mjcf import build_spec, mujoco_warnings, resolve_xml
+from mjx_vehicle.plants.mjcf import build_spec, exclude_tyres, mujoco_warnings, resolve_xml
+from mjx_vehicle.plants.terrain import Terrain, TerrainSpec, floor_is_terrain
 from mjx_vehicle.tyres import TyreParams
 
 TYRES = ("contact", "magic-formula")
 DRIVES = ("differential", "locked")
 
-SCENARIO = {
+CLOCK = {
     "disturbance": {"mode": "road", "amplitude": [0.8, 0.8, 0.24]},
     "path": {"speed_scale": 1.6},
     "plant": {"friction": 0.5},
     "vehicle": {"delta_max": 0.55},
 }
-"""The MuJoCo study's default scenario (README, "The MuJoCo car"): the paper's δ(t) as a moving road
+"""``clock``: the MuJoCo study's first scenario (README, "The MuJoCo car"): the paper's δ(t) as a moving road
 at 0.8× its amplitude (A_θ/A_xy kept at 0.3), the paths driven 1.6× faster, a wet road (μ scale 0.5)
 and the controller's steering bound at the car's own lock (0.55 rad bicycle-equivalent for
 models/xml/car.xml's ±0.65 rad wheels). Chosen by the sweep in docs/results.md so that nominal MPPI's
 per-axis RMSE sits in the paper's 0.3–0.7 m on every path with no failure over 5 seeds, and part of
 the mismatch is the car's own (``mjx-vehicle mismatch``)."""
+
+CAR_ITSELF = {
+    "terrain": "hills",
+    "suspension": 1.5,
+    "drivetrain": "torque",
+    "power": 60_000.0,
+    "rolling_resistance": 0.012,
+    "drag_area": 0.65,
+    "steer_rate": 0.6,
+    "steer_lag": 0.08,
+}
+"""What makes the car a road car (docs/scenario.md, "The car's own mismatch"): 0.5 m hills 40 m
+apart (grades to 7.9%) on a 1.5 Hz suspension, a 60 kW engine driving the rear wheels through
+their torque, rolling resistance and drag, and an electric power steering that turns at most
+0.6 rad/s with an 80 ms lag."""
+
+CAR = {
+    "disturbance": {"enabled": False},
+    "path": CLOCK["path"],
+    "plant": {**CLOCK["plant"], **CAR_ITSELF},
+    "vehicle": CLOCK["vehicle"],
+}
+"""``car``: δ(t) off, the road car of :data:`CAR_ITSELF` on the ``clock`` scenario's wet road and speeds."""
+
+BOTH = {**CAR, "disturbance": CLOCK["disturbance"]}
+"""``both``: the ``car`` car on the ``clock`` scenario's moving road."""
+
+SCENARIOS = {"clock": CLOCK, "car": CAR, "both": BOTH}
 
 
 @dataclass(frozen=True)
@@ -79,6 +108,18 @@ class MujocoCarOptions:
             drive); ``torque`` — a is a force demand M·a on the driven wheels within ``power`` (W; 0:
             none) and brakes on every wheel; and the resistances, in either mode: C_rr and C_d·A (m²).
             A mid-size road car: ≈ 60–100 kW, C_rr ≈ 0.01–0.015, C_d·A ≈ 0.6–0.7 m².
+        suspension, suspension_damping: a spring and damper at each corner
+            (:func:`~mjx_vehicle.plants.mjcf.add_suspension`): the ride frequency (Hz; 0: the file's
+            car as it is, rigid unless the file says otherwise) and damping ratio. A road car: ≈ 1–1.5 Hz, 0.2–0.4.
+            A rigid car on a twisted surface (hills) stands on two wheels.
+        terrain, terrain_height, terrain_wavelength, terrain_slope, terrain_size, terrain_grid: the
+            ground (:mod:`~mjx_vehicle.plants.terrain`): "" — the file's floor (a height field if the
+            file makes it one); ``hills`` — h = A·cos(2πx/λ)·cos(2πy/λ) with A = ``terrain_height``
+            (m) and λ = ``terrain_wavelength`` (m); ``plane`` — level; or a map file (``.png``: grey
+            level × ``terrain_height``; ``.npy``: heights in m; first row the +y edge), ``terrain_size``
+            m either side of the origin along x. Every terrain is tilted by ``terrain_slope`` =
+            (∂h/∂x, ∂h/∂y), and built on a grid of ``terrain_grid`` m out to ±``terrain_size`` m. It
+            replaces the file's ``floor`` geom.
     """
 
     xml: str = ""
@@ -95,6 +136,21 @@ class MujocoCarOptions:
     power: float = 0.0
     rolling_resistance: float = 0.0
     drag_area: float = 0.0
+    suspension: float = 0.0
+    suspension_damping: float = 0.3
+    terrain: str = ""
+    terrain_height: float = 0.5
+    terrain_wavelength: float = 40.0
+    terrain_slope: tuple[float, float] = (0.0, 0.0)
+    terrain_size: float = 200.0
+    terrain_grid: float = 1.0
+
+    @property
+    def ground(self) -> TerrainSpec:
+        return TerrainSpec(
+            self.terrain, self.terrain_height, self.terrain_wavelength, tuple(self.terrain_slope),
+            self.terrain_size, self.terrain_grid,
+        )  # fmt: skip
 
     def __post_init__(self):
         if self.tyres not in TYRES:
@@ -110,9 +166,11 @@ class MujocoCarOptions:
                 raise UsageError(f"plant.{key} must be ≥ 0 (0 keeps the file's value), got {getattr(self, key)}")
         if self.drivetrain not in DRIVETRAINS:
             raise UsageError(f"plant.drivetrain must be one of {', '.join(DRIVETRAINS)}, got {self.drivetrain!r}")
-        for key in ("steer_rate", "steer_lag", "power", "rolling_resistance", "drag_area"):
+        for key in ("steer_rate", "steer_lag", "power", "rolling_resistance", "drag_area", "suspension"):
             if not (getattr(self, key) >= 0 and math.isfinite(getattr(self, key))):
                 raise UsageError(f"plant.{key} must be ≥ 0 (0: none), got {getattr(self, key)}")
+        if not all(math.isfinite(v) for v in (self.terrain_height, *self.terrain_slope)):
+            raise UsageError(f"plant.terrain_height and plant.terrain_slope must be finite, got {self.terrain_height}")
 
 
 @PLANTS.register(
@@ -120,7 +178,8 @@ class MujocoCarOptions:
     "MuJoCo multibody car (models/xml/car.xml or --plant-xml): Magic Formula or contact tyres, δ(t) as "
     "a moving road or a chassis wrench",
     options=MujocoCarOptions,
-    scenario=SCENARIO,
+    scenarios=SCENARIOS,
+    default_scenario="clock",
 )
 class MujocoCarPlant(Plant):
     """A car from an MJCF file that follows the naming contract (``models/xml/README.md``).
@@ -142,11 +201,17 @@ class MujocoCarPlant(Plant):
         self.xml = resolve_xml(options.xml)
         with mujoco_warnings() as notes:  # shown once the car is known to be good (below)
             spec = build_spec(options)
+            ground = Terrain.build(options.ground)
+            if ground is not None:
+                ground.install(spec)
+            if options.tyres == "magic-formula" and (ground is not None or floor_is_terrain(spec)):
+                exclude_tyres(spec)  # the tyres carry the car on a terrain themselves (CarPhysics)
             try:
                 self.model = spec.compile()
             except ValueError as exc:  # MuJoCo's compiler: a bad value, a missing asset, a repeated name
                 raise UsageError(f"cannot compile plant xml {self.xml}: {' '.join(str(exc).split())}") from None
         self.geometry = inspect_car(self.model, params.dt, str(self.xml))
+        self.terrain = Terrain.from_model(self.model)  # as MuJoCo holds it: the heights its contacts see
         if options.drivetrain == "torque":
             torque_drive(self.model, self.geometry)
         if disturbance.enabled and disturbance.mode == "road" and options.tyres != "magic-formula":
@@ -160,7 +225,7 @@ class MujocoCarPlant(Plant):
             self.tyres = TyreModel(TyreParams.from_commonroad(2), mu=mu, relaxation=options.relaxation)
         self.physics = self._physics(1, 1)
         # a floor that is a height field (or anything but planes) makes the dynamics depend on the pose
-        self.pose_invariant = not (self.model.geom_type == mujoco.mjtGeom.mjGEOM_HFIELD).any()
+        self.pose_invariant = self.terrain is None
         for note in notes:
             warnings.warn(f"plant xml {self.xml}: MuJoCo: {note}", RuntimeWarning, stacklevel=2)
 
@@ -171,7 +236,7 @@ class MujocoCarPlant(Plant):
         drivetrain = Drivetrain(o.drivetrain, o.power, o.rolling_resistance, o.drag_area)
         return CarPhysics(
             self.model, self.geometry, self.params, self.disturbance, self.tyres, differential, nsim, nthread,
-            steering, drivetrain,
+            steering, drivetrain, self.terrain,
         )  # fmt: skip
 
     @property
