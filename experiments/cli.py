@@ -235,13 +235,15 @@ def cmd_study(args) -> int:
     from mjx_vehicle.gl import select_gl
 
     select_gl(args.gl)  # before anything imports mujoco; spawned workers inherit it
-    from experiments.config import load_config
+    from experiments.config import load_config, plant_of
     from experiments.study.run import run_study
 
     cfg = _resolve(args)
-    plant_configs = {
-        p: load_config(args.preset, args.config, args.set, flags=_flags(args), plant=p) for p in cfg.study.plants
-    }
+    plant_configs = {}
+    for key in cfg.study.keys:  # each plant (in each of the study's scenarios it has) resolved on its own
+        plant, scenario = plant_of(key)
+        flags = {**_flags(args), **({"scenario": scenario} if scenario else {})}
+        plant_configs[key] = load_config(args.preset, args.config, args.set, flags=flags, plant=plant)
     run_study(
         cfg,
         args.out,

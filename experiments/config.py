@@ -76,6 +76,11 @@ class StudyConfig:
       friction or a speed the models were not trained on), every controller, ``other_seeds``
       (skipped when the plant is not in ``plants``).
 
+    ``scenarios``: the plants' named scenarios to run (``mjx-vehicle list``); each plant that has
+    any of them runs once per scenario, as the plant ``PLANT@SCENARIO`` of the tables and file
+    names; a plant with none of them (the kinematic plant), and every plant when the list is empty,
+    runs once in its default scenario, under its own name.
+
     ``other_seeds`` (empty: no other-path, CSV-path or variant episodes) is a list of its own so
     that Table II's seeds at the paper's phase do not multiply every transfer cell; with
     ``paper_seeds`` empty nothing runs at the paper's phase.
@@ -89,6 +94,7 @@ class StudyConfig:
 
     plants: tuple[str, ...] = ("kinematic", "mujoco-car")
     paths: tuple[str, ...] = ("ellipse", "sine", "figure8")
+    scenarios: tuple[str, ...] = ()
     controllers: tuple[str, ...] = ("mppi", "dob-mppi", "oracle-mppi", "mujoco-mppi")
     residuals: tuple[str, ...] = ()
     seeds: tuple[int, ...] = (0, 1, 2)
@@ -110,6 +116,7 @@ class StudyConfig:
                 raise UsageError(f"study.{key} must not be empty")
         for key in (
             "plants",
+            "scenarios",
             "paths",
             "controllers",
             "residuals",
@@ -131,6 +138,37 @@ class StudyConfig:
             plant, sep, setting = spec.partition(":")
             if not sep or not plant or "=" not in setting:
                 raise UsageError(f"study.variants entries are 'PLANT:section.key=value', got {spec!r}")
+        if any(SCENARIO_SEP in p for p in self.plants):
+            raise UsageError(
+                f"study.plants are plant names; pick scenarios with study.scenarios, got {list(self.plants)}"
+            )
+
+    def on_paper_protocol(self, key: str) -> bool:
+        """Whether the plant of ``key`` (a name or ``PLANT@SCENARIO``) is in ``paper_protocol``."""
+        return plant_of(key)[0] in self.paper_protocol
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """The study's plants as its tables name them: ``PLANT@SCENARIO`` for each of
+        ``scenarios`` a plant has, else the plant's name (its default scenario)."""
+        keys = []
+        for plant in self.plants:
+            own = PLANTS.entry(plant).scenarios if plant in PLANTS else {}
+            chosen = [s for s in self.scenarios if s in own]
+            keys += [f"{plant}{SCENARIO_SEP}{s}" for s in chosen] or [plant]
+        unused = [s for s in self.scenarios if not any(k.endswith(f"{SCENARIO_SEP}{s}") for k in keys)]
+        if unused:
+            raise UsageError(f"study.scenarios: no plant of the study has the scenario {unused[0]!r}")
+        return tuple(keys)
+
+
+SCENARIO_SEP = "@"
+
+
+def plant_of(key: str) -> tuple[str, str]:
+    """A study's plant key (:attr:`StudyConfig.keys`) as (plant name, scenario name or "")."""
+    name, _, scenario = key.partition(SCENARIO_SEP)
+    return name, scenario
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ def load_study(root: Path):
             raise UsageError(f"{root} is not a whole study: cannot read {file.relative_to(root)} ({exc})") from None
 
     cfg = loads(text(cfg_file))
-    plant_configs = {p: loads(text(root / "configs" / f"{p}.toml")) for p in cfg.study.plants}
+    plant_configs = {p: loads(text(root / "configs" / f"{p}.toml")) for p in cfg.study.keys}
     return cfg, plan(cfg, plant_configs), Store(root, root / "models"), plant_configs
 
 

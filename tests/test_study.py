@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mjx_vehicle.errors import UsageError
+
 REPO = Path(__file__).resolve().parents[1]
 
 # A study small enough for the default suite: kinematic plant, two paths, 2 s episodes, K = 64,
@@ -269,6 +271,34 @@ def _kill_when(cmd: list[str], out: Path, env: dict, ready) -> dict[str, tuple[i
         proc.wait()
         proc.stderr.close()
     return finished_units(out)
+
+
+def test_a_study_runs_a_plant_in_each_of_its_scenarios(cli, tmp_path):
+    from experiments.config import StudyConfig, loads
+
+    study = StudyConfig(plants=("kinematic", "mujoco-car"), scenarios=("car", "both"))
+    assert study.keys == ("kinematic", "mujoco-car@car", "mujoco-car@both")  # the kinematic plant has none
+    assert StudyConfig(plants=("kinematic", "mujoco-car")).keys == ("kinematic", "mujoco-car")
+    with pytest.raises(UsageError, match="no plant of the study has the scenario 'moon'"):
+        _ = StudyConfig(scenarios=("car", "moon")).keys
+    with pytest.raises(UsageError, match="study.plants are plant names"):
+        StudyConfig(plants=("mujoco-car@car",))
+    out = tmp_path / "study"
+    code, _, err = cli(
+        "study", *NO_LEARNING, "--duration", "0.5", "--set", "mppi.num_samples=32", "--set", "mppi.horizon=8",
+        "--set", "study.plants=['mujoco-car']", "--set", "study.scenarios=['clock','car']",
+        "--set", "study.paths=['sine']", "--set", "study.controllers=['mppi']", "--set", "study.seeds=[0]",
+        "--out", out,
+    )  # fmt: skip
+    assert code == 0, err
+    names = sorted(p.stem for p in (out / "episodes").glob("*.json"))
+    assert names == ["mujoco-car@car_sine_mppi_s0", "mujoco-car@clock_sine_mppi_s0"]
+    car = loads((out / "configs" / "mujoco-car@car.toml").read_text())
+    clock = loads((out / "configs" / "mujoco-car@clock.toml").read_text())
+    assert (car.scenario, car.disturbance.enabled, car.plant.options.terrain) == ("car", False, "hills")
+    assert (clock.scenario, clock.disturbance.mode, clock.plant.options.terrain) == ("clock", "road", "")
+    rows = json.loads((out / "summary.json").read_text())["table"]
+    assert {r["plant"] for r in rows} == {"mujoco-car@car", "mujoco-car@clock"}
 
 
 def test_kill_9_after_finished_units_then_resume_reuses_them_and_gives_the_same_tables(tmp_path):

@@ -237,3 +237,15 @@ def test_overlays_are_drawn_above_the_ground():
     raised = above_ground(Terrain.from_model(car.model), points, 0.03)
     assert np.allclose(raised[:, 2], car.terrain.height(points[:, 0], points[:, 1]) + 0.03)
     assert np.allclose(above_ground(None, points, 0.03)[:, 2], 0.03)
+
+
+@pytest.mark.parametrize("scenario", ["clock", "car", "both"])
+def test_someone_elses_car_runs_under_every_scenario(scenario):
+    from experiments.config import load_config
+    from experiments.runner import run_config
+
+    overrides = [f"plant.xml='{OTHER_CAR}'", "duration=3.0", "mppi.num_samples=64", "path.name='sine'"]
+    cfg = load_config("quick", overrides=overrides, flags={"scenario": scenario}, plant="mujoco-car")
+    assert cfg.scenario == scenario and (cfg.plant.options.terrain == "hills") == (scenario != "clock")
+    log, metrics = run_config(cfg)
+    assert not metrics["failed"] and np.isfinite(log.state).all() and metrics["cross_track_rmse"] < 1.0

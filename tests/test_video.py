@@ -230,3 +230,40 @@ def test_a_plant_without_a_scene_is_drawn_with_the_car_posed_at_its_states(tmp_p
     frames = decode(video, width=W, height=H).astype(int)
     assert frames.shape[0] == 30 and frames.mean() > 20
     assert np.abs(frames[0] - frames[-1]).mean() > 1.0  # the car moves along the path
+
+
+TERRAIN_PICTURE = """
+import mujoco, numpy as np
+from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.disturbance import Disturbance
+from mjx_vehicle.plants.mujoco_car import MujocoCarOptions, MujocoCarPlant
+for slope in ((0.0, 0.05), (0.05, 0.0)):
+    car = MujocoCarPlant(VehicleParams(), Disturbance(enabled=False),
+                         MujocoCarOptions(terrain="plane", terrain_slope=slope, terrain_size=30.0))
+    car.reset(0, np.zeros(5))
+    model, data = car.renderable
+    renderer = mujoco.Renderer(model, 120, 160)
+    renderer.update_scene(data, camera="top")
+    img = renderer.render().astype(float).mean(-1)
+    renderer.update_scene(data, camera="chase")
+    near = renderer.render().astype(float).mean(-1)[-20:].mean()  # the ground just behind the car
+    renderer.close()
+    print(img[:20].mean(), img[-20:].mean(), img[:, :20].mean(), img[:, -20:].mean(), near)
+"""
+
+
+def test_the_terrain_is_drawn_tinted_by_height_the_right_way_up():
+    """The top camera looks down with +y up the picture: the ground's tint (green low, tan high)
+    must brighten towards +y on a plane rising along y, and towards +x on one rising along x; and
+    the whole ground is drawn (the camera's clipping planes follow the car's scale, not the
+    terrain's)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PYOPENGL_PLATFORM", "DISPLAY")}
+    env["MUJOCO_GL"] = "egl"
+    proc = subprocess.run([sys.executable, "-c", TERRAIN_PICTURE], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    (top, bottom, left, right, near), (top2, bottom2, left2, right2, near2) = (
+        [float(v) for v in line.split()] for line in proc.stdout.strip().splitlines()
+    )
+    assert top > bottom + 20 and abs(left - right) < 5
+    assert right2 > left2 + 20 and abs(top2 - bottom2) < 5
+    assert min(near, near2) > 40  # drawn, not clipped to black

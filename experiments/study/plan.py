@@ -10,7 +10,7 @@ from pathlib import Path as FilePath
 
 from controllers.families.learned import residual_kind
 from controllers.registry import CONTROLLERS, NOMINAL, ControllerConfig
-from experiments.config import Config, StudyConfig, dumps, with_setting
+from experiments.config import Config, StudyConfig, dumps, plant_of, with_setting
 from experiments.study.vocabulary import (
     PAPER,
     PAPER_MODEL,
@@ -30,8 +30,9 @@ from mjx_vehicle.plants import PLANTS
 
 
 def applies(controller: str, plant: str) -> bool:
-    """Whether ``controller`` can drive ``plant`` (what its registration ``requires`` the plant offers)."""
-    return all(PLANTS.get(plant).offers(r) for r in CONTROLLERS.entry(controller).requires)
+    """Whether ``controller`` can drive ``plant`` (a study's plant key: what the controller's
+    registration ``requires`` the plant offers)."""
+    return all(PLANTS.get(plant_of(plant)[0]).offers(r) for r in CONTROLLERS.entry(controller).requires)
 
 
 def seeds_of(study: StudyConfig, controller: str) -> tuple[int, ...]:
@@ -43,7 +44,7 @@ def paper_phase_seeds(study: StudyConfig, plant: str) -> tuple[int, ...]:
     """The seeds of ``plant``'s runs at the paper's phase: Table II's ``paper_seeds`` where the
     paper model is trained, else ``other_seeds`` (there the phase is one the transfer model never
     saw: a transfer cell, (a′)); none on any plant when ``paper_seeds`` is empty."""
-    return study.paper_seeds if plant in study.paper_protocol else other_seeds(study)
+    return study.paper_seeds if study.on_paper_protocol(plant) else other_seeds(study)
 
 
 def other_seeds(study: StudyConfig) -> tuple[int, ...]:
@@ -100,8 +101,8 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
         path_configs[stem] = {"name": stem, "file": file}
     learned = [c for c in study.controllers if needs[c]]
     trainings: dict[tuple[str, str, str, str], Training] = {}
-    for plant in study.plants:
-        protocols = (TRANSFER_MODEL, PAPER_MODEL) if plant in study.paper_protocol else (TRANSFER_MODEL,)
+    for plant in study.keys:
+        protocols = (TRANSFER_MODEL, PAPER_MODEL) if study.on_paper_protocol(plant) else (TRANSFER_MODEL,)
         for path in study.paths:
             for kind in (k for k in study.residuals if k in needs.values()):  # only what a controller uses
                 for protocol in protocols:
@@ -121,7 +122,7 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
         ec = dataclasses.replace(ec, seed=seed)
         key = ""
         if needs[controller]:
-            own = evaluation == PAPER and not trained_on and plant in study.paper_protocol
+            own = evaluation == PAPER and not trained_on and study.on_paper_protocol(plant)
             model = model or (PAPER_MODEL if own else TRANSFER_MODEL)  # the paper's protocol at its phase
             training = trainings[(plant, trained_on or path, needs[controller], model)]
             key, trained_on = training.key, trained_on or path
@@ -129,13 +130,13 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
         ep = Episode(plant, path, controller, seed, evaluation, trained_on, ec, key, model)
         episodes[ep.name] = ep
 
-    for plant in study.plants:
+    for plant in study.keys:
         usable = [c for c in study.controllers if applies(c, plant)]
         for path in study.paths:
             for c in usable:
                 for s in seeds_of(study, c):
                     add(plant, path, c, s, PHASES)
-                    if needs[c] and plant in study.paper_protocol:  # the paper's model off its phase
+                    if needs[c] and study.on_paper_protocol(plant):  # the paper's model off its phase
                         add(plant, path, c, s, PHASES, model=PAPER_MODEL)
             for c in (c for c in usable if c not in study.reduced):
                 for s in paper_phase_seeds(study, plant):
@@ -150,7 +151,7 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
                     for trained_on in (p for p in study.paths if p != path):
                         for s in other_seeds(study):
                             add(plant, path, c, s, PAPER, trained_on)
-        for spec in (v for v in study.variants if v.partition(":")[0] == plant):
+        for spec in (v for v in study.variants if v.partition(":")[0] == plant_of(plant)[0]):
             for path in study.paths:
                 for c in (c for c in usable if c not in study.reduced):
                     for s in other_seeds(study):
@@ -158,12 +159,12 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
 
     videos: dict[str, Video] = {}
     if study.videos and learned:
-        for plant in (p for p in study.plants if paper_phase_seeds(study, p)):  # no scene: the car posed
+        for plant in (p for p in study.keys if paper_phase_seeds(study, p)):  # no scene: the car posed
             seed = paper_phase_seeds(study, plant)[0]
             for path in study.paths:
                 names = tuple(
                     episode_name(plant, path, c, seed, PAPER, path if c != NOMINAL else "",
-                                 PAPER_MODEL if plant in study.paper_protocol else TRANSFER_MODEL)
+                                 PAPER_MODEL if study.on_paper_protocol(plant) else TRANSFER_MODEL)
                     for c in (NOMINAL, learned[0])
                 )  # fmt: skip
                 if all(n in episodes for n in names):

@@ -6,7 +6,7 @@ import dataclasses
 import sys
 from pathlib import Path as FilePath
 
-from experiments.config import Config
+from experiments.config import Config, plant_of
 from experiments.runner import build_parts, build_path
 from experiments.study.executors import make_executor
 from experiments.study.plan import plan
@@ -31,7 +31,9 @@ def run_study(
     configs (``load_config(..., plant=P)``: each plant's default scenario beneath the user's keys).
     ``models``: the trained-model cache (default ``out/models``), shared between studies."""
     out = FilePath(out)
-    plant_configs = plant_configs or {p: dataclasses.replace(cfg, plant=cfg.plant.switch(p)) for p in cfg.study.plants}
+    plant_configs = plant_configs or {
+        p: dataclasses.replace(cfg, plant=cfg.plant.switch(plant_of(p)[0])) for p in cfg.study.keys
+    }
     plan_ = plan(cfg, plant_configs)
     for ep in plan_.episodes.values():  # validate every part before anything runs or is written
         if not ep.training:

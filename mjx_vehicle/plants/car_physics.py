@@ -422,24 +422,25 @@ class CarPhysics:
         forward, left, down, normal = self._wheel_frames()
         contact = centre + w.radius[:, None] * down
         cvel = self.bound("cvel")[:, w.bodies]
+        spin = cvel[..., :3]
         com = self.bound("subtree_com")[:, self.root][:, None]
-        arms = np.stack((centre, contact)) - com  # [2, nsim, W, 3]
-        v = cvel[..., 3:] + _cross(np.broadcast_to(cvel[..., :3], arms.shape), arms)
+        v_centre = cvel[..., 3:] + _cross(spin, centre - com)
+        v_contact = v_centre + _cross(spin, contact - centre)
         if self.road:
             road = self.road_velocity(contact, t)
             if normal is not None:  # the road moves along the ground
                 road = road - np.sum(road * normal, -1, keepdims=True) * normal
-            v = v - road
+            v_centre, v_contact = v_centre - road, v_contact - road
         out = {
             "contact": contact,
             "forward": forward,
             "left": left,
-            "vcx": np.sum(v[0] * forward, -1),
-            "vsx": np.sum(v[1] * forward, -1),
-            "vsy": np.sum(v[1] * left, -1),
+            "vcx": np.sum(v_centre * forward, -1),
+            "vsx": np.sum(v_contact * forward, -1),
+            "vsy": np.sum(v_contact * left, -1),
         }
         if normal is not None:  # on a terrain: the ground's normal, the centre's velocity
-            out["normal"], out["centre_velocity"] = normal, v[0]
+            out["normal"], out["centre_velocity"] = normal, v_centre
         return out
 
     def _radial_load(self, k: dict) -> np.ndarray:

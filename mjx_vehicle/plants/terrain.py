@@ -117,6 +117,8 @@ class Terrain:
             raise UsageError(
                 f"plant.terrain replaces the ground: the plant xml needs a world geom named {FLOOR!r} or one plane"
             )
+        if not np.isfinite(spec.stat.extent):  # the car's own scale: the camera's clipping planes follow it
+            spec.stat.extent = spec.compile().stat.extent
         lo, hi = float(self.heights.min()), float(self.heights.max())
         span = max(hi - lo, 1e-6)
         field = spec.add_hfield()
@@ -124,10 +126,39 @@ class Terrain:
         field.nrow, field.ncol = self.heights.shape
         field.size = [self.half[0], self.half[1], span, BASE_DEPTH]
         field.userdata = ((self.heights - lo) / span).ravel().tolist()
+        texture = spec.add_texture()
+        texture.name, texture.type = HFIELD, mujoco.mjtTexture.mjTEXTURE_2D
+        image = self.shaded()
+        texture.height, texture.width, texture.nchannel = image.shape
+        texture.data = image.tobytes()
+        material = spec.add_material()
+        material.name, material.texuniform, material.texrepeat = HFIELD, False, [1.0, 1.0]
+        material.textures = ["", HFIELD] + [""] * (mujoco.mjtTextureRole.mjNTEXROLE - 2)  # the RGB role
         floor = floors[0]
         floor.type = mujoco.mjtGeom.mjGEOM_HFIELD
-        floor.hfieldname = HFIELD
+        floor.hfieldname, floor.material = HFIELD, HFIELD
         floor.pos = [0.0, 0.0, lo]
+
+    def shaded(self, line: float = 10.0) -> np.ndarray:
+        """The ground's picture ``[nrow, ncol, 3]`` uint8, one texel per grid point: a green (low) to
+        tan (high) tint of the height, shaded by the slope under a light from the north-west, with
+        darker lines every ``line`` m so that motion and scale show. Row 0 is the +y edge."""
+        lo, hi = float(self.heights.min()), float(self.heights.max())
+        level = (self.heights - lo) / (hi - lo) if hi > lo else np.zeros_like(self.heights)
+        low, high = np.array([0.30, 0.42, 0.26]), np.array([0.66, 0.58, 0.42])
+        rgb = low + level[..., None] * (high - low)
+        g = self._grad
+        n = np.concatenate((-g, np.ones(g.shape[:-1] + (1,))), -1)
+        n /= np.linalg.norm(n, axis=-1, keepdims=True)
+        light = np.array([-0.4, 0.4, 0.82]) / np.linalg.norm([-0.4, 0.4, 0.82])
+        rgb *= (0.55 + 0.6 * np.clip(n @ light, 0.0, 1.0))[..., None]
+        nrow, ncol = self.heights.shape
+        xs = np.linspace(-self.half[0], self.half[0], ncol) + self.offset[0]
+        ys = np.linspace(-self.half[1], self.half[1], nrow) + self.offset[1]
+        near = lambda v, step: np.abs(v - step * np.round(v / step)) < 0.5 * step_of(v)  # noqa: E731
+        step_of = lambda v: abs(v[1] - v[0]) if len(v) > 1 else 1.0  # noqa: E731
+        rgb[near(ys, line)[:, None] | near(xs, line)[None, :]] *= 0.7
+        return np.ascontiguousarray((np.clip(rgb, 0.0, 1.0) * 255).astype(np.uint8)[::-1])
 
     # ------------------------------------------------------------------------------ queries
 

@@ -30,7 +30,7 @@ def write_figures(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
     from mjx_vehicle.plotting import plot_error_boxes, plot_error_over_time, plot_rate_densities, plot_trajectory
 
     study, figures, written = cfg.study, store.out / "figures", []
-    for plant in study.plants:
+    for plant in study.keys:
         boxes: dict[str, dict] = {}
         rates: dict[str, list] = defaultdict(list)
         paper_rates: dict[str, list] = defaultdict(list)

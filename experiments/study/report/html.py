@@ -50,7 +50,7 @@ def report_html(
         "<!doctype html><html><head><meta charset='utf-8'><title>mjx-vehicle study</title>",
         f"<style>{CSS}</style><script>{CHECK}</script></head><body>",
         "<h1>mjx-vehicle study</h1>",
-        f"<p>Plants: {_list(cfg.study.plants)}; paths: {_list(cfg.study.paths)}; "
+        f"<p>Plants: {_list(cfg.study.keys)}; paths: {_list(cfg.study.paths)}; "
         f"controllers: {_list(cfg.study.controllers)}; residuals: {_list(cfg.study.residuals) or 'none'}; "
         f"{len(cfg.study.seeds)} unseen-phase seeds, {len(cfg.study.paper_seeds)} at the paper's phase (Table II), "
         f"{len(cfg.study.other_seeds)} for the other cells at the paper's phase. "

@@ -57,7 +57,7 @@ def table2(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
     head = ["Plant", "Trajectory", "Method", "X Error (m)", "Y Error (m)", "Yaw Error (rad)", "Runs"]
     body = []
     methods = [c for c in (NOMINAL, ICODE) if c in study.controllers]
-    for plant in study.plants:
+    for plant in study.keys:
         for path in study.paths:
             title = PATH_TITLES.get(path, path)
             if plant == PAPER_PLANT and path in PAPER_TABLE_II:
@@ -69,7 +69,7 @@ def table2(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
             for evaluation, label in ((PAPER, "paper's phase"), (PHASES, "unseen phases")):
                 for c in methods:
                     learned = residual_kind(c) is not None
-                    paper_model = evaluation == PAPER and plant in study.paper_protocol
+                    paper_model = evaluation == PAPER and study.on_paper_protocol(plant)
                     r = find_row(
                         rows,
                         plant=plant,
