@@ -89,7 +89,10 @@ class StudyConfig:
     plant, ``mujoco-mppi`` on MJCF plants). The expensive ones listed in ``reduced`` run only the
     seeds ``reduced_seeds`` of the unseen realisations (the tables say how many). ``videos``: one
     video per plant and path, nominal MPPI beside the first learned controller (a plant with no
-    scene is drawn with the MuJoCo car posed at its logged states).
+    scene is drawn with the MuJoCo car posed at its logged states). ``decomposition``: (fit laps,
+    test laps) of the mismatch decomposition (``mjx-vehicle mismatch``'s) of each plant and path a
+    learned controller runs on, shown beside its rows — the ceiling of a state-only residual there;
+    0 fit laps: none.
     """
 
     plants: tuple[str, ...] = ("kinematic", "mujoco-car")
@@ -108,6 +111,7 @@ class StudyConfig:
     reduced: tuple[str, ...] = ("mujoco-mppi",)
     reduced_seeds: tuple[int, ...] = (0,)
     videos: bool = True
+    decomposition: tuple[int, int] = (6, 2)
 
     def __post_init__(self):
         for key in ("plants", "paths", "controllers", "seeds", "reduced_seeds"):
@@ -129,6 +133,9 @@ class StudyConfig:
             values = getattr(self, key)
             if len(set(values)) != len(values):
                 raise UsageError(f"study.{key} has duplicates: {list(values)}")
+        fit, test = self.decomposition
+        if fit < 0 or (fit > 0 and test < 1):
+            raise UsageError(f"study.decomposition is [fit laps ≥ 0, test laps ≥ 1], got {list(self.decomposition)}")
         evaluation_seeds = (*self.seeds, *self.reduced_seeds, *self.paper_seeds, *self.other_seeds)
         if any(s < 0 for s in (*evaluation_seeds, self.train_seed)):
             raise UsageError("study seeds must be ≥ 0")

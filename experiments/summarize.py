@@ -45,10 +45,13 @@ def summarize(root: Path) -> str:
 
     cfg, plan_, store, _ = load_study(root)
     rows = aggregate(plan_, store)
-    return "\n".join(
-        f"## {title}\n\n" + markdown(*make(cfg, rows))
-        for title, make in (("Table II", table2), ("Transfer", transfer_table), ("All controllers", full_table))
+    decompositions = {(d.plant, d.path): store.decomposition(n) for n, d in plan_.decompositions.items()}
+    tables = (
+        ("Table II", table2(cfg, rows)),
+        ("Transfer", transfer_table(cfg, rows, decompositions)),
+        ("All controllers", full_table(cfg, rows)),
     )
+    return "\n".join(f"## {title}\n\n" + markdown(*table) for title, table in tables)
 
 
 def _trained(root: Path):

@@ -33,6 +33,7 @@ TINY = (
     "--set", "study.residuals=['icode']", "--set", "study.seeds=[0,1]", "--set", "study.paper_seeds=[0]",
     "--set", "study.csv_paths=['paths/lane_change.csv']", "--set", "study.variants=[]",
     "--set", "study.videos=false",  # videos: tests/test_video.py and the slow browser test
+    "--set", "study.decomposition=[2,1]",
 )  # fmt: skip
 NO_LEARNING = (
     "--duration", "1.0", "--set", "mppi.num_samples=64", "--set", "mppi.horizon=10",
@@ -81,6 +82,13 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     for evaluation in ("(a) trained δ(t)", "(b) unseen δ(t)", "(b′) the paper's model", "(c) path not trained on"):
         assert evaluation in transfer
     assert "÷ dob-mppi" in transfer and "lane_change" in transfer
+    # the decomposition of each plant and path, beside every learned row (none on the CSV path)
+    assert "State / clock share" in transfer and "decomposition.md" in t
+    decompositions = json.loads((out / "summary.json").read_text())["decompositions"]
+    assert sorted(decompositions) == ["kinematic_ellipse", "kinematic_sine"]
+    for d in decompositions.values():
+        assert d["windows"] > 0 and abs(d["clock_share"] - 1.0) < 0.05  # the kinematic plant: δ(t) is all of it
+        assert f"{d['state_share']:.2f} / {d['clock_share']:.2f}" in transfer
     assert "better than the observer in" in t["where_icode_loses.md"]
     for stem in ("trajectories_kinematic_ellipse", "error_kinematic_sine", "boxplot_kinematic", "kde_kinematic"):
         assert (out / "figures" / f"{stem}.png").stat().st_size > 5000

@@ -16,6 +16,7 @@ from experiments.study.vocabulary import (
     PAPER_MODEL,
     PHASES,
     TRANSFER_MODEL,
+    Decomposition,
     Episode,
     Plan,
     Training,
@@ -170,4 +171,11 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
                 if all(n in episodes for n in names):
                     v = Video(plant, path, names, (NOMINAL, learned[0]))
                     videos[v.name] = v
-    return Plan({t.key: t for t in trainings.values()}, episodes, videos, path_configs)
+    decompositions: dict[str, Decomposition] = {}
+    if learned and study.decomposition[0] > 0:
+        for plant in study.keys:
+            for path in study.paths:
+                cfg_ = with_phase(with_path(plant_configs[plant], path_configs[path]), False)
+                d = Decomposition(plant, path, tuple(study.decomposition), cfg_)
+                decompositions[d.name] = d
+    return Plan({t.key: t for t in trainings.values()}, episodes, videos, path_configs, decompositions)

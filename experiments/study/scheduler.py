@@ -11,14 +11,14 @@ from dataclasses import dataclass
 
 from experiments.config import Config, dumps
 from experiments.study.store import Store
-from experiments.study.units import episode_unit, train_unit, unit_error, video_unit
+from experiments.study.units import decomposition_unit, episode_unit, train_unit, unit_error, video_unit
 from experiments.study.vocabulary import Plan, with_path
 from mjx_vehicle.io import json_dumps
 
 
 @dataclass
 class Unit:
-    kind: str  # train | episode | video
+    kind: str  # train | episode | video | decomposition
     name: str
     needs: tuple[tuple[str, str], ...]  # (kind, name) of the units whose files it reads
     task: Callable[[], tuple[Callable, tuple]]  # → (function, arguments), called once its needs are done
@@ -48,6 +48,8 @@ def make_units(plan_: Plan, store: Store, plant_configs: dict[str, Config], epoc
             return video_unit, (dumps(cfg), logs)
 
         units.append(Unit("video", name, tuple(("episode", e) for e in v.episodes), vtask))
+    for name, d in plan_.decompositions.items():
+        units.append(Unit("decomposition", name, (), lambda d=d: (decomposition_unit, (dumps(d.config), *d.laps))))
     return units
 
 

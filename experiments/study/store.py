@@ -88,11 +88,18 @@ class Store:
         if kind == "episode":
             npz = self.out / "episodes" / f"{name}.npz"
             return self.metrics(name) is not None and npz.is_file() and zipfile.is_zipfile(npz)
+        if kind == "decomposition":
+            return self.decomposition(name) is not None
         video = self.out / "videos" / f"{name}.mp4"
         return video.is_file() and video.stat().st_size > 0
 
     def error_file(self, kind: str, name: str) -> FilePath:
-        folder = {"train": self.models, "episode": self.out / "episodes", "video": self.out / "videos"}[kind]
+        folder = {
+            "train": self.models,
+            "episode": self.out / "episodes",
+            "video": self.out / "videos",
+            "decomposition": self.out / "decompositions",
+        }[kind]
         return folder / f"{name}.error.json"
 
     def error(self, kind: str, name: str) -> str | None:
@@ -117,9 +124,18 @@ class Store:
                 tmp.write_bytes(files["episode.npz"])
             with atomic_path(folder / f"{name}.json") as tmp:  # last: marks the episode done
                 tmp.write_bytes(files["metrics.json"])
+        elif kind == "decomposition":
+            (self.out / "decompositions").mkdir(exist_ok=True)
+            with atomic_path(self.out / "decompositions" / f"{name}.json") as tmp:
+                tmp.write_bytes(files["decomposition.json"])
         else:
             with atomic_path(self.out / "videos" / f"{name}.mp4") as tmp:
                 tmp.write_bytes(files["video.mp4"])
+
+    def decomposition(self, name: str) -> dict | None:
+        """A finished decomposition (``decompositions/NAME.json``), or None."""
+        d = _json(self.out / "decompositions" / f"{name}.json")
+        return d if isinstance(d, dict) and "state_share" in d and "clock_share" in d else None
 
     def metrics(self, name: str) -> dict | None:
         """A finished episode's metrics, or None when it has none (or they are damaged)."""

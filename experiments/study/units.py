@@ -51,6 +51,18 @@ def episode_unit(cfg_text: str, model: bytes | None = None) -> dict[str, bytes]:
         return unit_error(exc)
 
 
+def decomposition_unit(cfg_text: str, fit_laps: int, test_laps: int) -> dict[str, bytes]:
+    """The mismatch decomposition of one plant and path (``experiments.decomposition``):
+    ``decomposition.json`` (or ``error.json``)."""
+    try:
+        from experiments.decomposition import decompose
+
+        cfg = loads(cfg_text)
+        return {"decomposition.json": json_dumps(decompose(cfg, cfg.mppi.horizon, fit_laps, test_laps)).encode()}
+    except Exception as exc:
+        return unit_error(exc)
+
+
 def video_unit(cfg_text: str, logs: dict[str, bytes]) -> dict[str, bytes]:
     """Render the episodes ``logs`` (label → ``episode.npz`` bytes) side by side; ``video.mp4``.
     The GL backend is ``MUJOCO_GL`` as this process imported MuJoCo (the CLI sets it before

@@ -108,6 +108,20 @@ class Video:
         return f"{self.plant}_{self.path}"
 
 
+@dataclass(frozen=True)
+class Decomposition:
+    """The mismatch decomposition of one plant and path (``experiments.decomposition``)."""
+
+    plant: str
+    path: str
+    laps: tuple[int, int]  # fit laps, test laps
+    config: Config = field(compare=False)
+
+    @property
+    def name(self) -> str:
+        return f"{self.plant}_{self.path}"
+
+
 @dataclass
 class Plan:
     """Every unit of a study, in the order they are listed in the tables."""
@@ -116,6 +130,7 @@ class Plan:
     episodes: dict[str, Episode]
     videos: dict[str, Video]
     path_configs: dict[str, dict]  # path name → [path] fields (built-in names and CSV stems)
+    decompositions: dict[str, Decomposition] = field(default_factory=dict)
 
 
 def with_path(cfg: Config, fields: dict) -> Config:

@@ -148,16 +148,18 @@ class Terrain:
         low, high = np.array([0.30, 0.42, 0.26]), np.array([0.66, 0.58, 0.42])
         rgb = low + level[..., None] * (high - low)
         g = self._grad
-        n = np.concatenate((-g, np.ones(g.shape[:-1] + (1,))), -1)
+        n = np.concatenate((-g, np.ones((*g.shape[:-1], 1))), -1)
         n /= np.linalg.norm(n, axis=-1, keepdims=True)
         light = np.array([-0.4, 0.4, 0.82]) / np.linalg.norm([-0.4, 0.4, 0.82])
         rgb *= (0.55 + 0.6 * np.clip(n @ light, 0.0, 1.0))[..., None]
         nrow, ncol = self.heights.shape
         xs = np.linspace(-self.half[0], self.half[0], ncol) + self.offset[0]
         ys = np.linspace(-self.half[1], self.half[1], nrow) + self.offset[1]
-        near = lambda v, step: np.abs(v - step * np.round(v / step)) < 0.5 * step_of(v)  # noqa: E731
-        step_of = lambda v: abs(v[1] - v[0]) if len(v) > 1 else 1.0  # noqa: E731
-        rgb[near(ys, line)[:, None] | near(xs, line)[None, :]] *= 0.7
+
+        def on_line(v: np.ndarray, spacing: float) -> np.ndarray:  # within half a cell of a multiple of line
+            return np.abs(v - line * np.round(v / line)) < 0.5 * spacing
+
+        rgb[on_line(ys, self.step[1])[:, None] | on_line(xs, self.step[0])[None, :]] *= 0.7
         return np.ascontiguousarray((np.clip(rgb, 0.0, 1.0) * 255).astype(np.uint8)[::-1])
 
     # ------------------------------------------------------------------------------ queries

@@ -61,6 +61,18 @@ def report_html(
         _html_table(*tables["losses"]),
         "<h2>Transfer: every learned controller, against nominal MPPI and the observer</h2>",
         _html_table(*tables["transfer"]),
+        *(
+            [
+                "<h2>What a state-only model could learn (the mismatch decomposition)</h2>",
+                "<p>Of the bicycle's H-step position MSE on held-out laps: what knowing δ(t) removes (clock "
+                "share) and what a gradient-boosting regressor on the state and the control removes (state "
+                "share: the ceiling of a learned state-only residual). The transfer table shows it beside "
+                "every learned row.</p>",
+                _html_table(*tables["decomposition"]),
+            ]
+            if "decomposition" in tables
+            else []
+        ),
         "<h2>All controllers</h2>",
         _html_table(*tables["full"]),
         "<h2>Training</h2>",

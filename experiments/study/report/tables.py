@@ -124,11 +124,23 @@ def _count(n: int | None) -> str:
     return "—" if n is None else str(n)
 
 
-def transfer_table(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
+def _shares(d: dict | None) -> str:
+    if d is None or d.get("state_share") is None:
+        return "—"
+    return f"{d['state_share']:.2f} / {d['clock_share']:.2f}"
+
+
+def transfer_table(
+    cfg: Config, rows: list[dict], decompositions: dict | None = None
+) -> tuple[list[str], list[list[str]]]:
+    """Each learned row against nominal MPPI and the observer, beside the decomposition of its
+    plant and path (``decompositions``: (plant, path) → ``decompose``'s answer): what a
+    state-only residual could remove of the bicycle's H-step error there, and what δ(t) is of it."""
+    decompositions = decompositions or {}
     head = [
         "Plant", "Evaluation", "Trajectory", "Trained on", "Method", "X / Y RMSE (m)",
         "X / Y ÷ mppi", "X / Y ÷ dob-mppi", "Position ÷ mppi / ÷ dob-mppi", "Steer-rate std ÷ mppi",
-        "Fallback share", "Failed", "Failed: mppi / dob-mppi",
+        "Fallback share", "Failed", "Failed: mppi / dob-mppi", "State / clock share",
     ]  # fmt: skip
     body = []
     for t in transfer_rows(cfg, rows):
@@ -141,7 +153,28 @@ def transfer_table(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[
             _pair(*t["vs_nominal"]), _pair(*t["vs_observer"]), _pair(*t["position"]), steer, fb,
             f"{r['failed']}/{r['seeds']}" + (f" ({r['errors']} errors)" if r["errors"] else ""),
             f"{_count(t['nominal_failed'])} / {_count(t['observer_failed'])}",
+            _shares(decompositions.get((r["plant"], r["path"]))),
         ])  # fmt: skip
+    return head, body
+
+
+def decomposition_table(plan_, store) -> tuple[list[str], list[list[str]]]:
+    """Per plant and path: the bicycle's H-step position MSE on held-out laps and its shares —
+    what knowing δ(t) removes, what a state-only regressor removes (the ceiling of a learned
+    state-only residual), the rest (``experiments.decomposition``)."""
+    head = ["Plant", "Trajectory", "Nominal H-step MSE (m²)", "Clock share", "State share", "Unexplained",
+            "Windows", "Failed laps: fit / test"]  # fmt: skip
+    body = []
+    for name, d in plan_.decompositions.items():
+        err, rep = store.error("decomposition", name), store.decomposition(name)
+        if rep is None:
+            body.append([d.plant, d.path, f"ERROR {err}" if err else "not run", *["—"] * 5])
+            continue
+        shares = [
+            ("—" if rep[k] is None else f"{rep[k]:.2f}") for k in ("clock_share", "state_share", "unexplained_share")
+        ]
+        body.append([d.plant, d.path, f"{rep['nominal_mse']:.4f}", *shares, str(rep["windows"]),
+                     f"{rep['fit_laps_failed']} / {rep['test_laps_failed']}"])  # fmt: skip
     return head, body
 
 

@@ -9,7 +9,15 @@ from experiments.study.report.aggregate import aggregate
 from experiments.study.report.figures import write_figures
 from experiments.study.report.findings import LOSS_HEAD, where_icode_loses
 from experiments.study.report.html import report_html
-from experiments.study.report.tables import csv_text, full_table, markdown, table2, training_table, transfer_table
+from experiments.study.report.tables import (
+    csv_text,
+    decomposition_table,
+    full_table,
+    markdown,
+    table2,
+    training_table,
+    transfer_table,
+)
 from mjx_vehicle.io import atomic_write_text, json_dumps
 
 
@@ -17,12 +25,15 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
     """Write every table, figure, ``summary.json`` and ``report.html``; returns the summary."""
     out = store.out
     rows = aggregate(plan_, store)
+    decompositions = {(d.plant, d.path): store.decomposition(n) for n, d in plan_.decompositions.items()}
     tables = {
         "table2": table2(cfg, rows),
         "full": full_table(cfg, rows),
-        "transfer": transfer_table(cfg, rows),
+        "transfer": transfer_table(cfg, rows, decompositions),
         "training": training_table(plan_, store),
     }
+    if plan_.decompositions:
+        tables["decomposition"] = decomposition_table(plan_, store)
     findings, losses = where_icode_loses(cfg, rows)
     tables["losses"] = (LOSS_HEAD, losses)
     for name, (head, body) in tables.items():
@@ -42,11 +53,17 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
         "episodes": {n: store.metrics(n) for n in plan_.episodes},
         "errors": {
             f"{kind} {n}": store.error(kind, n)
-            for kind, names in (("train", plan_.trainings), ("episode", plan_.episodes), ("video", plan_.videos))
+            for kind, names in (
+                ("train", plan_.trainings),
+                ("episode", plan_.episodes),
+                ("video", plan_.videos),
+                ("decomposition", plan_.decompositions),
+            )
             for n in names
             if store.error(kind, n) is not None
         },
         "table": [{k: v for k, v in r.items() if k != "episodes"} for r in rows],
+        "decompositions": {n: store.decomposition(n) for n in plan_.decompositions},
         "findings": findings,
         "train_wall_s": {
             k: json.loads((store.model_dir(k) / "training.json").read_text())["wall_s"]
