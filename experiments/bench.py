@@ -95,10 +95,12 @@ def run_bench(
     learned_steps: int = 20,
     device: str = "cpu",
     compile: bool = False,
+    plant_seconds: float = 5.0,
 ) -> dict:
-    """The latency table (ours vs pytorch-mppi, which is timed on the CPU only) and, unless
-    ``learned_steps`` is 0, the learned-model rows (:mod:`experiments.bench_learned`), on ``device``;
-    printed and, with ``out``, written as JSON."""
+    """The latency table (ours vs pytorch-mppi, which is timed on the CPU only), unless
+    ``learned_steps`` is 0 the learned-model rows (:mod:`experiments.bench_learned`), on ``device``,
+    and unless ``plant_seconds`` is 0 the plant rows (:mod:`experiments.bench_plant`); printed and,
+    with ``out``, written as JSON."""
     rows = []
     for preset in presets:
         cfg = with_device(load_config(preset), device)
@@ -129,6 +131,10 @@ def run_bench(
 
         result["learned_steps"] = learned_steps
         result["learned"] = learned_rows(presets, learned_steps, threads, device, compile)
+    if plant_seconds:
+        from experiments.bench_plant import plant_rows
+
+        result["plant"] = plant_rows(plant_seconds)
     print(
         f"{'preset':8s} {'K':>6s} {'H':>3s} {'ours median':>12s} {'ours p95':>9s} {'pt-mppi median':>15s} "
         f"{'pt-mppi p95':>12s} {'ratio':>6s}"
@@ -146,6 +152,10 @@ def run_bench(
         from experiments.bench_learned import print_rows
 
         print_rows(result["learned"])
+    if plant_seconds:
+        from experiments import bench_plant
+
+        bench_plant.print_rows(result["plant"])
     if out is not None:
         out = FilePath(out)
         out.parent.mkdir(parents=True, exist_ok=True)

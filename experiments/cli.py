@@ -94,6 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--preset", action="append", help="preset(s) to time (default: quick and paper)")
     bench.add_argument("--steps", type=int, default=100, help="timed control steps per configuration")
     bench.add_argument("--learned-steps", type=int, default=20, help="timed steps per learned-model row (0: none)")
+    bench.add_argument("--plant-seconds", type=float, default=5.0, help="simulated s per plant row (0: none)")
     bench.add_argument("--threads", type=int, help="torch threads (default: the preset's)")
     bench.add_argument("--device", default="cpu", help="torch device of the rollouts (cpu, cuda)")
     bench.add_argument("--compile", action="store_true", help="also time the residual under torch.compile")
@@ -288,6 +289,8 @@ def cmd_bench(args) -> int:
         raise UsageError(f"--steps must be ≥ 5 and --learned-steps ≥ 0, got {args.steps}, {args.learned_steps}")
     if args.threads is not None and args.threads < 1:
         raise UsageError(f"--threads must be ≥ 1, got {args.threads}")
+    if not (0 <= args.plant_seconds <= 600):
+        raise UsageError(f"--plant-seconds must be in [0, 600], got {args.plant_seconds}")
     run_bench(
         args.preset or ["quick", "paper"],
         steps=args.steps,
@@ -296,6 +299,7 @@ def cmd_bench(args) -> int:
         learned_steps=args.learned_steps,
         device=args.device,
         compile=args.compile,
+        plant_seconds=args.plant_seconds,
     )
     return 0
 

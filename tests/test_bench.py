@@ -8,7 +8,7 @@ from experiments.bench import run_bench
 
 
 def test_bench_times_both_controllers_and_the_learned_models(tmp_path):
-    result = run_bench(["quick"], steps=5, out=tmp_path / "bench.json", learned_steps=2)
+    result = run_bench(["quick"], steps=5, out=tmp_path / "bench.json", learned_steps=2, plant_seconds=0.5)
     row = result["rows"][0]
     assert row["K"] == 1000 and row["ours"]["median_ms"] > 0
     assert row["pytorch_mppi"]["available"] and row["pytorch_mppi"]["median_ms"] > 0
@@ -19,6 +19,9 @@ def test_bench_times_both_controllers_and_the_learned_models(tmp_path):
     full, held = learned["icode (two networks, per RK4 stage)"], learned["icode, hold = step"]
     assert full["gflop_per_step"] == pytest.approx(4 * held["gflop_per_step"])  # 4 RK4 stages vs 1
     assert 0 < full["bound_fraction"] < 1.5 and full["matmul_gflops"] > 0
+    plants = {r["scenario"]: r for r in written["plant"]}
+    assert set(plants) == {"clock", "car", "both"}
+    assert all(0 < r["median_x_real_time"] <= r["best_x_real_time"] for r in plants.values())
 
 
 @pytest.mark.slow

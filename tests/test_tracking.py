@@ -83,3 +83,17 @@ def test_on_the_mujoco_car_five_seeds_stay_in_range_and_physics_rollouts_are_thr
     if path == "figure8":
         for key, factor in (("rmse_y", 1.5), ("cross_track_rmse", 1.3)):
             assert factor * ceiling[key] <= sum(r[key] for r in runs) / len(runs), key
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["car", "both"])
+@pytest.mark.parametrize("path", PATHS.names())
+def test_the_car_and_both_scenarios_are_tracked_without_failure(scenario, path):
+    """The named scenarios' rule, the part the sweep found met (docs/scenario.md, "The car's own
+    mismatch"): nominal MPPI does not fail, and stays below 0.7 m per axis, on seeds the sweep did
+    not use."""
+    base = load_config("quick", plant="mujoco-car", flags={"scenario": scenario, "path": {"name": path}})
+    for seed in (5, 6):
+        log, metrics = run_config(dataclasses.replace(base, seed=seed))
+        assert not log.failed, (seed, log.failure_reason)
+        assert max(metrics["rmse_x"], metrics["rmse_y"]) < 0.7, (seed, metrics["rmse_x"], metrics["rmse_y"])

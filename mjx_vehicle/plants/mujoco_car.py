@@ -59,23 +59,22 @@ CAR_ITSELF = {
     "power": 60_000.0,
     "rolling_resistance": 0.012,
     "drag_area": 0.65,
-    "steer_rate": 0.6,
-    "steer_lag": 0.1,
+    "steer_rate": 1.2,
+    "steer_lag": 0.05,
 }
 """What makes the car a road car (docs/scenario.md, "The car's own mismatch"): 1 m hills 60 m
 apart (grades and cross-slopes to 10.5%) on a 1.5 Hz suspension, a 60 kW engine driving the rear
 wheels through their torque, rolling resistance and drag, and an electric power steering that
-turns at most 0.6 rad/s with a 0.1 s lag."""
+turns the road wheels at most 1.2 rad/s with a 50 ms lag."""
 
 CAR = {
     "disturbance": {"enabled": False},
     "path": {"speed_scale": 1.3},
     "plant": {**CLOCK["plant"], **CAR_ITSELF},
-    "vehicle": {**CLOCK["vehicle"], "steer_rate_max": CAR_ITSELF["steer_rate"]},
+    "vehicle": CLOCK["vehicle"],
 }
 """``car``: δ(t) off, the road car of :data:`CAR_ITSELF` on the ``clock`` scenario's wet road, the
-paths 1.3× faster, the controller's steering-rate bound at the steering's own (as its steering
-bound is at the car's lock)."""
+paths 1.3× faster. Chosen by the sweep in docs/scenario.md ("The car's own mismatch")."""
 
 BOTH = {**CAR, "disturbance": {**CLOCK["disturbance"], "amplitude": [0.5, 0.5, 0.15]}}
 """``both``: the ``car`` car on a moving road: δ(t) at 0.5× the paper's amplitude."""

@@ -1,0 +1,136 @@
+"""Section ``[study]`` of the config: what ``mjx-vehicle study`` trains and crosses, and the
+study's plant keys (a plant, or a plant in one of its named scenarios: ``PLANT@SCENARIO``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from controllers.transitions import TRAINING_SEEDS
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.plants import PLANTS
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """Section ``[study]``: what ``mjx-vehicle study`` trains and crosses.
+
+    For every plant × path × residual kind in ``residuals`` it trains one model under the transfer
+    protocol (``training.protocol``; random phases of δ(t) from training seeds, training seed
+    ``train_seed``), and on the plants in ``paper_protocol`` a second one under the paper's
+    protocol (trained under the paper's fixed phase); then it runs every controller on every plant
+    and path under these evaluations:
+
+    - ``seeds``: unseen realisations of δ(t) — seed s draws a random phase for each component
+      (``disturbance.random_phase``) and seeds the controller; the main table's rows (learned
+      controllers with the transfer model, and on ``paper_protocol`` plants also with the paper
+      model, tagged ``paper-model``: the paper's method off its phase);
+    - ``paper_seeds``: the paper's fixed phase (empty: none) on ``paper_protocol`` plants: the
+      realisation the paper model was trained under (the paper's protocol, Table II); on the
+      other plants the paper's phase is one more phase the transfer model never saw, run at
+      ``other_seeds`` (and not at all when ``paper_seeds`` is empty);
+    - ``transfer``: each learned controller on the study's other paths and on the ``csv_paths``
+      (models trained on one path, run on another, at the paper's phase and ``other_seeds``);
+    - ``variants``: ``"PLANT:section.key=value"`` — that plant with one setting changed (a road
+      friction or a speed the models were not trained on), every controller, ``other_seeds``
+      (skipped when the plant is not in ``plants``).
+
+    ``scenarios``: the plants' named scenarios to run (``mjx-vehicle list``); each plant that has
+    any of them runs once per scenario, as the plant ``PLANT@SCENARIO`` of the tables and file
+    names; a plant with none of them (the kinematic plant), and every plant when the list is empty,
+    runs once in its default scenario, under its own name.
+
+    ``other_seeds`` (empty: no other-path, CSV-path or variant episodes) is a list of its own so
+    that Table II's seeds at the paper's phase do not multiply every transfer cell; with
+    ``paper_seeds`` empty nothing runs at the paper's phase.
+
+    A controller runs on the plants that offer what it requires (``oracle-mppi`` on the kinematic
+    plant, ``mujoco-mppi`` on MJCF plants). The expensive ones listed in ``reduced`` run only the
+    seeds ``reduced_seeds`` of the unseen realisations (the tables say how many). ``videos``: one
+    video per plant and path, nominal MPPI beside the first learned controller (a plant with no
+    scene is drawn with the MuJoCo car posed at its logged states). ``decomposition``: (fit laps,
+    test laps) of the mismatch decomposition (``mjx-vehicle mismatch``'s) of each plant and path a
+    learned controller runs on, shown beside its rows — the ceiling of a state-only residual there;
+    0 fit laps: none.
+    """
+
+    plants: tuple[str, ...] = ("kinematic", "mujoco-car")
+    paths: tuple[str, ...] = ("ellipse", "sine", "figure8")
+    scenarios: tuple[str, ...] = ()
+    controllers: tuple[str, ...] = ("mppi", "dob-mppi", "oracle-mppi", "mujoco-mppi")
+    residuals: tuple[str, ...] = ()
+    seeds: tuple[int, ...] = (0, 1, 2)
+    paper_seeds: tuple[int, ...] = (0,)
+    other_seeds: tuple[int, ...] = (0,)
+    train_seed: int = 0
+    paper_protocol: tuple[str, ...] = ("kinematic",)
+    transfer: bool = True
+    csv_paths: tuple[str, ...] = ()
+    variants: tuple[str, ...] = ()
+    reduced: tuple[str, ...] = ("mujoco-mppi",)
+    reduced_seeds: tuple[int, ...] = (0,)
+    videos: bool = True
+    decomposition: tuple[int, int] = (6, 2)
+
+    def __post_init__(self):
+        for key in ("plants", "paths", "controllers", "seeds", "reduced_seeds"):
+            values = getattr(self, key)
+            if not values:
+                raise UsageError(f"study.{key} must not be empty")
+        for key in (
+            "plants",
+            "scenarios",
+            "paths",
+            "controllers",
+            "residuals",
+            "seeds",
+            "paper_seeds",
+            "other_seeds",
+            "csv_paths",
+            "variants",
+        ):
+            values = getattr(self, key)
+            if len(set(values)) != len(values):
+                raise UsageError(f"study.{key} has duplicates: {list(values)}")
+        fit, test = self.decomposition
+        if fit < 0 or (fit > 0 and test < 1):
+            raise UsageError(f"study.decomposition is [fit laps ≥ 0, test laps ≥ 1], got {list(self.decomposition)}")
+        evaluation_seeds = (*self.seeds, *self.reduced_seeds, *self.paper_seeds, *self.other_seeds)
+        if any(s < 0 for s in (*evaluation_seeds, self.train_seed)):
+            raise UsageError("study seeds must be ≥ 0")
+        if any(s >= TRAINING_SEEDS for s in evaluation_seeds):
+            raise UsageError(f"study evaluation seeds must be < {TRAINING_SEEDS} (training draws phases from there on)")
+        for spec in self.variants:
+            plant, sep, setting = spec.partition(":")
+            if not sep or not plant or "=" not in setting:
+                raise UsageError(f"study.variants entries are 'PLANT:section.key=value', got {spec!r}")
+        if any(SCENARIO_SEP in p for p in self.plants):
+            raise UsageError(
+                f"study.plants are plant names; pick scenarios with study.scenarios, got {list(self.plants)}"
+            )
+
+    def on_paper_protocol(self, key: str) -> bool:
+        """Whether the plant of ``key`` (a name or ``PLANT@SCENARIO``) is in ``paper_protocol``."""
+        return plant_of(key)[0] in self.paper_protocol
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """The study's plants as its tables name them: ``PLANT@SCENARIO`` for each of
+        ``scenarios`` a plant has, else the plant's name (its default scenario)."""
+        keys = []
+        for plant in self.plants:
+            own = PLANTS.entry(plant).scenarios if plant in PLANTS else {}
+            chosen = [s for s in self.scenarios if s in own]
+            keys += [f"{plant}{SCENARIO_SEP}{s}" for s in chosen] or [plant]
+        unused = [s for s in self.scenarios if not any(k.endswith(f"{SCENARIO_SEP}{s}") for k in keys)]
+        if unused:
+            raise UsageError(f"study.scenarios: no plant of the study has the scenario {unused[0]!r}")
+        return tuple(keys)
+
+
+SCENARIO_SEP = "@"
+
+
+def plant_of(key: str) -> tuple[str, str]:
+    """A study's plant key (:attr:`StudyConfig.keys`) as (plant name, scenario name or "")."""
+    name, _, scenario = key.partition(SCENARIO_SEP)
+    return name, scenario
