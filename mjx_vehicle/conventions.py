@@ -48,8 +48,8 @@ class VehicleParams:
 
     def __post_init__(self):
         for key in ("wheelbase", "a_max", "delta_max", "steer_rate_max", "dt"):
-            if not getattr(self, key) > 0:
-                raise UsageError(f"vehicle.{key} must be > 0, got {getattr(self, key)}")
+            if not 0 < getattr(self, key) <= 1e6:  # and representable in float32 (the rollouts' dtype)
+                raise UsageError(f"vehicle.{key} must be in (0, 1e6], got {getattr(self, key)}")
 
     @property
     def u_min(self) -> np.ndarray:

@@ -255,6 +255,7 @@ def finished_units(out: Path) -> dict[str, tuple[int, int]]:
     markers = list((out / "models").glob("*/model.pt")) if (out / "models").is_dir() else []
     markers += [f for f in (out / "episodes").glob("*.json") if not f.name.endswith(".error.json")]
     markers += list((out / "videos").glob("*.mp4"))
+    markers += [f for f in (out / "decompositions").glob("*.json") if not f.name.endswith(".error.json")]
     found = {}
     for f in markers:
         try:

@@ -31,7 +31,7 @@ def prepare(cfg: Config, plant_configs: dict[str, Config], out: FilePath, force:
                 f"{out} holds a study with a different config; resume with the same options, "
                 "use --force to start over, or use a new --out"
             )
-    subs = ("episodes", "tables", "figures", "configs", "videos")
+    subs = ("episodes", "tables", "figures", "configs", "videos", "decompositions")
     blocked = [sub for sub in subs if (out / sub).exists() and not (out / sub).is_dir()]
     if blocked:  # checked before anything is written
         raise UsageError(f"{out} is damaged: {', '.join(blocked)} should be folders; use --force to start over")

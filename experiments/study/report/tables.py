@@ -125,7 +125,7 @@ def _count(n: int | None) -> str:
 
 
 def _shares(d: dict | None) -> str:
-    if d is None or d.get("state_share") is None:
+    if d is None or d.get("state_share") is None or d.get("clock_share") is None:
         return "—"
     return f"{d['state_share']:.2f} / {d['clock_share']:.2f}"
 
@@ -158,6 +158,10 @@ def transfer_table(
     return head, body
 
 
+def _number(rep: dict, key: str, digits: int) -> str:
+    return "—" if rep.get(key) is None else f"{rep[key]:.{digits}f}"
+
+
 def decomposition_table(plan_, store) -> tuple[list[str], list[list[str]]]:
     """Per plant and path: the bicycle's H-step position MSE on held-out laps and its shares —
     what knowing δ(t) removes, what a state-only regressor removes (the ceiling of a learned
@@ -170,10 +174,8 @@ def decomposition_table(plan_, store) -> tuple[list[str], list[list[str]]]:
         if rep is None:
             body.append([d.plant, d.path, f"ERROR {err}" if err else "not run", *["—"] * 5])
             continue
-        shares = [
-            ("—" if rep[k] is None else f"{rep[k]:.2f}") for k in ("clock_share", "state_share", "unexplained_share")
-        ]
-        body.append([d.plant, d.path, f"{rep['nominal_mse']:.4f}", *shares, str(rep["windows"]),
+        shares = [_number(rep, k, 2) for k in ("clock_share", "state_share", "unexplained_share")]
+        body.append([d.plant, d.path, _number(rep, "nominal_mse", 4), *shares, str(rep["windows"]),
                      f"{rep['fit_laps_failed']} / {rep['test_laps_failed']}"])  # fmt: skip
     return head, body
 
