@@ -249,3 +249,15 @@ def test_someone_elses_car_runs_under_every_scenario(scenario):
     assert cfg.scenario == scenario and (cfg.plant.options.terrain == "hills") == (scenario != "clock")
     log, metrics = run_config(cfg)
     assert not metrics["failed"] and np.isfinite(log.state).all() and metrics["cross_track_rmse"] < 1.0
+
+
+@pytest.mark.slow
+def test_the_car_runs_faster_than_real_time_in_every_scenario():
+    """Issue target: ≥ 20× real time on the terrain, as on the flat road: the best of five runs of
+    10 s (other load only slows a run down; medians here were 25, 23 and 20× for clock, car, both)."""
+    from experiments.bench_plant import plant_rows
+
+    rows = {r["scenario"]: r for r in plant_rows(seconds=10.0, repeats=5)}
+    assert set(rows) == {"clock", "car", "both"}
+    for scenario, row in rows.items():
+        assert row["best_x_real_time"] >= 20.0, (scenario, row)

@@ -79,9 +79,9 @@ class TyreContact:
         if self.terrain is not None:
             n = self._ground_normal
             forward = w.sign[:, None] * _cross(axis, n)
-            norm = np.linalg.norm(forward, axis=-1, keepdims=True)
+            norm = np.sqrt((forward * forward).sum(-1, keepdims=True))
             forward /= norm
-            down = np.sum(axis * n, -1, keepdims=True) * axis - n
+            down = (axis * n).sum(-1, keepdims=True) * axis - n
             return forward, _cross(n, forward), down / norm, n
         norm = np.hypot(axis[..., 0], axis[..., 1])
         forward = np.zeros_like(axis)
@@ -108,15 +108,15 @@ class TyreContact:
         if self.road:
             road = self.road_velocity(contact, t)
             if normal is not None:  # the road moves along the ground
-                road = road - np.sum(road * normal, -1, keepdims=True) * normal
+                road = road - (road * normal).sum(-1, keepdims=True) * normal
             v_centre, v_contact = v_centre - road, v_contact - road
         out = {
             "contact": contact,
             "forward": forward,
             "left": left,
-            "vcx": np.sum(v_centre * forward, -1),
-            "vsx": np.sum(v_contact * forward, -1),
-            "vsy": np.sum(v_contact * left, -1),
+            "vcx": (v_centre * forward).sum(-1),  # (ndarray.sum: np.sum's wrapper costs more than the sum here)
+            "vsx": (v_contact * forward).sum(-1),
+            "vsy": (v_contact * left).sum(-1),
         }
         if normal is not None:  # on a terrain: the ground's normal, the centre's velocity
             out["normal"], out["centre_velocity"] = normal, v_centre
@@ -128,7 +128,7 @@ class TyreContact:
         ground's normal), at the rate the wheel centre approaches it."""
         p, n = k["contact"], k["normal"]
         depth = (self.terrain.height(p[..., 0], p[..., 1]) - p[..., 2]) * n[..., 2]
-        rate = -np.sum(k["centre_velocity"] * n, -1)
+        rate = -(k["centre_velocity"] * n).sum(-1)
         load = self.tyres.radial_stiffness * depth + self.tyres.radial_damping * rate
         return np.where(depth > 0, np.maximum(load, 0.0), 0.0)
 

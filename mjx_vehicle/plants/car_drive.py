@@ -56,12 +56,13 @@ class Drivetrain:
         ``[nsim, W]`` (about each hinge's own axis) on the ``driven`` wheels within the power limit,
         and each wheel's brake capacity ``[nsim, W]`` (N·m, ≥ 0); ``spin [nsim, W]`` the hinges'
         velocities, ``radius``, ``sign`` per wheel (:class:`~mjx_vehicle.plants.car_geometry.Wheels`)."""
+        share = driven / driven.sum()
         if self.power > 0:
-            speed = np.mean(np.abs(spin[:, driven]) * radius[driven], -1)
+            speed = np.abs(spin) @ (share * radius)  # the driven wheels' mean rolling speed
             force = np.minimum(force, self.power / np.maximum(speed, 1.0))
-        drive = np.where(driven, np.maximum(force, 0.0)[:, None] / driven.sum(), 0.0)
-        capacity = np.maximum(-force, 0.0)[:, None] / len(sign) * radius
-        return drive * radius * sign, np.broadcast_to(capacity, spin.shape)
+        drive = np.maximum(force, 0.0)[:, None] * (share * radius * sign)
+        capacity = np.maximum(-force, 0.0)[:, None] * (radius / len(sign))
+        return drive, capacity
 
     def resistance(self, mass: float, speed: np.ndarray) -> np.ndarray:
         """Rolling resistance and aerodynamic drag ``[nsim]`` (N, against the forward ``speed``)."""

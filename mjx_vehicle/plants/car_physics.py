@@ -352,7 +352,7 @@ class CarPhysics(TyreContact):
         if self.road and relative:
             d = self._drift_now(self.time)
             velocity = velocity - np.array([d[0], d[1], 0.0])
-        return heading, np.sum(heading * velocity, -1)
+        return heading, (heading * velocity).sum(-1)
 
     def observe(self) -> np.ndarray:
         """The state ``[nsim, 5]``: rear-axle position, continuous yaw, forward speed of the rear
