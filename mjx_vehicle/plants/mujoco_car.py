@@ -82,6 +82,9 @@ BOTH = {**CAR, "disturbance": {**CLOCK["disturbance"], "amplitude": [0.5, 0.5, 0
 SCENARIOS = {"clock": CLOCK, "car": CAR, "both": BOTH}
 
 
+GROUND = TerrainSpec()  # the terrain keys' defaults
+
+
 @dataclass(frozen=True)
 class MujocoCarOptions:
     """``[plant]`` keys of the MJCF car: its file, its tyres and variants built with ``mujoco.MjSpec``.
@@ -141,12 +144,12 @@ class MujocoCarOptions:
     drag_area: float = 0.0
     suspension: float = 0.0
     suspension_damping: float = 0.3
-    terrain: str = ""
-    terrain_height: float = 0.5
-    terrain_wavelength: float = 40.0
-    terrain_slope: tuple[float, float] = (0.0, 0.0)
-    terrain_size: float = 200.0
-    terrain_grid: float = 1.0
+    terrain: str = GROUND.terrain
+    terrain_height: float = GROUND.height
+    terrain_wavelength: float = GROUND.wavelength
+    terrain_slope: tuple[float, float] = GROUND.slope
+    terrain_size: float = GROUND.size
+    terrain_grid: float = GROUND.grid
 
     @property
     def ground(self) -> TerrainSpec:
