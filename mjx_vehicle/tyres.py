@@ -187,16 +187,23 @@ class MagicFormula:
         self.c = np.array([p.p_cx1, p.p_cy1, p.r_cx1, p.r_cx1, p.r_cy1, p.r_cy1])
         self.e = np.array([p.p_ex1, p.p_ey1, p.r_ex1, p.r_ex1, p.r_ey1, p.r_ey1])
 
-    def __call__(self, kappa: np.ndarray, alpha: np.ndarray, fz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(
+        self, kappa: np.ndarray, alpha: np.ndarray, fz: np.ndarray, grip: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(F_x, F_y) (N, wheel frame) for equal-shaped arrays ``kappa`` (CommonRoad's s), ``alpha``
-        (rad) and ``fz`` (N, ≥ 0; an unloaded wheel gives zero force)."""
+        (rad) and ``fz`` (N, ≥ 0; an unloaded wheel gives zero force); ``grip``: a further λ_μ
+        factor per element (a road whose friction varies; None: 1), which scales the peaks and
+        leaves the cornering stiffness as it is, as ``mu_scale`` does."""
         p = self.p
+        mu_x, mu_y, b_x, b_y = self.mu_x, self.mu_y, self.b_x, self.b_y
+        if grip is not None:
+            mu_x, mu_y, b_x, b_y = mu_x * grip, mu_y * grip, b_x / grip, b_y / grip
         b_xa = p.r_bx1 * np.cos(np.arctan(p.r_bx2 * kappa))
         b_yk = p.r_by1 * np.cos(np.arctan(p.r_by2 * (alpha - p.r_by3)))
         bx = np.stack(
             (
-                self.b_x * (p.p_hx1 - kappa),
-                self.b_y * alpha,
+                b_x * (p.p_hx1 - kappa),
+                b_y * alpha,
                 b_xa * (alpha + p.r_hx1),
                 b_xa * p.r_hx1,
                 b_yk * (kappa + p.r_hy1),
@@ -205,10 +212,8 @@ class MagicFormula:
         )
         shape = (6,) + (1,) * np.ndim(kappa)
         t = self.c.reshape(shape) * np.arctan(bx - self.e.reshape(shape) * (bx - np.arctan(bx)))
-        pure_x = self.mu_x * fz * np.sin(t[0] + p.p_vx1 * fz)
-        pure_y = self.mu_y * fz * np.sin(t[1])
+        pure_x = mu_x * fz * np.sin(t[0] + p.p_vx1 * fz)
+        pure_y = mu_y * fz * np.sin(t[1])
         weight = np.cos(t[2:])
-        s_v = (
-            self.mu_y * fz * p.r_vy1 * np.cos(np.arctan(p.r_vy4 * alpha)) * np.sin(p.r_vy5 * np.arctan(p.r_vy6 * kappa))
-        )
+        s_v = mu_y * fz * p.r_vy1 * np.cos(np.arctan(p.r_vy4 * alpha)) * np.sin(p.r_vy5 * np.arctan(p.r_vy6 * kappa))
         return pure_x * (weight[0] / weight[1]), pure_y * (weight[2] / weight[3]) + s_v

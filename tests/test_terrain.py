@@ -263,3 +263,37 @@ def test_the_terrain_costs_the_car_little_speed():
     rows = {r["scenario"]: r for r in plant_rows(seconds=5.0, repeats=5)}
     assert set(rows) == {"clock", "car", "both"}
     assert rows["clock"]["best_x_real_time"] <= 1.6 * rows["both"]["best_x_real_time"], rows
+
+
+def test_a_uniform_grip_map_is_the_road_friction_and_patches_cut_the_peak_force(tmp_path):
+    """A map of 0.5 everywhere is the same road as plant.friction scaled by 0.5 (both are Pacejka's
+    λ_μ); the built-in patches cut the braking force of a locked-up wheel to grip_low× inside them."""
+    ref = plant(friction=0.5)
+    base = plant()  # the file's tyre friction (1.0)
+    np.save(tmp_path / "half.npy", np.full((11, 11), 0.5))
+    half = plant(grip=str(tmp_path / "half.npy"), terrain_size=400.0)
+    runs = []
+    for car in (ref, half):
+        car.reset(0, np.array([0.0, 0.0, 0.1, 8.0, 0.0]))
+        runs.append(np.concatenate([drive(car, [0.5, 0.2], 2.0), drive(car, [-2.0, -0.3], 2.0)]))
+    assert np.abs(runs[0] - runs[1]).max() < 1e-9
+    assert base.grip is None and np.isfinite(runs[0]).all()
+    # the peak force of a saturated tyre on a wet square is grip_low × the dry one's, per unit load
+    car = plant(grip="patches", grip_low=0.4)
+    car.reset(0, np.array([0.0, 5.0, 0.0, 12.0, 0.0]))  # y = 5: along a row of squares
+    ratio_of = {True: [], False: []}
+    for _ in range(round(2.0 / P.dt)):
+        car.step(np.array([0.0, 2.0]))  # steer to the lock at 12 m/s: the tyres saturate
+        p = car.physics.tyre_contact[0]
+        factor = car.grip.height(p[:, 0], p[:, 1])
+        force = np.hypot(*car.physics.tyre_force[0, :, :2].T) / np.maximum(car.physics.load[0], 1.0)
+        for w in range(len(factor)):
+            if abs(car.physics.tyre_slip[0, w, 1]) > 0.2 and factor[w] in (0.4, 1.0):  # sliding sideways
+                ratio_of[bool(factor[w] < 0.7)].append(force[w])
+    assert len(ratio_of[True]) > 5 and len(ratio_of[False]) > 5, {k: len(v) for k, v in ratio_of.items()}
+    ratio = np.median(ratio_of[True]) / np.median(ratio_of[False])
+    assert abs(ratio - 0.4) < 0.08, ratio
+    with pytest.raises(UsageError, match="plant.grip varies the road.s friction"):
+        plant(grip="patches", tyres="contact")
+    with pytest.raises(UsageError, match="grip_low must be in"):
+        plant(grip="patches", grip_low=1.5)

@@ -147,7 +147,9 @@ class TyreContact:
         d[..., 0] += gain * k["vsx"]
         d[..., 1] += gain * k["vsy"]
         slip = d / tm.relaxation
-        fx, fy = self._formula(slip[..., 0], np.arctan(slip[..., 1]), self.load)
+        p = k["contact"]
+        grip = self.grip.height(p[..., 0], p[..., 1]) if self.grip is not None else None
+        fx, fy = self._formula(slip[..., 0], np.arctan(slip[..., 1]), self.load, grip)
         fade = (self.load > 0) * 0.5 * (1.0 + np.cos(np.pi * np.minimum(rolling / tm.low_speed, 1.0)))
         fx -= fade * tm.damping[0] * k["vsx"]
         fy -= fade * tm.damping[1] * k["vsy"]

@@ -79,6 +79,8 @@ class CarPhysics(TyreContact):
             so the wheel–floor contacts are excluded (``mjcf.exclude_tyres``) and each tyre is a
             radial spring and damper on the terrain's surface, pushing along its normal at the
             contact point, with the load it computes.
+        grip: the road's friction factor by position (``terrain.grip_map``), read at each tyre's
+            contact point every substep, or None (uniform).
     """
 
     def __init__(
@@ -94,9 +96,10 @@ class CarPhysics(TyreContact):
         steering: SteeringActuator | None = None,
         drivetrain: Drivetrain | None = None,
         terrain: Terrain | None = None,
+        grip: Terrain | None = None,
     ):
         self.model, self.geometry, self.vehicle, self.tyres = model, geometry, vehicle, tyres
-        self.terrain = terrain
+        self.terrain, self.grip = terrain, grip
         self.radial = terrain is not None and tyres is not None
         self.steering = steering or SteeringActuator()
         self.drivetrain = drivetrain or Drivetrain()

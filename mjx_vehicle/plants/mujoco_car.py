@@ -31,7 +31,7 @@ from mjx_vehicle.plants.car_drive import DRIVETRAINS, Drivetrain, SteeringActuat
 from mjx_vehicle.plants.car_geometry import inspect_car
 from mjx_vehicle.plants.car_physics import CarPhysics, TyreModel
 from mjx_vehicle.plants.mjcf import build_spec, exclude_tyres, mujoco_warnings, resolve_xml
-from mjx_vehicle.plants.terrain import Terrain, TerrainSpec, floor_is_terrain
+from mjx_vehicle.plants.terrain import Terrain, TerrainSpec, floor_is_terrain, grip_map
 from mjx_vehicle.tyres import TyreParams
 
 TYRES = ("contact", "magic-formula")
@@ -126,6 +126,10 @@ class MujocoCarOptions:
             m either side of the origin along x. Every terrain is tilted by ``terrain_slope`` =
             (∂h/∂x, ∂h/∂y), and built on a grid of ``terrain_grid`` m out to ±``terrain_size`` m. It
             replaces the file's ``floor`` geom.
+        grip, grip_low: the road's friction by position, a factor on the tyres' λ_μ
+            (:func:`~mjx_vehicle.plants.terrain.grip_map`): "" — uniform; ``patches`` — a
+            checkerboard of 10 m squares at ``grip_low`` and 1; or a map file (as ``terrain``). Magic
+            Formula tyres only (MuJoCo's contact friction is one number per geom).
     """
 
     xml: str = ""
@@ -150,6 +154,8 @@ class MujocoCarOptions:
     terrain_slope: tuple[float, float] = GROUND.slope
     terrain_size: float = GROUND.size
     terrain_grid: float = GROUND.grid
+    grip: str = ""
+    grip_low: float = 0.5
 
     @property
     def ground(self) -> TerrainSpec:
@@ -229,6 +235,11 @@ class MujocoCarPlant(Plant):
         if options.tyres == "magic-formula":
             mu = float(self.model.geom_friction[self.geometry.wheels.geoms[0], 0])  # the file's, or plant.friction
             self.tyres = TyreModel(TyreParams.from_commonroad(2), mu=mu, relaxation=options.relaxation)
+        if options.grip and options.tyres != "magic-formula":
+            raise UsageError(
+                "plant.grip varies the road's friction under the tyres: it needs plant.tyres = 'magic-formula'"
+            )
+        self.grip = grip_map(options.grip, options.grip_low, options.terrain_size, options.terrain_grid)
         self.physics = self._physics(1, 1)
         # a floor that is a height field (or anything but planes) makes the dynamics depend on the pose
         self.pose_invariant = self.terrain is None
@@ -242,7 +253,7 @@ class MujocoCarPlant(Plant):
         drivetrain = Drivetrain(o.drivetrain, o.power, o.rolling_resistance, o.drag_area)
         return CarPhysics(
             self.model, self.geometry, self.params, self.disturbance, self.tyres, differential, nsim, nthread,
-            steering, drivetrain, self.terrain,
+            steering, drivetrain, self.terrain, self.grip,
         )  # fmt: skip
 
     @property

@@ -202,6 +202,30 @@ class Terrain:
         return n / np.sqrt(1.0 + g[..., 0] ** 2 + g[..., 1] ** 2)[..., None]
 
 
+def grip_map(kind: str, low: float, size: float, grid: float, cell: float = 10.0) -> Terrain | None:
+    """The road's friction as a function of position, a λ_μ factor on the tyres' own (a
+    :class:`Terrain` read as a scalar field: ``.height(x, y)`` is the factor): "" — none;
+    ``patches`` — a checkerboard of ``cell`` m squares at ``low`` and 1 (puddles every path
+    crosses); or a map file as for the terrain (a PNG's grey level is the factor, white 1; a
+    ``.npy`` array holds the factors), ±``size`` m along x, on a ``grid`` m grid for the built-in."""
+    if not kind:
+        return None
+    if not 0 < low <= 1 or not size > 0 or not grid > 0:
+        raise UsageError(
+            f"plant.grip_low must be in (0, 1] and the terrain's size and grid > 0, got {low}, {size}, {grid}"
+        )
+    if kind == "patches":
+        axis = np.linspace(-size, size, round(2 * size / grid) + 1)
+        x, y = np.meshgrid(axis, axis)
+        wet = (np.floor(x / cell) + np.floor(y / cell)) % 2 == 1
+        return Terrain(np.where(wet, low, 1.0), (size, size))
+    values = read_map(FilePath(kind), 1.0)
+    if not (values > 0).all():
+        raise UsageError(f"plant.grip {kind}: every friction factor must be > 0 (a PNG: no black)")
+    nrow, ncol = values.shape
+    return Terrain(values, (size, size * (nrow - 1) / (ncol - 1)))
+
+
 def floor_is_terrain(spec: mujoco.MjSpec) -> bool:
     """Whether the file's own ground is a height field."""
     return any(g.type == mujoco.mjtGeom.mjGEOM_HFIELD for g in spec.worldbody.geoms)
@@ -212,7 +236,7 @@ def read_map(file: FilePath, height: float) -> np.ndarray:
     top of the picture) and whose first column is its −x edge: a PNG's grey level in [0, 1] times
     ``height`` (black 0, white ``height``), or a ``.npy`` array of heights in metres."""
     if not file.is_file():
-        raise UsageError(f"plant.terrain: no built-in terrain ({', '.join(BUILT_IN)}) and no file {file}")
+        raise UsageError(f"plant.terrain / plant.grip: no built-in of that name and no file {file}")
     suffix = file.suffix.lower()
     try:
         if suffix == ".png":
