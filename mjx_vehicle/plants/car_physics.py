@@ -37,12 +37,11 @@ from mujoco import batch as mjbatch
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.plants.car_contact import UP, TyreContact, TyreModel, _cross
-from mjx_vehicle.plants.car_drive import Drivetrain, SteeringActuator, brake_torque
+from mjx_vehicle.plants.car_drive import GRAVITY, Drivetrain, SteeringActuator, brake_torque
 from mjx_vehicle.plants.car_geometry import CarGeometry
 from mjx_vehicle.plants.terrain import Terrain
 from mjx_vehicle.tyres import MagicFormula
 
-GRAVITY = 9.81
 STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL
 MUJOCO_STATE = ("qpos", "qvel", "act", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied", "time")
 """The batch's own state fields (mjSTATE_INTEGRATION): what a copy needs to continue bit for bit."""

@@ -27,9 +27,10 @@ from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.plants.base import PLANTS, Plant
+from mjx_vehicle.plants.car_contact import TyreModel
 from mjx_vehicle.plants.car_drive import DRIVETRAINS, Drivetrain, SteeringActuator, torque_drive
 from mjx_vehicle.plants.car_geometry import inspect_car
-from mjx_vehicle.plants.car_physics import CarPhysics, TyreModel
+from mjx_vehicle.plants.car_physics import CarPhysics
 from mjx_vehicle.plants.mjcf import build_spec, exclude_tyres, mujoco_warnings, resolve_xml
 from mjx_vehicle.plants.terrain import Terrain, TerrainSpec, floor_is_terrain, grip_map
 from mjx_vehicle.tyres import TyreParams

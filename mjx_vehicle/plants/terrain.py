@@ -66,15 +66,8 @@ class Terrain:
         sx, sy = spec.slope
         if not spec.terrain and sx == 0 and sy == 0:
             return None
-        if not (spec.size > 0 and spec.grid > 0 and spec.size / spec.grid <= 2000):
-            raise UsageError(
-                f"plant.terrain_size and plant.terrain_grid must be > 0 with at most 4000 cells a side, "
-                f"got {spec.size}, {spec.grid}"
-            )
         if spec.terrain in ("", "plane", "hills"):
-            n = round(2 * spec.size / spec.grid) + 1
-            axis = np.linspace(-spec.size, spec.size, n)
-            x, y = np.meshgrid(axis, axis)  # rows along y
+            x, y = _grid(spec.size, spec.grid)
             heights = np.zeros_like(x)
             if spec.terrain == "hills":
                 if not spec.wavelength > 0:
@@ -84,7 +77,7 @@ class Terrain:
             return cls(heights + sx * x + sy * y, (spec.size, spec.size))
         heights = read_map(FilePath(spec.terrain), spec.height)
         nrow, ncol = heights.shape
-        half = (spec.size, spec.size * (nrow - 1) / (ncol - 1))  # square cells; the x extent is ±size
+        half = _map_half(heights.shape, spec.size)
         xs = np.linspace(-half[0], half[0], ncol)
         ys = np.linspace(-half[1], half[1], nrow)
         return cls(heights + sx * xs[None] + sy * ys[:, None], half)
@@ -210,20 +203,34 @@ def grip_map(kind: str, low: float, size: float, grid: float, cell: float = 10.0
     ``.npy`` array holds the factors), ±``size`` m along x, on a ``grid`` m grid for the built-in."""
     if not kind:
         return None
-    if not 0 < low <= 1 or not size > 0 or not grid > 0:
-        raise UsageError(
-            f"plant.grip_low must be in (0, 1] and the terrain's size and grid > 0, got {low}, {size}, {grid}"
-        )
+    if not 0 < low <= 1:
+        raise UsageError(f"plant.grip_low must be in (0, 1], got {low}")
     if kind == "patches":
-        axis = np.linspace(-size, size, round(2 * size / grid) + 1)
-        x, y = np.meshgrid(axis, axis)
+        x, y = _grid(size, grid)
         wet = (np.floor(x / cell) + np.floor(y / cell)) % 2 == 1
         return Terrain(np.where(wet, low, 1.0), (size, size))
     values = read_map(FilePath(kind), 1.0)
     if not (values > 0).all():
         raise UsageError(f"plant.grip {kind}: every friction factor must be > 0 (a PNG: no black)")
-    nrow, ncol = values.shape
-    return Terrain(values, (size, size * (nrow - 1) / (ncol - 1)))
+    return Terrain(values, _map_half(values.shape, size))
+
+
+def _grid(size: float, grid: float) -> tuple[np.ndarray, np.ndarray]:
+    """x, y ``[n, n]`` of a built-in field: a ``grid`` m grid out to ±``size`` m (rows along y)."""
+    if not (size > 0 and grid > 0 and size / grid <= 2000):
+        raise UsageError(
+            f"plant.terrain_size and plant.terrain_grid must be > 0 with at most 4000 cells a side, got {size}, {grid}"
+        )
+    axis = np.linspace(-size, size, round(2 * size / grid) + 1)
+    return np.meshgrid(axis, axis)
+
+
+def _map_half(shape: tuple[int, int], size: float) -> tuple[float, float]:
+    """A map's half-extents: ±``size`` m along x, square cells."""
+    if not size > 0:
+        raise UsageError(f"plant.terrain_size must be > 0, got {size}")
+    nrow, ncol = shape
+    return size, size * (nrow - 1) / (ncol - 1)
 
 
 def floor_is_terrain(spec: mujoco.MjSpec) -> bool:
