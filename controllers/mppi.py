@@ -17,11 +17,13 @@ from scipy.signal import savgol_filter
 
 from controllers.cost import TrackingCost
 from controllers.models import PredictiveModel
+from controllers.plans import INTERPOLATIONS, SplinePlan
 from mjx_vehicle.conventions import CONTROL_DIM, VehicleParams
 from mjx_vehicle.episode import Controller, StepInfo
 from mjx_vehicle.errors import UsageError
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
+UPDATES = ("mppi", "predictive")
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,16 @@ class MPPIConfig:
         smoothing_order: Savitzky–Golay polynomial order (< window).
         device: torch device for rollouts ("cpu", "cuda").
         dtype: "float32" or "float64".
+        knots: 0 (the paper's MPPI: a control per step), or P ≥ 1 knots of a spline plan
+            (:mod:`controllers.plans`): the samples perturb the knots, and the per-step controls
+            are the spline through them (Savitzky–Golay smoothing is then off: the spline is smooth).
+        interpolation: the spline's kind with knots: "zero", "linear" or "cubic".
+        keep_plan: sample 0 is the current plan, unperturbed (MJPC's): a good plan is never lost
+            to sampling noise.
+        update: "mppi" (the weighted average, Eq. 9) or "predictive" (predictive sampling: the plan
+            becomes the lowest-cost sample).
+        iterations: optimisations per control step, each with fresh samples (each costs K rollouts).
+        anneal: the noise's standard deviation is scaled by anneal^i in iteration i (1: no annealing).
     """
 
     num_samples: int = 3000
@@ -47,6 +59,12 @@ class MPPIConfig:
     smoothing_order: int = 2
     device: str = "cpu"
     dtype: str = "float32"
+    knots: int = 0
+    interpolation: str = "cubic"
+    keep_plan: bool = False
+    update: str = "mppi"
+    iterations: int = 1
+    anneal: float = 1.0
 
     def __post_init__(self):
         if self.num_samples < 1:
@@ -65,6 +83,20 @@ class MPPIConfig:
             )
         if self.dtype not in DTYPES:
             raise UsageError(f"mppi.dtype must be one of {', '.join(DTYPES)}, got {self.dtype!r}")
+        if not 0 <= self.knots <= self.horizon:
+            raise UsageError(
+                f"mppi.knots must be 0 (a control per step) or in [1, horizon={self.horizon}], got {self.knots}"
+            )
+        if self.interpolation not in INTERPOLATIONS:
+            raise UsageError(
+                f"mppi.interpolation must be one of {', '.join(INTERPOLATIONS)}, got {self.interpolation!r}"
+            )
+        if self.update not in UPDATES:
+            raise UsageError(f"mppi.update must be one of {', '.join(UPDATES)}, got {self.update!r}")
+        if self.iterations < 1 or not 0 < self.anneal <= 1:
+            raise UsageError(
+                f"mppi.iterations must be ≥ 1 and mppi.anneal in (0, 1], got {self.iterations}, {self.anneal}"
+            )
 
 
 def savgol_matrix(horizon: int, window: int, order: int) -> np.ndarray:
@@ -105,9 +137,13 @@ class MPPI(Controller):
         self.sigma_inv = tensor(1.0 / np.asarray(config.noise_cov))
         self.u_min, self.u_max = tensor(vehicle.u_min), tensor(vehicle.u_max)
         self.horizon_offsets = vehicle.dt * np.arange(1, self.H + 1)
+        self.spline = SplinePlan(self.H, config.knots, config.interpolation) if config.knots else None
+        self.P = config.knots or self.H  # the plan's knots (per-step: one per step)
+        self.basis = tensor(self.spline.basis) if self.spline else None
+        self.shift = tensor(self.spline.shift) if self.spline else None
         self.smoother = (
             tensor(savgol_matrix(self.H, config.smoothing_window, config.smoothing_order))
-            if config.smoothing_window
+            if config.smoothing_window and self.spline is None
             else None
         )
         self.generator = torch.Generator(device=self.device)
@@ -122,44 +158,61 @@ class MPPI(Controller):
         return torch.as_tensor(np.asarray(value, dtype=float), dtype=self.dtype, device=self.device)
 
     def reset(self) -> None:
-        """Zero the nominal sequence U and re-seed the noise generator."""
+        """Zero the plan (U and its knots) and re-seed the noise generator."""
         self.U = torch.zeros(self.H, CONTROL_DIM, dtype=self.dtype, device=self.device)
+        self.knots = torch.zeros(self.P, CONTROL_DIM, dtype=self.dtype, device=self.device)
         self.generator.manual_seed(self.seed)
         self.last_info = StepInfo()
 
     def sample_noise(self) -> torch.Tensor:
-        """ε ~ N(0, Σ), ``[H, K, 2]`` (time-major so that each horizon step reads contiguous memory)."""
-        z = torch.randn(self.H, self.K, CONTROL_DIM, generator=self.generator, dtype=self.dtype, device=self.device)
+        """ε ~ N(0, Σ), ``[P, K, 2]`` on the plan's knots (P = H per-step; time-major so that each
+        horizon step reads contiguous memory)."""
+        z = torch.randn(self.P, self.K, CONTROL_DIM, generator=self.generator, dtype=self.dtype, device=self.device)
         return z * self.sigma_sqrt
+
+    def _controls(self, knots: torch.Tensor) -> torch.Tensor:
+        """Per-step controls ``[H, ...]`` of knot values ``[P, ...]`` (the spline, within the bounds)."""
+        if self.basis is None:
+            return knots
+        return torch.clamp(torch.tensordot(self.basis, knots, dims=1), self.u_min, self.u_max)
 
     @torch.no_grad()
     def optimize(self, x0: torch.Tensor, t: float, ref: torch.Tensor, noise: torch.Tensor) -> StepInfo:
         """One MPPI update of ``self.U`` (Eqs. 5–9), without shifting.
 
+        With a spline plan everything below acts on its knots (U ← the knots, ε ``[P, K, 2]``) and
+        the rollouts get the spline's per-step controls.
+
         Args:
             x0: current state ``[5]``.
             t: current time (s).
             ref: reference ``[H, 4]`` at times t + dt, …, t + H·dt.
-            noise: ε ``[H, K, 2]``.
+            noise: ε ``[P, K, 2]``.
 
         Returns:
             Diagnostics: cost statistics and effective sample size (the rest of the StepInfo unset).
         """
-        U = self.U
+        U = self.U if self.basis is None else self.knots
         v = torch.clamp(U[:, None, :] + noise, self.u_min, self.u_max)  # Eq. 5, then the bounds
+        if self.config.keep_plan:
+            v[:, 0] = U
         eps = v - U[:, None, :]
         total = torch.zeros(self.K, dtype=self.dtype, device=self.device)
         # all K samples advance together; the loop is over time only
-        for k, x in enumerate(self.model.rollout(x0.expand(self.K, -1), v, t)):
+        for k, x in enumerate(self.model.rollout(x0.expand(self.K, -1), self._controls(v), t)):
             total += self.cost.running(x, ref[k])
         total += self.cost.terminal(x, ref[-1])
-        total += self.lam * torch.einsum("hkc,hc->k", eps, U * self.sigma_inv)  # λ Σ_t U_tᵀ Σ⁻¹ ε_t
+        if self.config.update == "mppi":  # predictive sampling ranks the rollouts by their cost alone
+            total += self.lam * torch.einsum("hkc,hc->k", eps, U * self.sigma_inv)  # λ Σ_t U_tᵀ Σ⁻¹ ε_t
         shifted = total - total.min()  # ρ = min_k S (Eq. 7)
         w = torch.softmax(-shifted / self.lam, dim=0)  # Eqs. 7–8
-        U = U + torch.einsum("k,hkc->hc", w, eps)  # Eq. 9
+        if self.config.update == "predictive":
+            U = v[:, int(torch.argmin(total))]
+        else:
+            U = U + torch.einsum("k,hkc->hc", w, eps)  # Eq. 9
         if self.smoother is not None:
             U = torch.clamp(self.smoother @ U, self.u_min, self.u_max)
-        self.U = U
+        self.knots, self.U = U, self._controls(U)
         return StepInfo(ess=float(1.0 / w.square().sum()), cost_min=float(total.min()), cost_mean=float(total.mean()))
 
     @torch.no_grad()
@@ -180,12 +233,18 @@ class MPPI(Controller):
         """
         start = time.perf_counter()
         x0 = self.as_tensor(state)
-        info = self.optimize(x0, t, self.reference_horizon(t, reference), self.sample_noise())
+        ref = self.reference_horizon(t, reference)
+        for i in range(self.config.iterations):  # more than one: each with its noise annealed
+            info = self.optimize(x0, t, ref, self.sample_noise() * self.config.anneal**i)
         u = self.U[0].clone()
         predicted = self.model.step(x0[None], u[None], t)[0]
         if self.record_horizon:
             info.horizon = self.predict(x0, t, self.U).cpu().numpy().astype(float)
-        self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])))  # warm start for the next call
+        if self.shift is None:
+            self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])))  # warm start for the next call
+        else:  # the same spline one period later (holding its last value beyond the last knot)
+            self.knots = self.shift @ self.knots
+            self.U = self._controls(self.knots)
         u_np = u.cpu().numpy().astype(float)
         info.predicted_next = predicted.cpu().numpy().astype(float)
         info.time_ms = 1e3 * (time.perf_counter() - start)

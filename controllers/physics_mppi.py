@@ -9,6 +9,7 @@ time). MPPI's sampling, weighting and smoothing are unchanged; only the model is
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Protocol
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 
 from controllers.models import PredictiveModel
+from controllers.mppi import MPPIConfig
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
 
@@ -50,21 +52,55 @@ class SimulatorModel(PredictiveModel):
         return self._run(u[None])[0]
 
 
+PLANNER_KEYS = ("knots", "interpolation", "keep_plan", "update", "iterations", "anneal")
+"""The keys of :class:`PhysicsMPPIOptions` that replace the ``[mppi]`` ones of the same name."""
+
+
 @dataclass(frozen=True)
 class PhysicsMPPIOptions:
-    """``[controller]`` keys of ``mujoco-mppi``.
+    """``[controller]`` keys of ``mujoco-mppi``: MJPC's planner on the plant's own physics.
 
     Attributes:
-        samples: K, the physics rollouts per control step (instead of ``mppi.num_samples``: each
+        samples: K, the physics rollouts per optimisation (instead of ``mppi.num_samples``: each
             costs H × substeps physics steps).
         threads: threads that step them (0: all CPUs).
+        knots, interpolation, keep_plan, update, iterations, anneal: the plan's parameterisation
+            and update, as the ``[mppi]`` keys of these names (:class:`controllers.mppi.MPPIConfig`),
+            which they replace for this controller.
+        timestep: the planning copies' physics step (s; 0: the plant's own). It must divide the
+            control period; a coarser one is cheaper per rollout and less exact.
+        horizon: the planner's H in control periods (0: ``mppi.horizon``).
     """
 
-    samples: int = 128
+    samples: int = 256
     threads: int = 0
+    knots: int = 0
+    interpolation: str = "cubic"
+    keep_plan: bool = False
+    update: str = "mppi"
+    iterations: int = 2
+    anneal: float = 0.5
+    timestep: float = 0.025
+    horizon: int = 0
 
     def __post_init__(self):
         if self.samples < 2 or self.threads < 0:
             raise UsageError(
                 f"controller.samples must be ≥ 2 and controller.threads ≥ 0, got {self.samples}, {self.threads}"
             )
+        if self.horizon < 0:
+            raise UsageError(f"controller.horizon must be 0 (mppi.horizon) or ≥ 1, got {self.horizon}")
+        if not 0 <= self.timestep < 1:
+            raise UsageError(f"controller.timestep must be 0 (the plant's) or a physics step in s, got {self.timestep}")
+
+    def mppi(self, base: MPPIConfig) -> MPPIConfig:
+        """``base`` with K and this planner's keys in place of its own."""
+        try:
+            return dataclasses.replace(
+                base,
+                num_samples=self.samples,
+                horizon=self.horizon or base.horizon,
+                **{key: getattr(self, key) for key in PLANNER_KEYS},
+            )
+        except UsageError as e:  # the same checks, named as this controller's keys
+            raise UsageError(str(e).replace("mppi.", "controller.")) from None

@@ -39,8 +39,8 @@ class ControllerContext:
         observer: the disturbance observer's settings.
         residual: a trained residual to use as it is (``train`` passes the one it is fitting),
             instead of loading ``options.model``.
-        simulator: ``simulator(nsim, nthread)`` — copies of the plant to roll out from its current
-            state (physics plants), or a function that returns None.
+        simulator: ``simulator(nsim, nthread, timestep)`` — copies of the plant to roll out from its
+            current state (physics plants), or a function that returns None.
         bicycle_plant: whether the plant is the kinematic bicycle plus δ(t), which oracle-mppi needs.
     """
 
@@ -53,7 +53,7 @@ class ControllerContext:
     guard: GuardConfig = field(default_factory=GuardConfig)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
     residual: Residual | None = None
-    simulator: Callable[[int, int], object] = lambda nsim, nthread: None
+    simulator: Callable[..., object] = lambda nsim, nthread, timestep=0.0: None
     bicycle_plant: bool = True
 
 

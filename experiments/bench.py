@@ -96,11 +96,13 @@ def run_bench(
     device: str = "cpu",
     compile: bool = False,
     plant_seconds: float = 5.0,
+    planner_steps: int = 20,
 ) -> dict:
     """The latency table (ours vs pytorch-mppi, which is timed on the CPU only), unless
     ``learned_steps`` is 0 the learned-model rows (:mod:`experiments.bench_learned`), on ``device``,
-    and unless ``plant_seconds`` is 0 the plant rows (:mod:`experiments.bench_plant`); printed and,
-    with ``out``, written as JSON."""
+    unless ``plant_seconds`` is 0 the plant rows (:mod:`experiments.bench_plant`), and unless
+    ``planner_steps`` is 0 the physics planner's rows (:mod:`experiments.bench_planner`); printed
+    and, with ``out``, written as JSON."""
     rows = []
     for preset in presets:
         cfg = with_device(load_config(preset), device)
@@ -135,6 +137,10 @@ def run_bench(
         from experiments.bench_plant import plant_rows
 
         result["plant"] = plant_rows(plant_seconds)
+    if planner_steps:
+        from experiments.bench_planner import planner_rows
+
+        result["planner"] = planner_rows(planner_steps)
     print(
         f"{'preset':8s} {'K':>6s} {'H':>3s} {'ours median':>12s} {'ours p95':>9s} {'pt-mppi median':>15s} "
         f"{'pt-mppi p95':>12s} {'ratio':>6s}"
@@ -156,6 +162,10 @@ def run_bench(
         from experiments import bench_plant
 
         bench_plant.print_rows(result["plant"])
+    if planner_steps:
+        from experiments import bench_planner
+
+        bench_planner.print_rows(result["planner"])
     if out is not None:
         out = FilePath(out)
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -95,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--steps", type=int, default=100, help="timed control steps per configuration")
     bench.add_argument("--learned-steps", type=int, default=20, help="timed steps per learned-model row (0: none)")
     bench.add_argument("--plant-seconds", type=float, default=5.0, help="simulated s per plant row (0: none)")
+    bench.add_argument("--planner-steps", type=int, default=20, help="timed steps per physics-planner row (0: none)")
     bench.add_argument("--threads", type=int, help="torch threads (default: the preset's)")
     bench.add_argument("--device", default="cpu", help="torch device of the rollouts (cpu, cuda)")
     bench.add_argument("--compile", action="store_true", help="also time the residual under torch.compile")
@@ -291,6 +292,8 @@ def cmd_bench(args) -> int:
         raise UsageError(f"--threads must be ≥ 1, got {args.threads}")
     if not (0 <= args.plant_seconds <= 600):
         raise UsageError(f"--plant-seconds must be in [0, 600], got {args.plant_seconds}")
+    if not (0 <= args.planner_steps <= 10000):
+        raise UsageError(f"--planner-steps must be in [0, 10000], got {args.planner_steps}")
     run_bench(
         args.preset or ["quick", "paper"],
         steps=args.steps,
@@ -300,6 +303,7 @@ def cmd_bench(args) -> int:
         device=args.device,
         compile=args.compile,
         plant_seconds=args.plant_seconds,
+        planner_steps=args.planner_steps,
     )
     return 0
 

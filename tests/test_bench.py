@@ -8,7 +8,9 @@ from experiments.bench import run_bench
 
 
 def test_bench_times_both_controllers_and_the_learned_models(tmp_path):
-    result = run_bench(["quick"], steps=5, out=tmp_path / "bench.json", learned_steps=2, plant_seconds=0.5)
+    result = run_bench(
+        ["quick"], steps=5, out=tmp_path / "bench.json", learned_steps=2, plant_seconds=0.5, planner_steps=2
+    )
     row = result["rows"][0]
     assert row["K"] == 1000 and row["ours"]["median_ms"] > 0
     assert row["pytorch_mppi"]["available"] and row["pytorch_mppi"]["median_ms"] > 0
@@ -22,6 +24,22 @@ def test_bench_times_both_controllers_and_the_learned_models(tmp_path):
     plants = {r["scenario"]: r for r in written["plant"]}
     assert set(plants) == {"clock", "car", "both"}
     assert all(0 < r["median_x_real_time"] <= r["best_x_real_time"] for r in plants.values())
+    planners = {r["variant"]: r for r in written["planner"]}
+    assert set(planners) == {"default", "spline", "fine"}
+    assert planners["fine"]["timestep"] == 0.005 and planners["default"]["timestep"] == 0.025
+    assert planners["spline"]["knots"] == 10 and planners["default"]["iterations"] == 2
+    for r in planners.values():
+        assert 0 < r["median_ms"] <= r["p95_ms"] and r["rollouts_per_s"] > 0
+        assert r["physics_steps_per_s"] == pytest.approx(r["rollouts_per_s"] * 20 * round(0.05 / r["timestep"]))
+
+
+@pytest.mark.slow
+def test_the_physics_planner_meets_its_latency_target():
+    """Issue target on this 2-core CPU: mujoco-mppi at its defaults ≤ 300 ms per control step (median)."""
+    from experiments.bench_planner import planner_rows
+
+    rows = {r["variant"]: r for r in planner_rows(steps=30)}
+    assert rows["default"]["median_ms"] <= 300.0
 
 
 @pytest.mark.slow

@@ -330,3 +330,24 @@ def test_a_rollout_of_the_plants_own_physics_is_the_plant():
     for k in range(15):
         actual = plant.step(controls[k, 2])
         np.testing.assert_allclose(predicted[k, 2], actual, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(("timestep", "bound"), [(0.01, 0.03), (0.025, 0.08)])
+def test_coarse_planning_copies_stay_near_the_plant_over_the_horizon(timestep, bound):
+    """mujoco-mppi's planning copies at a coarser physics step (the plant steps at 5 ms): over a
+    1 s horizon (20 periods) of cornering on the wet road with the road moving, their rear axle
+    stays within ``bound`` of the plant's, and they stay stable (the tyre relaxation included)."""
+    plant = car(Disturbance(mode="road"), friction=0.5)
+    plant.reset(0, np.array([0.0, 0.0, 0.0, 7.0, 0.0]))
+    rng = np.random.default_rng(1)
+    fine, coarse = plant.simulator(1, 1), plant.simulator(1, 1, timestep)
+    gaps = []
+    for _ in range(4):
+        drive(plant, [0.0, rng.uniform(-0.3, 0.3)], 0.5)
+        controls = np.column_stack((rng.uniform(-1, 1, 20), 0.3 * np.sin(np.arange(20) / 3 + rng.uniform(0, 6))))
+        truth, copy = fine.rollout(controls[:, None]), coarse.rollout(controls[:, None])
+        assert np.isfinite(copy).all()
+        gaps.append(np.hypot(*(copy[:, 0, :2] - truth[:, 0, :2]).T).max())
+    assert 0 < max(gaps) < bound, gaps
+    with pytest.raises(UsageError, match="does not divide"):
+        plant.simulator(1, 1, 0.03)

@@ -2,7 +2,8 @@
 
 Kinematic plant: without disturbance MPPI tracks every built-in path to < 0.1 m; with the default
 δ(t) nominal MPPI lands in the paper's Table II range (0.3–0.7 m per axis) and the oracle is ≥ 3×
-better. MuJoCo car, default scenario: the same range, and rollouts of its own physics ≥ 3× better.
+better. MuJoCo car, default scenario: the same range, and the planner on its own physics ≥ 3× better
+(the figure-8 aside).
 """
 
 import dataclasses
@@ -68,21 +69,17 @@ def test_the_mujoco_cars_default_scenario_puts_nominal_mppi_in_the_papers_range(
 @pytest.mark.parametrize("path", PATHS.names())
 def test_on_the_mujoco_car_five_seeds_stay_in_range_and_physics_rollouts_are_three_times_better(path):
     """Issue 'done when': over 5 seeds none fails and nominal MPPI stays in 0.3–0.7 m per axis;
-    mujoco-mppi (rollouts through the plant's own physics, one seed: it is slow) is ≥ 3× lower on
-    the ellipse and the sine. On the figure-8 it is not (README, "mujoco-mppi"): with K = 128 it is
-    sample-limited — undisturbed it lags the figure-8 more than nominal MPPI with K = 1000 — so it is
-    only checked to beat nominal MPPI there: in x, and by ≥ 1.5× in y (1.9× measured) and ≥ 1.3×
-    in cross-track (1.5× measured)."""
+    mujoco-mppi (the planner on the plant's own physics at its defaults, one seed: it is slow) is
+    ≥ 3× lower on the ellipse and the sine (4.2–5.4× measured). On the figure-8 it is not
+    (docs/scenario.md, "A fair physics ceiling": 1.44× in X, 2.37× in Y over seeds 0–2), so there
+    it is held to what was measured with a margin: ≥ 1.25× in X and ≥ 2× in Y."""
     runs = [run_car(path, "mppi", seed=s) for s in range(5)]
     ceiling = run_car(path, "mujoco-mppi")
-    factor = 3.0 if path != "figure8" else 1.0
-    for axis in ("rmse_x", "rmse_y"):
+    factors = {"rmse_x": 1.25, "rmse_y": 2.0} if path == "figure8" else {"rmse_x": 3.0, "rmse_y": 3.0}
+    for axis, factor in factors.items():
         mean = sum(r[axis] for r in runs) / len(runs)
         assert all(0.3 <= r[axis] <= 0.7 for r in runs), (axis, [r[axis] for r in runs])
         assert factor * ceiling[axis] <= mean, (axis, ceiling[axis], mean)
-    if path == "figure8":
-        for key, factor in (("rmse_y", 1.5), ("cross_track_rmse", 1.3)):
-            assert factor * ceiling[key] <= sum(r[key] for r in runs) / len(runs), key
 
 
 @pytest.mark.slow

@@ -3,8 +3,6 @@ what a right model is worth."""
 
 from __future__ import annotations
 
-import dataclasses
-
 from controllers.cost import TrackingCost
 from controllers.mppi import MPPI
 from controllers.physics_mppi import PhysicsMPPIOptions, SimulatorModel
@@ -20,10 +18,10 @@ from mjx_vehicle.errors import UsageError
 )
 def mujoco_mppi(ctx: ControllerContext) -> MPPI:
     options = ctx.options
-    simulator = ctx.simulator(options.samples, options.threads)
+    config = options.mppi(ctx.mppi)
+    simulator = ctx.simulator(options.samples, options.threads, options.timestep)
     if simulator is None:
         raise UsageError(
             "controller mujoco-mppi rolls out the plant's own physics; this plant offers none (MJCF plants do)"
         )
-    config = dataclasses.replace(ctx.mppi, num_samples=options.samples)
     return MPPI(SimulatorModel(ctx.vehicle, simulator), TrackingCost(ctx.cost), config, ctx.vehicle, seed=ctx.seed)

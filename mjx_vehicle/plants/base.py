@@ -32,8 +32,8 @@ class Plant(abc.ABC):
     Optional surface, with defaults here:
         renderable: ``(MjModel, MjData)`` for plants that can be drawn, else None.
         record(): per-step arrays the episode log keeps (e.g. ``qpos`` for videos).
-        simulator(nsim, nthread): copies of the plant that a controller can roll out from the
-            plant's current state (``mujoco-mppi``), or None.
+        simulator(nsim, nthread, timestep): copies of the plant that a controller can roll out from
+            the plant's current state (``mujoco-mppi``), optionally at a coarser physics step, or None.
         bicycle: True when the plant *is* the kinematic bicycle moved by δ(t) added to ẋ, so that the
             bicycle plus δ(t) (``oracle-mppi``) is its model.
         pose_invariant: True when its own dynamics do not depend on where the car is or which way it
@@ -46,9 +46,10 @@ class Plant(abc.ABC):
     bicycle: bool = False
     pose_invariant: bool = False
 
-    def simulator(self, nsim: int, nthread: int = 0):
+    def simulator(self, nsim: int, nthread: int = 0, timestep: float = 0.0):
         """K = ``nsim`` copies of this plant, each started from its current state by ``rollout(controls
-        [H, K, 2]) -> states [H, K, 5]``; None when the plant cannot be copied (the default)."""
+        [H, K, 2]) -> states [H, K, 5]``, stepped at ``timestep`` (s; 0: the plant's own step); None
+        when the plant cannot be copied (the default)."""
         return None
 
     @property

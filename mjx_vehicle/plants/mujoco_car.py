@@ -16,6 +16,8 @@ controller that plans on the true physics (``mujoco-mppi``) gets K more copies f
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
 import warnings
 from dataclasses import dataclass
@@ -247,13 +249,25 @@ class MujocoCarPlant(Plant):
         for note in notes:
             warnings.warn(f"plant xml {self.xml}: MuJoCo: {note}", RuntimeWarning, stacklevel=2)
 
-    def _physics(self, nsim: int, nthread: int) -> CarPhysics:
+    def _physics(self, nsim: int, nthread: int, timestep: float = 0.0) -> CarPhysics:
+        """``nsim`` copies of the car; ``timestep`` > 0 steps them at that physics step instead of the
+        file's (it must divide the control period)."""
         differential = self.options.drive == "differential"
         o = self.options
         steering = SteeringActuator(o.steer_rate, o.steer_lag)
         drivetrain = Drivetrain(o.drivetrain, o.power, o.rolling_resistance, o.drag_area)
+        model, geometry = self.model, self.geometry
+        if timestep > 0 and abs(timestep - model.opt.timestep) > 1e-12:
+            substeps = round(self.params.dt / timestep)
+            if substeps < 1 or abs(substeps * timestep - self.params.dt) > 1e-9:
+                raise UsageError(
+                    f"a physics step of {timestep} s does not divide the control period {self.params.dt} s"
+                )
+            model = copy.deepcopy(model)
+            model.opt.timestep = self.params.dt / substeps
+            geometry = dataclasses.replace(geometry, substeps=substeps)
         return CarPhysics(
-            self.model, self.geometry, self.params, self.disturbance, self.tyres, differential, nsim, nthread,
+            model, geometry, self.params, self.disturbance, self.tyres, differential, nsim, nthread,
             steering, drivetrain, self.terrain, self.grip,
         )  # fmt: skip
 
@@ -300,9 +314,10 @@ class MujocoCarPlant(Plant):
                 out["gust"] = np.array(physics.bound("xfrc_applied")[0, self.geometry.chassis, :3])
         return out
 
-    def simulator(self, nsim: int, nthread: int = 0) -> CarRollout:
-        """K = ``nsim`` copies of this plant for a controller that plans on its physics."""
-        return CarRollout(self, nsim, nthread)
+    def simulator(self, nsim: int, nthread: int = 0, timestep: float = 0.0) -> CarRollout:
+        """K = ``nsim`` copies of this plant for a controller that plans on its physics, stepped at
+        ``timestep`` (s; 0: the plant's own physics step)."""
+        return CarRollout(self, nsim, nthread, timestep)
 
 
 class CarRollout:
@@ -311,13 +326,15 @@ class CarRollout:
     Args:
         plant: the plant whose state every rollout starts from.
         nsim: K, the copies stepped together; nthread: their threads (0: all CPUs).
+        timestep: the copies' physics step (s; 0: the plant's). A coarser step is cheaper and less
+            exact: the copies then start from the plant's state and integrate it at their own step.
     """
 
-    def __init__(self, plant: MujocoCarPlant, nsim: int, nthread: int = 0):
+    def __init__(self, plant: MujocoCarPlant, nsim: int, nthread: int = 0, timestep: float = 0.0):
         self.plant = plant
         self.nsim = nsim
-        self._many = plant._physics(nsim, nthread)
-        self._one = plant._physics(1, 1)
+        self._many = plant._physics(nsim, nthread, timestep)
+        self._one = plant._physics(1, 1, timestep)
 
     def rollout(self, controls: np.ndarray) -> np.ndarray:
         """States ``[H, n, 5]`` after each of the controls ``[H, n, 2]``, every copy started from the
