@@ -11,8 +11,9 @@ import torch
 from controllers.cost import TrackingCost
 from controllers.models import PredictiveModel
 from controllers.mppi import MPPI, MPPIConfig, MPPIWrapper
+from controllers.observers import DriftFilter, ObserverConfig
 from mjx_vehicle.bicycle import clamp_steer
-from mjx_vehicle.conventions import STATE_DIM, VehicleParams
+from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.episode import StepInfo
 from mjx_vehicle.errors import UsageError
 
@@ -33,30 +34,36 @@ class GuardConfig:
 
 
 class ObservedModel(PredictiveModel):
-    """A model plus a drift d ``[5]`` estimated online and held over the horizon:
-    ``x_{t+1} = clamp_δ(F(x_t, u_t) + d·dt)`` — the observer's share of the mismatch on top of what
-    ``inner`` predicts (a learned model: the observer estimates the remainder)."""
+    """A model plus a drift d(t) ``[5]`` estimated online (:class:`DriftFilter`: held over the
+    horizon, or extrapolated): ``x_{t+1} = clamp_δ(F(x_t, u_t) + d(t)·dt)`` — the observer's share
+    of the mismatch on top of what ``inner`` predicts (a learned model: the observer estimates the
+    remainder)."""
 
-    def __init__(self, inner: PredictiveModel):
+    def __init__(self, inner: PredictiveModel, observer: ObserverConfig):
         super().__init__(inner.vehicle)
         self.inner = inner
-        self.register_buffer("drift", torch.zeros(STATE_DIM))
+        self.filter = DriftFilter(observer, inner.vehicle.dt)
+
+    def to(self, *args, **kwargs):
+        super().to(*args, **kwargs)
+        self.filter.to(kwargs.get("device"), kwargs.get("dtype"))
+        return self
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
-        return clamp_steer(self.inner.step(x, u, t) + self.vehicle.dt * self.drift, self.vehicle.delta_max)
+        return clamp_steer(self.inner.step(x, u, t) + self.vehicle.dt * self.filter.at(t), self.vehicle.delta_max)
 
-    def observe(self, x: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor, t_prev: float, alpha: float) -> None:
-        """``d ← (1 − α) d + α (x − F(x_prev, u_prev)) / dt``: the filtered part of the last step
-        that ``inner`` did not predict."""
+    def observe(self, x: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor, t_prev: float) -> None:
+        """Update the filter with ``(x − F(x_prev, u_prev)) / dt``: the part of the last step that
+        ``inner`` did not predict."""
         residual = (x - self.inner.step(x_prev[None], u_prev[None], t_prev)[0]) / self.vehicle.dt
-        self.drift.mul_(1.0 - alpha).add_(alpha * residual)
+        self.filter.update(residual, t_prev)
 
 
 class GuardedMPPI(MPPIWrapper):
     """MPPI over a learned model that falls back to the nominal model while the learned model's
     recent one-step prediction error is larger than the nominal model's.
 
-    With ``observer_alpha`` (the ``KIND-dob-mppi`` controllers) both models carry a disturbance
+    With ``observer`` (the ``KIND-dob-mppi`` controllers) both models carry a disturbance
     observer (:class:`ObservedModel`): the learned model predicts the part of the mismatch that
     depends on the state and the control, the observer holds the remainder over the horizon; the
     guard compares the two observed models, so its fallback is the plain observer (``dob-mppi``).
@@ -80,11 +87,11 @@ class GuardedMPPI(MPPIWrapper):
         window: int = 20,
         margin: float = 0.0,
         enabled: bool = True,
-        observer_alpha: float | None = None,
+        observer: ObserverConfig | None = None,
     ):
-        self.alpha = observer_alpha
-        if observer_alpha is not None:
-            learned, nominal = ObservedModel(learned), ObservedModel(nominal)
+        self.observed = observer is not None
+        if observer is not None:
+            learned, nominal = ObservedModel(learned, observer), ObservedModel(nominal, observer)
         self.learned, self.nominal = learned, nominal
         self.mppi = MPPI(learned, cost, config, vehicle, seed)
         self.nominal.to(device=self.mppi.device, dtype=self.mppi.dtype)
@@ -101,9 +108,9 @@ class GuardedMPPI(MPPIWrapper):
         self.errors_nominal: deque = deque(maxlen=self.window)
         self.pending: tuple[np.ndarray, np.ndarray] | None = None
         self.previous: tuple[torch.Tensor, torch.Tensor, float] | None = None
-        if self.alpha is not None:
-            self.learned.drift.zero_()
-            self.nominal.drift.zero_()
+        if self.observed:
+            self.learned.filter.reset()
+            self.nominal.filter.reset()
 
     def _score(self, state: np.ndarray) -> None:
         if self.pending is None:
@@ -122,9 +129,9 @@ class GuardedMPPI(MPPIWrapper):
     def act(self, state: np.ndarray, t: float, reference) -> np.ndarray:
         self._score(state)
         x0 = self.mppi.as_tensor(state)[None]
-        if self.alpha is not None and self.previous is not None:
+        if self.observed and self.previous is not None:
             for model in (self.learned, self.nominal):
-                model.observe(x0[0], *self.previous, self.alpha)
+                model.observe(x0[0], *self.previous)
         u = self.mppi.act(state, t, reference)
         u_t = self.mppi.as_tensor(u)[None]
         self.previous = (x0[0], u_t[0], t)
@@ -134,7 +141,7 @@ class GuardedMPPI(MPPIWrapper):
         self.pending = (other, info.predicted_next) if self.fallback else (info.predicted_next, other)
         info.predicted_next = self.pending[0]  # the learned model's prediction, also while falling back
         info.extras["fallback"] = float(self.fallback)
-        if self.alpha is not None:
-            info.extras["drift_estimate"] = self.mppi.model.drift.double().cpu().numpy().copy()
+        if self.observed:
+            info.extras["drift_estimate"] = self.mppi.model.filter.drift.double().cpu().numpy().copy()
         self.last_info = info
         return u

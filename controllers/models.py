@@ -13,7 +13,7 @@ import torch
 from controllers.residuals import Residual
 from controllers.residuals.base import body_to_world
 from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
-from mjx_vehicle.conventions import STATE_DIM, VehicleParams
+from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.integrators import rk4_step
 
@@ -114,16 +114,21 @@ class HeldResidualModel(PredictiveModel):
 
 
 class DriftModel(PredictiveModel):
-    """The nominal model plus a constant drift d ``[5]`` held over the horizon (the
-    disturbance-observer baseline sets ``drift`` before each optimisation)."""
+    """The nominal model plus a drift ``drift_at(t) [5]`` added to ẋ, constant within each control
+    period that begins at t (the disturbance observer's estimate: held, or extrapolated over the
+    horizon)."""
 
-    def __init__(self, vehicle: VehicleParams):
+    def __init__(self, vehicle: VehicleParams, drift_at):
         super().__init__(vehicle)
-        self.register_buffer("drift", torch.zeros(STATE_DIM))
-        self._derivative = self._drifting
+        self.drift_at = drift_at
 
-    def _drifting(self, x, u, t):
-        return bicycle_derivative(x, u, self._wheelbase) + self.drift
+    def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
+        drift = self.drift_at(t)
+
+        def derivative(s, a, _t):
+            return bicycle_derivative(s, a, self._wheelbase) + drift
+
+        return clamp_steer(rk4_step(derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
 
 
 HOLDS = ("stage", "step")

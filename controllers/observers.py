@@ -1,4 +1,5 @@
-"""The disturbance-observer baseline: an online, filtered residual estimate held over the horizon."""
+"""The disturbance-observer baseline: an online, filtered residual estimate, held over the horizon
+or extrapolated along it."""
 
 from __future__ import annotations
 
@@ -10,41 +11,113 @@ import torch
 from controllers.cost import TrackingCost
 from controllers.models import DriftModel, PredictiveModel
 from controllers.mppi import MPPI, MPPIConfig, MPPIWrapper
-from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.conventions import STATE_DIM, STATE_NAMES, VehicleParams
 from mjx_vehicle.episode import StepInfo
 from mjx_vehicle.errors import UsageError
 
 
 @dataclass(frozen=True)
 class ObserverConfig:
-    """Section ``[observer]``: the disturbance observer's filter gain α ∈ (0, 1]."""
+    """Section ``[observer]``.
+
+    Attributes:
+        alpha: the filter's gain α ∈ (0, 1] on the drift.
+        channels: the state components it estimates (``x``, ``y``, ``yaw``, ``speed``, ``steer``);
+            the others' drift stays 0.
+        extrapolate: also estimate the drift's rate (an α-β filter: the steady-state Kalman filter
+            of a drift that changes at a constant rate) and roll the drift forward over the horizon.
+        beta: the rate's gain β ∈ (0, 1] (with ``extrapolate``).
+    """
 
     alpha: float = 0.3
+    channels: tuple[str, ...] = ("x", "y", "yaw")
+    extrapolate: bool = False
+    beta: float = 0.05
 
     def __post_init__(self):
         if not 0 < self.alpha <= 1:
             raise UsageError(f"observer.alpha must be in (0, 1], got {self.alpha}")
+        if not 0 < self.beta <= 1:
+            raise UsageError(f"observer.beta must be in (0, 1], got {self.beta}")
+        unknown = [c for c in self.channels if c not in STATE_NAMES]
+        if unknown or not self.channels or len(set(self.channels)) != len(self.channels):
+            raise UsageError(
+                f"observer.channels must be distinct names among {', '.join(STATE_NAMES)}, got {list(self.channels)}"
+            )
+
+
+class DriftFilter:
+    """The observer's estimate of the drift d ``[5]`` (state units per s) from the residuals of the
+    steps just taken.
+
+    Each residual ``r = (x_t − F(x_{t−1}, u_{t−1})) / dt`` is the mean drift over the last step.
+    Without ``extrapolate``, ``d ← (1 − α) d + α r``, held constant over the horizon. With it, an
+    α-β filter: the prediction ``d + ḋ·dt`` is corrected by ``α e`` and the rate by ``β e / dt``
+    (e = r − prediction), and the drift at a time τ after the last residual's step is
+    ``d + ḋ·τ``. It follows a ramp with no lag once settled: a constant rate is its fixed point.
+    Only ``channels`` are estimated.
+    """
+
+    def __init__(self, config: ObserverConfig, dt: float):
+        self.alpha, self.beta, self.extrapolate, self.dt = config.alpha, config.beta, config.extrapolate, dt
+        self.mask = torch.tensor([name in config.channels for name in STATE_NAMES], dtype=torch.float64)
+        self.drift = torch.zeros(STATE_DIM, dtype=torch.float64)
+        self.rate = torch.zeros(STATE_DIM, dtype=torch.float64)
+        self.time = 0.0  # the middle of the last residual's step: where the estimate stands
+
+    def to(self, device: torch.device, dtype: torch.dtype) -> DriftFilter:
+        self.mask, self.drift, self.rate = (
+            v.to(device=device, dtype=dtype) for v in (self.mask, self.drift, self.rate)
+        )
+        return self
+
+    def reset(self) -> None:
+        self.drift.zero_()
+        self.rate.zero_()
+        self.time = 0.0
+
+    def update(self, residual: torch.Tensor, t_prev: float) -> None:
+        """Take the residual of the step that began at ``t_prev``."""
+        residual = residual * self.mask
+        if self.extrapolate:
+            predicted = self.drift + self.rate * self.dt
+            error = residual - predicted
+            self.drift = predicted + self.alpha * error
+            self.rate = self.rate + (self.beta / self.dt) * error
+        else:
+            self.drift = (1.0 - self.alpha) * self.drift + self.alpha * residual
+        self.time = t_prev + 0.5 * self.dt
+
+    def at(self, t: float) -> torch.Tensor:
+        """The drift ``[5]`` over the step that begins at time t (its middle, extrapolated)."""
+        if not self.extrapolate:
+            return self.drift
+        return self.drift + self.rate * (t + 0.5 * self.dt - self.time)
 
 
 class DisturbanceObserverMPPI(MPPIWrapper):
-    """MPPI with a disturbance observer: an online, filtered estimate of the residual held constant
-    over the horizon.
+    """MPPI with a disturbance observer: an online, filtered estimate of the residual, held
+    constant over the horizon or extrapolated along it (:class:`DriftFilter`).
 
-    After each step the residual ``r = (x_t − F_nom(x_{t−1}, u_{t−1})) / dt`` is low-pass filtered,
-    ``d ← (1 − α) d + α r``, and MPPI rolls out ``f_nom + d``.
+    After each step the residual ``r = (x_t − F_nom(x_{t−1}, u_{t−1})) / dt`` updates the filter,
+    and MPPI rolls out ``f_nom + d(t)``.
     """
 
-    def __init__(self, vehicle: VehicleParams, cost: TrackingCost, config: MPPIConfig, seed: int, alpha: float):
-        self.model = DriftModel(vehicle)
+    def __init__(
+        self, vehicle: VehicleParams, cost: TrackingCost, config: MPPIConfig, seed: int, observer: ObserverConfig
+    ):
+        self.filter = DriftFilter(observer, vehicle.dt)
+        self.model = DriftModel(vehicle, self.filter.at)
         self.mppi = MPPI(self.model, cost, config, vehicle, seed)
+        self.filter.to(self.mppi.device, self.mppi.dtype)
         self.nominal = PredictiveModel(vehicle).to(device=self.mppi.device, dtype=self.mppi.dtype)
-        self.alpha, self.dt = alpha, vehicle.dt
+        self.dt = vehicle.dt
         self.last_info = StepInfo()
         self.reset()
 
     def reset(self) -> None:
         self.mppi.reset()
-        self.model.drift.zero_()
+        self.filter.reset()
         self.previous: tuple[torch.Tensor, torch.Tensor, float] | None = None
 
     @torch.no_grad()
@@ -53,10 +126,10 @@ class DisturbanceObserverMPPI(MPPIWrapper):
         if self.previous is not None:
             x_prev, u_prev, t_prev = self.previous
             residual = (x - self.nominal.step(x_prev[None], u_prev[None], t_prev)[0]) / self.dt
-            self.model.drift.mul_(1.0 - self.alpha).add_(self.alpha * residual)
+            self.filter.update(residual, t_prev)
         u = self.mppi.act(state, t, reference)
         self.previous = (x, self.mppi.as_tensor(u), t)
         info = self.mppi.last_info
-        info.extras["drift_estimate"] = self.model.drift.double().cpu().numpy().copy()
+        info.extras["drift_estimate"] = self.filter.drift.double().cpu().numpy().copy()
         self.last_info = info
         return u

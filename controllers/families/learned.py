@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from controllers.cost import TrackingCost
 from controllers.guard import GuardedMPPI
 from controllers.models import HOLDS, PredictiveModel, inference_model
+from controllers.observers import ObserverConfig
 from controllers.registry import CONTROLLERS, ControllerContext
 from controllers.residuals import RESIDUALS, Residual
 from mjx_vehicle.episode import Controller
@@ -73,7 +74,7 @@ def trained_residual(ctx: ControllerContext, kind: str) -> Residual:
     return residual
 
 
-def _guarded(ctx: ControllerContext, kind: str, observer: float | None) -> GuardedMPPI:
+def _guarded(ctx: ControllerContext, kind: str, observer: ObserverConfig | None) -> GuardedMPPI:
     residual = trained_residual(ctx, kind)
     options = ctx.options or LearnedOptions()  # train's rounds pass a residual and no options
     scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else ctx.vehicle.dt)
@@ -99,9 +100,9 @@ def learned_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
 
 
 def learned_dob_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
-    """``KIND-dob-mppi``: :func:`learned_mppi` plus a disturbance observer (gain ``[observer] alpha``)
-    that estimates what the residual leaves over; the guard falls back to ``dob-mppi``."""
-    return _guarded(ctx, kind, observer=ctx.observer.alpha)
+    """``KIND-dob-mppi``: :func:`learned_mppi` plus a disturbance observer (``[observer]``) that
+    estimates what the residual leaves over; the guard falls back to ``dob-mppi``."""
+    return _guarded(ctx, kind, observer=ctx.observer)
 
 
 @dataclass(frozen=True)

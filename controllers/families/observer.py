@@ -1,5 +1,6 @@
 """MPPI with a disturbance observer: the filtered last-step residual of the nominal model, held
-over the horizon (``[observer] alpha``). Every learned controller is also compared with it."""
+over the horizon or extrapolated along it (``[observer]``). Every learned controller is also
+compared with it."""
 
 from __future__ import annotations
 
@@ -10,4 +11,4 @@ from controllers.registry import CONTROLLERS, ControllerContext
 
 @CONTROLLERS.register("dob-mppi", "MPPI with a disturbance observer: filtered last-step residual held over the horizon")
 def dob_mppi(ctx: ControllerContext) -> DisturbanceObserverMPPI:
-    return DisturbanceObserverMPPI(ctx.vehicle, TrackingCost(ctx.cost), ctx.mppi, ctx.seed, ctx.observer.alpha)
+    return DisturbanceObserverMPPI(ctx.vehicle, TrackingCost(ctx.cost), ctx.mppi, ctx.seed, ctx.observer)

@@ -1,0 +1,84 @@
+"""The disturbance observer's filter: its channels, the low-pass it was, the extrapolating α-β
+filter that recovers a ramp drift exactly, and the model that rolls the estimate out."""
+
+import numpy as np
+import pytest
+import torch
+
+from controllers.models import DriftModel
+from controllers.observers import DriftFilter, ObserverConfig
+from mjx_vehicle.bicycle import bicycle_derivative
+from mjx_vehicle.conventions import STATE_NAMES, VehicleParams
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.integrators import rk4_step
+
+P = VehicleParams()
+ALL = tuple(STATE_NAMES)
+
+
+def feed(observer: DriftFilter, drift, steps: int) -> float:
+    """Residuals of ``steps`` control periods under the drift ``drift(t) [5]`` (each residual the
+    drift's mean over its step, exact for a ramp); returns the time after the last step."""
+    for k in range(steps):
+        t = k * P.dt
+        observer.update(torch.as_tensor(drift(t + 0.5 * P.dt), dtype=torch.float64), t)
+    return steps * P.dt
+
+
+def test_the_held_observer_is_the_low_pass_it_was():
+    observer = DriftFilter(ObserverConfig(alpha=0.3, channels=ALL), P.dt)
+    r = torch.tensor([1.0, -2.0, 0.5, 0.2, 0.1], dtype=torch.float64)
+    observer.update(r, 0.0)
+    torch.testing.assert_close(observer.drift, 0.3 * r)
+    observer.update(r, P.dt)
+    torch.testing.assert_close(observer.drift, (0.3 + 0.7 * 0.3) * r)
+    torch.testing.assert_close(observer.at(10.0), observer.drift)  # held over any horizon
+
+
+def test_only_the_chosen_channels_are_estimated():
+    observer = DriftFilter(ObserverConfig(alpha=1.0), P.dt)  # the default: x, y, yaw
+    observer.update(torch.ones(5, dtype=torch.float64), 0.0)
+    np.testing.assert_array_equal(observer.drift.numpy(), [1.0, 1.0, 1.0, 0.0, 0.0])
+
+
+def test_the_extrapolating_observer_recovers_a_ramp_drift_exactly():
+    a, b = np.array([0.4, -0.3, 0.05, 0.0, 0.0]), np.array([0.2, 0.1, -0.02, 0.0, 0.0])
+    ramp = lambda t: a + b * t  # noqa: E731
+    extrapolating = DriftFilter(ObserverConfig(alpha=0.3, beta=0.05, extrapolate=True), P.dt)
+    now = feed(extrapolating, ramp, 400)
+    for k in range(20):  # over the horizon: the drift over each coming step, at its middle
+        t = now + k * P.dt
+        np.testing.assert_allclose(extrapolating.at(t).numpy(), ramp(t + 0.5 * P.dt), atol=1e-9)
+    held = DriftFilter(ObserverConfig(alpha=0.3), P.dt)  # the low-pass lags a ramp, and holds
+    feed(held, ramp, 400)
+    lag = ramp(now + 0.5 * P.dt) - held.at(now).numpy()
+    np.testing.assert_allclose(lag[:3], b[:3] * P.dt / 0.3, rtol=1e-6)  # b·dt/α behind at the next step
+
+
+def test_the_observer_model_rolls_the_extrapolated_drift_out():
+    extrapolating = DriftFilter(ObserverConfig(alpha=0.5, beta=0.1, extrapolate=True, channels=ALL), P.dt)
+    b = np.array([0.3, 0.0, 0.1, 0.05, 0.0])
+    now = feed(extrapolating, lambda t: b * t, 300)
+    model = DriftModel(P, extrapolating.at).double()
+    x = torch.tensor([[1.0, 2.0, 0.3, 4.0, 0.05]], dtype=torch.float64)
+    u = torch.tensor([0.5, 0.1], dtype=torch.float64)
+    states = list(model.rollout(x, u.expand(5, 1, 2), now))
+    for k, state in enumerate(states):
+        d = torch.as_tensor(b * (now + (k + 0.5) * P.dt), dtype=torch.float64)
+        x = rk4_step(lambda s, a, _t, d=d: bicycle_derivative(s, a, P.wheelbase) + d, x, u[None], now, P.dt)
+        torch.testing.assert_close(state, x, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "key"),
+    [
+        ({"channels": ("x", "z")}, "observer.channels"),
+        ({"channels": ()}, "observer.channels"),
+        ({"channels": ("x", "x")}, "observer.channels"),
+        ({"beta": 0.0}, "observer.beta"),
+        ({"alpha": 1.5}, "observer.alpha"),
+    ],
+)
+def test_bad_observer_keys_are_usage_errors(kwargs, key):
+    with pytest.raises(UsageError, match=key):
+        ObserverConfig(**kwargs)
