@@ -82,3 +82,26 @@ def test_the_observer_model_rolls_the_extrapolated_drift_out():
 def test_bad_observer_keys_are_usage_errors(kwargs, key):
     with pytest.raises(UsageError, match=key):
         ObserverConfig(**kwargs)
+
+
+def test_the_observer_on_a_learned_model_uses_the_same_filter():
+    """``KIND-dob-mppi``'s ObservedModel: what its inner model misses, filtered by the same
+    DriftFilter, added after the inner step (here the inner model is the bicycle)."""
+    from controllers.guard import ObservedModel
+    from controllers.models import PredictiveModel
+
+    config = ObserverConfig(alpha=0.5, beta=0.1, extrapolate=True)
+    model = ObservedModel(PredictiveModel(P), config).to(device=torch.device("cpu"), dtype=torch.float64)
+    alone = DriftFilter(config, P.dt)
+    x = torch.tensor([0.0, 0.0, 0.2, 5.0, 0.02], dtype=torch.float64)
+    u = torch.tensor([0.3, -0.1], dtype=torch.float64)
+    for k in range(6):
+        moved = model.inner.step(x[None], u[None], k * P.dt)[0] + P.dt * torch.tensor([0.1 * k, -0.2, 0.01, 0.3, 0.0])
+        model.observe(moved, x, u, k * P.dt)
+        alone.update((moved - model.inner.step(x[None], u[None], k * P.dt)[0]) / P.dt, k * P.dt)
+        x = moved
+    torch.testing.assert_close(model.filter.drift, alone.drift)
+    assert model.filter.drift[3] == 0 and model.filter.rate[0] > 0  # speed is not a channel; x ramps
+    t = 6 * P.dt + 0.3
+    expected = model.inner.step(x[None], u[None], t) + P.dt * alone.at(t)
+    torch.testing.assert_close(model.step(x[None], u[None], t), expected)
