@@ -42,12 +42,7 @@ class ObservedModel(PredictiveModel):
     def __init__(self, inner: PredictiveModel, observer: ObserverConfig):
         super().__init__(inner.vehicle)
         self.inner = inner
-        self.filter = DriftFilter(observer, inner.vehicle.dt)
-
-    def to(self, *args, **kwargs):
-        super().to(*args, **kwargs)
-        self.filter.to(kwargs.get("device"), kwargs.get("dtype"))
-        return self
+        self.filter = DriftFilter(observer, inner.vehicle.dt)  # a submodule: it moves with the model
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         return clamp_steer(self.inner.step(x, u, t) + self.vehicle.dt * self.filter.at(t), self.vehicle.delta_max)

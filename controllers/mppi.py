@@ -160,7 +160,9 @@ class MPPI(Controller):
     def reset(self) -> None:
         """Zero the plan (U and its knots) and re-seed the noise generator."""
         self.U = torch.zeros(self.H, CONTROL_DIM, dtype=self.dtype, device=self.device)
-        self.knots = torch.zeros(self.P, CONTROL_DIM, dtype=self.dtype, device=self.device)
+        self.knots = (
+            self.U if self.basis is None else torch.zeros(self.P, CONTROL_DIM, dtype=self.dtype, device=self.device)
+        )
         self.generator.manual_seed(self.seed)
         self.last_info = StepInfo()
 
@@ -240,8 +242,8 @@ class MPPI(Controller):
         predicted = self.model.step(x0[None], u[None], t)[0]
         if self.record_horizon:
             info.horizon = self.predict(x0, t, self.U).cpu().numpy().astype(float)
-        if self.shift is None:
-            self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])))  # warm start for the next call
+        if self.shift is None:  # warm start for the next call (per-step: the plan is U itself)
+            self.knots = self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])))
         else:  # the same spline one period later (holding its last value beyond the last knot)
             self.knots = self.shift @ self.knots
             self.U = self._controls(self.knots)

@@ -46,7 +46,7 @@ class ObserverConfig:
             )
 
 
-class DriftFilter:
+class DriftFilter(torch.nn.Module):
     """The observer's estimate of the drift d ``[5]`` (state units per s) from the residuals of the
     steps just taken.
 
@@ -55,21 +55,18 @@ class DriftFilter:
     α-β filter: the prediction ``d + ḋ·dt`` is corrected by ``α e`` and the rate by ``β e / dt``
     (e = r − prediction), and the drift at a time τ after the last residual's step is
     ``d + ḋ·τ``. It follows a ramp with no lag once settled: a constant rate is its fixed point.
-    Only ``channels`` are estimated.
+    Only ``channels`` are estimated. A module, so that its estimate follows the model that holds
+    it to a device and dtype.
     """
 
     def __init__(self, config: ObserverConfig, dt: float):
+        super().__init__()
         self.alpha, self.beta, self.extrapolate, self.dt = config.alpha, config.beta, config.extrapolate, dt
-        self.mask = torch.tensor([name in config.channels for name in STATE_NAMES], dtype=torch.float64)
-        self.drift = torch.zeros(STATE_DIM, dtype=torch.float64)
-        self.rate = torch.zeros(STATE_DIM, dtype=torch.float64)
+        mask = torch.tensor([name in config.channels for name in STATE_NAMES], dtype=torch.float64)
+        self.register_buffer("mask", mask)
+        self.register_buffer("drift", torch.zeros(STATE_DIM, dtype=torch.float64))
+        self.register_buffer("rate", torch.zeros(STATE_DIM, dtype=torch.float64))
         self.time = 0.0  # the middle of the last residual's step: where the estimate stands
-
-    def to(self, device: torch.device, dtype: torch.dtype) -> DriftFilter:
-        self.mask, self.drift, self.rate = (
-            v.to(device=device, dtype=dtype) for v in (self.mask, self.drift, self.rate)
-        )
-        return self
 
     def reset(self) -> None:
         self.drift.zero_()
@@ -109,7 +106,7 @@ class DisturbanceObserverMPPI(MPPIWrapper):
         self.filter = DriftFilter(observer, vehicle.dt)
         self.model = DriftModel(vehicle, self.filter.at)
         self.mppi = MPPI(self.model, cost, config, vehicle, seed)
-        self.filter.to(self.mppi.device, self.mppi.dtype)
+        self.filter.to(device=self.mppi.device, dtype=self.mppi.dtype)
         self.nominal = PredictiveModel(vehicle).to(device=self.mppi.device, dtype=self.mppi.dtype)
         self.dt = vehicle.dt
         self.last_info = StepInfo()

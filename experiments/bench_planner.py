@@ -53,7 +53,7 @@ def planner_rows(steps: int = 20) -> list[dict]:
             state = plant.step(u)
         o, mppi = cfg.controller.options, controller.config
         rollouts = mppi.num_samples * mppi.iterations
-        substeps = round(cfg.vehicle.dt / o.timestep) if o.timestep else plant.geometry.substeps
+        step = o.timestep or float(plant.model.opt.timestep)  # the planning copies' physics step
         median = float(np.median(ms))
         rows.append(
             {
@@ -62,13 +62,13 @@ def planner_rows(steps: int = 20) -> list[dict]:
                 "samples": mppi.num_samples,
                 "iterations": mppi.iterations,
                 "knots": mppi.knots,
-                "timestep": o.timestep or float(plant.model.opt.timestep),
+                "timestep": step,
                 "threads": o.threads,
                 "steps": steps,
                 "median_ms": median,
                 "p95_ms": float(np.percentile(ms, 95)),
                 "rollouts_per_s": rollouts / (median / 1e3),
-                "physics_steps_per_s": rollouts * mppi.horizon * substeps / (median / 1e3),
+                "physics_steps_per_s": rollouts * mppi.horizon * round(cfg.vehicle.dt / step) / (median / 1e3),
             }
         )
     return rows
