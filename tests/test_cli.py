@@ -282,3 +282,26 @@ def test_render_bad_input_is_one_line_exit_2_and_writes_nothing(cli, tmp_path):
     code, _, err = cli("render", run)
     assert code == 2 and "cannot read" in err and len(err.strip().splitlines()) == 1
     assert sorted(p.name for p in run.iterdir()) == ["config.toml", "episode.npz"]
+
+
+def test_the_planner_and_observer_keys_run_from_the_command_line(cli, tmp_path):
+    """mujoco-mppi with a spline plan, the kept plan, predictive sampling and coarse copies, and
+    dob-mppi with the extrapolating observer: each runs, records its keys, and a bad one is a usage
+    error that writes nothing."""
+    import tomllib
+
+    planner = ("--set", "controller.samples=8", "--set", "controller.knots=4", "--set", "controller.keep_plan=true",
+               "--set", "controller.update='predictive'", "--set", "controller.timestep=0.025")  # fmt: skip
+    out = tmp_path / "spline"
+    code, _, err = cli("run", "--plant", "mujoco-car", "--controller", "mujoco-mppi", *FAST, *planner, "--out", out)
+    assert code == 0, err
+    saved = tomllib.loads((out / "config.toml").read_text())["controller"]
+    assert (saved["knots"], saved["update"], saved["timestep"]) == (4, "predictive", 0.025)
+    assert json.loads((out / "metrics.json").read_text())["steps"] == 20
+    out = tmp_path / "observer"
+    code, _, err = cli("run", "--controller", "dob-mppi", *FAST, "--set", "observer.extrapolate=true", "--out", out)
+    assert code == 0, err
+    assert tomllib.loads((out / "config.toml").read_text())["observer"]["extrapolate"] is True
+    code, _, err = cli("run", "--plant", "mujoco-car", "--controller", "mujoco-mppi", *FAST, "--set",
+                       "controller.knots=11", "--out", tmp_path / "bad")  # fmt: skip
+    assert code == 2 and "controller.knots" in err and not (tmp_path / "bad").exists()
