@@ -53,6 +53,13 @@ class ObservedModel(PredictiveModel):
         residual = (x - self.inner.step(x_prev[None], u_prev[None], t_prev)[0]) / self.vehicle.dt
         self.filter.update(residual, t_prev)
 
+    def reset_estimate(self) -> None:
+        self.filter.reset()
+
+    def estimate(self) -> torch.Tensor:
+        """``[5]``: the drift the filter holds."""
+        return self.filter.drift
+
 
 class GuardedMPPI(MPPIWrapper):
     """MPPI over a learned model that falls back to the nominal model while the learned model's
@@ -62,6 +69,9 @@ class GuardedMPPI(MPPIWrapper):
     observer (:class:`ObservedModel`): the learned model predicts the part of the mismatch that
     depends on the state and the control, the observer holds the remainder over the horizon; the
     guard compares the two observed models, so its fallback is the plain observer (``dob-mppi``).
+    Models that estimate online by themselves (an ``observe`` method, such as
+    :class:`~controllers.adaptation.AdaptiveModel` for ``KIND-adapt-mppi``) are fed each step the
+    same way.
 
     After every step both models' predictions of the state just reached are scored (weighted
     squared error, weights 1/``scale``); over the last ``window`` steps, if the learned model's mean
@@ -84,10 +94,10 @@ class GuardedMPPI(MPPIWrapper):
         enabled: bool = True,
         observer: ObserverConfig | None = None,
     ):
-        self.observed = observer is not None
         if observer is not None:
             learned, nominal = ObservedModel(learned, observer), ObservedModel(nominal, observer)
         self.learned, self.nominal = learned, nominal
+        self.online = [m for m in (learned, nominal) if hasattr(m, "observe")]
         self.mppi = MPPI(learned, cost, config, vehicle, seed)
         self.nominal.to(device=self.mppi.device, dtype=self.mppi.dtype)
         self.weights = 1.0 / np.maximum(np.asarray(scale, dtype=float), 1e-6)
@@ -103,9 +113,8 @@ class GuardedMPPI(MPPIWrapper):
         self.errors_nominal: deque = deque(maxlen=self.window)
         self.pending: tuple[np.ndarray, np.ndarray] | None = None
         self.previous: tuple[torch.Tensor, torch.Tensor, float] | None = None
-        if self.observed:
-            self.learned.filter.reset()
-            self.nominal.filter.reset()
+        for model in self.online:
+            model.reset_estimate()
 
     def _score(self, state: np.ndarray) -> None:
         if self.pending is None:
@@ -124,8 +133,8 @@ class GuardedMPPI(MPPIWrapper):
     def act(self, state: np.ndarray, t: float, reference) -> np.ndarray:
         self._score(state)
         x0 = self.mppi.as_tensor(state)[None]
-        if self.observed and self.previous is not None:
-            for model in (self.learned, self.nominal):
+        if self.previous is not None:
+            for model in self.online:
                 model.observe(x0[0], *self.previous)
         u = self.mppi.act(state, t, reference)
         u_t = self.mppi.as_tensor(u)[None]
@@ -136,7 +145,7 @@ class GuardedMPPI(MPPIWrapper):
         self.pending = (other, info.predicted_next) if self.fallback else (info.predicted_next, other)
         info.predicted_next = self.pending[0]  # the learned model's prediction, also while falling back
         info.extras["fallback"] = float(self.fallback)
-        if self.observed:
-            info.extras["drift_estimate"] = self.mppi.model.filter.drift.double().cpu().numpy().copy()
+        if self.mppi.model in self.online:
+            info.extras["drift_estimate"] = self.mppi.model.estimate().double().cpu().numpy().copy()
         self.last_info = info
         return u

@@ -27,6 +27,39 @@ from mjx_vehicle.paths import PATHS
 
 WARMUP = 20
 
+TARGETS = (
+    # (name, the result's section, the row it reads, the key path to its value, bound, "max" | "min")
+    ("paper MPPI step (ms)", "rows", {"preset": "paper"}, ("ours", "median_ms"), 20.0, "max"),
+    ("paper MPPI / pytorch-mppi", "rows", {"preset": "paper"}, ("ratio_ours_over_pytorch_mppi",), 1.0, "max"),
+    ("quick MPPI / pytorch-mppi", "rows", {"preset": "quick"}, ("ratio_ours_over_pytorch_mppi",), 1.0, "max"),
+    ("quick icode-mppi step (ms)", "learned", {"preset": "quick", "variant": "icode, hold = step"},
+     ("median_ms",), 50.0, "max"),
+    ("paper icode rollout, of the matmul bound", "learned",
+     {"preset": "paper", "variant": "icode (two networks, per RK4 stage)"}, ("bound_fraction",), 0.5, "min"),
+    ("car, clock (× real time)", "plant", {"scenario": "clock"}, ("median_x_real_time",), 20.0, "min"),
+    ("car, car (× real time)", "plant", {"scenario": "car"}, ("median_x_real_time",), 20.0, "min"),
+    ("car, both (× real time)", "plant", {"scenario": "both"}, ("median_x_real_time",), 20.0, "min"),
+    ("mujoco-mppi step (ms)", "planner", {"variant": "default"}, ("median_ms",), 300.0, "max"),
+)  # fmt: skip
+"""The speed targets of the issues, on this project's 2-core CPU. They are `bench`'s (``--check``
+exits 1 when one is missed), never a test's: a wall-clock threshold flakes on a shared machine."""
+
+
+def check_targets(result: dict) -> list[dict]:
+    """Each target whose row the bench measured: its value, its bound and whether it is met."""
+    checked = []
+    for name, section, match, key, bound, sense in TARGETS:
+        for row in result.get(section, []):
+            if all(row.get(k) == v for k, v in match.items()):
+                value = row
+                for k in key:
+                    value = value.get(k) if isinstance(value, dict) else None
+                if value is None:
+                    continue
+                met = value <= bound if sense == "max" else value >= bound
+                checked.append({"target": name, "value": float(value), "bound": bound, "sense": sense, "met": met})
+    return checked
+
 
 def _states(cfg: Config, steps: int) -> tuple[list[float], list[np.ndarray]]:
     """Times and states along the figure-8 at which every controller is timed (the same for all)."""
@@ -166,6 +199,11 @@ def run_bench(
         from experiments import bench_planner
 
         bench_planner.print_rows(result["planner"])
+    result["targets"] = check_targets(result)
+    print(f"\n{'target':42s} {'value':>8s} {'bound':>10s}")
+    for t in result["targets"]:
+        mark = "met" if t["met"] else "MISSED"
+        print(f"{t['target']:42s} {t['value']:8.2f} {'≤' if t['sense'] == 'max' else '≥'} {t['bound']:8.2f} {mark}")
     if out is not None:
         out = FilePath(out)
         out.parent.mkdir(parents=True, exist_ok=True)

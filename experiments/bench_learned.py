@@ -15,6 +15,7 @@ import time
 import numpy as np
 import torch
 
+from controllers.adaptation import AdaptiveModel
 from controllers.cost import TrackingCost
 from controllers.models import inference_model
 from controllers.mppi import DTYPES, MPPI
@@ -24,12 +25,13 @@ from experiments.devices import with_device
 from mjx_vehicle.paths import PATHS
 
 VARIANTS = (
-    # (label, kind, fused inference, hold, how: "" | "inference_mode" | "compile")
+    # (label, kind, fused inference, hold, how: "" | "inference_mode" | "compile" | "adapt")
     ("icode (two networks, per RK4 stage)", "icode", False, "stage", ""),
     ("icode, fused f/g + affine head", "icode", True, "stage", ""),
     ("icode, hold = step", "icode", False, "step", ""),
     ("icode, hold = step, torch.inference_mode", "icode", False, "step", "inference_mode"),
     ("icode, hold = step, torch.compile", "icode", False, "step", "compile"),
+    ("icode-adapt, hold = step (+ its basis and head)", "icode", False, "step", "adapt"),
     ("node, per RK4 stage", "node", False, "stage", ""),
     ("node, hold = step", "node", False, "step", ""),
     ("mlp (discrete: once per step)", "mlp", False, "stage", ""),
@@ -104,6 +106,10 @@ def learned_rows(
             torch.set_num_threads(n_threads)
             residual = residual_of(kind, cfg)
             model = inference_model(cfg.vehicle, residual, hold, fused)
+            if how == "adapt":  # the rollouts' cost: the basis at every sample and step, and the head
+                model = AdaptiveModel(
+                    model, lambda x, u, t, r=residual: r.basis(x, u), residual.basis_width(), cfg.observer, ridge=0.1
+                )
             compile_s = None
             if how == "compile":
                 start = time.perf_counter()
@@ -112,7 +118,7 @@ def learned_rows(
                 compile_s = time.perf_counter() - start
             controller = MPPI(model, TrackingCost(cfg.cost), cfg.mppi, cfg.vehicle, seed=cfg.seed)
             ms = time_controller(controller, cfg, steps, inference_mode=how == "inference_mode")
-            evaluations = 1 if (residual.discrete or hold == "step") else 4
+            evaluations = (1 if (residual.discrete or hold == "step") else 4) * (2 if how == "adapt" else 1)
             flops = residual.flops() * cfg.mppi.num_samples * cfg.mppi.horizon * evaluations
             median = float(np.median(ms))
             rows.append(

@@ -100,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--device", default="cpu", help="torch device of the rollouts (cpu, cuda)")
     bench.add_argument("--compile", action="store_true", help="also time the residual under torch.compile")
     bench.add_argument("--out", type=FilePath, help="also write the results as JSON to this file")
+    bench.add_argument("--check", action="store_true", help="exit 1 when a speed target is missed")
     return parser
 
 
@@ -294,7 +295,7 @@ def cmd_bench(args) -> int:
         raise UsageError(f"--plant-seconds must be in [0, 600], got {args.plant_seconds}")
     if not (0 <= args.planner_steps <= 10000):
         raise UsageError(f"--planner-steps must be in [0, 10000], got {args.planner_steps}")
-    run_bench(
+    result = run_bench(
         args.preset or ["quick", "paper"],
         steps=args.steps,
         out=args.out,
@@ -305,6 +306,10 @@ def cmd_bench(args) -> int:
         plant_seconds=args.plant_seconds,
         planner_steps=args.planner_steps,
     )
+    missed = [t["target"] for t in result["targets"] if not t["met"]]
+    if args.check and missed:
+        print(f"bench: {len(missed)} speed target(s) missed: {', '.join(missed)}")
+        return 1
     return 0
 
 

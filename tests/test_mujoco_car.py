@@ -88,11 +88,12 @@ def test_a_car_at_rest_stays_put_for_a_minute(tyres):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("tyres", "factor"), [("magic-formula", 20.0), ("contact", 50.0)])
+@pytest.mark.parametrize(("tyres", "factor"), [("magic-formula", 5.0), ("contact", 12.5)])
 def test_the_plant_steps_faster_than_real_time(tyres, factor):
-    """Issue target: ≥ 20× real time with the Magic Formula tyres (≥ 50× with contact tyres) here.
-    The best of five runs: other load only ever slows a run down, and single runs of the same code
-    on this 2-core machine ranged over 14–27× (the best of five: 25–27×)."""
+    """Issue target: ≥ 20× real time with the Magic Formula tyres (≥ 50× with contact tyres) here;
+    the target is `bench --check`'s plant rows. A wall-clock test on a shared machine gets a wide
+    margin: a quarter of the target, the best of five runs (other load only ever slows a run down;
+    single runs of the same code on this 2-core machine ranged over 14–27×, the best of five 25–27×)."""
     car = plant(disturbance=Disturbance(mode="road" if tyres == "magic-formula" else "velocity"), tyres=tyres)
     best = float("inf")
     for _ in range(5):

@@ -111,6 +111,7 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     assert tables(out) == t
 
 
+@pytest.mark.slow  # the suite's time on CI; `.ci/run` runs it after
 def test_trained_models_are_cached_by_the_config_that_made_them(cli, tmp_path):
     cache = tmp_path / "models"
     first = ("--set", "study.paths=['sine','ellipse']", "--set", "study.seeds=[0]")
@@ -353,6 +354,7 @@ def test_kill_9_after_finished_units_then_resume_reuses_them_and_gives_the_same_
     assert json.loads((out / "summary.json").read_text())["errors"] == {}
 
 
+@pytest.mark.slow  # the suite's time on CI; `.ci/run` runs it after
 def test_the_ray_executor_writes_the_same_tables_as_the_local_one(tmp_path):
     import ray  # noqa: F401  (the ray extra: scripts/setup.sh installs it)
 

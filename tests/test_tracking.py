@@ -17,6 +17,11 @@ from mjx_vehicle.paths import PATHS
 BASE = load_config("quick")
 
 
+def first_in_default_suite(names: list[str]) -> list:
+    """The first path in the default suite, the others ``slow`` (the suite's time on CI)."""
+    return [names[0], *(pytest.param(n, marks=pytest.mark.slow) for n in names[1:])]
+
+
 def run(path: str, controller: str, **changes):
     cfg = dataclasses.replace(BASE, path=PathConfig(name=path), controller=ControllerConfig(name=controller), **changes)
     log, metrics = run_config(cfg)
@@ -30,7 +35,7 @@ def test_undisturbed_mppi_tracks_to_a_decimetre(path):
     assert m["rmse_position"] < 0.1
 
 
-@pytest.mark.parametrize("path", PATHS.names())
+@pytest.mark.parametrize("path", first_in_default_suite(PATHS.names()))
 def test_default_disturbance_puts_nominal_mppi_in_the_papers_range_and_the_oracle_far_below(path):
     nominal, oracle = run(path, "mppi"), run(path, "oracle-mppi")
     for axis in ("rmse_x", "rmse_y"):
@@ -54,7 +59,7 @@ def run_car(path: str, controller: str, seed: int = 0, **changes):
     return metrics
 
 
-@pytest.mark.parametrize("path", PATHS.names())
+@pytest.mark.parametrize("path", first_in_default_suite(PATHS.names()))
 def test_the_mujoco_cars_default_scenario_puts_nominal_mppi_in_the_papers_range(path):
     """The scenario's reason to exist: without δ the car is tracked to centimetres (its own mismatch
     is small but present), with the road moving nominal MPPI lands in 0.3–0.7 m per axis."""

@@ -4,9 +4,11 @@ Two families, each a function of the context and a residual kind:
 
 - ``KIND-mppi`` (:func:`learned_mppi`): the residual alone, e.g. ``icode-mppi``, ``node-mppi``;
 - ``KIND-dob-mppi`` (:func:`learned_dob_mppi`): the residual plus a disturbance observer on what
-  it misses, e.g. ``icode-dob-mppi``.
+  it misses, e.g. ``icode-dob-mppi``;
+- ``KIND-adapt-mppi`` (:func:`learned_adapt_mppi`): the residual plus a linear head on its basis
+  adapted online by recursive least squares (:mod:`controllers.adaptation`), e.g. ``icode-adapt-mppi``.
 
-Both are registered for every residual kind in :data:`controllers.residuals.RESIDUALS` — a kind
+All are registered for every residual kind in :data:`controllers.residuals.RESIDUALS` — a kind
 from a plugin package included — as a :class:`LearnedController` (family, kind), so
 :func:`residual_kind` tells which trained model a controller needs.
 """
@@ -16,8 +18,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from controllers.adaptation import AdaptiveModel, constant_basis
 from controllers.cost import TrackingCost
-from controllers.guard import GuardedMPPI
+from controllers.guard import GuardedMPPI, ObservedModel
 from controllers.models import HOLDS, PredictiveModel, inference_model
 from controllers.observers import ObserverConfig
 from controllers.registry import CONTROLLERS, ControllerContext
@@ -48,6 +51,40 @@ class LearnedOptions:
             raise UsageError(f"controller.hold must be one of {', '.join(HOLDS)}, got {self.hold!r}")
 
 
+BASES = ("features", "identity")
+
+
+@dataclass(frozen=True)
+class AdaptOptions(LearnedOptions):
+    """``[controller]`` keys of ``KIND-adapt-mppi``, beside the learned-model ones.
+
+    Attributes:
+        basis: ``features`` — the residual's own (:meth:`~controllers.residuals.Residual.basis`;
+            for ICODE the inputs of its last layers); ``identity`` — a constant, which makes the
+            head the disturbance observer's low-pass (the ablation).
+        forgetting: RLS's λ ∈ (0, 1); 0 (default) takes 1 − ``observer.alpha``, so that the identity
+            basis is exactly ``KIND-dob-mppi``'s observer. The channels are ``observer.channels``.
+        ridge: the weight r > 0 of the prior Θ = 0, in observations, to which the directions of
+            the basis the data stop visiting return (:class:`~controllers.adaptation.RLSHead`); the
+            identity basis, whose one direction is visited at every step, takes none.
+    """
+
+    basis: str = "features"
+    forgetting: float = 0.0
+    ridge: float = 0.1
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.basis not in BASES:
+            raise UsageError(f"controller.basis must be one of {', '.join(BASES)}, got {self.basis!r}")
+        if not 0 <= self.forgetting < 1:
+            raise UsageError(
+                f"controller.forgetting must be in (0, 1), or 0 for 1 − observer.alpha, got {self.forgetting}"
+            )
+        if not self.ridge > 0:
+            raise UsageError(f"controller.ridge must be > 0, got {self.ridge}")
+
+
 def learned_name(kind: str) -> str:
     """The learned-model controller of a residual kind."""
     return f"{kind}-mppi"
@@ -56,6 +93,11 @@ def learned_name(kind: str) -> str:
 def observed_name(kind: str) -> str:
     """The learned-model controller of a residual kind with a disturbance observer on top."""
     return f"{kind}-dob-mppi"
+
+
+def adapted_name(kind: str) -> str:
+    """The learned-model controller of a residual kind with a head adapted online on its basis."""
+    return f"{kind}-adapt-mppi"
 
 
 def trained_residual(ctx: ControllerContext, kind: str) -> Residual:
@@ -67,20 +109,23 @@ def trained_residual(ctx: ControllerContext, kind: str) -> Residual:
     model = ctx.options.model if ctx.options is not None else ""
     if not model:
         raise UsageError(
-            f"controller {learned_name(kind)} (and {observed_name(kind)}) needs a trained residual: "
-            "--model DIR/model.pt (from `train`)"
+            f"controller {learned_name(kind)} (and {observed_name(kind)}, {adapted_name(kind)}) needs a trained "
+            "residual: --model DIR/model.pt (from `train`)"
         )
     residual, _ = load_checkpoint(model, ctx.vehicle, kind=kind)
     return residual
 
 
-def _guarded(ctx: ControllerContext, kind: str, observer: ObserverConfig | None) -> GuardedMPPI:
+def _guarded(ctx: ControllerContext, kind: str, observer: ObserverConfig | None, adapt: bool = False) -> GuardedMPPI:
     residual = trained_residual(ctx, kind)
-    options = ctx.options or LearnedOptions()  # train's rounds pass a residual and no options
+    options = ctx.options or (AdaptOptions() if adapt else LearnedOptions())  # train passes no options
     scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else ctx.vehicle.dt)
+    learned, nominal = inference_model(ctx.vehicle, residual, options.hold, options.fused), PredictiveModel(ctx.vehicle)
+    if adapt:
+        learned, nominal = _adapted(ctx, residual, learned, options), ObservedModel(nominal, ctx.observer)
     return GuardedMPPI(
-        inference_model(ctx.vehicle, residual, options.hold, options.fused),
-        PredictiveModel(ctx.vehicle),
+        learned,
+        nominal,
         TrackingCost(ctx.cost),
         ctx.mppi,
         ctx.vehicle,
@@ -91,6 +136,23 @@ def _guarded(ctx: ControllerContext, kind: str, observer: ObserverConfig | None)
         ctx.guard.enabled,
         observer,
     )
+
+
+def _adapted(ctx: ControllerContext, residual: Residual, learned: PredictiveModel, options) -> AdaptiveModel:
+    if options.basis == "identity":
+        basis, width = constant_basis, 1
+    elif residual.uses_time:
+        basis, width = residual.basis, residual.basis_width()
+    else:
+        basis, width = (lambda x, u, t: residual.basis(x, u)), residual.basis_width()
+    forgetting = options.forgetting or 1.0 - ctx.observer.alpha
+    if not 0 < forgetting < 1:
+        raise UsageError(
+            f"controller {adapted_name(residual.kind)} needs a forgetting factor in (0, 1): set "
+            f"controller.forgetting, or observer.alpha < 1 (got {ctx.observer.alpha})"
+        )
+    ridge = 0.0 if options.basis == "identity" else options.ridge
+    return AdaptiveModel(learned, basis, width, ctx.observer, forgetting, ridge)
 
 
 def learned_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
@@ -105,6 +167,13 @@ def learned_dob_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
     return _guarded(ctx, kind, observer=ctx.observer)
 
 
+def learned_adapt_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
+    """``KIND-adapt-mppi``: :func:`learned_mppi` plus a linear head on the residual's basis, fitted
+    online by RLS with forgetting on what the residual misses (``controller.basis``,
+    ``controller.forgetting``; channels ``observer.channels``); the guard falls back to ``dob-mppi``."""
+    return _guarded(ctx, kind, observer=None, adapt=True)
+
+
 @dataclass(frozen=True)
 class LearnedController:
     """The registered factory of one learned-model controller: ``family(ctx, kind)``."""
@@ -117,7 +186,7 @@ class LearnedController:
 
 
 def register_learned(kind: str) -> None:
-    """Register ``KIND-mppi`` and ``KIND-dob-mppi`` for the residual kind ``kind``."""
+    """Register ``KIND-mppi``, ``KIND-dob-mppi`` and ``KIND-adapt-mppi`` for the residual kind ``kind``."""
     about = f"a residual of kind {kind} ({RESIDUALS.doc(kind)})"
     CONTROLLERS.add(
         learned_name(kind),
@@ -130,6 +199,12 @@ def register_learned(kind: str) -> None:
         LearnedController(learned_dob_mppi, kind),
         f"{learned_name(kind)} plus a disturbance observer on what the residual misses; guarded, needs --model",
         options=LearnedOptions,
+    )
+    CONTROLLERS.add(
+        adapted_name(kind),
+        LearnedController(learned_adapt_mppi, kind),
+        f"{learned_name(kind)} plus a linear head on its basis adapted online by RLS; guarded, needs --model",
+        options=AdaptOptions,
     )
 
 

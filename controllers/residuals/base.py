@@ -248,6 +248,16 @@ class Residual(nn.Module):
     def fit_times(self, t: torch.Tensor) -> None:
         """Normalise the time input from the training times ``t [N]`` (kinds with ``uses_time``)."""
 
+    def basis(self, x: torch.Tensor, u: torch.Tensor, *t) -> torch.Tensor:
+        """φ(x, u) ``[B, basis_width()]``: features the residual is linear in, for an online head
+        (:mod:`controllers.adaptation`). By default its own outputs and a constant; a kind whose
+        last layer is linear in known features (ICODE) gives those."""
+        r = self(x, u, *t)
+        return torch.cat((r, torch.ones_like(r[:, :1])), -1)
+
+    def basis_width(self) -> int:
+        return STATE_DIM + 1
+
     def header(self) -> dict:
         """What a checkpoint must record to rebuild this residual: its kind and options."""
         return {"kind": self.kind, **{k: _plain(v) for k, v in dataclasses.asdict(self.options).items()}}

@@ -79,6 +79,25 @@ class ICODE(Residual):
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return self._affine(self.normalised_state(x), u)
 
+    def _net_input(self, x: torch.Tensor, *t) -> torch.Tensor:
+        return self.normalised_state(x)
+
+    def basis(self, x: torch.Tensor, u: torch.Tensor, *t) -> torch.Tensor:
+        """The inputs of ICODE's last layers: ``[h_f, h_g ⊗ ū, ū, 1]`` (h the last hidden features
+        of f and g, or of the shared trunk twice over; ū the normalised control), so that the
+        residual is exactly linear in them and a head on them is its last layer (affine in u)."""
+        z = self._net_input(x, *t)
+        if self.shared:
+            h_f = h_g = self.trunk(z)
+        else:
+            h_f, h_g = self.f_net[:-1](z), self.g_net[:-1](z)
+        un = (u - self.u_mean) / self.u_std
+        outer = (h_g[:, :, None] * un[:, None, :]).flatten(1)
+        return torch.cat((h_f, outer, un, torch.ones_like(un[:, :1])), -1)
+
+    def basis_width(self) -> int:
+        return 3 * self.hidden[-1] + CONTROL_DIM + 1
+
     def inference(self) -> nn.Module:
         """The fused forward (:class:`FusedICODE`) for two networks; the trunk ICODE as it is."""
         return self if self.shared else FusedICODE(self)
@@ -104,10 +123,13 @@ class TimeICODE(ICODE):
         self.t_mean.copy_(t.mean().reshape(1))
         self.t_std.copy_(t.std().clamp_min(1e-6).reshape(1))
 
-    def forward(self, x: torch.Tensor, u: torch.Tensor, t=0.0) -> torch.Tensor:
+    def _net_input(self, x: torch.Tensor, t=0.0) -> torch.Tensor:
         t = torch.as_tensor(t, dtype=x.dtype, device=x.device).expand(x.shape[0])
         tz = ((t - self.t_mean) / self.t_std).clamp(-self.clip, self.clip)[:, None]
-        return self._affine(torch.cat((self.normalised_state(x), tz), -1), u)
+        return torch.cat((self.normalised_state(x), tz), -1)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor, t=0.0) -> torch.Tensor:
+        return self._affine(self._net_input(x, t), u)
 
     def inference(self) -> nn.Module:
         return self  # the time input is not fused
