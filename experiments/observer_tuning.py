@@ -1,0 +1,230 @@
+"""``python -m experiments.observer_tuning --plant P [--scenario S] --out DIR``: the disturbance
+observer tuned for one plant and scenario, on tuning seeds that no study evaluates.
+
+Every candidate ``[observer]`` — α × (held, or extrapolated with each β) × channels — runs
+``dob-mppi`` (quick preset) on every path at every tuning seed, each at a random phase of δ(t)
+(``disturbance.random_phase``: a seed of its own, never one a study reports). The rule, written
+before any sweep: **the candidate with no failed episode and the lowest position RMSE, averaged
+over the paths (each path the mean over the seeds); with none failure-free, the fewest failures
+first.** Ties go to the simpler one (held before extrapolated, then fewer channels, then the lower
+α). Writes ``sweep.jsonl`` (one row per episode, appended as each ends: a rerun with the same
+``--out`` resumes), ``sweep.md`` (candidate × path, mean ± std over the seeds, failures) and
+``tuned.toml`` — an ``[observer]`` section to pass with ``--config``, the rule and the command in
+its comments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as futures
+import itertools
+import json
+import multiprocessing
+import sys
+import tomllib
+from pathlib import Path as FilePath
+
+import numpy as np
+
+from mjx_vehicle.errors import UsageError
+from mjx_vehicle.io import atomic_write_text, json_dumps
+
+CHANNELS = {"xyθ": ("x", "y", "yaw"), "all": ("x", "y", "yaw", "speed", "steer")}
+CONFIGS = FilePath(__file__).parent / "configs"
+
+
+def evaluation_seeds() -> set[int]:
+    """Every seed a preset's or a named study's ``[study]`` evaluates (seeds, paper_seeds, other_seeds)."""
+    seeds: set[int] = set()
+    for file in [*CONFIGS.glob("*.toml"), *(CONFIGS / "study").glob("*.toml")]:
+        study = tomllib.loads(file.read_text()).get("study", {})
+        for key in ("seeds", "paper_seeds", "other_seeds"):
+            seeds.update(int(s) for s in study.get(key, []))
+    return seeds
+
+
+def candidates(alphas, betas, channels) -> list[dict]:
+    """The grid, simplest first (the order ties are broken in)."""
+    out = []
+    for extrapolate, ch, alpha in itertools.product((False, True), channels, sorted(alphas)):
+        for beta in sorted(betas) if extrapolate else [None]:
+            c = {"alpha": alpha, "channels": list(CHANNELS[ch]), "extrapolate": extrapolate}
+            if beta is not None:
+                c["beta"] = beta
+            out.append(c)
+    return out
+
+
+def label(c: dict) -> str:
+    ch = next(k for k, v in CHANNELS.items() if list(v) == c["channels"])
+    return f"α {c['alpha']:g}, {ch}" + (f", extrapolated β {c['beta']:g}" if c["extrapolate"] else ", held")
+
+
+def overrides(c: dict) -> list[str]:
+    out = [
+        f"observer.alpha={c['alpha']}",
+        f"observer.channels={c['channels']!r}",
+        f"observer.extrapolate={c['extrapolate']}",
+    ]
+    if c["extrapolate"]:
+        out.append(f"observer.beta={c['beta']}")
+    return [o.replace("True", "true").replace("False", "false") for o in out]
+
+
+def cell(plant: str, scenario: str, path: str, seed: int, candidate: dict, duration: float) -> dict:
+    from experiments.config import load_config
+    from experiments.runner import run_config
+
+    flags = {"scenario": scenario} if scenario else {}
+    cfg = load_config(
+        "quick",
+        overrides=[
+            "controller.name='dob-mppi'", f"path.name={path!r}", f"seed={seed}", "disturbance.random_phase=true",
+            f"duration={duration}", *overrides(candidate),
+        ],
+        plant=plant,
+        flags=flags,
+    )  # fmt: skip
+    _, m = run_config(cfg)
+    return {"path": path, "seed": seed, "candidate": candidate, "rmse_position": m["rmse_position"],
+            "rmse_x": m["rmse_x"], "rmse_y": m["rmse_y"], "failed": bool(m["failed"])}  # fmt: skip
+
+
+def _key(row: dict) -> str:
+    return json.dumps([row["path"], row["seed"], row["candidate"]], sort_keys=True)
+
+
+def score(rows: list[dict], c: dict, paths: list[str]) -> tuple[int, float]:
+    """(failed episodes, the position RMSE averaged over the paths) of candidate ``c``."""
+    mine = [r for r in rows if r["candidate"] == c]
+    per_path = [[r["rmse_position"] for r in mine if r["path"] == p] for p in paths]
+    if not all(per_path):
+        return len(mine), float("inf")  # not measured on every path: never chosen over one that was
+    return sum(r["failed"] for r in mine), float(np.mean([np.mean(v) for v in per_path]))
+
+
+def choose(rows: list[dict], grid: list[dict], paths: list[str]) -> dict:
+    """The rule (module docstring): failure-free first, then the lowest mean RMSE; ties to the
+    earlier (simpler) candidate of the grid."""
+    return min(grid, key=lambda c: (*score(rows, c, paths), grid.index(c)))
+
+
+def table(rows: list[dict], grid: list[dict], paths: list[str], chosen: dict) -> str:
+    lines = [
+        "| observer | " + " | ".join(paths) + " | mean | failed |",
+        "|" + "---|" * (len(paths) + 3),
+    ]
+    for c in grid:
+        mine = [r for r in rows if r["candidate"] == c]
+        cells = []
+        for p in paths:
+            v = [r["rmse_position"] for r in mine if r["path"] == p]
+            cells.append(f"{np.mean(v):.3f} ± {np.std(v):.3f}" if v else "—")
+        failed, mean = score(rows, c, paths)
+        name = f"**{label(c)}** (chosen)" if c == chosen else label(c)
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {mean:.3f} | {failed} |")
+    return "\n".join(lines) + "\n"
+
+
+def tuned_toml(chosen: dict, argv: list[str], plant: str, scenario: str, seeds: list[int]) -> str:
+    lines = [
+        f"# The observer tuned for {plant}" + (f", scenario {scenario}" if scenario else "") + f", on seeds {seeds}",
+        "# at random phases (never a study's): no failed episode and the lowest position RMSE averaged",
+        "# over the paths, the simpler one on a tie. Made by",
+        "#   python -m experiments.observer_tuning " + " ".join(argv),
+        "[observer]",
+        f"alpha = {chosen['alpha']}",
+        "channels = [" + ", ".join(f'"{c}"' for c in chosen["channels"]) + "]",
+        f"extrapolate = {'true' if chosen['extrapolate'] else 'false'}",
+    ]
+    if chosen["extrapolate"]:
+        lines.append(f"beta = {chosen['beta']}")
+    return "\n".join(lines) + "\n"
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m experiments.observer_tuning", description=__doc__.splitlines()[0])
+    p.add_argument("--plant", required=True, help="a registered plant")
+    p.add_argument("--scenario", default="", help="one of the plant's scenarios (default: its default)")
+    p.add_argument("--paths", nargs="+", default=["ellipse", "sine", "figure8"])
+    p.add_argument("--seeds", type=int, nargs="+", default=[10, 11], help="tuning seeds (never a study's)")
+    p.add_argument("--alpha", type=float, nargs="+", default=[0.15, 0.3, 0.6])
+    p.add_argument("--beta", type=float, nargs="+", default=[0.05, 0.2], help="the extrapolating filter's β")
+    p.add_argument("--channels", nargs="+", default=list(CHANNELS), choices=list(CHANNELS))
+    p.add_argument("--duration", type=float, default=30.0, help="simulated seconds per episode")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=FilePath, required=True)
+    return p
+
+
+def run(args, argv: list[str]) -> dict:
+    from experiments.config import load_config
+    from mjx_vehicle.paths import PATHS
+    from mjx_vehicle.plants import PLANTS
+
+    used = sorted(set(args.seeds) & evaluation_seeds())
+    if used:
+        raise UsageError(
+            f"--seeds {used} are evaluation seeds of a preset or a named study; tune on others (e.g. 10, 11)"
+        )
+    if args.workers < 1 or not args.seeds or args.duration <= 0:
+        raise UsageError("--workers must be ≥ 1, --seeds non-empty and --duration > 0")
+    if args.plant not in PLANTS:
+        raise UsageError(f"unknown plant {args.plant!r}; choose from {', '.join(PLANTS.names())}")
+    scenarios = PLANTS.entry(args.plant).scenarios or {}
+    if args.scenario and args.scenario not in scenarios:
+        raise UsageError(
+            f"plant {args.plant} has no scenario {args.scenario!r} (it has: {', '.join(scenarios) or 'none'})"
+        )
+    for path in args.paths:
+        PATHS.get(path)  # an unknown path is a UsageError naming the choices
+    grid = candidates(args.alpha, args.beta, args.channels)
+    for c in grid:  # every candidate is a valid [observer] before anything runs
+        load_config("quick", overrides=overrides(c), plant=args.plant)
+    args.out.mkdir(parents=True, exist_ok=True)
+    log = args.out / "sweep.jsonl"
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.exists() else []
+    done = {_key(r) for r in rows}
+    todo = [
+        (args.plant, args.scenario, p, s, c, args.duration)
+        for c in grid
+        for p in args.paths
+        for s in args.seeds
+        if _key({"path": p, "seed": s, "candidate": c}) not in done
+    ]
+    print(f"observer tuning: {len(grid)} candidates × {len(args.paths)} paths × {len(args.seeds)} seeds; "
+          f"{len(todo)} episodes to run ({len(rows)} done)", file=sys.stderr, flush=True)  # fmt: skip
+    ctx = multiprocessing.get_context("spawn")
+    with futures.ProcessPoolExecutor(args.workers, mp_context=ctx) as pool, log.open("a") as sink:
+        jobs = [pool.submit(cell, *job) for job in todo]
+        for i, job in enumerate(futures.as_completed(jobs), 1):
+            row = job.result()
+            rows.append(row)
+            sink.write(json.dumps(row) + "\n")
+            sink.flush()
+            failed = " FAILED" if row["failed"] else ""
+            print(f"[{i}/{len(todo)}] {row['path']} seed {row['seed']} {label(row['candidate'])}: "
+                  f"{row['rmse_position']:.3f} m{failed}", file=sys.stderr, flush=True)  # fmt: skip
+    chosen = choose(rows, grid, args.paths)
+    atomic_write_text(args.out / "sweep.md", table(rows, grid, args.paths, chosen))
+    atomic_write_text(args.out / "tuned.toml", tuned_toml(chosen, argv, args.plant, args.scenario, args.seeds))
+    atomic_write_text(
+        args.out / "chosen.json", json_dumps({"chosen": chosen, "score": score(rows, chosen, args.paths)})
+    )
+    return chosen
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args = parser().parse_args(argv)
+    try:
+        chosen = run(args, argv)
+    except UsageError as e:
+        print(f"observer_tuning: {e}", file=sys.stderr)
+        return 2
+    print(f"chosen: {label(chosen)} → {args.out / 'tuned.toml'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

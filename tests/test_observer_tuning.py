@@ -1,0 +1,52 @@
+"""The observer's tuning command: its rule, its files, resume, and its refusal of evaluation seeds."""
+
+import json
+
+from experiments.config import load_config
+from experiments.observer_tuning import candidates, choose, evaluation_seeds, main
+
+
+def test_the_rule_prefers_no_failure_then_the_lowest_mean_then_the_simpler():
+    grid = candidates([0.3, 0.6], [0.05], ["xyθ"])
+    held3, held6, extra3 = grid[0], grid[1], grid[2]
+    assert not held3["extrapolate"] and held3["alpha"] == 0.3 and extra3["extrapolate"] and extra3["beta"] == 0.05
+
+    def rows(c, values, failed=()):
+        return [{"candidate": c, "path": p, "seed": 0, "rmse_position": v, "failed": p in failed}
+                for p, v in zip(["a", "b"], values, strict=True)]  # fmt: skip
+
+    data = rows(held3, [0.2, 0.2]) + rows(held6, [0.05, 0.05], failed=("b",)) + rows(extra3, [0.1, 0.3])
+    assert choose(data, grid, ["a", "b"]) == held3  # the failing one is out; 0.2 = 0.2: the simpler wins
+    data = rows(held3, [0.2, 0.2]) + rows(held6, [0.3, 0.3]) + rows(extra3, [0.1, 0.2])
+    assert choose(data, grid, ["a", "b"]) == extra3  # the mean over the paths decides
+
+
+def test_a_tiny_tuning_writes_its_sweep_and_tuned_section_and_resumes(tmp_path, capsys):
+    out = tmp_path / "tune"
+    argv = ["--plant", "kinematic", "--paths", "sine", "--seeds", "10", "--alpha", "0.3", "0.6",
+            "--beta", "0.05", "--channels", "xyθ", "--duration", "2", "--workers", "1", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    rows = [json.loads(line) for line in (out / "sweep.jsonl").read_text().splitlines()]
+    assert len(rows) == 4 and all(r["seed"] == 10 and r["path"] == "sine" for r in rows)
+    assert "(chosen)" in (out / "sweep.md").read_text()
+    cfg = load_config("quick", files=[str(out / "tuned.toml")])
+    chosen = json.loads((out / "chosen.json").read_text())["chosen"]
+    assert cfg.observer.alpha == chosen["alpha"] and list(cfg.observer.channels) == chosen["channels"]
+    assert cfg.observer.extrapolate == chosen["extrapolate"]
+    assert main(argv) == 0  # a rerun resumes: nothing left to run
+    assert len((out / "sweep.jsonl").read_text().splitlines()) == 4
+    assert "0 episodes to run (4 done)" in capsys.readouterr().err
+
+
+def test_evaluation_seeds_and_bad_input_are_refused_with_exit_2(tmp_path, capsys):
+    assert {0, 1, 2} <= evaluation_seeds() and 10 not in evaluation_seeds()
+    for argv, message in (
+        (["--plant", "kinematic", "--seeds", "0"], "evaluation seeds"),
+        (["--plant", "kinematic", "--scenario", "wet"], "no scenario 'wet'"),
+        (["--plant", "boat"], "unknown plant"),
+        (["--plant", "kinematic", "--alpha", "1.5"], "observer.alpha"),
+    ):
+        assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
