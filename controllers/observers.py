@@ -130,3 +130,29 @@ class DisturbanceObserverMPPI(MPPIWrapper):
         info.extras["drift_estimate"] = self.filter.drift.double().cpu().numpy().copy()
         self.last_info = info
         return u
+
+
+@torch.no_grad()
+def replay_drift(data, observer: ObserverConfig, vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The observer replayed along logged episodes: for each transition i of ``data`` (a
+    :class:`~controllers.transitions.Transitions`, each episode's steps in order), the filter's
+    state when x_i is reached — fed the nominal model's residuals of that episode's steps before i,
+    as ``dob-mppi`` would have been. Returns ``(drift [N, 5], rate [N, 5], anchor [N])``: the drift
+    over a step beginning at t is ``drift + rate·(t + dt/2 − anchor)`` (rate 0 unless
+    ``extrapolate``), held over the horizon from x_i as MPPI holds it."""
+    dt = vehicle.dt
+    nominal = PredictiveModel(vehicle).double()
+    x, u, xn = (torch.as_tensor(np.asarray(a), dtype=torch.float64) for a in (data.x, data.u, data.x_next))
+    residuals = ((xn - nominal.step(x, u, 0.0)) / dt).numpy()
+    n = len(data)
+    drift, rate, anchor = np.zeros((n, STATE_DIM)), np.zeros((n, STATE_DIM)), np.zeros(n)
+    keys = np.stack([data.source, data.episode], 1)
+    for key in np.unique(keys, axis=0):
+        rows = np.flatnonzero((keys == key).all(1))
+        rows = rows[np.argsort(data.step[rows], kind="stable")]
+        f = DriftFilter(observer, dt)
+        f.time = float(data.t[rows[0]]) - 0.5 * dt
+        for i in rows:
+            drift[i], rate[i], anchor[i] = f.drift.numpy(), f.rate.numpy(), f.time
+            f.update(torch.as_tensor(residuals[i]), float(data.t[i]))
+    return drift, rate, anchor

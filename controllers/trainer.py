@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from controllers.models import PredictiveModel, learned_model
+from controllers.observers import ObserverConfig, replay_drift
 from controllers.residuals import Residual
 from controllers.transitions import RANDOM, TASK, Transitions
 from controllers.validation import (
@@ -25,6 +26,7 @@ from controllers.validation import (
     fit_gate,
     horizon_errors,
     horizon_report,
+    observed_step,
     one_step_errors,
     position_mse_h,
     window_starts,
@@ -125,6 +127,13 @@ class TrainingConfig:
             the k-step loss (1 = the paper's Eq. 12); weight_decay: Adam's L2 penalty.
         rand_episodes, rand_duration: size of D_rand (random-excitation episodes of that many seconds).
         excitation: how D_rand excites the plant (:class:`Excitation`).
+        under_observer: train the residual for ``KIND-dob-mppi``: the observer (``[observer]``)
+            replayed along every logged episode (:func:`~controllers.observers.replay_drift`) and
+            its estimate held over each window, as MPPI holds it, is part of the prediction the loss
+            compares, so the residual learns what the observer leaves (the replayed estimate is
+            removed from its targets); the laps are driven by ``dob-mppi`` and ``KIND-dob-mppi``,
+            and validation, the gate and the acceptance test judge the model with its observer
+            (against ``dob-mppi``'s). False: the residual alone, for ``KIND-mppi``.
     """
 
     protocol: str = "transfer"
@@ -148,6 +157,7 @@ class TrainingConfig:
     rand_episodes: int = 20
     rand_duration: float = 10.0
     excitation: Excitation = field(default_factory=Excitation)
+    under_observer: bool = False
 
     def __post_init__(self):
         if not self.lr > 0:
@@ -219,10 +229,17 @@ class Trainer:
     """
 
     def __init__(
-        self, vehicle: VehicleParams, config: TrainingConfig, seed: int = 0, progress: bool = True, horizon: int = 20
+        self,
+        vehicle: VehicleParams,
+        config: TrainingConfig,
+        seed: int = 0,
+        progress: bool = True,
+        horizon: int = 20,
+        observer: ObserverConfig | None = None,
     ):
         self.vehicle, self.config, self.seed, self.progress = vehicle, config, seed, progress
         self.horizon = config.horizon or horizon
+        self.observer = observer
 
     def split(self, data: Transitions, holdout: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(train, validation) row indices of ``data``. By episode: of each source's episodes,
@@ -255,8 +272,12 @@ class Trainer:
         self.last_val_idx = val_idx
         nominal = PredictiveModel(self.vehicle)
         x, u, xn, tt = _tensor(data.x), _tensor(data.u), _tensor(data.x_next), _tensor(data.t)
+        drift = held_drift = None
+        if self.observer is not None:  # under the observer: its replayed estimate is not the residual's to learn
+            drift = replay_drift(data, self.observer, self.vehicle)
+            held_drift = replay_drift(holdout, self.observer, self.vehicle) if holdout is not None else None
         with torch.no_grad():
-            nominal_next = nominal.step(x, u, 0.0)
+            nominal_next = observed_step(nominal, drift, x, u, tt, torch.arange(len(data)), 0)
         errors = xn - nominal_next
         target = errors[train_idx] if residual.discrete else errors[train_idx] / dt
         residual.fit_normalisation(x[train_idx], u[train_idx], target)
@@ -282,16 +303,16 @@ class Trainer:
             for m in models:
                 state = x[s]
                 for j in range(k):
-                    state = m.step(state, u[s + j], tt[s + j])
+                    state = observed_step(m, drift, state, u, tt, s, j)
                     total = total + ((((xn[s + j] - state) / sc) ** 2).sum(-1) * w).sum() / w.sum()
             return total / (k * len(models))
 
         if len(val_windows):
             every_other = val_windows[::2]  # neighbouring windows overlap in H − 1 steps: half of them suffice
-            nominal_mse = max(position_mse_h(nominal, holdout, every_other, horizon), 1e-12)
+            nominal_mse = max(position_mse_h(nominal, holdout, every_other, horizon, held_drift), 1e-12)
 
             def validate() -> float:  # H-step position MSE on the held-out laps, ÷ the bicycle's
-                return position_mse_h(model, holdout, every_other, horizon) / nominal_mse
+                return position_mse_h(model, holdout, every_other, horizon, held_drift) / nominal_mse
 
             criterion, nominal_val = f"H-step position MSE on held-out task laps ÷ the bicycle's (H = {horizon})", 1.0
         else:
@@ -356,7 +377,7 @@ class Trainer:
             int(torch.count_nonzero(p)) == 0 for ly in residual.output_layers() for p in ly.parameters()
         )
         if cfg.gate and len(val_windows):
-            history["gate"] = fit_gate(model, holdout, val_windows, horizon)
+            history["gate"] = fit_gate(model, holdout, val_windows, horizon, drift=held_drift)
         history["wall_s"] = time.perf_counter() - start
         history["val_errors"] = error_report(model, nominal, data.select(val_idx), dt) if len(val_idx) else {}
         return history

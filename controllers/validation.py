@@ -10,6 +10,7 @@ import torch
 
 from controllers.models import PredictiveModel
 from controllers.transitions import Transitions
+from mjx_vehicle.bicycle import clamp_steer
 from mjx_vehicle.conventions import STATE_NAMES
 
 GATE_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
@@ -56,22 +57,44 @@ def window_starts(data: Transitions, idx: np.ndarray, k: int) -> np.ndarray:
     return idx[ok]
 
 
-def horizon_errors(model: PredictiveModel, data: Transitions, starts: np.ndarray, horizon: int) -> torch.Tensor:
+Drift = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""An observer replayed on the data (:func:`controllers.observers.replay_drift`): drift, rate, anchor."""
+
+
+def observed_step(model: PredictiveModel, drift: Drift | None, state, u, t, s, j) -> torch.Tensor:
+    """``model``'s step from ``state`` at window step j of the windows starting at rows ``s``, plus
+    the replayed observer's drift over that step, held (or extrapolated) from the window's start
+    as MPPI does over its horizon — the prediction ``KIND-dob-mppi`` rolls out."""
+    nxt = model.step(state, u[s + j], t[s + j])
+    if drift is None:
+        return nxt
+    d, r, a = (torch.as_tensor(v, dtype=nxt.dtype) for v in drift)
+    dt = model.vehicle.dt
+    over = d[s] + r[s] * (t[s + j] + 0.5 * dt - a[s])[:, None]
+    return clamp_steer(nxt + dt * over, model.vehicle.delta_max)
+
+
+def horizon_errors(
+    model: PredictiveModel, data: Transitions, starts: np.ndarray, horizon: int, drift: Drift | None = None
+) -> torch.Tensor:
     """``[W, H, 5]`` errors of H-step open-loop predictions: from each start's state, ``model``
-    rolls the logged controls forward H periods; compared with the logged states."""
+    (plus the replayed observer's ``drift``, when given) rolls the logged controls forward H
+    periods; compared with the logged states."""
     s = torch.as_tensor(starts)
     x, u, xn, tt = _tensor(data.x), _tensor(data.u), _tensor(data.x_next), _tensor(data.t)
     state, errors = x[s], []
     with torch.no_grad():
         for j in range(horizon):
-            state = model.step(state, u[s + j], tt[s + j])
+            state = observed_step(model, drift, state, u, tt, s, j)
             errors.append(xn[s + j] - state)
     return torch.stack(errors, 1)
 
 
-def position_mse_h(model: PredictiveModel, data: Transitions, starts: np.ndarray, horizon: int) -> float:
+def position_mse_h(
+    model: PredictiveModel, data: Transitions, starts: np.ndarray, horizon: int, drift: Drift | None = None
+) -> float:
     """Mean squared position error (m²) over every step 1…H of the H-step predictions."""
-    e = horizon_errors(model, data, starts, horizon)
+    e = horizon_errors(model, data, starts, horizon, drift)
     return float((e[..., 0] ** 2 + e[..., 1] ** 2).mean())
 
 
@@ -89,13 +112,21 @@ def horizon_report(model: PredictiveModel, nominal: PredictiveModel, data: Trans
     }
 
 
-def fit_gate(model: PredictiveModel, data: Transitions, starts: np.ndarray, horizon: int, sweeps: int = 2) -> list:
+def fit_gate(
+    model: PredictiveModel,
+    data: Transitions,
+    starts: np.ndarray,
+    horizon: int,
+    sweeps: int = 2,
+    drift: Drift | None = None,
+) -> list:
     """β ∈ GATE_GRID per state component, by coordinate descent from β = 1 on the H-step position
     MSE over the windows ``starts`` of ``data`` (β = 0 in every component is the bicycle, so the
-    result is never worse than it there). Sets ``model.residual.gate``; returns β as a list."""
+    result is never worse than it there; with ``drift``, the bicycle plus the replayed observer).
+    Sets ``model.residual.gate``; returns β as a list."""
     gate = model.residual.gate
     gate.fill_(1.0)
-    best = position_mse_h(model, data, starts, horizon)
+    best = position_mse_h(model, data, starts, horizon, drift)
     for _ in range(sweeps):
         for c in range(len(gate)):
             keep = float(gate[c])
@@ -103,7 +134,7 @@ def fit_gate(model: PredictiveModel, data: Transitions, starts: np.ndarray, hori
                 if beta == keep:
                     continue
                 gate[c] = beta
-                mse = position_mse_h(model, data, starts, horizon)
+                mse = position_mse_h(model, data, starts, horizon, drift)
                 if mse < best - 1e-9 * best:
                     best, keep = mse, beta
             gate[c] = keep

@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from controllers.families.learned import learned_name
+from controllers.families.learned import learned_name, observed_name
 from controllers.registry import CONTROLLERS, NOMINAL
 from controllers.residuals import Residual
 from controllers.trainer import Excitation
@@ -26,6 +26,7 @@ from experiments.runner import World, build_path, build_world, controller_contex
 from mjx_vehicle.conventions import POSITION, SPEED, STEER, YAW, VehicleParams, X, Y
 from mjx_vehicle.episode import EpisodeLog, run_episode
 
+OBSERVER = "dob-mppi"  # the baseline of the laps under training.under_observer
 RAND, LAP, HELD, ACCEPT = 0, 100, 500, 700  # offsets: D_rand episodes, D_task laps, held-out laps, acceptance laps
 
 
@@ -158,16 +159,25 @@ def collect_random(
     return Transitions.concat(parts)
 
 
+def lap_controllers(cfg: Config) -> tuple[str, str]:
+    """(the learned controller, its baseline) that drive the training's laps: ``KIND-mppi`` and
+    nominal MPPI, or under ``training.under_observer`` ``KIND-dob-mppi`` and ``dob-mppi``."""
+    if cfg.training.under_observer:
+        return observed_name(cfg.residual.kind), OBSERVER
+    return learned_name(cfg.residual.kind), NOMINAL
+
+
 def run_lap(
     cfg: Config, residual: Residual | None, seed: int, episode: int, noise: float | None = None
 ) -> tuple[EpisodeLog, Transitions]:
     """One task lap of ``cfg.duration`` seconds at ``seed`` in :func:`world_for` its seed, driven by
-    the learned-model controller of ``residual`` (its current weights), or by nominal MPPI when
+    the learned-model controller of ``residual`` (its current weights), or by its baseline when
     ``residual`` is None, its controls perturbed (:class:`Perturbed`) by ``noise`` × MPPI's Σ
     (default ``training.lap_noise``; 0: not perturbed). Returns the log and its transitions
     (source TASK, id ``episode``)."""
     world = world_for(cfg, seed)
-    name = NOMINAL if residual is None else learned_name(cfg.residual.kind)
+    learned, baseline = lap_controllers(cfg)
+    name = baseline if residual is None else learned
     controller = CONTROLLERS.get(name)(controller_context(cfg, world, seed=seed, residual=residual))
     noise = cfg.training.lap_noise if noise is None else noise
     if noise > 0:
@@ -201,7 +211,7 @@ def collect_held_out(cfg: Config, residual: Residual | None, round_: int) -> lis
 
 def closed_loop_laps(cfg: Config, residual: Residual | None, offset: int, n: int, first_episode: int) -> list[dict]:
     """The metrics of ``n`` unperturbed laps at seeds ``training_seed(seed, offset + j)``, driven by
-    the learned-model MPPI of ``residual`` (nominal MPPI when None)."""
+    the learned-model MPPI of ``residual`` (its baseline when None: :func:`lap_controllers`)."""
     from mjx_vehicle.metrics import episode_metrics
 
     path = build_path(cfg)
@@ -210,11 +220,12 @@ def closed_loop_laps(cfg: Config, residual: Residual | None, offset: int, n: int
 
 
 def accept(cfg: Config, residual: Residual) -> dict:
-    """The closed-loop acceptance test of a trained residual: its learned-model MPPI and nominal MPPI
-    drive ``training.accept_laps`` laps at seeds ``training_seed(seed, 700 + j)`` (unperturbed;
-    under the transfer protocol at phases no other training lap saw); while the learned controller
-    tracks them worse than nominal MPPI (mean position RMSE), β is halved — twice at most, then
-    β = 0, the bicycle. Sets ``residual.gate``; returns what it measured."""
+    """The closed-loop acceptance test of a trained residual: its learned-model MPPI and its
+    baseline (:func:`lap_controllers`: nominal MPPI, or ``dob-mppi`` under the observer) drive
+    ``training.accept_laps`` laps at seeds ``training_seed(seed, 700 + j)`` (unperturbed; under the
+    transfer protocol at phases no other training lap saw); while the learned controller tracks
+    them worse than the baseline (mean position RMSE), β is halved — twice at most, then β = 0,
+    the bicycle. Sets ``residual.gate``; returns what it measured."""
     n = cfg.training.accept_laps
 
     def rmse(model: Residual | None) -> tuple[float, int]:

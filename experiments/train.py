@@ -19,7 +19,7 @@ from controllers.registry import CONTROLLERS, NOMINAL
 from controllers.residuals import Ensemble, make_residual
 from controllers.residuals.base import resolve_inputs
 from controllers.trainer import RANDOM, TASK, Trainer, Transitions, error_report, horizon_report
-from experiments.collect import accept, collect_held_out, collect_random, collect_task, world_for
+from experiments.collect import accept, collect_held_out, collect_random, collect_task, lap_controllers, world_for
 from experiments.config import Config, dumps
 from experiments.runner import build_world, check_out_dir, controller_context
 from mjx_vehicle.io import atomic_dir, json_dumps
@@ -92,7 +92,8 @@ def train(cfg: Config, progress: bool = True):
         tracker=tracker, noise_cov=cfg.mppi.noise_cov,
     )  # fmt: skip
     residual = make_residual(kind, options)
-    trainer = Trainer(cfg.vehicle, tr, seed=cfg.seed, progress=progress, horizon=horizon)
+    observer = cfg.observer if tr.under_observer else None
+    trainer = Trainer(cfg.vehicle, tr, seed=cfg.seed, progress=progress, horizon=horizon, observer=observer)
     rounds, held_parts = [], []
     for r in range(tr.rounds + 1):
         entry: dict = {"round": r}
@@ -125,13 +126,15 @@ def train(cfg: Config, progress: bool = True):
     holdout = Transitions.concat(held_parts) if held_parts else data.select(np.zeros(len(data), bool))
     acceptance = {}
     if tr.accept_laps > 0:
-        say(f"acceptance: {kind}-mppi against mppi on {tr.accept_laps} held-out lap(s)")
+        learned, baseline = lap_controllers(cfg)
+        say(f"acceptance: {learned} against {baseline} on {tr.accept_laps} held-out lap(s)")
         acceptance = accept(cfg, residual)
     report = {
         "kind": kind,
         "plant": cfg.plant.name,
         "path": path.name,
         "protocol": tr.protocol,
+        "under_observer": tr.under_observer,
         "inputs": options.inputs,
         "horizon": horizon,
         "gate": [float(b) for b in residual.gate],
