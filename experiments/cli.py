@@ -168,7 +168,7 @@ def cmd_list(args) -> int:
                     f"{section}.{key}={value}" for section, table in overlay.items() for key, value in table.items()
                 )
                 tag = " (default)" if scenario == default else ""
-                print(f"  {'':{width}s}  scenario {scenario}{tag}: {keys}")
+                print(f"  {'':{width}s}  scenario {scenario}{tag}: {keys or 'the plant as configured'}")
     print("presets:")
     print("  " + ", ".join(presets()))
     broken = [line for _, registry in registries for line in registry.broken]

@@ -120,3 +120,28 @@ def plot_rate_densities(rates: dict[str, tuple[np.ndarray, np.ndarray]], file: s
     fig.tight_layout()
     fig.savefig(file, dpi=110)
     plt.close(fig)
+
+
+def map_figure(points: list[dict], title: str = ""):
+    """The map of where learning pays: for each ``{label, state_share, ratio, failed}``, the best
+    learned controller's position RMSE ÷ the best observer's against the scenario's state share
+    (what a state-only residual could remove of the bicycle's H-step error); below the dashed line
+    at 1 learning wins. A point whose learned or observer runs failed is drawn hollow."""
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for p in points:
+        style = {"mfc": "none"} if p["failed"] else {}
+        ax.plot(p["state_share"], p["ratio"], "o", ms=7, color="C0", **style)
+        ax.annotate(p["label"], (p["state_share"], p["ratio"]), fontsize=7, xytext=(4, 3), textcoords="offset points")
+    ax.axhline(1.0, color="k", ls="--", lw=1)
+    ax.set_yscale("log")
+    ax.set_xlim(-0.05, 1.05)
+    ax.set_xlabel("state share of the bicycle's H-step error")
+    ax.set_ylabel("best learned ÷ best observer (position RMSE)")
+    ax.set_title(title or "where learning pays", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def plot_map(points: list[dict], file: str | FilePath, title: str = "") -> None:
+    """:func:`map_figure`, saved to ``file``."""
+    _save(map_figure(points, title), file, dpi=120)

@@ -196,12 +196,23 @@ def test_named_scenarios_are_listed_chosen_by_flag_and_recorded(cli, tmp_path):
     assert cfg.disturbance.enabled and cfg.disturbance.mode == "road" and cfg.plant.options.power == 80000
     default = loads(dumps(load_config("quick", plant="mujoco-car")))
     assert default.scenario == "clock" and default.plant.options.terrain == ""
+    code, _, err = cli(
+        "run", "--scenario", "steer-clock", *FAST, "--out", tmp_path / "steer"
+    )  # the kinematic plant's own knobs
+    assert code == 0, err
+    cfg = loads((tmp_path / "steer" / "config.toml").read_text())
+    assert cfg.plant.options.steer_gain == 0.6 and cfg.disturbance.enabled
+    kinematic = load_config("quick")
+    assert kinematic.scenario == "paper" and kinematic.plant.options.steer_gain == 1.0 and kinematic.disturbance.enabled
     for args, message in (
         (
             ("--plant", "mujoco-car", "--scenario", "moon"),
             "unknown scenario 'moon' for mujoco-car; its scenarios: clock, car, both",
         ),
-        (("--scenario", "car"), "unknown scenario 'car' for kinematic; its scenarios: none"),
+        (
+            ("--scenario", "car"),
+            "unknown scenario 'car' for kinematic; its scenarios: paper, steer, steer-clock, drag, drag-clock",
+        ),
     ):
         code, _, err = cli("run", *args, *FAST, "--out", tmp_path / "bad")
         assert code == 2 and err.strip() == f"mjx-vehicle: error: {message}" and not (tmp_path / "bad").exists()

@@ -136,3 +136,25 @@ def test_the_error_figure_plots_the_distance_to_the_time_indexed_reference(two_l
         np.testing.assert_array_equal(lines[label].get_xdata(), log.t)
         np.testing.assert_allclose(lines[label].get_ydata(), distance, rtol=1e-12)
     plt.close(fig)
+
+
+def test_the_map_picks_the_winner_without_the_ceilings_and_the_best_learned_against_the_best_observer():
+    from experiments.study.report.tables import map_rows, map_table
+
+    cfg = load_config("quick", overrides=["study.paths=['sine']", "study.plants=['kinematic']"])
+    rows = [
+        _row("mppi", 1.0, 1.0), _row("dob-mppi", 0.5, 0.5), _row("dob-ab-mppi", 0.3, 0.4),  # a second observer
+        _row("oracle-mppi", 0.01, 0.01),  # the ceiling: never the winner
+        _row("icode-mppi", 0.6, 0.8), _row("icode-dob-mppi", 0.2, 0.2, failed=1),
+        _row("icode-mppi", 0.01, 0.01, trained_on="ellipse"),  # another path's model: not this cell's
+        _row("icode-mppi", 0.01, 0.01, evaluation="paper"),  # the paper's phase: not the map's
+    ]  # fmt: skip
+    (m,) = map_rows(cfg, rows, {("kinematic", "sine"): {"state_share": 0.25, "clock_share": 0.7}})
+    assert m["winner"]["controller"] == "icode-dob-mppi" and m["ceiling"]["controller"] == "oracle-mppi"
+    assert m["learned"]["controller"] == "icode-dob-mppi" and m["observer"]["controller"] == "dob-ab-mppi"
+    assert m["ratio"] == pytest.approx(math.hypot(0.2, 0.2) / 0.5)
+    _, body = map_table(cfg, rows, {("kinematic", "sine"): {"state_share": 0.25, "clock_share": 0.7}})
+    assert body == [[
+        "kinematic", "sine", "icode-dob-mppi 0.283, 1/4 failed", "icode-dob-mppi 0.283, 1/4 failed",
+        "dob-ab-mppi 0.500", "0.57", "mppi 1.414", "oracle-mppi 0.014", "0.25 / 0.70",
+    ]]  # fmt: skip

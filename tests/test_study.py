@@ -3,6 +3,7 @@ recorded failures, and the Ray executor (same tables as the local one)."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import re
@@ -41,11 +42,15 @@ NO_LEARNING = (
     "--set", "study.controllers=['mppi','oracle-mppi']", "--set", "study.residuals=[]",
     "--set", "study.paper_seeds=[]", "--set", "study.csv_paths=[]",
 )  # fmt: skip
-TABLES = ("table2", "full", "transfer", "training")
+TABLES = ("table2", "full", "transfer", "training", "map")
 
 
 def tables(out: Path) -> dict[str, str]:
     return {f.name: f.read_text() for f in sorted((out / "tables").iterdir())}
+
+
+def summary_rows(out):
+    return json.loads((out / "summary.json").read_text())["table"]
 
 
 def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
@@ -90,6 +95,28 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
         assert d["windows"] > 0 and abs(d["clock_share"] - 1.0) < 0.05  # the kinematic plant: δ(t) is all of it
         assert f"{d['state_share']:.2f} / {d['clock_share']:.2f}" in transfer
     assert "better than the observer in" in t["where_icode_loses.md"]
+    with open(out / "tables" / "map.csv") as f:  # the map: one line per plant and path, its numbers from the rows
+        lines = list(csv.DictReader(f))
+    assert [(m["Plant"], m["Trajectory"]) for m in lines] == [("kinematic", "ellipse"), ("kinematic", "sine")]
+    rows = {(r["path"], r["controller"], r["evaluation"], r["model"]): r for r in summary_rows(out)}
+    for m in lines:
+        learned = min(
+            ("icode-mppi", "icode-dob-mppi"),
+            key=lambda c: rows[(m["Trajectory"], c, "phases", "transfer")]["rmse_position"]["mean"],
+        )
+        best, observer = (
+            rows[(m["Trajectory"], learned, "phases", "transfer")],
+            rows[(m["Trajectory"], "dob-mppi", "phases", "")],
+        )
+        assert m["Best learned"].startswith(f"{learned} {best['rmse_position']['mean']:.3f}")
+        assert m["Learned ÷ observer"] == f"{best['rmse_position']['mean'] / observer['rmse_position']['mean']:.2f}"
+        assert (
+            m["State / clock share"] == f"{decompositions['kinematic_' + m['Trajectory']]['state_share']:.2f} / "
+            f"{decompositions['kinematic_' + m['Trajectory']]['clock_share']:.2f}"
+        )
+    assert (out / "figures" / "map.png").stat().st_size > 5000 and "The map: who wins where" in (
+        out / "report.html"
+    ).read_text()
     for stem in ("trajectories_kinematic_ellipse", "error_kinematic_sine", "boxplot_kinematic", "kde_kinematic"):
         assert (out / "figures" / f"{stem}.png").stat().st_size > 5000
     page = (out / "report.html").read_text()

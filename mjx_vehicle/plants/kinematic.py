@@ -31,8 +31,27 @@ class KinematicOptions:
             raise UsageError(f"plant.drag must be ≥ 0 and plant.steer_gain > 0, got {self.drag}, {self.steer_gain}")
 
 
+STEER_GAIN, DRAG = 0.6, 0.05
+SCENARIOS = {
+    "paper": {},
+    "steer": {"plant": {"steer_gain": STEER_GAIN}, "disturbance": {"enabled": False}},
+    "steer-clock": {"plant": {"steer_gain": STEER_GAIN}},
+    "drag": {"plant": {"drag": DRAG}, "disturbance": {"enabled": False}},
+    "drag-clock": {"plant": {"drag": DRAG}},
+}
+"""The kinematic plant's scenarios: ``paper`` (the default: the paper's plant, δ(t) its only
+mismatch) and the plant's own knobs, without δ(t) and with it — a steering gain of 0.6 (the car
+turns at 0.6× the bicycle's yaw rate for a steering angle: a mismatch of the state and the
+control) and a quadratic drag of 0.05/m (0.8 m/s² at 4 m/s). The cheap side of the map of where
+learning pays (docs/results.md)."""
+
+
 @PLANTS.register(
-    "kinematic", "kinematic bicycle + δ(t) added to ẋ, RK4 at dt (the paper's setting)", options=KinematicOptions
+    "kinematic",
+    "kinematic bicycle + δ(t) added to ẋ, RK4 at dt (the paper's setting)",
+    options=KinematicOptions,
+    scenarios=SCENARIOS,
+    default_scenario="paper",
 )
 class KinematicPlant(Plant):
     """ẋ = f_nom(x, u) + δ(t), RK4 over each control period, a and ω clamped to their bounds,

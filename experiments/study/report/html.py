@@ -59,6 +59,12 @@ def report_html(
         _html_table(*tables["table2"]),
         "<h2>Where ICODE-MPPI loses</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in findings) + "</ul>",
         _html_table(*tables["losses"]),
+        "<h2>The map: who wins where</h2>",
+        "<p>Per plant (and scenario) and path, over the unseen phases: the winner among the controllers "
+        "that know only what the task gives (the ceilings, which know δ(t) or the plant's physics, beside "
+        "it), the best learned controller against the best observer, and the decomposition's state / clock "
+        "shares. The figure <code>map.png</code> draws the ratio against the state share.</p>",
+        _html_table(*tables["map"]),
         "<h2>Transfer: every learned controller, against nominal MPPI and the observer</h2>",
         _html_table(*tables["transfer"]),
         *(

@@ -1,5 +1,6 @@
 """The study's tables, each ``(head, body)`` of strings: Table II in the paper's layout, every
-controller (full), the transfer table and the training table; written as Markdown and CSV."""
+controller (full), the transfer table, the training table and the map of who wins where; written
+as Markdown and CSV."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import json
 from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
 from experiments.config import Config
-from experiments.study.report.aggregate import TABLE_METRICS, evaluation_label, find_row, transfer_rows
+from experiments.study.report.aggregate import TABLE_METRICS, evaluation_label, find_row, ratio, transfer_rows
 from experiments.study.vocabulary import PAPER, PAPER_MODEL, PHASES, TRANSFER_MODEL
 
 PAPER_TABLE_II = {
@@ -222,4 +223,85 @@ def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
         except (KeyError, TypeError, ValueError, IndexError, AttributeError):  # edited by hand, not by `train`
             cells = ["—", "damaged training.json", *["—"] * 5]
         body.append([t.plant, t.path, t.kind, t.protocol, *cells])
+    return head, body
+
+
+CEILINGS = ("oracle-mppi", "mujoco-mppi")
+"""Controllers that know what no other may (δ(t), or the plant's own physics): the map shows them
+beside the winner, never as it."""
+
+
+def is_observer(controller: str) -> bool:
+    """An observer baseline: ``dob-mppi`` or another ``dob-*`` controller without a learned model."""
+    return residual_kind(controller) is None and controller.startswith("dob")
+
+
+def _best(cells: dict[str, dict], keep) -> dict | None:
+    """The row of the lowest mean position RMSE among the controllers ``keep`` accepts."""
+    chosen = [r for c, r in cells.items() if keep(c)]
+    return min(chosen, key=lambda r: r["rmse_position"]["mean"]) if chosen else None
+
+
+def map_rows(cfg: Config, rows: list[dict], decompositions: dict | None = None) -> list[dict]:
+    """Per plant (and scenario) and path, over the unseen phases (learned controllers: the transfer
+    model on its own path): the winner among the controllers that know only what the task gives
+    (the lowest mean position RMSE), the best learned controller against the best observer, and
+    the scenario's state and clock shares (the decomposition: what a state-only residual could
+    remove of the bicycle's H-step error there, and what δ(t) is of it)."""
+    decompositions = decompositions or {}
+    out = []
+    for plant in cfg.study.keys:
+        for path in cfg.study.paths:
+            cells = {}
+            for r in rows:
+                learned = residual_kind(r["controller"]) is not None
+                if (r["plant"], r["path"], r["evaluation"]) != (plant, path, PHASES):
+                    continue
+                if learned and (r["trained_on"] != path or r["model"] != TRANSFER_MODEL):
+                    continue
+                if r["rmse_position"]["mean"] is not None:
+                    cells[r["controller"]] = r
+            if not cells:
+                continue
+
+            learned = _best(cells, lambda c: residual_kind(c) is not None)
+            observer = _best(cells, is_observer)
+            d = decompositions.get((plant, path)) or {}
+            out.append(
+                {
+                    "plant": plant,
+                    "path": path,
+                    "winner": _best(cells, lambda c: c not in CEILINGS),
+                    "learned": learned,
+                    "observer": observer,
+                    "nominal": cells.get(NOMINAL),
+                    "ceiling": _best(cells, lambda c: c in CEILINGS),
+                    "ratio": ratio(learned, observer, "rmse_position") if learned and observer else None,
+                    "state_share": d.get("state_share"),
+                    "clock_share": d.get("clock_share"),
+                }
+            )
+    return out
+
+
+def _who(r: dict | None) -> str:
+    if r is None:
+        return "—"
+    failed = f", {r['failed']}/{r['seeds']} failed" if r["failed"] else ""
+    return f"{r['controller']} {r['rmse_position']['mean']:.3f}{failed}"
+
+
+def map_table(cfg: Config, rows: list[dict], decompositions: dict | None = None) -> tuple[list[str], list[list[str]]]:
+    """The map of who wins where (:func:`map_rows`), one line per plant and path."""
+    head = [
+        "Plant", "Trajectory", "Winner: position RMSE (m)", "Best learned", "Best observer",
+        "Learned ÷ observer", "mppi", "Ceiling", "State / clock share",
+    ]  # fmt: skip
+    body = []
+    for m in map_rows(cfg, rows, decompositions):
+        share = "—" if m["state_share"] is None else f"{m['state_share']:.2f} / {m['clock_share']:.2f}"
+        body.append([
+            m["plant"], m["path"], _who(m["winner"]), _who(m["learned"]), _who(m["observer"]),
+            "—" if m["ratio"] is None else f"{m['ratio']:.2f}", _who(m["nominal"]), _who(m["ceiling"]), share,
+        ])  # fmt: skip
     return head, body

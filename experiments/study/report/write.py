@@ -13,12 +13,14 @@ from experiments.study.report.tables import (
     csv_text,
     decomposition_table,
     full_table,
+    map_rows,
+    map_table,
     markdown,
     table2,
     training_table,
     transfer_table,
 )
-from mjx_vehicle.io import atomic_write_text, json_dumps
+from mjx_vehicle.io import atomic_path, atomic_write_text, json_dumps
 
 
 def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -> dict:
@@ -31,6 +33,7 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
         "full": full_table(cfg, rows),
         "transfer": transfer_table(cfg, rows, decompositions),
         "training": training_table(plan_, store),
+        "map": map_table(cfg, rows, decompositions),
     }
     if plan_.decompositions:
         tables["decomposition"] = decomposition_table(plan_, store)
@@ -44,6 +47,19 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
         "".join(f"- {f}\n" for f in findings) + "\n" + markdown(LOSS_HEAD, losses),
     )
     figures = write_figures(cfg, plan_, store, plant_configs)
+    points = [
+        {"label": f"{m['plant']} {m['path']}", "state_share": m["state_share"], "ratio": m["ratio"],
+         "failed": bool(m["learned"]["failed"] or m["observer"]["failed"])}
+        for m in map_rows(cfg, rows, decompositions)
+        if m["ratio"] is not None and m["state_share"] is not None
+    ]  # fmt: skip
+    if points:
+        from mjx_vehicle.plotting import plot_map
+
+        file = out / "figures" / "map.png"
+        with atomic_path(file) as tmp:
+            plot_map(points, tmp, title="where learning pays: unseen phases, the transfer model on its own path")
+        figures.append(file)
     videos = {
         name: (f"videos/{name}.mp4", v.labels)
         for name, v in plan_.videos.items()
