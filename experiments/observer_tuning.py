@@ -7,7 +7,10 @@ Every candidate ``[observer]`` — α × (held, or extrapolated with each β) ×
 before any sweep: **the candidate with no failed episode and the lowest position RMSE, averaged
 over the paths (each path the mean over the seeds); with none failure-free, the fewest failures
 first.** Ties go to the simpler one (held before extrapolated, then fewer channels, then the lower
-α). Writes ``sweep.jsonl`` (one row per episode, appended as each ends: a rerun with the same
+α). The rule picks the held observer's α and channels (``dob-mppi``), then, among the extrapolated
+candidates with that α and those channels, β (``dob-ab-mppi``, which forces ``extrapolate``): the
+two share ``[observer]``, and each is tuned; the best candidate overall is reported beside them
+(``chosen.json``). Writes ``sweep.jsonl`` (one row per episode, appended as each ends: a rerun with the same
 ``--out`` resumes), ``sweep.md`` (candidate × path, mean ± std over the seeds, failures) and
 ``tuned.toml`` — an ``[observer]`` section to pass with ``--config``, the rule and the command in
 its comments.
@@ -109,7 +112,7 @@ def choose(rows: list[dict], grid: list[dict], paths: list[str]) -> dict:
     return min(grid, key=lambda c: (*score(rows, c, paths), grid.index(c)))
 
 
-def table(rows: list[dict], grid: list[dict], paths: list[str], chosen: dict) -> str:
+def table(rows: list[dict], grid: list[dict], paths: list[str], chosen: list[dict]) -> str:
     lines = [
         "| observer | " + " | ".join(paths) + " | mean | failed |",
         "|" + "---|" * (len(paths) + 3),
@@ -121,16 +124,17 @@ def table(rows: list[dict], grid: list[dict], paths: list[str], chosen: dict) ->
             v = [r["rmse_position"] for r in mine if r["path"] == p]
             cells.append(f"{np.mean(v):.3f} ± {np.std(v):.3f}" if v else "—")
         failed, mean = score(rows, c, paths)
-        name = f"**{label(c)}** (chosen)" if c == chosen else label(c)
+        name = f"**{label(c)}** (chosen)" if c in chosen else label(c)
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {mean:.3f} | {failed} |")
     return "\n".join(lines) + "\n"
 
 
 def tuned_toml(chosen: dict, argv: list[str], plant: str, scenario: str, seeds: list[int]) -> str:
     lines = [
-        f"# The observer tuned for {plant}" + (f", scenario {scenario}" if scenario else "") + f", on seeds {seeds}",
+        f"# The observers tuned for {plant}" + (f", scenario {scenario}" if scenario else "") + f", on seeds {seeds}",
         "# at random phases (never a study's): no failed episode and the lowest position RMSE averaged",
-        "# over the paths, the simpler one on a tie. Made by",
+        "# over the paths, the simpler one on a tie; α and the channels of the held observer (dob-mppi),",
+        "# then β of the extrapolating one (dob-ab-mppi) with them. Made by",
         "#   python -m experiments.observer_tuning " + " ".join(argv),
         "[observer]",
         f"alpha = {chosen['alpha']}",
@@ -205,12 +209,19 @@ def run(args, argv: list[str]) -> dict:
             failed = " FAILED" if row["failed"] else ""
             print(f"[{i}/{len(todo)}] {row['path']} seed {row['seed']} {label(row['candidate'])}: "
                   f"{row['rmse_position']:.3f} m{failed}", file=sys.stderr, flush=True)  # fmt: skip
-    chosen = choose(rows, grid, args.paths)
-    atomic_write_text(args.out / "sweep.md", table(rows, grid, args.paths, chosen))
+    held = choose(rows, [c for c in grid if not c["extrapolate"]] or grid, args.paths)
+    same = [c for c in grid if c["extrapolate"] and (c["alpha"], c["channels"]) == (held["alpha"], held["channels"])]
+    chosen = {**held, "extrapolate": False}
+    if same:
+        chosen["beta"] = choose(rows, same, args.paths)["beta"]
+    best = choose(rows, grid, args.paths)
+    marked = [held] + ([{**chosen, "extrapolate": True}] if same else [])
+    atomic_write_text(args.out / "sweep.md", table(rows, grid, args.paths, marked))
     atomic_write_text(args.out / "tuned.toml", tuned_toml(chosen, argv, args.plant, args.scenario, args.seeds))
-    atomic_write_text(
-        args.out / "chosen.json", json_dumps({"chosen": chosen, "score": score(rows, chosen, args.paths)})
-    )
+    scores = {"held": score(rows, held, args.paths), "best": score(rows, best, args.paths)}
+    if same:
+        scores["extrapolated"] = score(rows, {**chosen, "extrapolate": True}, args.paths)
+    atomic_write_text(args.out / "chosen.json", json_dumps({"chosen": chosen, "best": best, "score": scores}))
     return chosen
 
 
@@ -222,7 +233,8 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as e:
         print(f"observer_tuning: {e}", file=sys.stderr)
         return 2
-    print(f"chosen: {label(chosen)} → {args.out / 'tuned.toml'}")
+    beta = f", β {chosen['beta']:g} for dob-ab-mppi" if "beta" in chosen else ""
+    print(f"chosen: {label(chosen)}{beta} → {args.out / 'tuned.toml'}")
     return 0
 
 

@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 from experiments.config import load_config
 from experiments.observer_tuning import candidates, choose, evaluation_seeds, main
 
@@ -30,9 +32,12 @@ def test_a_tiny_tuning_writes_its_sweep_and_tuned_section_and_resumes(tmp_path, 
     assert len(rows) == 4 and all(r["seed"] == 10 and r["path"] == "sine" for r in rows)
     assert "(chosen)" in (out / "sweep.md").read_text()
     cfg = load_config("quick", files=[str(out / "tuned.toml")])
-    chosen = json.loads((out / "chosen.json").read_text())["chosen"]
-    assert cfg.observer.alpha == chosen["alpha"] and list(cfg.observer.channels) == chosen["channels"]
-    assert cfg.observer.extrapolate == chosen["extrapolate"]
+    chosen = json.loads((out / "chosen.json").read_text())
+    held = min((0.3, 0.6), key=lambda a: np.mean([r["rmse_position"] for r in rows if r["candidate"]["alpha"] == a
+                                                   and not r["candidate"]["extrapolate"]]))  # fmt: skip
+    assert cfg.observer.alpha == chosen["chosen"]["alpha"] == held and not cfg.observer.extrapolate
+    assert list(cfg.observer.channels) == ["x", "y", "yaw"] and cfg.observer.beta == 0.05  # β of dob-ab-mppi
+    assert (out / "sweep.md").read_text().count("(chosen)") == 2
     assert main(argv) == 0  # a rerun resumes: nothing left to run
     assert len((out / "sweep.jsonl").read_text().splitlines()) == 4
     assert "0 episodes to run (4 done)" in capsys.readouterr().err
