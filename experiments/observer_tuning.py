@@ -6,14 +6,14 @@ Every candidate ``[observer]`` — α × (held, or extrapolated with each β) ×
 (``disturbance.random_phase``: a seed of its own, never one a study reports). The rule, written
 before any sweep: **the candidate with no failed episode and the lowest position RMSE, averaged
 over the paths (each path the mean over the seeds); with none failure-free, the fewest failures
-first.** Ties go to the simpler one (held before extrapolated, then fewer channels, then the lower
-α). The rule picks the held observer's α and channels (``dob-mppi``), then, among the extrapolated
-candidates with that α and those channels, β (``dob-ab-mppi``, which forces ``extrapolate``): the
-two share ``[observer]``, and each is tuned; the best candidate overall is reported beside them
-(``chosen.json``). Writes ``sweep.jsonl`` (one row per episode, appended as each ends: a rerun with the same
-``--out`` resumes), ``sweep.md`` (candidate × path, mean ± std over the seeds, failures) and
-``tuned.toml`` — an ``[observer]`` section to pass with ``--config``, the rule and the command in
-its comments.
+first.** Ties (equal to the millimetre) go to the simpler one: held before extrapolated, then
+fewer channels, then the lower α. The rule picks the held observer's α and channels
+(``dob-mppi``), then, among the extrapolated candidates with that α and those channels, β
+(``dob-ab-mppi``, which forces ``extrapolate``): the two share ``[observer]``, and each is tuned;
+the best candidate overall is reported beside them (``chosen.json``). Writes ``sweep.jsonl`` (one
+row per episode, appended as each ends: a rerun with the same ``--out`` resumes), ``sweep.md``
+(candidate × path, mean ± std over the seeds, failures) and ``tuned.toml`` — an ``[observer]``
+section to pass with ``--config``, the rule and the command in its comments.
 """
 
 from __future__ import annotations
@@ -109,7 +109,12 @@ def score(rows: list[dict], c: dict, paths: list[str]) -> tuple[int, float]:
 def choose(rows: list[dict], grid: list[dict], paths: list[str]) -> dict:
     """The rule (module docstring): failure-free first, then the lowest mean RMSE; ties to the
     earlier (simpler) candidate of the grid."""
-    return min(grid, key=lambda c: (*score(rows, c, paths), grid.index(c)))
+
+    def key(c):
+        failed, mean = score(rows, c, paths)
+        return failed, round(mean, 3), grid.index(c)  # equal to the millimetre is a tie
+
+    return min(grid, key=key)
 
 
 def table(rows: list[dict], grid: list[dict], paths: list[str], chosen: list[dict]) -> str:
@@ -141,7 +146,7 @@ def tuned_toml(chosen: dict, argv: list[str], plant: str, scenario: str, seeds: 
         "channels = [" + ", ".join(f'"{c}"' for c in chosen["channels"]) + "]",
         f"extrapolate = {'true' if chosen['extrapolate'] else 'false'}",
     ]
-    if chosen["extrapolate"]:
+    if "beta" in chosen:
         lines.append(f"beta = {chosen['beta']}")
     return "\n".join(lines) + "\n"
 
