@@ -428,3 +428,26 @@ def test_the_report_loads_in_a_headless_browser_with_every_image_and_video(tmp_p
         capture_output=True, timeout=120, check=True,
     )  # fmt: skip
     assert shot.stat().st_size > 50_000
+
+
+@pytest.mark.parametrize(
+    "file", sorted((REPO / "experiments" / "configs" / "study").glob("*.toml")), ids=lambda f: f.stem
+)
+def test_every_named_study_resolves_and_plans(file):
+    """Each named study's config loads, and its plan expands (every controller's model, scenario and
+    path exists) — the header's command would start."""
+    from experiments.config import load_config, plant_of
+    from experiments.study.plan import plan
+
+    cfg = load_config("quick", [str(file)])
+    plants = {}
+    for key in cfg.study.keys:
+        plant, scenario = plant_of(key)
+        plants[key] = load_config("quick", [str(file)], flags={"scenario": scenario} if scenario else {}, plant=plant)
+    p = plan(cfg, plants)
+    assert p.episodes and f"--config experiments/configs/study/{file.name}" in file.read_text()  # its command
+    if file.stem == "where-learning-pays":
+        assert set(cfg.study.keys) == {
+            "mujoco-car@clock", "mujoco-car@car", "mujoco-car@both", "kinematic@steer", "kinematic@steer-clock",
+        }  # fmt: skip
+        assert len(p.trainings) == 15 and len(p.episodes) == 489
