@@ -12,14 +12,18 @@ the ablation that tells what the basis adds.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 
 import torch
 
 from controllers.models import PredictiveModel
 from controllers.observers import ObserverConfig
-from mjx_vehicle.bicycle import clamp_steer
+from controllers.residuals import Residual
+from controllers.residuals.base import body_to_world
+from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
 from mjx_vehicle.conventions import STATE_DIM, STATE_NAMES
+from mjx_vehicle.integrators import rk4_step
 
 Basis = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
 """``basis(x [B, 5], u [B, 2], t) -> φ [B, F]``."""
@@ -28,6 +32,25 @@ Basis = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
 def constant_basis(x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
     """The identity basis: φ = 1 (the head is a drift per state component)."""
     return torch.ones(x.shape[0], 1, dtype=x.dtype, device=x.device)
+
+
+@torch.no_grad()
+def basis_weights(residual: Residual, samples: int = 2048) -> torch.Tensor | None:
+    """W ``[F, 5]`` with ``residual(x, u) = residual.basis(x, u) @ W`` (before its gate and frame),
+    by least squares on random states and controls in float64, or None when the residual is not
+    linear in its basis to 1e-6 (then the model evaluates both)."""
+    r = copy.deepcopy(residual).double()
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(samples, STATE_DIM, generator=gen, dtype=torch.float64)
+    x = x * torch.tensor([10.0, 10.0, 2.0, 2.0, 0.3], dtype=torch.float64) + torch.tensor([0, 0, 0, 3.0, 0])
+    u = torch.randn(samples, 2, generator=gen, dtype=torch.float64)
+    t = (torch.rand(samples, generator=gen, dtype=torch.float64) * 30.0,) if r.uses_time else ()
+    phi, out = r.basis(x, u, *t), r(x, u, *t)
+    if phi.shape[0] <= phi.shape[1]:
+        return None
+    weights = torch.linalg.lstsq(phi, out).solution
+    error = float((phi @ weights - out).abs().max())
+    return weights if error <= 1e-6 * max(float(out.abs().max()), 1e-12) else None
 
 
 class RLSHead(torch.nn.Module):
@@ -97,6 +120,10 @@ class AdaptiveModel(PredictiveModel):
         basis: ``φ(x, u, t)``; ``features`` its width.
         observer: the channels it adapts; λ = 1 − ``observer.alpha`` unless ``forgetting`` is given.
         ridge: the prior's weight r (:class:`RLSHead`).
+        held: the residual of ``inner`` when ``inner`` holds it over the step (``hold = "step"``)
+            and ``basis`` is that residual's own: then the residual is computed from the basis
+            (:func:`basis_weights`), one network pass per sample and step instead of two; the
+            result is ``inner.step``'s to rounding (tested).
     """
 
     def __init__(
@@ -107,16 +134,36 @@ class AdaptiveModel(PredictiveModel):
         observer: ObserverConfig,
         forgetting: float = 0.0,
         ridge: float = 0.0,
+        held: Residual | None = None,
     ):
         super().__init__(inner.vehicle)
         self.inner = inner
         self.basis = basis
         self.head = RLSHead(features, observer.channels, forgetting or 1.0 - observer.alpha, ridge)
         self.last_phi: torch.Tensor | None = None
+        self.held = None
+        weights = basis_weights(held) if held is not None else None
+        if weights is not None:  # one pass: the held residual from the basis the head needs anyway
+            self.held = held
+            self.register_buffer("weights", weights.to(held.y_scale.dtype))  # the dtype the model moves to later
+
+    def _inner_step(self, x: torch.Tensor, u: torch.Tensor, t: float, phi: torch.Tensor) -> torch.Tensor:
+        if self.held is None:
+            return self.inner.step(x, u, t)
+        r = phi @ self.weights.to(phi.dtype)
+        if self.held.body:
+            r = body_to_world(x, r)
+        r = r * self.held.gate
+
+        def derivative(s, a, _t):
+            return bicycle_derivative(s, a, self._wheelbase) + r
+
+        return clamp_steer(rk4_step(derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
-        drift = self.head(self.basis(x, u, t))
-        return clamp_steer(self.inner.step(x, u, t) + self.vehicle.dt * drift, self.vehicle.delta_max)
+        phi = self.basis(x, u, t)
+        nxt = self._inner_step(x, u, t, phi)
+        return clamp_steer(nxt + self.vehicle.dt * self.head(phi), self.vehicle.delta_max)
 
     def reset_estimate(self) -> None:
         self.head.reset()

@@ -31,7 +31,7 @@ VARIANTS = (
     ("icode, hold = step", "icode", False, "step", ""),
     ("icode, hold = step, torch.inference_mode", "icode", False, "step", "inference_mode"),
     ("icode, hold = step, torch.compile", "icode", False, "step", "compile"),
-    ("icode-adapt, hold = step (+ its basis and head)", "icode", False, "step", "adapt"),
+    ("icode-adapt, hold = step (one pass + head)", "icode", False, "step", "adapt"),
     ("node, per RK4 stage", "node", False, "stage", ""),
     ("node, hold = step", "node", False, "step", ""),
     ("mlp (discrete: once per step)", "mlp", False, "stage", ""),
@@ -108,7 +108,12 @@ def learned_rows(
             model = inference_model(cfg.vehicle, residual, hold, fused)
             if how == "adapt":  # the rollouts' cost: the basis at every sample and step, and the head
                 model = AdaptiveModel(
-                    model, lambda x, u, t, r=residual: r.basis(x, u), residual.basis_width(), cfg.observer, ridge=0.1
+                    model,
+                    lambda x, u, t, r=residual: r.basis(x, u),
+                    residual.basis_width(),
+                    cfg.observer,
+                    ridge=0.1,
+                    held=residual,
                 )
             compile_s = None
             if how == "compile":
@@ -118,7 +123,7 @@ def learned_rows(
                 compile_s = time.perf_counter() - start
             controller = MPPI(model, TrackingCost(cfg.cost), cfg.mppi, cfg.vehicle, seed=cfg.seed)
             ms = time_controller(controller, cfg, steps, inference_mode=how == "inference_mode")
-            evaluations = (1 if (residual.discrete or hold == "step") else 4) * (2 if how == "adapt" else 1)
+            evaluations = 1 if (residual.discrete or hold == "step") else 4
             flops = residual.flops() * cfg.mppi.num_samples * cfg.mppi.horizon * evaluations
             median = float(np.median(ms))
             rows.append(

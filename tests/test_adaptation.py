@@ -188,3 +188,29 @@ def test_the_adaptation_keys_are_checked():
         learned_adapt_mppi(ctx, "icode")
     adapted = learned_adapt_mppi(dataclasses.replace(ctx, options=AdaptOptions(forgetting=0.9)), "icode")
     assert adapted.learned.head.forgetting == 0.9 and adapted.learned.head.ridge == 0.1
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_the_one_pass_model_is_the_two_pass_model(shared):
+    """The residual computed from the basis it shares with the head gives the held-residual model's
+    step to rounding, the gate and a body frame included."""
+    from controllers.adaptation import basis_weights
+    from controllers.models import HeldResidualModel
+
+    torch.manual_seed(1)
+    r = make_residual("icode", ICODEOptions(hidden=(16, 16), shared=shared, inputs="body")).double()
+    with torch.no_grad():
+        for p in r.parameters():
+            p.normal_(0.0, 0.3)
+        r.gate.copy_(torch.tensor([1.0, 0.5, 1.0, 0.0, 1.0], dtype=D))
+    assert basis_weights(r) is not None
+    inner = HeldResidualModel(P, r)
+    basis = lambda x, u, t: r.basis(x, u)  # noqa: E731
+    one = AdaptiveModel(inner, basis, r.basis_width(), ObserverConfig(), ridge=0.1, held=r).double()
+    two = AdaptiveModel(inner, basis, r.basis_width(), ObserverConfig(), ridge=0.1).double()
+    x, u = states(300, 5)
+    for k in range(1, 30):  # the same head on both
+        for m in (one, two):
+            m.observe(x[k], x[k - 1], u[k - 1], 0.0)
+    assert float(two.head.theta.abs().max()) > 0
+    torch.testing.assert_close(one.step(x, u, 0.0), two.step(x, u, 0.0), rtol=0, atol=1e-9)
