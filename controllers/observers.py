@@ -3,6 +3,7 @@ or extrapolated along it."""
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -133,17 +134,20 @@ class DisturbanceObserverMPPI(MPPIWrapper):
 
 
 @torch.no_grad()
-def replay_drift(data, observer: ObserverConfig, vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def replay_drift(
+    data, observer: ObserverConfig, vehicle: VehicleParams, model: PredictiveModel | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The observer replayed along logged episodes: for each transition i of ``data`` (a
     :class:`~controllers.transitions.Transitions`, each episode's steps in order), the filter's
-    state when x_i is reached — fed the nominal model's residuals of that episode's steps before i,
-    as ``dob-mppi`` would have been. Returns ``(drift [N, 5], rate [N, 5], anchor [N])``: the drift
-    over a step beginning at t is ``drift + rate·(t + dt/2 − anchor)`` (rate 0 unless
-    ``extrapolate``), held over the horizon from x_i as MPPI holds it."""
+    state when x_i is reached — fed the residuals ``(x_{j+1} − F(x_j, u_j))/dt`` of that episode's
+    steps j before i, F the nominal model (as ``dob-mppi`` would have been) or ``model`` (a learned
+    model: what the observer inside ``KIND-dob-mppi`` sees). Returns ``(drift [N, 5], rate [N, 5],
+    anchor [N])``: the drift over a step beginning at t is ``drift + rate·(t + dt/2 − anchor)``
+    (rate 0 unless ``extrapolate``), held over the horizon from x_i as MPPI holds it."""
     dt = vehicle.dt
-    nominal = PredictiveModel(vehicle).double()
-    x, u, xn = (torch.as_tensor(np.asarray(a), dtype=torch.float64) for a in (data.x, data.u, data.x_next))
-    residuals = ((xn - nominal.step(x, u, 0.0)) / dt).numpy()
+    model = copy.deepcopy(model).double() if model is not None else PredictiveModel(vehicle).double()
+    x, u, xn, t = (torch.as_tensor(np.asarray(a), dtype=torch.float64) for a in (data.x, data.u, data.x_next, data.t))
+    residuals = ((xn - model.step(x, u, t)) / dt).numpy()
     n = len(data)
     drift, rate, anchor = np.zeros((n, STATE_DIM)), np.zeros((n, STATE_DIM)), np.zeros(n)
     keys = np.stack([data.source, data.episode], 1)

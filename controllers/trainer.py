@@ -128,7 +128,8 @@ class TrainingConfig:
         rand_episodes, rand_duration: size of D_rand (random-excitation episodes of that many seconds).
         excitation: how D_rand excites the plant (:class:`Excitation`).
         under_observer: train the residual for ``KIND-dob-mppi``: the observer (``[observer]``)
-            replayed along every logged episode (:func:`~controllers.observers.replay_drift`) and
+            replayed along every logged episode (:func:`~controllers.observers.replay_drift`, on the
+            residuals of the previous round's model: the observer's view inside the controller) and
             its estimate held over each window, as MPPI holds it, is part of the prediction the loss
             compares, so the residual learns what the observer leaves (the replayed estimate is
             removed from its targets); the laps are driven by ``dob-mppi`` and ``KIND-dob-mppi``,
@@ -240,6 +241,7 @@ class Trainer:
         self.vehicle, self.config, self.seed, self.progress = vehicle, config, seed, progress
         self.horizon = config.horizon or horizon
         self.observer = observer
+        self.previous_fit: PredictiveModel | None = None  # the last fit's model (this trainer's rounds)
 
     def split(self, data: Transitions, holdout: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(train, validation) row indices of ``data``. By episode: of each source's episodes,
@@ -274,8 +276,12 @@ class Trainer:
         x, u, xn, tt = _tensor(data.x), _tensor(data.u), _tensor(data.x_next), _tensor(data.t)
         drift = held_drift = None
         if self.observer is not None:  # under the observer: its replayed estimate is not the residual's to learn
-            drift = replay_drift(data, self.observer, self.vehicle)
-            held_drift = replay_drift(holdout, self.observer, self.vehicle) if holdout is not None else None
+            # replayed on what the observer inside KIND-dob-mppi sees: the residual of the model so far
+            # (the previous round's fit; the bicycle before the first), so that the rounds seek the
+            # fixed point of the residual and the observer on what it leaves
+            previous = self.previous_fit
+            drift = replay_drift(data, self.observer, self.vehicle, previous)
+            held_drift = replay_drift(holdout, self.observer, self.vehicle, previous) if holdout is not None else None
         with torch.no_grad():
             nominal_next = observed_step(nominal, drift, x, u, tt, torch.arange(len(data)), 0)
         errors = xn - nominal_next
@@ -380,4 +386,5 @@ class Trainer:
             history["gate"] = fit_gate(model, holdout, val_windows, horizon, drift=held_drift)
         history["wall_s"] = time.perf_counter() - start
         history["val_errors"] = error_report(model, nominal, data.select(val_idx), dt) if len(val_idx) else {}
+        self.previous_fit = copy.deepcopy(model)
         return history

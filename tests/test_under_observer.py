@@ -77,17 +77,25 @@ def test_training_under_the_observer_leaves_it_the_drift_it_can_estimate():
     data = drifting_episodes(6, 120, drift)
     mean_drift = np.abs(drift(data.x)[:, :3].mean(0))
     config = TrainingConfig(epochs=40, patience=40, batch_size=128, val_fraction=0.2)
-    learned = {}
+    learned, trainers = {}, {}
     for name, observer in (("alone", None), ("under", ObserverConfig(alpha=0.3))):
         torch.manual_seed(0)
         residual = make_residual("icode", ICODEOptions(hidden=(16, 16))).double()
-        Trainer(P, config, seed=0, progress=False, observer=observer).fit(residual, data)
+        trainers[name] = Trainer(P, config, seed=0, progress=False, observer=observer)
+        assert trainers[name].previous_fit is None  # the first fit replays the observer on the bicycle
+        trainers[name].fit(residual, data)
         with torch.no_grad():
             out = residual(torch.as_tensor(data.x), torch.as_tensor(data.u)).numpy()
         learned[name] = np.abs(out[:, :3].mean(0))
     # x and y (the yaw drift is constant: a residual scaled by its targets' spread barely learns it)
     assert (learned["alone"][:2] > 0.6 * mean_drift[:2]).all(), (learned, mean_drift)  # the drift itself
     assert (learned["under"][:2] < 0.1 * learned["alone"][:2]).all(), learned  # what the observer leaves
+    # a later round replays the observer on the last fit's model: on what the learned model leaves,
+    # as the observer inside icode-dob-mppi sees it (here the drift the model learned is gone from it)
+    observer = ObserverConfig(alpha=0.3)
+    on_bicycle = replay_drift(data, observer, P)[0][:, :2]
+    on_model = replay_drift(data, observer, P, trainers["alone"].previous_fit)[0][:, :2]
+    assert np.abs(on_model).mean() < 0.5 * np.abs(on_bicycle).mean()
 
 
 def test_train_under_the_observer_drives_judges_and_accepts_with_it(cli, tmp_path):
