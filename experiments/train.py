@@ -103,7 +103,7 @@ def train(cfg: Config, progress: bool = True):
             m = episode_metrics(log, path)
             entry["task_episode"] = {k: m[k] for k in EPISODE_KEYS}
             say(
-                f"round {r}: {kind}-mppi on the task: x {m['rmse_x']:.3f} y {m['rmse_y']:.3f} m, "
+                f"round {r}: {lap_controllers(cfg)[0]} on the task: x {m['rmse_x']:.3f} y {m['rmse_y']:.3f} m, "
                 f"fallback {m['fallback_fraction']:.0%}{' FAILED' if m['failed'] else ''}; D = {len(data)} transitions"
             )
         held = collect_held_out(cfg, residual, r)
