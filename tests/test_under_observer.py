@@ -108,3 +108,11 @@ def test_train_under_the_observer_drives_judges_and_accepts_with_it(cli, tmp_pat
     assert "acceptance: icode-dob-mppi against dob-mppi" in err
     report = json.loads((out / "training.json").read_text())
     assert report["under_observer"] is True and report["acceptance"]["laps"] == 1
+    for controller in ("icode-dob-mppi", "icode-adapt-mppi"):  # the trained model, from the command line
+        code, _, err = cli(
+            "run", "--plant", "kinematic", "--path", "sine", "--controller", controller, "--model", out / "model.pt",
+            "--duration", "2.0", "--set", "mppi.num_samples=64", "--out", tmp_path / controller,
+        )  # fmt: skip
+        assert code == 0, err
+        metrics = json.loads((tmp_path / controller / "metrics.json").read_text())
+        assert not metrics["failed"] and metrics["rmse_position"] < 1.0
