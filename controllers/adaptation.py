@@ -20,10 +20,8 @@ import torch
 from controllers.models import PredictiveModel
 from controllers.observers import ObserverConfig
 from controllers.residuals import Residual
-from controllers.residuals.base import body_to_world
-from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
+from mjx_vehicle.bicycle import clamp_steer
 from mjx_vehicle.conventions import STATE_DIM, STATE_NAMES
-from mjx_vehicle.integrators import rk4_step
 
 Basis = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
 """``basis(x [B, 5], u [B, 2], t) -> φ [B, F]``."""
@@ -120,10 +118,11 @@ class AdaptiveModel(PredictiveModel):
         basis: ``φ(x, u, t)``; ``features`` its width.
         observer: the channels it adapts; λ = 1 − ``observer.alpha`` unless ``forgetting`` is given.
         ridge: the prior's weight r (:class:`RLSHead`).
-        held: the residual of ``inner`` when ``inner`` holds it over the step (``hold = "step"``)
-            and ``basis`` is that residual's own: then the residual is computed from the basis
+        one_pass: ``inner`` holds its residual over the step (``hold = "step"``) and ``basis`` is
+            that residual's own: then the residual is computed from the basis
             (:func:`basis_weights`), one network pass per sample and step instead of two; the
-            result is ``inner.step``'s to rounding (tested).
+            result is ``inner.step``'s to rounding (tested). Ignored when the residual is not
+            linear in its basis.
     """
 
     def __init__(
@@ -134,31 +133,22 @@ class AdaptiveModel(PredictiveModel):
         observer: ObserverConfig,
         forgetting: float = 0.0,
         ridge: float = 0.0,
-        held: Residual | None = None,
+        one_pass: bool = False,
     ):
         super().__init__(inner.vehicle)
         self.inner = inner
         self.basis = basis
         self.head = RLSHead(features, observer.channels, forgetting or 1.0 - observer.alpha, ridge)
         self.last_phi: torch.Tensor | None = None
-        self.held = None
-        weights = basis_weights(held) if held is not None else None
-        if weights is not None:  # one pass: the held residual from the basis the head needs anyway
-            self.held = held
-            self.register_buffer("weights", weights.to(held.y_scale.dtype))  # the dtype the model moves to later
+        weights = basis_weights(inner.residual) if one_pass else None
+        self.one_pass = weights is not None
+        if self.one_pass:  # the held residual from the basis the head needs anyway
+            self.register_buffer("weights", weights.to(inner.residual.y_scale.dtype))  # moves with the model
 
     def _inner_step(self, x: torch.Tensor, u: torch.Tensor, t: float, phi: torch.Tensor) -> torch.Tensor:
-        if self.held is None:
+        if not self.one_pass:
             return self.inner.step(x, u, t)
-        r = phi @ self.weights.to(phi.dtype)
-        if self.held.body:
-            r = body_to_world(x, r)
-        r = r * self.held.gate
-
-        def derivative(s, a, _t):
-            return bicycle_derivative(s, a, self._wheelbase) + r
-
-        return clamp_steer(rk4_step(derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
+        return self.inner.held_step(x, u, t, self.inner.oriented(x, phi @ self.weights.to(phi.dtype)))
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         phi = self.basis(x, u, t)
@@ -172,10 +162,10 @@ class AdaptiveModel(PredictiveModel):
     @torch.no_grad()
     def observe(self, x: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor, t_prev: float) -> None:
         """Fit the head on the last step: ``(x − F(x_prev, u_prev)) / dt`` at ``φ(x_prev, u_prev)``."""
-        residual = (x - self.inner.step(x_prev[None], u_prev[None], t_prev)[0]) / self.vehicle.dt
-        phi = self.basis(x_prev[None], u_prev[None], t_prev)[0]
-        self.head.update(phi, residual)
-        self.last_phi = phi
+        phi = self.basis(x_prev[None], u_prev[None], t_prev)
+        residual = (x - self._inner_step(x_prev[None], u_prev[None], t_prev, phi)[0]) / self.vehicle.dt
+        self.head.update(phi[0], residual)
+        self.last_phi = phi[0]
 
     def estimate(self) -> torch.Tensor:
         """``[5]``: the adapted drift at the last observed point (0 before any)."""

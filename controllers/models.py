@@ -44,10 +44,22 @@ class PredictiveModel(torch.nn.Module):
 
     def residual_term(self, x: torch.Tensor, u: torch.Tensor, t) -> torch.Tensor:
         """The residual's contribution ``[B, 5]`` in the world frame, scaled by its gate β."""
-        r = self.network(x, u, t) if self._timed else self.network(x, u)
+        return self.oriented(x, self.network(x, u, t) if self._timed else self.network(x, u))
+
+    def oriented(self, x: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
+        """The residual's raw output ``r [B, 5]`` in the world frame (rotated by θ for a body-frame
+        residual) and scaled by its gate β."""
         if self._body:
             r = body_to_world(x, r)
         return r * self.residual.gate
+
+    def held_step(self, x: torch.Tensor, u: torch.Tensor, t: float, held: torch.Tensor) -> torch.Tensor:
+        """One period of RK4 of f_nom plus ``held [B, 5]`` (or ``[5]``), constant over the stages."""
+
+        def derivative(s, a, _t):
+            return bicycle_derivative(s, a, self._wheelbase) + held
+
+        return clamp_steer(rk4_step(derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
 
     def _nominal(self, x, u, t):
         return bicycle_derivative(x, u, self._wheelbase)
@@ -105,12 +117,7 @@ class HeldResidualModel(PredictiveModel):
     the cost of the residual's change within one period (a test bounds it)."""
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
-        held = self.residual_term(x, u, t)
-
-        def derivative(s, a, _t):
-            return bicycle_derivative(s, a, self._wheelbase) + held
-
-        return clamp_steer(rk4_step(derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
+        return self.held_step(x, u, t, self.residual_term(x, u, t))
 
 
 class DriftModel(PredictiveModel):
@@ -123,12 +130,7 @@ class DriftModel(PredictiveModel):
         self.drift_at = drift_at
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
-        drift = self.drift_at(t)
-
-        def derivative(s, a, _t):
-            return bicycle_derivative(s, a, self._wheelbase) + drift
-
-        return clamp_steer(rk4_step(derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
+        return self.held_step(x, u, t, self.drift_at(t))
 
 
 HOLDS = ("stage", "step")

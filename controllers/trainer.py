@@ -280,8 +280,11 @@ class Trainer:
             # (the previous round's fit; the bicycle before the first), so that the rounds seek the
             # fixed point of the residual and the observer on what it leaves
             previous = self.previous_fit
-            drift = replay_drift(data, self.observer, self.vehicle, previous)
-            held_drift = replay_drift(holdout, self.observer, self.vehicle, previous) if holdout is not None else None
+            drift = tuple(
+                map(_tensor, replay_drift(data, self.observer, self.vehicle, previous))
+            )  # once, not per batch
+            if holdout is not None:
+                held_drift = tuple(map(_tensor, replay_drift(holdout, self.observer, self.vehicle, previous)))
         with torch.no_grad():
             nominal_next = observed_step(nominal, drift, x, u, tt, torch.arange(len(data)), 0)
         errors = xn - nominal_next
@@ -386,5 +389,5 @@ class Trainer:
             history["gate"] = fit_gate(model, holdout, val_windows, horizon, drift=held_drift)
         history["wall_s"] = time.perf_counter() - start
         history["val_errors"] = error_report(model, nominal, data.select(val_idx), dt) if len(val_idx) else {}
-        self.previous_fit = copy.deepcopy(model)
+        self.previous_fit = copy.deepcopy(model)  # a later round under the observer replays it on this fit
         return history

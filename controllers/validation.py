@@ -57,8 +57,9 @@ def window_starts(data: Transitions, idx: np.ndarray, k: int) -> np.ndarray:
     return idx[ok]
 
 
-Drift = tuple[np.ndarray, np.ndarray, np.ndarray]
-"""An observer replayed on the data (:func:`controllers.observers.replay_drift`): drift, rate, anchor."""
+Drift = tuple[torch.Tensor | np.ndarray, torch.Tensor | np.ndarray, torch.Tensor | np.ndarray]
+"""An observer replayed on the data (:func:`controllers.observers.replay_drift`): drift, rate,
+anchor (tensors of the model's dtype are used as they are: convert once outside a loop)."""
 
 
 def observed_step(model: PredictiveModel, drift: Drift | None, state, u, t, s, j) -> torch.Tensor:

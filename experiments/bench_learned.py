@@ -113,7 +113,7 @@ def learned_rows(
                     residual.basis_width(),
                     cfg.observer,
                     ridge=0.1,
-                    held=residual,
+                    one_pass=True,
                 )
             compile_s = None
             if how == "compile":

@@ -64,14 +64,14 @@ def label(c: dict) -> str:
 
 
 def overrides(c: dict) -> list[str]:
-    out = [
+    out = [  # TOML values: JSON spells lists of strings and booleans the same way
         f"observer.alpha={c['alpha']}",
-        f"observer.channels={c['channels']!r}",
-        f"observer.extrapolate={c['extrapolate']}",
+        f"observer.channels={json.dumps(c['channels'])}",
+        f"observer.extrapolate={json.dumps(c['extrapolate'])}",
     ]
     if c["extrapolate"]:
         out.append(f"observer.beta={c['beta']}")
-    return [o.replace("True", "true").replace("False", "false") for o in out]
+    return out
 
 
 def cell(plant: str, scenario: str, path: str, seed: int, candidate: dict, duration: float) -> dict:

@@ -206,7 +206,7 @@ def test_the_one_pass_model_is_the_two_pass_model(shared):
     assert basis_weights(r) is not None
     inner = HeldResidualModel(P, r)
     basis = lambda x, u, t: r.basis(x, u)  # noqa: E731
-    one = AdaptiveModel(inner, basis, r.basis_width(), ObserverConfig(), ridge=0.1, held=r).double()
+    one = AdaptiveModel(inner, basis, r.basis_width(), ObserverConfig(), ridge=0.1, one_pass=True).double()
     two = AdaptiveModel(inner, basis, r.basis_width(), ObserverConfig(), ridge=0.1).double()
     x, u = states(300, 5)
     for k in range(1, 30):  # the same head on both

@@ -153,8 +153,7 @@ def _adapted(ctx: ControllerContext, residual: Residual, learned: PredictiveMode
         )
     ridge = 0.0 if options.basis == "identity" else options.ridge
     one_pass = options.basis == "features" and options.hold == "step" and not residual.discrete
-    held = residual if one_pass else None  # the held residual from the same basis: one network pass
-    return AdaptiveModel(learned, basis, width, ctx.observer, forgetting, ridge, held)
+    return AdaptiveModel(learned, basis, width, ctx.observer, forgetting, ridge, one_pass)
 
 
 def learned_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
