@@ -276,15 +276,12 @@ class Trainer:
         x, u, xn, tt = _tensor(data.x), _tensor(data.u), _tensor(data.x_next), _tensor(data.t)
         drift = held_drift = None
         if self.observer is not None:  # under the observer: its replayed estimate is not the residual's to learn
-            # replayed on what the observer inside KIND-dob-mppi sees: the residual of the model so far
-            # (the previous round's fit; the bicycle before the first), so that the rounds seek the
-            # fixed point of the residual and the observer on what it leaves
-            previous = self.previous_fit
-            drift = tuple(
-                map(_tensor, replay_drift(data, self.observer, self.vehicle, previous))
-            )  # once, not per batch
-            if holdout is not None:
-                held_drift = tuple(map(_tensor, replay_drift(holdout, self.observer, self.vehicle, previous)))
+            # on what the observer inside KIND-dob-mppi sees: the residual of the previous round's fit
+            # (the bicycle's before the first), seeking their fixed point; as tensors once, not per batch
+            def replayed(part):
+                return tuple(map(_tensor, replay_drift(part, self.observer, self.vehicle, self.previous_fit)))
+
+            drift, held_drift = replayed(data), (replayed(holdout) if holdout is not None else None)
         with torch.no_grad():
             nominal_next = observed_step(nominal, drift, x, u, tt, torch.arange(len(data)), 0)
         errors = xn - nominal_next
