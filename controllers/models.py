@@ -13,7 +13,7 @@ import torch
 from controllers.residuals import Residual
 from controllers.residuals.base import body_to_world
 from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
-from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.conventions import SPEED, STEER, VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.integrators import rk4_step
 
@@ -85,21 +85,32 @@ class PredictiveModel(torch.nn.Module):
 
 
 class OracleModel(PredictiveModel):
-    """The nominal model plus the true δ(t): on the kinematic plant it is the plant itself.
+    """The nominal model plus the true δ(t) and the kinematic plant's own errors (its steering
+    gain and drag): on the kinematic plant it is the plant itself.
 
     Args:
         vehicle: as for :class:`PredictiveModel`.
         disturbance: the δ(t) the plant applies.
+        steer_gain, drag: the plant's (``plant.steer_gain``, ``plant.drag``; 1 and 0: the bicycle's).
     """
 
-    def __init__(self, vehicle: VehicleParams, disturbance: Disturbance):
+    def __init__(self, vehicle: VehicleParams, disturbance: Disturbance, steer_gain: float = 1.0, drag: float = 0.0):
         super().__init__(vehicle)
         self.disturbance = disturbance
+        self.steer_gain, self.drag = steer_gain, drag
         self._derivative = self._oracle
 
     def _oracle(self, x, u, t):
         drift = torch.as_tensor(self.disturbance.drift(t), dtype=x.dtype, device=x.device)
-        return bicycle_derivative(x, u, self._wheelbase) + drift
+        if self.steer_gain != 1.0:  # the wheels turn by steer_gain·δ
+            x = torch.cat((x[..., :STEER], self.steer_gain * x[..., STEER:]), -1)
+        dx = bicycle_derivative(x, u, self._wheelbase) + drift
+        if self.drag:
+            speed = x[..., SPEED]
+            dx = torch.cat(
+                (dx[..., :SPEED], (dx[..., SPEED] - self.drag * speed * speed.abs())[..., None], dx[..., STEER:]), -1
+            )
+        return dx
 
 
 class DiscreteResidualModel(PredictiveModel):

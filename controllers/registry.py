@@ -42,6 +42,8 @@ class ControllerContext:
         simulator: ``simulator(nsim, nthread, timestep)`` — copies of the plant to roll out from its
             current state (physics plants), or a function that returns None.
         bicycle_plant: whether the plant is the kinematic bicycle plus δ(t), which oracle-mppi needs.
+        bicycle_errors: that plant's own errors, (steering gain, drag) — what oracle-mppi knows
+            besides δ(t); (1, 0) for the paper's plant.
     """
 
     vehicle: VehicleParams
@@ -55,6 +57,7 @@ class ControllerContext:
     residual: Residual | None = None
     simulator: Callable[..., object] = lambda nsim, nthread, timestep=0.0: None
     bicycle_plant: bool = True
+    bicycle_errors: tuple[float, float] = (1.0, 0.0)
 
 
 ControllerFactory = Callable[[ControllerContext], Controller]

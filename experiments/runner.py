@@ -72,6 +72,7 @@ def controller_context(
         residual=residual,
         simulator=world.plant.simulator,
         bicycle_plant=world.plant.bicycle,
+        bicycle_errors=(getattr(world.plant, "steer_gain", 1.0), getattr(world.plant, "drag", 0.0)),
     )
 
 

@@ -29,7 +29,11 @@ class StudyConfig:
       other plants the paper's phase is one more phase the transfer model never saw, run at
       ``other_seeds`` (and not at all when ``paper_seeds`` is empty);
     - ``transfer``: each learned controller on the study's other paths and on the ``csv_paths``
-      (models trained on one path, run on another, at the paper's phase and ``other_seeds``);
+      (models trained on one path, run on another, at the paper's phase and ``other_seeds``; with
+      ``transfer_phases``, at the unseen phases and their ``seeds`` instead). ``transfer_from``:
+      the paths whose models drive the others (empty: every study path); ``transfer_to``: the
+      paths they are run on (study paths or CSV stems; empty: every other one). The baselines
+      run on each CSV path beside them;
     - ``variants``: ``"PLANT:section.key=value"`` — that plant with one setting changed (a road
       friction or a speed the models were not trained on), every controller, ``other_seeds``
       (skipped when the plant is not in ``plants``).
@@ -65,6 +69,9 @@ class StudyConfig:
     paper_protocol: tuple[str, ...] = ("kinematic",)
     transfer: bool = True
     csv_paths: tuple[str, ...] = ()
+    transfer_from: tuple[str, ...] = ()
+    transfer_to: tuple[str, ...] = ()
+    transfer_phases: bool = False
     variants: tuple[str, ...] = ()
     reduced: tuple[str, ...] = ("mujoco-mppi",)
     reduced_seeds: tuple[int, ...] = (0,)
@@ -86,6 +93,8 @@ class StudyConfig:
             "paper_seeds",
             "other_seeds",
             "csv_paths",
+            "transfer_from",
+            "transfer_to",
             "variants",
         ):
             values = getattr(self, key)
@@ -99,6 +108,8 @@ class StudyConfig:
             raise UsageError("study seeds must be ≥ 0")
         if any(s >= TRAINING_SEEDS for s in evaluation_seeds):
             raise UsageError(f"study evaluation seeds must be < {TRAINING_SEEDS} (training draws phases from there on)")
+        if not set(self.transfer_from) <= set(self.paths):
+            raise UsageError(f"study.transfer_from names paths of study.paths, got {list(self.transfer_from)}")
         for spec in self.variants:
             plant, sep, setting = spec.partition(":")
             if not sep or not plant or "=" not in setting:

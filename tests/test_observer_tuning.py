@@ -1,11 +1,18 @@
 """The observer's tuning command: its rule, its files, resume, and its refusal of evaluation seeds."""
 
+import dataclasses
 import json
+import re
+import tomllib
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from experiments.config import load_config
 from experiments.observer_tuning import candidates, choose, evaluation_seeds, main
+
+ROOT = Path(__file__).parent.parent
 
 
 def test_the_rule_prefers_no_failure_then_the_lowest_mean_then_the_simpler():
@@ -55,3 +62,16 @@ def test_evaluation_seeds_and_bad_input_are_refused_with_exit_2(tmp_path, capsys
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("tuned", sorted((ROOT / "docs" / "tuning").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_tuned_observer_is_its_scenarios_default(tuned):
+    """The scenario overlays carry the observer that the tuning command wrote (docs/tuning/)."""
+    text = tuned.read_text()
+    plant = re.search(r"--plant (\S+)", text).group(1)
+    scenario = re.search(r"--scenario (\S+)", text)
+    cfg = load_config("quick", plant=plant, flags={"scenario": scenario.group(1)} if scenario else {})
+    assert dataclasses.asdict(cfg.observer) == {
+        **tomllib.loads(text)["observer"],
+        "channels": tuple(tomllib.loads(text)["observer"]["channels"]),
+    }

@@ -78,3 +78,29 @@ def test_every_plant_declares_its_options_and_the_optional_surface(name):
     plant.reset(0, np.zeros(5))
     assert isinstance(plant.record(), dict)
     assert plant.renderable is None or len(plant.renderable) == 2
+
+
+def test_the_oracle_model_is_the_kinematic_plant_with_its_own_errors_and_delta():
+    """oracle-mppi's model steps exactly as the plant does: δ(t), the steering gain and the drag."""
+    import torch
+
+    from controllers.models import OracleModel
+    from experiments.runner import build_world, controller_context
+
+    cfg = load_config("quick", overrides=["plant.steer_gain=0.6", "plant.drag=0.05"])
+    world = build_world(cfg)
+    ctx = controller_context(cfg, world)
+    assert ctx.bicycle_errors == (0.6, 0.05)
+    oracle, nominal = (
+        OracleModel(cfg.vehicle, world.disturbance, *ctx.bicycle_errors),
+        OracleModel(cfg.vehicle, world.disturbance),
+    )
+    x = world.plant.reset(0, np.array([0.0, 0.0, 0.3, 4.0, 0.2]))
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        u, t = rng.uniform(-1, 1, size=2) * [1.5, 0.3], world.plant.time
+        ours = oracle.step(torch.tensor(x[None]), torch.tensor(u[None]), t)[0].numpy()
+        plain = nominal.step(torch.tensor(x[None]), torch.tensor(u[None]), t)[0].numpy()
+        x = world.plant.step(u)
+        np.testing.assert_allclose(ours, x, atol=1e-9)
+        assert np.abs(plain - x).max() > 1e-4  # the errors matter: δ(t) alone is not the plant

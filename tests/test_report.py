@@ -158,3 +158,22 @@ def test_the_map_picks_the_winner_without_the_ceilings_and_the_best_learned_agai
         "kinematic", "sine", "icode-dob-mppi 0.283, 1/4 failed", "icode-dob-mppi 0.283, 1/4 failed",
         "dob-ab-mppi 0.500", "0.57", "mppi 1.414", "oracle-mppi 0.014", "0.25 / 0.70",
     ]]  # fmt: skip
+
+
+def test_the_map_has_a_line_for_a_held_out_csv_path_driven_by_other_paths_models():
+    from experiments.study.report.tables import map_rows, map_table
+
+    settings = ["study.paths=['sine']", "study.plants=['kinematic']", "study.csv_paths=['paths/lane_change.csv']"]
+    cfg = load_config("quick", overrides=settings)
+    held = dict(path="lane_change")
+    rows = [
+        _row("mppi", 1.0, 1.0, **held), _row("dob-mppi", 0.5, 0.5, **held),
+        _row("icode-mppi", 0.3, 0.3, trained_on="sine", **held),
+        _row("icode-mppi", 0.1, 0.1, evaluation="paper", **held),
+    ]  # fmt: skip
+    (m,) = map_rows(cfg, rows)
+    assert m["path"] == "lane_change (held out)" and m["learned"]["trained_on"] == "sine"
+    assert m["ratio"] == pytest.approx(0.6)
+    (line,) = map_table(cfg, rows)[1]
+    assert line[3] == "icode-mppi (from sine) 0.424"
+    assert map_rows(load_config("quick", overrides=[*settings, "study.transfer=false"]), rows) == []

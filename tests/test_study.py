@@ -221,6 +221,40 @@ def test_table_ii_seeds_run_the_paper_models_and_other_seeds_every_other_cell_at
     assert all(ep.evaluation == "phases" for ep in plan(bare, plants).episodes.values())
 
 
+def test_transfer_cells_at_the_unseen_phases_from_the_chosen_models_to_the_chosen_paths():
+    from experiments.config import load_config
+    from experiments.study.plan import plan
+
+    settings = [
+        "study.plants=['kinematic']", "study.paper_protocol=[]", "study.paper_seeds=[]", "study.seeds=[0,1]",
+        "study.controllers=['mppi','oracle-mppi','icode-mppi']", "study.reduced=['oracle-mppi']",
+        "study.csv_paths=['paths/lane_change.csv']", "study.transfer_phases=true",
+        "study.transfer_from=['figure8']", "study.transfer_to=['lane_change']",
+    ]  # fmt: skip
+    cfg = load_config("quick", overrides=settings)
+    cells = {
+        (ep.path, ep.controller, ep.trained_on, ep.seed)
+        for ep in plan(cfg, {"kinematic": cfg}).episodes.values()
+        if ep.path == "lane_change"
+    }
+    assert all(ep.evaluation == "phases" for ep in plan(cfg, {"kinematic": cfg}).episodes.values())
+    assert cells == {
+        ("lane_change", "mppi", "", 0), ("lane_change", "mppi", "", 1), ("lane_change", "oracle-mppi", "", 0),
+        ("lane_change", "icode-mppi", "figure8", 0), ("lane_change", "icode-mppi", "figure8", 1),
+    }  # fmt: skip
+    everywhere = load_config("quick", overrides=[*settings[:-2], "study.transfer_phases=true"])
+    others = {(ep.path, ep.trained_on) for ep in plan(everywhere, {"kinematic": everywhere}).episodes.values()
+              if ep.trained_on not in ("", ep.path)}  # fmt: skip
+    assert len(others) == 3 * 3  # every path's model on the two other paths and the CSV path
+    for setting, message in (
+        ("study.transfer_from=['lane_change']", "study.transfer_from names paths of study.paths"),
+        ("study.transfer_to=['nowhere']", "neither a study path nor a CSV path"),
+    ):
+        with pytest.raises(UsageError, match=message):
+            bad = load_config("quick", overrides=[*settings[:-2], setting])
+            plan(bad, {"kinematic": bad})
+
+
 def test_a_study_validates_before_writing(cli, tmp_path):
     for setting, message in (
         ("study.controllers=['mppi','nope']", "unknown controller 'nope'"),
@@ -446,8 +480,10 @@ def test_every_named_study_resolves_and_plans(file):
         plants[key] = load_config("quick", [str(file)], flags={"scenario": scenario} if scenario else {}, plant=plant)
     p = plan(cfg, plants)
     assert p.episodes and f"--config experiments/configs/study/{file.name}" in file.read_text()  # its command
-    if file.stem == "where-learning-pays":
-        assert set(cfg.study.keys) == {
-            "mujoco-car@clock", "mujoco-car@car", "mujoco-car@both", "kinematic@steer", "kinematic@steer-clock",
-        }  # fmt: skip
-        assert len(p.trainings) == 15 and len(p.episodes) == 489
+    if file.stem == "where-learning-pays":  # the sizes its header states (≤ 90 min on 2 cores)
+        assert set(cfg.study.keys) == {"mujoco-car@clock", "mujoco-car@car", "mujoco-car@both"}
+        assert len(p.trainings) == 9 and len(p.episodes) == 372
+        assert {e.trained_on for e in p.episodes.values() if e.path == "lane_change"} == {"", "figure8"}
+    if file.stem == "where-learning-pays-kinematic":
+        assert set(cfg.study.keys) == {"kinematic@steer", "kinematic@steer-clock"}
+        assert len(p.trainings) == 6 and len(p.episodes) == 280

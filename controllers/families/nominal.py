@@ -17,7 +17,7 @@ def nominal_mppi(ctx: ControllerContext) -> MPPI:
 
 @CONTROLLERS.register(
     "oracle-mppi",
-    "MPPI whose model adds the paper's δ(t): the plant itself on kinematic, the ceiling there",
+    "MPPI whose model adds δ(t) and the plant's own errors: the plant itself on kinematic, the ceiling there",
     requires=("bicycle",),
 )
 def oracle_mppi(ctx: ControllerContext) -> MPPI:
@@ -26,5 +26,5 @@ def oracle_mppi(ctx: ControllerContext) -> MPPI:
             "controller oracle-mppi rolls out the kinematic bicycle plus δ(t), which is not this plant's model; "
             "on an MJCF plant use mujoco-mppi (rollouts through the plant's own physics)"
         )
-    model = OracleModel(ctx.vehicle, ctx.disturbance)
+    model = OracleModel(ctx.vehicle, ctx.disturbance, *ctx.bicycle_errors)
     return MPPI(model, TrackingCost(ctx.cost), ctx.mppi, ctx.vehicle, seed=ctx.seed)

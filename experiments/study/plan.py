@@ -54,6 +54,15 @@ def other_seeds(study: StudyConfig) -> tuple[int, ...]:
     return study.other_seeds if study.paper_seeds else ()
 
 
+def transfer_seeds(study: StudyConfig, controller: str) -> tuple[int, ...]:
+    """The seeds of a transfer cell (another path, a CSV path): the unseen phases' with
+    ``transfer_phases`` (``reduced_seeds`` for the expensive ones), else ``other_seeds`` at the
+    paper's phase (the expensive ones not at all)."""
+    if study.transfer_phases:
+        return seeds_of(study, controller)
+    return () if controller in study.reduced else other_seeds(study)
+
+
 def csv_file(file: str) -> FilePath:
     """A ``study.csv_paths`` entry: relative to the working directory, else to this package (the
     CSV paths that ship with it, ``paths/lane_change.csv``)."""
@@ -100,6 +109,10 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
         if stem in path_configs:
             raise UsageError(f"study.csv_paths: {file} has the name of another path ({stem})")
         path_configs[stem] = {"name": stem, "file": file}
+    unknown = [p for p in study.transfer_to if p not in path_configs]
+    if unknown:
+        raise UsageError(f"study.transfer_to: {unknown[0]!r} is neither a study path nor a CSV path's stem")
+    transfer_at = PHASES if study.transfer_phases else PAPER
     learned = [c for c in study.controllers if needs[c]]
     trainings: dict[tuple[str, str, str, str], Training] = {}
     for plant in study.keys:
@@ -143,15 +156,15 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
                 for s in paper_phase_seeds(study, plant):
                     add(plant, path, c, s, PAPER)
         if study.transfer:
-            for path in path_configs:
+            for path in study.transfer_to or path_configs:
                 if path not in study.paths:  # a CSV path: the baselines on it too
-                    for c in (c for c in usable if c not in study.reduced and not needs[c]):
-                        for s in other_seeds(study):
-                            add(plant, path, c, s, PAPER)
+                    for c in (c for c in usable if not needs[c]):
+                        for s in transfer_seeds(study, c):
+                            add(plant, path, c, s, transfer_at)
                 for c in (c for c in usable if needs[c]):
-                    for trained_on in (p for p in study.paths if p != path):
-                        for s in other_seeds(study):
-                            add(plant, path, c, s, PAPER, trained_on)
+                    for trained_on in (p for p in study.transfer_from or study.paths if p != path):
+                        for s in transfer_seeds(study, c):
+                            add(plant, path, c, s, transfer_at, trained_on)
         for spec in (v for v in study.variants if v.partition(":")[0] == plant_of(plant)[0]):
             for path in study.paths:
                 for c in (c for c in usable if c not in study.reduced):

@@ -32,10 +32,14 @@ class KinematicOptions:
 
 
 STEER_GAIN, DRAG = 0.6, 0.05
+HELD_06 = {"alpha": 0.6, "channels": ["x", "y", "yaw"], "beta": 0.05}
 SCENARIOS = {
-    "paper": {},
-    "steer": {"plant": {"steer_gain": STEER_GAIN}, "disturbance": {"enabled": False}},
-    "steer-clock": {"plant": {"steer_gain": STEER_GAIN}},
+    "paper": {"observer": HELD_06},
+    "steer": {"plant": {"steer_gain": STEER_GAIN}, "disturbance": {"enabled": False}, "observer": HELD_06},
+    "steer-clock": {
+        "plant": {"steer_gain": STEER_GAIN},
+        "observer": {"alpha": 0.15, "channels": ["x", "y", "yaw", "speed", "steer"], "beta": 0.05},
+    },
     "drag": {"plant": {"drag": DRAG}, "disturbance": {"enabled": False}},
     "drag-clock": {"plant": {"drag": DRAG}},
 }
@@ -43,7 +47,10 @@ SCENARIOS = {
 mismatch) and the plant's own knobs, without δ(t) and with it — a steering gain of 0.6 (the car
 turns at 0.6× the bicycle's yaw rate for a steering angle: a mismatch of the state and the
 control) and a quadratic drag of 0.05/m (0.8 m/s² at 4 m/s). The cheap side of the map of where
-learning pays (docs/results.md)."""
+learning pays (docs/results.md). Each tuned scenario carries its observer as
+``python -m experiments.observer_tuning`` chose it on tuning seeds (docs/tuning/, the command in
+each file; a test keeps the two equal): α and channels of the held observer (``dob-mppi``), β of
+the extrapolating one (``dob-ab-mppi``). ``drag`` and ``drag-clock`` were not tuned: the defaults."""
 
 
 @PLANTS.register(

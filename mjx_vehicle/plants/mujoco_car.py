@@ -45,6 +45,7 @@ CLOCK = {
     "path": {"speed_scale": 1.6},
     "plant": {"friction": 0.5},
     "vehicle": {"delta_max": 0.55},
+    "observer": {"alpha": 0.15, "channels": ["x", "y", "yaw", "speed", "steer"], "beta": 0.2},
 }
 """``clock``: the MuJoCo study's first scenario (README, "The MuJoCo car"): the paper's δ(t) as a moving road
 at 0.8× its amplitude (A_θ/A_xy kept at 0.3), the paths driven 1.6× faster, a wet road (μ scale 0.5)
@@ -75,12 +76,21 @@ CAR = {
     "path": {"speed_scale": 1.3},
     "plant": {**CLOCK["plant"], **CAR_ITSELF},
     "vehicle": CLOCK["vehicle"],
+    "observer": {"alpha": 0.15, "channels": ["x", "y", "yaw", "speed", "steer"], "beta": 0.05},
 }
 """``car``: δ(t) off, the road car of :data:`CAR_ITSELF` on the ``clock`` scenario's wet road, the
 paths 1.3× faster. Chosen by the sweep in docs/scenario.md ("The car's own mismatch")."""
 
-BOTH = {**CAR, "disturbance": {**CLOCK["disturbance"], "amplitude": [0.5, 0.5, 0.15]}}
-"""``both``: the ``car`` car on a moving road: δ(t) at 0.5× the paper's amplitude."""
+BOTH = {
+    **CAR,
+    "disturbance": {**CLOCK["disturbance"], "amplitude": [0.5, 0.5, 0.15]},
+    "observer": {"alpha": 0.15, "channels": ["x", "y", "yaw"], "beta": 0.2},
+}
+"""``both``: the ``car`` car on a moving road: δ(t) at 0.5× the paper's amplitude.
+
+Each scenario carries its observer as ``python -m experiments.observer_tuning`` chose it on tuning
+seeds (docs/tuning/mujoco-car-SCENARIO.toml, the command in each file; a test keeps the two equal):
+α and channels of the held observer (``dob-mppi``), β of the extrapolating one (``dob-ab-mppi``)."""
 
 SCENARIOS = {"clock": CLOCK, "car": CAR, "both": BOTH}
 

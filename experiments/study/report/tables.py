@@ -5,6 +5,7 @@ as Markdown and CSV."""
 from __future__ import annotations
 
 import json
+from pathlib import Path as FilePath
 
 from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
@@ -236,31 +237,39 @@ def is_observer(controller: str) -> bool:
     return residual_kind(controller) is None and controller.startswith("dob")
 
 
-def _best(cells: dict[str, dict], keep) -> dict | None:
-    """The row of the lowest mean position RMSE among the controllers ``keep`` accepts."""
-    chosen = [r for c, r in cells.items() if keep(c)]
+def _best(cells: list[dict], keep) -> dict | None:
+    """The row of the lowest mean position RMSE among those whose controller ``keep`` accepts."""
+    chosen = [r for r in cells if keep(r["controller"])]
     return min(chosen, key=lambda r: r["rmse_position"]["mean"]) if chosen else None
+
+
+def held_out_paths(cfg: Config) -> list[str]:
+    """The CSV paths that transfer cells run on (their stems): paths no model was trained on."""
+    stems = [FilePath(f).stem for f in cfg.study.csv_paths] if cfg.study.transfer else []
+    return [p for p in stems if not cfg.study.transfer_to or p in cfg.study.transfer_to]
 
 
 def map_rows(cfg: Config, rows: list[dict], decompositions: dict | None = None) -> list[dict]:
     """Per plant (and scenario) and path, over the unseen phases (learned controllers: the transfer
-    model on its own path): the winner among the controllers that know only what the task gives
-    (the lowest mean position RMSE), the best learned controller against the best observer, and
-    the scenario's state and clock shares (the decomposition: what a state-only residual could
-    remove of the bicycle's H-step error there, and what δ(t) is of it)."""
+    model on its own path; on a held-out CSV path, the models of the other paths): the winner among
+    the controllers that know only what the task gives (the lowest mean position RMSE), the best
+    learned controller against the best observer, and the scenario's state and clock shares (the
+    decomposition: what a state-only residual could remove of the bicycle's H-step error there,
+    and what δ(t) is of it)."""
     decompositions = decompositions or {}
     out = []
     for plant in cfg.study.keys:
-        for path in cfg.study.paths:
-            cells = {}
+        for path in (*cfg.study.paths, *held_out_paths(cfg)):
+            own = path in cfg.study.paths
+            cells = []
             for r in rows:
                 learned = residual_kind(r["controller"]) is not None
                 if (r["plant"], r["path"], r["evaluation"]) != (plant, path, PHASES):
                     continue
-                if learned and (r["trained_on"] != path or r["model"] != TRANSFER_MODEL):
+                if learned and (r["model"] != TRANSFER_MODEL or (own and r["trained_on"] != path)):
                     continue
                 if r["rmse_position"]["mean"] is not None:
-                    cells[r["controller"]] = r
+                    cells.append(r)
             if not cells:
                 continue
 
@@ -270,11 +279,11 @@ def map_rows(cfg: Config, rows: list[dict], decompositions: dict | None = None) 
             out.append(
                 {
                     "plant": plant,
-                    "path": path,
+                    "path": path if own else f"{path} (held out)",
                     "winner": _best(cells, lambda c: c not in CEILINGS),
                     "learned": learned,
                     "observer": observer,
-                    "nominal": cells.get(NOMINAL),
+                    "nominal": next((r for r in cells if r["controller"] == NOMINAL), None),
                     "ceiling": _best(cells, lambda c: c in CEILINGS),
                     "ratio": ratio(learned, observer, "rmse_position") if learned and observer else None,
                     "state_share": d.get("state_share"),
@@ -288,7 +297,8 @@ def _who(r: dict | None) -> str:
     if r is None:
         return "—"
     failed = f", {r['failed']}/{r['seeds']} failed" if r["failed"] else ""
-    return f"{r['controller']} {r['rmse_position']['mean']:.3f}{failed}"
+    model = f" (from {r['trained_on']})" if r["trained_on"] and r["trained_on"] != r["path"] else ""
+    return f"{r['controller']}{model} {r['rmse_position']['mean']:.3f}{failed}"
 
 
 def map_table(cfg: Config, rows: list[dict], decompositions: dict | None = None) -> tuple[list[str], list[list[str]]]:
