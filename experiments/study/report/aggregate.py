@@ -97,7 +97,7 @@ def transfer_rows(cfg: Config, rows: list[dict]) -> list[dict]:
         base = {"plant": r["plant"], "path": r["path"], "evaluation": evaluation, "trained_on": "", "model": ""}
         nominal = find_row(rows, controller=NOMINAL, **base)
         observer = find_row(rows, controller=OBSERVER, **base)
-        if evaluation == PAPER and r["trained_on"] != r["path"]:
+        if r["trained_on"] != r["path"]:  # at the paper's phase, or (transfer_phases) at unseen ones
             kind = "(c) path not trained on"
         elif evaluation == PAPER and r["model"] == PAPER_MODEL:
             kind = "(a) trained δ(t)"
