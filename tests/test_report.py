@@ -139,25 +139,31 @@ def test_the_error_figure_plots_the_distance_to_the_time_indexed_reference(two_l
 
 
 def test_the_map_picks_the_winner_without_the_ceilings_and_the_best_learned_against_the_best_observer():
+    """Fewest failures first, then the lowest mean position RMSE (the observer tuning's rule)."""
     from experiments.study.report.tables import map_rows, map_table
 
     cfg = load_config("quick", overrides=["study.paths=['sine']", "study.plants=['kinematic']"])
     rows = [
-        _row("mppi", 1.0, 1.0), _row("dob-mppi", 0.5, 0.5), _row("dob-ab-mppi", 0.3, 0.4),  # a second observer
+        _row("mppi", 1.0, 1.0), _row("dob-mppi", 0.5, 0.5),
+        _row("dob-ab-mppi", 0.3, 0.4, failed=1),  # a lower RMSE, but it left the road once
         _row("oracle-mppi", 0.01, 0.01),  # the ceiling: never the winner
-        _row("icode-mppi", 0.6, 0.8), _row("icode-dob-mppi", 0.2, 0.2, failed=1),
+        _row("icode-mppi", 0.6, 0.8), _row("icode-dob-mppi", 0.2, 0.2),
+        _row("icode-adapt-mppi", 0.1, 0.1, failed=2),
         _row("icode-mppi", 0.01, 0.01, trained_on="ellipse"),  # another path's model: not this cell's
         _row("icode-mppi", 0.01, 0.01, evaluation="paper"),  # the paper's phase: not the map's
     ]  # fmt: skip
     (m,) = map_rows(cfg, rows, {("kinematic", "sine"): {"state_share": 0.25, "clock_share": 0.7}})
     assert m["winner"]["controller"] == "icode-dob-mppi" and m["ceiling"]["controller"] == "oracle-mppi"
-    assert m["learned"]["controller"] == "icode-dob-mppi" and m["observer"]["controller"] == "dob-ab-mppi"
-    assert m["ratio"] == pytest.approx(math.hypot(0.2, 0.2) / 0.5)
+    assert m["learned"]["controller"] == "icode-dob-mppi" and m["observer"]["controller"] == "dob-mppi"
+    assert m["ratio"] == pytest.approx(0.4)
     _, body = map_table(cfg, rows, {("kinematic", "sine"): {"state_share": 0.25, "clock_share": 0.7}})
     assert body == [[
-        "kinematic", "sine", "icode-dob-mppi 0.283, 1/4 failed", "icode-dob-mppi 0.283, 1/4 failed",
-        "dob-ab-mppi 0.500", "0.57", "mppi 1.414", "oracle-mppi 0.014", "0.25 / 0.70",
+        "kinematic", "sine", "icode-dob-mppi 0.283", "icode-dob-mppi 0.283",
+        "dob-mppi 0.707", "0.40", "mppi 1.414", "oracle-mppi 0.014", "0.25 / 0.70",
     ]]  # fmt: skip
+    failing = [r for r in rows if r["controller"] != "dob-mppi"]  # the only observer left fails once
+    (m,) = map_rows(cfg, failing)
+    assert m["observer"]["controller"] == "dob-ab-mppi" and "1/4 failed" in map_table(cfg, failing)[1][0][4]
 
 
 def test_the_map_has_a_line_for_a_held_out_csv_path_driven_by_other_paths_models():
@@ -177,3 +183,19 @@ def test_the_map_has_a_line_for_a_held_out_csv_path_driven_by_other_paths_models
     (line,) = map_table(cfg, rows)[1]
     assert line[3] == "icode-mppi (from sine) 0.424"
     assert map_rows(load_config("quick", overrides=[*settings, "study.transfer=false"]), rows) == []
+
+
+def test_an_episode_that_falls_behind_by_more_than_the_band_is_lost_and_the_map_counts_it():
+    from experiments.study.report.aggregate import lost
+    from experiments.study.report.tables import map_rows, map_table
+
+    assert lost({"failed": True, "rmse_position": 0.1}, 5.0) and lost({"failed": False, "rmse_position": 6.0}, 5.0)
+    assert not lost({"failed": False, "rmse_position": 4.9}, 5.0)
+    cfg = load_config("quick", overrides=["study.paths=['sine']", "study.plants=['kinematic']"])
+    runaway = {**_row("dob-ab-mppi", 9.0, 9.0), "lost": 4}  # never left the path's band, 12.7 m behind
+    rows = [_row("mppi", 1.0, 1.0), _row("dob-mppi", 2.0, 2.0, failed=3), runaway]
+    for r in rows[:2]:
+        r["lost"] = r["failed"]
+    (m,) = map_rows(cfg, rows)
+    assert m["observer"]["controller"] == "dob-mppi"  # 3 lost before 4 lost, whatever the RMSE
+    assert "dob-ab-mppi 12.728, 4/4 lost" == map_table(cfg, [rows[0], runaway])[1][0][4]

@@ -99,6 +99,7 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
         lines = list(csv.DictReader(f))
     assert [(m["Plant"], m["Trajectory"]) for m in lines] == [("kinematic", "ellipse"), ("kinematic", "sine")]
     rows = {(r["path"], r["controller"], r["evaluation"], r["model"]): r for r in summary_rows(out)}
+    assert all(r["failed"] <= r["lost"] <= r["seeds"] for r in rows.values())  # lost: failed, or far behind
     for m in lines:
         learned = min(
             ("icode-mppi", "icode-dob-mppi"),

@@ -41,8 +41,9 @@ def aggregate(plan_, store) -> list[dict]:
         groups[ep.group].append(name)
     rows = []
     for (plant, path, controller, evaluation, trained_on, model), names in groups.items():
-        runs = [store.metrics(n) for n in names]
-        ok = [r for r in runs if r is not None]
+        runs = {n: store.metrics(n) for n in names}
+        ok = [r for r in runs.values() if r is not None]
+        lost_runs = sum(lost(r, plan_.episodes[n].config.episode.max_deviation) for n, r in runs.items() if r)
         row = {
             "plant": plant,
             "path": path,
@@ -52,6 +53,7 @@ def aggregate(plan_, store) -> list[dict]:
             "model": model,
             "seeds": len(names),
             "failed": sum(bool(r["failed"]) for r in ok),
+            "lost": lost_runs,
             "errors": len(names) - len(ok),
             "episodes": names,
         }
@@ -59,6 +61,13 @@ def aggregate(plan_, store) -> list[dict]:
             row[key] = stat([r.get(key) for r in ok])
         rows.append(row)
     return rows
+
+
+def lost(metrics: dict, band: float) -> bool:
+    """An episode that failed (it left the path's band) or whose position RMSE exceeds the band:
+    then the car was farther than the band from its reference point at some time — it fell
+    behind or ran ahead along the path, which ``failed`` (a distance to the path) does not see."""
+    return bool(metrics["failed"]) or (metrics.get("rmse_position") or 0.0) > band
 
 
 def evaluation_label(row: dict) -> str:

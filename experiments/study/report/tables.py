@@ -238,9 +238,16 @@ def is_observer(controller: str) -> bool:
 
 
 def _best(cells: list[dict], keep) -> dict | None:
-    """The row of the lowest mean position RMSE among those whose controller ``keep`` accepts."""
+    """The row with the fewest lost episodes (failed, or a position RMSE beyond the band:
+    :func:`~experiments.study.report.aggregate.lost`), then the lowest mean position RMSE, among
+    those whose controller ``keep`` accepts (the observer tuning's rule: a controller that leaves
+    the road in some episodes does not win by its RMSE in the others)."""
     chosen = [r for r in cells if keep(r["controller"])]
-    return min(chosen, key=lambda r: r["rmse_position"]["mean"]) if chosen else None
+    return min(chosen, key=lambda r: (_lost(r), r["rmse_position"]["mean"])) if chosen else None
+
+
+def _lost(r: dict) -> int:
+    return r.get("lost", r["failed"])  # rows written before "lost" existed
 
 
 def held_out_paths(cfg: Config) -> list[str]:
@@ -252,7 +259,8 @@ def held_out_paths(cfg: Config) -> list[str]:
 def map_rows(cfg: Config, rows: list[dict], decompositions: dict | None = None) -> list[dict]:
     """Per plant (and scenario) and path, over the unseen phases (learned controllers: the transfer
     model on its own path; on a held-out CSV path, the models of the other paths): the winner among
-    the controllers that know only what the task gives (the lowest mean position RMSE), the best
+    the controllers that know only what the task gives (the fewest failures, then the lowest mean
+    position RMSE), the best
     learned controller against the best observer, and the scenario's state and clock shares (the
     decomposition: what a state-only residual could remove of the bicycle's H-step error there,
     and what δ(t) is of it)."""
@@ -297,6 +305,8 @@ def _who(r: dict | None) -> str:
     if r is None:
         return "—"
     failed = f", {r['failed']}/{r['seeds']} failed" if r["failed"] else ""
+    if _lost(r) > r["failed"]:
+        failed += f", {_lost(r)}/{r['seeds']} lost"
     model = f" (from {r['trained_on']})" if r["trained_on"] and r["trained_on"] != r["path"] else ""
     return f"{r['controller']}{model} {r['rmse_position']['mean']:.3f}{failed}"
 
