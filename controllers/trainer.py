@@ -2,7 +2,7 @@
 
 The trainer sees transitions ``(x_t, u_t, x_{t+1})`` only; which plant produced them does not
 matter. Collecting them (D_rand, the D_task rounds) drives a plant and lives in
-:mod:`experiments.collect`; saving and loading a trained residual in :mod:`controllers.checkpoint`.
+:mod:`experiments.learning.collect`; saving and loading a trained residual in :mod:`controllers.checkpoint`.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""The mjx-vehicle command line: list, run, train, render, study, mismatch, bench.
+"""The mjx-vehicle command line: list, run, train, render, study, mismatch, bench, and the tools
+(summarize, tune-observer, learner-sweep, scenario-choice, scenario-sweep).
 
 Exit codes: 0 done, 1 a failure while running, 2 bad usage or bad input (one line on stderr,
 nothing written).
@@ -36,11 +37,7 @@ def _episode_options(p: argparse.ArgumentParser) -> None:
     group.add_argument("--path-file", metavar="CSV", help="a CSV path with header t,x,y")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="mjx-vehicle", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    sub.add_parser("list", help="registered plants, paths, controllers, residuals and presets")
-
+def _run_parser(sub) -> None:
     run = sub.add_parser("run", help="one closed-loop episode")
     _episode_options(run)
     run.add_argument("--controller", help="a registered controller (see `list`)")
@@ -53,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--camera", default="chase", help="camera for --video (chase or top)")
     run.add_argument("--out", required=True, type=FilePath, help="a new directory for the results")
 
+
+def _train_parser(sub) -> None:
     from controllers.residuals import RESIDUALS
 
     train = sub.add_parser("train", help="learn a residual with data aggregation → DIR/model.pt")
@@ -61,11 +60,15 @@ def build_parser() -> argparse.ArgumentParser:
     _config_options(train)
     train.add_argument("--out", required=True, type=FilePath, help="a new directory for the model and data")
 
+
+def _render_parser(sub) -> None:
     render = sub.add_parser("render", help="re-render a saved MuJoCo episode to DIR/video.mp4")
     render.add_argument("dir", type=FilePath, help="a run directory written by `run`")
     render.add_argument("--gl", choices=("egl", "osmesa"), help="offscreen GL backend (default egl)")
     render.add_argument("--camera", default="chase", help="camera (chase or top)")
 
+
+def _study_parser(sub) -> None:
     study = sub.add_parser("study", help="train, evaluate and report: tables, figures, videos, report.html")
     _config_options(study)
     study.add_argument("--workers", type=int, default=1, help="units run in parallel (processes, or local Ray CPUs)")
@@ -78,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--force", action="store_true", help="remove the study in --out and start over")
     study.add_argument("--gl", choices=("egl", "osmesa"), help="offscreen GL backend for the videos (default egl)")
 
+
+def _mismatch_parser(sub) -> None:
     mismatch = sub.add_parser("mismatch", help="the nominal model's prediction error on a plant (table + figure)")
     _episode_options(mismatch)
     mismatch.add_argument("--controller", help="the controller that drives the plant (default: config, mppi)")
@@ -90,6 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     mismatch.add_argument("--test-laps", type=int, default=2, help="laps the decomposition is judged on (default 2)")
     mismatch.add_argument("--out", required=True, type=FilePath, help="a new directory for the results")
 
+
+def _bench_parser(sub) -> None:
     bench = sub.add_parser("bench", help="control-step latency of MPPI vs pytorch-mppi")
     bench.add_argument("--preset", action="append", help="preset(s) to time (default: quick and paper)")
     bench.add_argument("--steps", type=int, default=100, help="timed control steps per configuration")
@@ -101,6 +108,33 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--compile", action="store_true", help="also time the residual under torch.compile")
     bench.add_argument("--out", type=FilePath, help="also write the results as JSON to this file")
     bench.add_argument("--check", action="store_true", help="exit 1 when a speed target is missed")
+
+
+TOOLS = {
+    "summarize": ("experiments.study.summarize", "a study's tables, or what its trained models learned"),
+    "tune-observer": ("experiments.analysis.observer_tuning", "tune the disturbance observer on tuning seeds"),
+    "learner-sweep": ("experiments.learning.sweep", "compare learner settings on laps no choice saw"),
+    "scenario-choice": ("experiments.analysis.scenario_choice", "the sweep that chose a MuJoCo car scenario"),
+    "scenario-sweep": ("experiments.analysis.scenario_sweep", "the sweep that chose the car's first scenario"),
+}
+"""Subcommand → (the module that owns it: its ``add_arguments(parser)`` and ``command(args)``, help)."""
+
+
+def _tool_parsers(sub) -> None:
+    import importlib
+
+    for name, (module, help) in TOOLS.items():
+        tool = sub.add_parser(name, help=help, description=importlib.import_module(module).__doc__.split("\n\n")[0])
+        importlib.import_module(module).add_arguments(tool)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="mjx-vehicle", description=" ".join(__doc__.split("\n\n")[0].split()))
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub.add_parser("list", help="registered plants, paths, controllers, residuals and presets")
+    for add in (_run_parser, _train_parser, _render_parser, _study_parser, _mismatch_parser, _bench_parser):
+        add(sub)
+    _tool_parsers(sub)
     return parser
 
 
@@ -133,7 +167,7 @@ def _flags(args) -> dict:
 
 
 def _resolve(args):
-    from experiments.config import load_config
+    from experiments.configuration.config import load_config
 
     return load_config(args.preset, args.config, args.set, flags=_flags(args))
 
@@ -143,7 +177,7 @@ def cmd_list(args) -> int:
 
     from controllers.registry import CONTROLLERS
     from controllers.residuals import RESIDUALS
-    from experiments.config import presets
+    from experiments.configuration.config import presets
     from mjx_vehicle.paths import PATHS
     from mjx_vehicle.plants import PLANTS
 
@@ -203,8 +237,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_train(args) -> int:
+    from experiments.learning.train import write_training
     from experiments.runner import build_world, check_out_dir
-    from experiments.train import write_training
 
     cfg = _resolve(args)
     check_out_dir(args.out)
@@ -238,7 +272,7 @@ def cmd_study(args) -> int:
     from mjx_vehicle.gl import select_gl
 
     select_gl(args.gl)  # before anything imports mujoco; spawned workers inherit it
-    from experiments.config import load_config, plant_of
+    from experiments.configuration.config import load_config, plant_of
     from experiments.study.run import run_study
 
     cfg = _resolve(args)
@@ -262,7 +296,7 @@ def cmd_study(args) -> int:
 
 
 def cmd_mismatch(args) -> int:
-    from experiments.mismatch import write_mismatch
+    from experiments.analysis.mismatch import write_mismatch
     from experiments.runner import build_world, check_out_dir
     from mjx_vehicle.paths import PATHS
 
@@ -285,7 +319,7 @@ def cmd_mismatch(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from experiments.bench import run_bench
+    from experiments.bench.run import run_bench
 
     if args.steps < 5 or args.learned_steps < 0:
         raise UsageError(f"--steps must be ≥ 5 and --learned-steps ≥ 0, got {args.steps}, {args.learned_steps}")
@@ -324,10 +358,18 @@ COMMANDS = {
 }
 
 
+def _tool_command(args) -> int:
+    import importlib
+
+    return importlib.import_module(TOOLS[args.command][0]).command(args)
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = build_parser().parse_args(argv)
-        return COMMANDS[args.command](args)
+        args.argv = argv  # the command as typed (a tool's files record it)
+        return COMMANDS.get(args.command, _tool_command)(args)
     except UsageError as exc:  # one line, even where a name or file name holds a line break
         message = str(exc).replace("\r", "\\r").replace("\n", "\\n")
         print(f"mjx-vehicle: error: {message}", file=sys.stderr)

@@ -13,7 +13,7 @@ from controllers.checkpoint import checkpoint_header
 from controllers.families.learned import residual_kind
 from controllers.registry import CONTROLLERS, ControllerContext
 from controllers.residuals import Residual
-from experiments.config import Config, dumps
+from experiments.configuration.config import Config, dumps
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import Controller, EpisodeLog, run_episode
 from mjx_vehicle.errors import UsageError
@@ -165,7 +165,7 @@ def scene_for(cfg: Config, plant: Plant, logs: dict[str, EpisodeLog]) -> object:
 
 def render_dir(run_dir: FilePath, camera: str = "chase") -> FilePath:
     """Re-render ``run_dir/video.mp4`` from the saved config and episode log of a MuJoCo run."""
-    from experiments.config import loads
+    from experiments.configuration.config import loads
     from mjx_vehicle.render import render_video
 
     cfg_file, log_file = run_dir / "config.toml", run_dir / "episode.npz"

@@ -163,7 +163,7 @@ class Choice:
 
     Subclasses set the class attributes ``registry`` and ``selector`` and a default for ``name``.
     ``options`` defaults to the entry's defaults; an options object of another entry's type is an
-    error. In TOML the options are written flat beside the selector (see ``experiments/config.py``).
+    error. In TOML the options are written flat beside the selector (see ``experiments/configuration/config.py``).
     """
 
     registry: ClassVar[Registry]

@@ -146,7 +146,7 @@ def test_the_adapted_model_learns_a_steering_gain_the_bicycle_gets_wrong():
     """Kinematic plant whose steering rate is 0.6× the command (no δ(t)): after a lap, the adapted
     model's one-step prediction error is well below the nominal bicycle's (physics, not a fit to
     one drift: the lost steering rate depends on the control, which the ICODE basis carries)."""
-    from experiments.config import load_config
+    from experiments.configuration.config import load_config
     from experiments.runner import build_world, controller_context
     from mjx_vehicle.episode import run_episode
 

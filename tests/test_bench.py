@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from experiments.bench import run_bench
+from experiments.bench.run import run_bench
 
 
 def test_bench_times_both_controllers_and_the_learned_models(tmp_path):
@@ -40,7 +40,7 @@ def test_the_physics_planner_does_several_times_the_old_planners_rollouts():
     """The coarse planning copies' point, timed in one run: the default planner does ≥ 3× the
     rollouts per second of the old one (copies at the plant's 5 ms; 4.6× measured). Its ≤ 300 ms
     per control step is the bench's target (README, "Speed"), not a wall-clock assertion here."""
-    from experiments.bench_planner import planner_rows
+    from experiments.bench.planner import planner_rows
 
     rows = {r["variant"]: r for r in planner_rows(steps=20)}
     assert rows["default"]["rollouts_per_s"] >= 3.0 * rows["fine"]["rollouts_per_s"]
@@ -63,7 +63,7 @@ def test_the_learned_rollout_uses_the_matmul_rate_and_holding_the_residual_pays(
     the matmul rate (a Python loop over samples would reach ≪ 1%), and holding the residual over
     the step is ≥ 2× faster than evaluating it at every RK4 stage (3× measured: a quarter of the
     FLOPs)."""
-    from experiments.bench_learned import learned_rows
+    from experiments.bench.learned import learned_rows
 
     rows = {(r["preset"], r["variant"]): r for r in learned_rows(["quick", "paper"], steps=10)}
     paper = rows[("paper", "icode (two networks, per RK4 stage)")]
@@ -75,7 +75,7 @@ def test_the_learned_rollout_uses_the_matmul_rate_and_holding_the_residual_pays(
 
 def test_bench_check_reads_every_target_from_its_row():
     """The targets table reads the rows it names; a missed bound is reported as missed."""
-    from experiments.bench import TARGETS, check_targets
+    from experiments.bench.run import TARGETS, check_targets
 
     result = {
         "rows": [{"preset": "paper", "ours": {"median_ms": 25.0}, "ratio_ours_over_pytorch_mppi": 0.8}],

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from experiments.config import dumps, load_config, loads
+from experiments.configuration.config import dumps, load_config, loads
 from mjx_vehicle.metrics import TIMING_KEYS
 
 FAST = ("--duration", "1.0", "--set", "mppi.num_samples=64", "--set", "mppi.horizon=10")

@@ -15,7 +15,7 @@ import torch
 from controllers.families.learned import residual_kind
 from controllers.registry import CONTROLLERS
 from controllers.residuals import make_residual
-from experiments.config import load_config
+from experiments.configuration.config import load_config
 from experiments.runner import build_world, controller_context
 from experiments.study.plan import applies
 from mjx_vehicle.episode import Controller, StepInfo

@@ -9,8 +9,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from experiments.config import load_config
-from experiments.decomposition import ResidualRegressor, decompose, features, rollout
+from experiments.analysis.decomposition import ResidualRegressor, decompose, features, rollout
+from experiments.configuration.config import load_config
 from mjx_vehicle.conventions import VehicleParams
 
 
@@ -46,7 +46,7 @@ def test_a_branch_is_the_plant_itself_driven_by_the_branch_s_controls(plant):
     """The judged truth: a branch from the plant's state now (its copies where it has them, else a
     deep copy) ends exactly where the plant itself ends under the same controls, and leaves the
     plant where it was."""
-    from experiments.decomposition import _Brancher
+    from experiments.analysis.decomposition import _Brancher
     from experiments.runner import build_world
 
     cfg = load_config("quick", plant=plant)

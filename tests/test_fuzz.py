@@ -10,7 +10,7 @@ one line on stderr and the output folder was not touched (absent for ``run``; un
 resumed study); never a traceback, never an exception out of ``main``; and on 0 the output is
 complete (``run``: config.toml, episode.npz, metrics.json, trajectory.png; a resumed study: its
 config, tables, summary, report and every episode). Everything runs in this process (``main`` and
-``experiments.summarize.main``), stderr as a separate process would print it (:func:`invoke`).
+``experiments.study.summarize.main``), stderr as a separate process would print it (:func:`invoke`).
 
 A damaged study folder is resumed (the damaged units computed again) or refused in one line;
 test_a_damaged_study_folder_resumes_or_is_refused keeps one case of each damage the fuzzing found
@@ -49,7 +49,7 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from experiments.cli import main
-from experiments.config import Config
+from experiments.configuration.config import Config
 from mjx_vehicle.registry import Choice
 
 REPO = Path(__file__).resolve().parents[1]
@@ -838,8 +838,6 @@ def _damage(root: Path, edits) -> None:
 def check_study(study: Path, out: Path, edits, tally: tuple[str, str] = ("", "")) -> int:
     """``study`` resumed on ``out`` (a damaged copy of ``study``) with its own options, then
     ``summarize``: the property; returns the study's exit code."""
-    from experiments.summarize import main as summarize
-
     before = _snapshot(out)
     argv = ["study", *STUDY, "--out", out]
     code, stdout, stderr = invoke(argv)
@@ -854,7 +852,7 @@ def check_study(study: Path, out: Path, edits, tally: tuple[str, str] = ("", "")
             done = (out / "episodes" / f"{name}.json").is_file() and (out / "episodes" / f"{name}.npz").is_file()
             assert done or (out / "episodes" / f"{name}.error.json").is_file(), (name, edits)
         assert not list(out.rglob(".*tmp*")), edits
-    summary_code, _, stderr = invoke([out], summarize)
+    summary_code, _, stderr = invoke(["summarize", out])
     assert summary_code in (0, 2) and "Traceback" not in stderr, (edits, summary_code, stderr)
     if summary_code == 2:
         assert len(lines(stderr)) == 1, (edits, stderr)
@@ -864,7 +862,7 @@ def check_study(study: Path, out: Path, edits, tally: tuple[str, str] = ("", "")
 @pytest.mark.parametrize("size", SIZES)
 def test_fuzz_study_folders(size, tiny_study):
     """A tiny study's folder damaged, then ``study`` resumed with the same options and
-    ``python -m experiments.summarize DIR``: the property for every damage."""
+    ``mjx-vehicle summarize DIR``: the property for every damage."""
     entries = sorted(str(p.relative_to(tiny_study)) for p in tiny_study.rglob("*"))
 
     @fuzz_settings("study", size)

@@ -27,8 +27,8 @@ from controllers.trainer import (
     source_weights,
     window_starts,
 )
-from experiments.collect import HELD, LAP, RAND, training_seed, world_for
-from experiments.config import load_config
+from experiments.configuration.config import load_config
+from experiments.learning.collect import HELD, LAP, RAND, training_seed, world_for
 from mjx_vehicle.bicycle import bicycle_derivative
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
@@ -215,7 +215,7 @@ def test_the_acceptance_test_scales_away_a_residual_that_tracks_worse_than_nomin
     """A residual that pushes the model's car sideways at 2 m/s makes its MPPI track worse than
     nominal MPPI on the acceptance lap: β is halved twice, then set to 0 (the bicycle). (The guard,
     off here, would otherwise fall back to the nominal model within a second.)"""
-    from experiments.collect import accept
+    from experiments.learning.collect import accept
 
     cfg = load_config(
         "quick",
@@ -244,7 +244,10 @@ def test_the_acceptance_test_scales_away_a_residual_that_tracks_worse_than_nomin
 def test_the_learner_sweep_tabulates_its_lines_and_refuses_a_nameless_variant(tmp_path, capsys):
     import json
 
-    from experiments.learner_sweep import main
+    from experiments.cli import main as cli_main
+
+    def main(argv):
+        return cli_main(["learner-sweep", *argv])
 
     line = {
         "variant": "base", "settings": [], "plant": "kinematic",

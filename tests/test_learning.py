@@ -19,8 +19,8 @@ from controllers.registry import ControllerContext
 from controllers.residuals import ICODE, RESIDUALS, ICODEOptions, ResidualOptions, make_residual
 from controllers.trainer import RANDOM, TASK, Trainer, TrainingConfig, Transitions, window_starts
 from controllers.transitions import HELD_OUT
-from experiments.collect import collect_random
-from experiments.config import load_config
+from experiments.configuration.config import load_config
+from experiments.learning.collect import collect_random
 from experiments.runner import World, run_config
 from mjx_vehicle.bicycle import bicycle_derivative
 from mjx_vehicle.conventions import VehicleParams
@@ -369,14 +369,20 @@ def test_train_then_run_end_to_end(cli, tmp_path, plant):
     assert code == 0, err  # the learned model with the observer on top, on both plants
     observed = np.load(tmp_path / "observed" / "episode.npz")
     assert np.isfinite(observed["extra_drift_estimate"]).all() and len(observed["extra_drift_estimate"]) == 20
-    from experiments.summarize import held_out, main, rounds, sensitivity
+    from experiments.cli import main as cli_main
+    from experiments.study.summarize import held_out, rounds, sensitivity
 
     assert f"| {plant} | sine | icode |" in held_out(tmp_path)
     assert f"| {plant} | sine | icode | xy, heading, speed, steer |" in sensitivity(tmp_path)
     m1 = report["rounds"][1]["task_episode"]
     assert f"| {plant} | sine | icode | 0 | {m1['rmse_x']:.2f} / {m1['rmse_y']:.2f} (" in rounds(tmp_path)
-    assert main([]) == main(["--models"]) == main([str(tmp_path / "missing")]) == 2
+
+    def main(argv):
+        return cli_main(["summarize", *argv])
+
+    assert main([]) == main(["--what", "models"]) == main([str(tmp_path / "missing")]) == 2
     assert main([str(tmp_path)]) == 2  # a train directory is no study
+    assert main(["--what", "models", str(tmp_path)]) == 0
 
 
 def test_learned_controllers_need_a_matching_model(cli, tmp_path):
@@ -427,7 +433,7 @@ def test_a_time_input_recovers_a_purely_time_varying_drift_that_autonomous_icode
 
 
 def test_input_sensitivity_sees_exactly_the_inputs_a_residual_is_given():
-    from experiments.summarize import input_sensitivity
+    from experiments.study.summarize import input_sensitivity
 
     rng = np.random.default_rng(0)
     states = rng.normal(size=(41, 5)) * [10.0, 10.0, 2.0, 2.0, 0.3]

@@ -10,7 +10,7 @@ from controllers.cost import CostWeights, TrackingCost
 from controllers.crosscheck import make_pytorch_mppi
 from controllers.models import PredictiveModel
 from controllers.mppi import MPPI, MPPIConfig, savgol_matrix
-from experiments.config import load_config
+from experiments.configuration.config import load_config
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.paths import PATHS

@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from experiments.config import load_config
+from experiments.configuration.config import load_config
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError

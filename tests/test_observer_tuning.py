@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments.config import load_config
-from experiments.observer_tuning import candidates, choose, evaluation_seeds, main
+from experiments.analysis.observer_tuning import candidates, choose, evaluation_seeds
+from experiments.cli import main as cli_main
+from experiments.configuration.config import load_config
 
 ROOT = Path(__file__).parent.parent
 
@@ -28,6 +29,11 @@ def test_the_rule_prefers_no_failure_then_the_lowest_mean_then_the_simpler():
     assert choose(data, grid, ["a", "b"]) == held3  # the failing one is out; 0.2 = 0.2: the simpler wins
     data = rows(held3, [0.2, 0.2]) + rows(held6, [0.3, 0.3]) + rows(extra3, [0.1, 0.2])
     assert choose(data, grid, ["a", "b"]) == extra3  # the mean over the paths decides
+
+
+def main(argv: list[str]) -> int:
+    """``mjx-vehicle tune-observer ARGV``."""
+    return cli_main(["tune-observer", *argv])
 
 
 def test_a_tiny_tuning_writes_its_sweep_and_tuned_section_and_resumes(tmp_path, capsys):

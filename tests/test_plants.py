@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from experiments.config import load_config
+from experiments.configuration.config import load_config
 from mjx_vehicle.bicycle import bicycle_step
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments.config import load_config
+from experiments.configuration.config import load_config
 from experiments.runner import build_path, run_config
 from experiments.study.report.findings import SMOOTHNESS_LIMIT, where_icode_loses
 from mjx_vehicle.episode import EpisodeLog

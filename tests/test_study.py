@@ -125,7 +125,7 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     assert "Where ICODE-MPPI loses" in page and "Transfer" in page
     summary = json.loads((out / "summary.json").read_text())
     assert summary["errors"] == {} and len(summary["episodes"]) == len(names)
-    from experiments.summarize import held_out, summarize
+    from experiments.study.summarize import held_out, summarize
 
     text = summarize(out)  # the one aggregator, from the study directory
     assert t["table2.md"] in text and t["transfer.md"] in text
@@ -191,7 +191,7 @@ def test_a_study_refuses_another_config_and_force_starts_over(cli, tmp_path):
 
 
 def test_a_study_trains_no_residual_that_no_selected_controller_uses():
-    from experiments.config import load_config
+    from experiments.configuration.config import load_config
     from experiments.study.plan import plan
 
     def trainings(controllers: str) -> list[str]:
@@ -203,7 +203,7 @@ def test_a_study_trains_no_residual_that_no_selected_controller_uses():
 
 
 def test_table_ii_seeds_run_the_paper_models_and_other_seeds_every_other_cell_at_the_paper_s_phase():
-    from experiments.config import load_config
+    from experiments.configuration.config import load_config
     from experiments.study.plan import plan
     from experiments.study.vocabulary import PAPER
 
@@ -223,7 +223,7 @@ def test_table_ii_seeds_run_the_paper_models_and_other_seeds_every_other_cell_at
 
 
 def test_transfer_cells_at_the_unseen_phases_from_the_chosen_models_to_the_chosen_paths():
-    from experiments.config import load_config
+    from experiments.configuration.config import load_config
     from experiments.study.plan import plan
 
     settings = [
@@ -290,7 +290,7 @@ def test_a_study_runs_each_controller_where_it_applies_and_each_plant_in_its_sce
         "mujoco-car_sine_mppi_s1",
         "mujoco-car_sine_mujoco-mppi_s0",
     ]  # fmt: skip  (oracle on the bicycle only, mujoco-mppi on the car only and on the reduced seeds)
-    from experiments.config import loads
+    from experiments.configuration.config import loads
 
     car = loads((out / "configs" / "mujoco-car.toml").read_text())
     assert car.disturbance.mode == "road" and car.path.speed_scale == 1.6  # the car's default scenario
@@ -346,7 +346,7 @@ def _kill_when(cmd: list[str], out: Path, env: dict, ready) -> dict[str, tuple[i
 
 
 def test_a_study_runs_a_plant_in_each_of_its_scenarios(cli, tmp_path):
-    from experiments.config import StudyConfig, loads
+    from experiments.configuration.config import StudyConfig, loads
 
     study = StudyConfig(plants=("kinematic", "mujoco-car"), scenarios=("car", "both"))
     assert study.keys == ("kinematic", "mujoco-car@car", "mujoco-car@both")  # the kinematic plant has none
@@ -471,7 +471,7 @@ def test_the_report_loads_in_a_headless_browser_with_every_image_and_video(tmp_p
 def test_every_named_study_resolves_and_plans(file):
     """Each named study's config loads, and its plan expands (every controller's model, scenario and
     path exists) — the header's command would start."""
-    from experiments.config import load_config, plant_of
+    from experiments.configuration.config import load_config, plant_of
     from experiments.study.plan import plan
 
     cfg = load_config("quick", [str(file)])

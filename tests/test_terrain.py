@@ -241,7 +241,7 @@ def test_overlays_are_drawn_above_the_ground():
 
 @pytest.mark.parametrize("scenario", ["clock", "car", "both"])
 def test_someone_elses_car_runs_under_every_scenario(scenario):
-    from experiments.config import load_config
+    from experiments.configuration.config import load_config
     from experiments.runner import run_config
 
     overrides = [f"plant.xml='{OTHER_CAR}'", "duration=3.0", "mppi.num_samples=64", "path.name='sine'"]
@@ -258,7 +258,7 @@ def test_the_terrain_costs_the_car_little_speed():
     machine, so this compares two things timed in the same run: a step in `both` (terrain,
     suspension, torque drive, steering actuator, moving road) costs at most 1.6× a step in `clock`
     (measured 1.26×), best of five each."""
-    from experiments.bench_plant import plant_rows
+    from experiments.bench.plant import plant_rows
 
     rows = {r["scenario"]: r for r in plant_rows(seconds=5.0, repeats=5)}
     assert set(rows) == {"clock", "car", "both"}

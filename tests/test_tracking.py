@@ -10,7 +10,7 @@ import dataclasses
 
 import pytest
 
-from experiments.config import ControllerConfig, PathConfig, load_config
+from experiments.configuration.config import ControllerConfig, PathConfig, load_config
 from experiments.runner import run_config
 from mjx_vehicle.paths import PATHS
 

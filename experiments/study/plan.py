@@ -10,7 +10,7 @@ from pathlib import Path as FilePath
 
 from controllers.families.learned import residual_kind
 from controllers.registry import CONTROLLERS, NOMINAL, ControllerConfig
-from experiments.config import Config, StudyConfig, dumps, plant_of, with_setting
+from experiments.configuration.config import Config, StudyConfig, dumps, plant_of, with_setting
 from experiments.study.vocabulary import (
     PAPER,
     PAPER_MODEL,

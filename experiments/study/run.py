@@ -6,7 +6,7 @@ import dataclasses
 import sys
 from pathlib import Path as FilePath
 
-from experiments.config import Config, plant_of
+from experiments.configuration.config import Config, plant_of
 from experiments.runner import build_parts, build_path
 from experiments.study.executors import make_executor
 from experiments.study.plan import plan

@@ -9,7 +9,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from experiments.config import Config, dumps
+from experiments.configuration.config import Config, dumps
 from experiments.study.store import Store
 from experiments.study.units import decomposition_unit, episode_unit, train_unit, unit_error, video_unit
 from experiments.study.vocabulary import Plan, with_path

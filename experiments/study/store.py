@@ -8,7 +8,7 @@ import shutil
 import zipfile
 from pathlib import Path as FilePath
 
-from experiments.config import Config, dumps
+from experiments.configuration.config import Config, dumps
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_dir, atomic_path, atomic_write_text
 

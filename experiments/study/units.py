@@ -8,7 +8,7 @@ import tempfile
 import traceback
 from pathlib import Path as FilePath
 
-from experiments.config import loads
+from experiments.configuration.config import loads
 from experiments.runner import run_config
 from experiments.study.vocabulary import with_controller
 from mjx_vehicle.io import json_dumps
@@ -23,7 +23,7 @@ def unit_error(exc: BaseException) -> dict[str, bytes]:
 def train_unit(cfg_text: str, progress: bool = False) -> dict[str, bytes]:
     """Train one residual; the files of its model directory (or ``error.json``). ``progress``:
     its epochs as a progress bar (a study in one process on a terminal)."""
-    from experiments.train import write_training
+    from experiments.learning.train import write_training
 
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -52,10 +52,10 @@ def episode_unit(cfg_text: str, model: bytes | None = None) -> dict[str, bytes]:
 
 
 def decomposition_unit(cfg_text: str, fit_laps: int, test_laps: int) -> dict[str, bytes]:
-    """The mismatch decomposition of one plant and path (``experiments.decomposition``):
+    """The mismatch decomposition of one plant and path (``experiments.analysis.decomposition``):
     ``decomposition.json`` (or ``error.json``)."""
     try:
-        from experiments.decomposition import decompose
+        from experiments.analysis.decomposition import decompose
 
         cfg = loads(cfg_text)
         return {"decomposition.json": json_dumps(decompose(cfg, cfg.mppi.horizon, fit_laps, test_laps)).encode()}

@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from experiments.config import Config
+from experiments.configuration.config import Config
 
 PHASES = "phases"
 """Evaluation on unseen realisations of δ(t): random phases drawn from the seed."""
@@ -110,7 +110,7 @@ class Video:
 
 @dataclass(frozen=True)
 class Decomposition:
-    """The mismatch decomposition of one plant and path (``experiments.decomposition``)."""
+    """The mismatch decomposition of one plant and path (``experiments.analysis.decomposition``)."""
 
     plant: str
     path: str

@@ -48,7 +48,7 @@ mismatch) and the plant's own knobs, without δ(t) and with it — a steering ga
 turns at 0.6× the bicycle's yaw rate for a steering angle: a mismatch of the state and the
 control) and a quadratic drag of 0.05/m (0.8 m/s² at 4 m/s). The cheap side of the map of where
 learning pays (docs/results.md). Each tuned scenario carries its observer as
-``python -m experiments.observer_tuning`` chose it on tuning seeds (docs/tuning/, the command in
+``mjx-vehicle tune-observer`` chose it on tuning seeds (docs/tuning/, the command in
 each file; a test keeps the two equal): α and channels of the held observer (``dob-mppi``), β of
 the extrapolating one (``dob-ab-mppi``). ``drag`` and ``drag-clock`` were not tuned: the defaults."""
 

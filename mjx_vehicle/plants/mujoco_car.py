@@ -88,7 +88,7 @@ BOTH = {
 }
 """``both``: the ``car`` car on a moving road: δ(t) at 0.5× the paper's amplitude.
 
-Each scenario carries its observer as ``python -m experiments.observer_tuning`` chose it on tuning
+Each scenario carries its observer as ``mjx-vehicle tune-observer`` chose it on tuning
 seeds (docs/tuning/mujoco-car-SCENARIO.toml, the command in each file; a test keeps the two equal):
 α and channels of the held observer (``dob-mppi``), β of the extrapolating one (``dob-ab-mppi``)."""
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
-from experiments.config import Config
+from experiments.configuration.config import Config
 from experiments.study.vocabulary import OBSERVER, PAPER, PAPER_MODEL, PHASES
 
 TABLE_METRICS = (

@@ -8,7 +8,7 @@ from pathlib import Path as FilePath
 
 import numpy as np
 
-from experiments.config import Config
+from experiments.configuration.config import Config
 from experiments.runner import build_path
 from experiments.study.plan import paper_phase_seeds
 from experiments.study.vocabulary import PAPER, PAPER_MODEL, PHASES, with_path

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections import defaultdict
 
 from controllers.families.learned import residual_kind
-from experiments.config import Config
+from experiments.configuration.config import Config
 from experiments.study.report.aggregate import transfer_rows
 
 SMOOTHNESS_LIMIT = 1.1  # a learned controller's steer-rate std above this × nominal's is reported

@@ -7,7 +7,7 @@ import base64
 import html
 from pathlib import Path as FilePath
 
-from experiments.config import Config, dumps
+from experiments.configuration.config import Config, dumps
 
 CSS = """
 body{font:14px/1.45 system-ui,sans-serif;margin:24px auto;max-width:1400px;padding:0 16px;color:#222}

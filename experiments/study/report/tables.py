@@ -9,7 +9,7 @@ from pathlib import Path as FilePath
 
 from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
-from experiments.config import Config
+from experiments.configuration.config import Config
 from experiments.study.report.aggregate import TABLE_METRICS, evaluation_label, find_row, ratio, transfer_rows
 from experiments.study.vocabulary import PAPER, PAPER_MODEL, PHASES, TRANSFER_MODEL
 
@@ -167,7 +167,7 @@ def _number(rep: dict, key: str, digits: int) -> str:
 def decomposition_table(plan_, store) -> tuple[list[str], list[list[str]]]:
     """Per plant and path: the bicycle's H-step position MSE on held-out laps and its shares —
     what knowing δ(t) removes, what a state-only regressor removes (the ceiling of a learned
-    state-only residual), the rest (``experiments.decomposition``)."""
+    state-only residual), the rest (``experiments.analysis.decomposition``)."""
     head = ["Plant", "Trajectory", "Nominal H-step MSE (m²)", "Clock share", "State share", "Unexplained",
             "Windows", "Failed laps: fit / test"]  # fmt: skip
     body = []

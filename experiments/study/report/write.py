@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from experiments.config import Config
+from experiments.configuration.config import Config
 from experiments.study.report.aggregate import aggregate
 from experiments.study.report.figures import write_figures
 from experiments.study.report.findings import LOSS_HEAD, where_icode_loses

@@ -1,4 +1,4 @@
-"""``python -m experiments.scenario_sweep --out DIR``: the sweep that chose the MuJoCo car's default
+"""``mjx-vehicle scenario-sweep --out DIR``: the sweep that chose the MuJoCo car's default
 scenario — disturbance amplitude × path speed scale × road friction, for each path and controller.
 
 Every cell is one episode of the ``quick`` preset on ``mujoco-car`` in road mode (amplitudes
@@ -16,13 +16,14 @@ import multiprocessing
 import sys
 from pathlib import Path as FilePath
 
+from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_write_text, json_dumps
 
 PATHS = ("ellipse", "sine", "figure8")
 
 
 def cell(amplitude: float, speed: float, friction: float, path: str, controller: str, seed: int) -> dict:
-    from experiments.config import load_config
+    from experiments.configuration.config import load_config
     from experiments.runner import run_config
 
     overrides = [
@@ -64,8 +65,8 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.scenario_sweep", description=__doc__.splitlines()[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """``mjx-vehicle scenario-sweep``'s arguments."""
     p.add_argument("--amplitude", type=float, nargs="+", default=[0.5, 0.8, 1.0])
     p.add_argument("--speed-scale", type=float, nargs="+", default=[1.0, 1.3, 1.6])
     p.add_argument("--friction", type=float, nargs="+", default=[1.0, 0.5, 0.3])
@@ -73,7 +74,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=FilePath, required=True)
-    args = p.parse_args(argv)
+
+
+def command(args) -> int:
+    """``mjx-vehicle scenario-sweep``: every cell of the grid, then the table."""
+    if args.seeds < 1 or args.workers < 1:
+        raise UsageError(f"--seeds and --workers must be ≥ 1, got {args.seeds}, {args.workers}")
     grid = list(
         itertools.product(args.amplitude, args.speed_scale, args.friction, PATHS, args.controllers, range(args.seeds))
     )
@@ -88,7 +94,3 @@ def main(argv: list[str] | None = None) -> int:
     atomic_write_text(args.out / "sweep.md", table(rows))
     print(table(rows), end="")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -33,8 +33,8 @@ import numpy as np
 import torch
 
 from controllers.residuals.base import body_to_world, world_to_body
-from experiments.collect import Perturbed, collect_random, training_seed, world_for
-from experiments.config import Config
+from experiments.configuration.config import Config
+from experiments.learning.collect import Perturbed, collect_random, training_seed, world_for
 from experiments.runner import controller_context
 from mjx_vehicle.bicycle import clamp_steer
 from mjx_vehicle.conventions import SPEED, STEER, YAW, X, Y, wrap_angle

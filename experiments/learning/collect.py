@@ -21,7 +21,7 @@ from controllers.registry import CONTROLLERS, NOMINAL
 from controllers.residuals import Residual
 from controllers.trainer import Excitation
 from controllers.transitions import HELD_OUT, RANDOM, TASK, TRAINING_SEEDS, Transitions
-from experiments.config import Config
+from experiments.configuration.config import Config
 from experiments.runner import World, build_path, build_world, controller_context
 from mjx_vehicle.conventions import POSITION, SPEED, STEER, YAW, VehicleParams, X, Y
 from mjx_vehicle.episode import EpisodeLog, run_episode

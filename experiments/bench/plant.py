@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from experiments.config import load_config
+from experiments.configuration.config import load_config
 from experiments.runner import build_world
 from mjx_vehicle.plants import PLANTS
 

@@ -1,4 +1,4 @@
-"""``python -m experiments.observer_tuning --plant P [--scenario S] --out DIR``: the disturbance
+"""``mjx-vehicle tune-observer --plant P [--scenario S] --out DIR``: the disturbance
 observer tuned for one plant and scenario, on tuning seeds that no study evaluates.
 
 Every candidate ``[observer]`` — α × (held, or extrapolated with each β) × channels — runs
@@ -33,7 +33,7 @@ from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_write_text, json_dumps
 
 CHANNELS = {"xyθ": ("x", "y", "yaw"), "all": ("x", "y", "yaw", "speed", "steer")}
-CONFIGS = FilePath(__file__).parent / "configs"
+CONFIGS = FilePath(__file__).parents[1] / "configs"
 
 
 def evaluation_seeds() -> set[int]:
@@ -75,7 +75,7 @@ def overrides(c: dict) -> list[str]:
 
 
 def cell(plant: str, scenario: str, path: str, seed: int, candidate: dict, duration: float) -> dict:
-    from experiments.config import load_config
+    from experiments.configuration.config import load_config
     from experiments.runner import run_config
 
     flags = {"scenario": scenario} if scenario else {}
@@ -140,7 +140,7 @@ def tuned_toml(chosen: dict, argv: list[str], plant: str, scenario: str, seeds: 
         "# at random phases (never a study's): no failed episode and the lowest position RMSE averaged",
         "# over the paths, the simpler one on a tie; α and the channels of the held observer (dob-mppi),",
         "# then β of the extrapolating one (dob-ab-mppi) with them. Made by",
-        "#   python -m experiments.observer_tuning " + " ".join(argv),
+        "#   mjx-vehicle " + " ".join(argv),
         "[observer]",
         f"alpha = {chosen['alpha']}",
         "channels = [" + ", ".join(f'"{c}"' for c in chosen["channels"]) + "]",
@@ -151,8 +151,8 @@ def tuned_toml(chosen: dict, argv: list[str], plant: str, scenario: str, seeds: 
     return "\n".join(lines) + "\n"
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m experiments.observer_tuning", description=__doc__.splitlines()[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """``mjx-vehicle tune-observer``'s arguments."""
     p.add_argument("--plant", required=True, help="a registered plant")
     p.add_argument("--scenario", default="", help="one of the plant's scenarios (default: its default)")
     p.add_argument("--paths", nargs="+", default=["ellipse", "sine", "figure8"])
@@ -163,11 +163,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=30.0, help="simulated seconds per episode")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=FilePath, required=True)
-    return p
 
 
 def run(args, argv: list[str]) -> dict:
-    from experiments.config import load_config
+    from experiments.configuration.config import load_config
     from mjx_vehicle.paths import PATHS
     from mjx_vehicle.plants import PLANTS
 
@@ -230,18 +229,9 @@ def run(args, argv: list[str]) -> dict:
     return chosen
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    args = parser().parse_args(argv)
-    try:
-        chosen = run(args, argv)
-    except UsageError as e:
-        print(f"observer_tuning: {e}", file=sys.stderr)
-        return 2
+def command(args) -> int:
+    """``mjx-vehicle tune-observer``: a bad argument is a UsageError (one line, exit 2)."""
+    chosen = run(args, args.argv)
     beta = f", β {chosen['beta']:g} for dob-ab-mppi" if "beta" in chosen else ""
     print(f"chosen: {label(chosen)}{beta} → {args.out / 'tuned.toml'}")
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

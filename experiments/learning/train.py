@@ -19,8 +19,15 @@ from controllers.registry import CONTROLLERS, NOMINAL
 from controllers.residuals import Ensemble, make_residual
 from controllers.residuals.base import resolve_inputs
 from controllers.trainer import RANDOM, TASK, Trainer, Transitions, error_report, horizon_report
-from experiments.collect import accept, collect_held_out, collect_random, collect_task, lap_controllers, world_for
-from experiments.config import Config, dumps
+from experiments.configuration.config import Config, dumps
+from experiments.learning.collect import (
+    accept,
+    collect_held_out,
+    collect_random,
+    collect_task,
+    lap_controllers,
+    world_for,
+)
 from experiments.runner import build_world, check_out_dir, controller_context
 from mjx_vehicle.io import atomic_dir, json_dumps
 from mjx_vehicle.metrics import episode_metrics

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from experiments.config import load_config
+from experiments.configuration.config import load_config
 from experiments.runner import build_parts
 
 PLANT, PATH, CONTROLLER = "mujoco-car", "figure8", "mujoco-mppi"

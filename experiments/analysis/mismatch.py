@@ -2,7 +2,7 @@
 path, one step and H steps ahead, per state component, with the disturbance on and off, against
 speed and lateral acceleration — how much of it is left when δ(t) is known, and the decomposition
 of its H-step error into the clock's share, the state's share (what a strong state-only regressor
-removes) and the rest (:mod:`experiments.decomposition`).
+removes) and the rest (:mod:`experiments.analysis.decomposition`).
 
 The plant is driven by the config's controller (nominal MPPI by default) for one episode per path
 and disturbance setting; the errors come from those logs (:mod:`mjx_vehicle.mismatch`).
@@ -16,8 +16,8 @@ from pathlib import Path as FilePath
 
 import numpy as np
 
-from experiments.config import Config, dumps
-from experiments.decomposition import decompose
+from experiments.analysis.decomposition import decompose
+from experiments.configuration.config import Config, dumps
 from experiments.runner import build_parts, check_out_dir, run_config
 from mjx_vehicle.conventions import STATE_NAMES, STATE_UNITS, X, Y
 from mjx_vehicle.io import atomic_dir, json_dumps
@@ -38,7 +38,7 @@ def measure(
 ) -> dict:
     """Drive each path with the disturbance on and off and measure the nominal model's errors;
     with ``fit_laps`` > 0 also the decomposition of its H-step error on each path
-    (:mod:`experiments.decomposition`)."""
+    (:mod:`experiments.analysis.decomposition`)."""
     results, decomposition = [], {}
     for path in paths:
         if fit_laps > 0:

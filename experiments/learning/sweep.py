@@ -1,4 +1,4 @@
-"""``python -m experiments.learner_sweep``: how the learner's settings compare, measured on laps that
+"""``mjx-vehicle learner-sweep``: how the learner's settings compare, measured on laps that
 neither training nor model selection saw.
 
 Each variant (``NAME:section.key=value,…``) trains one residual with ``train`` (quick preset unless
@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 
 import numpy as np
@@ -29,11 +28,11 @@ import torch
 
 from controllers.models import PredictiveModel, learned_model
 from controllers.trainer import Transitions, horizon_report
-from experiments.collect import closed_loop_laps, run_lap, training_seed
-from experiments.config import load_config
+from experiments.configuration.config import load_config
+from experiments.learning.collect import closed_loop_laps, run_lap, training_seed
 from mjx_vehicle.errors import UsageError
 
-TEST, CLOSED = 900, 950  # offsets of the test laps' seeds (see experiments.collect)
+TEST, CLOSED = 900, 950  # offsets of the test laps' seeds (see experiments.learning.collect)
 
 
 def variant(text: str) -> tuple[str, list[str]]:
@@ -44,7 +43,7 @@ def variant(text: str) -> tuple[str, list[str]]:
 
 
 def measure(cfg, test: Transitions, horizon: int, nominal_laps: list[dict]) -> dict:
-    from experiments.train import train
+    from experiments.learning.train import train
 
     start = time.perf_counter()
     residual, _, report = train(cfg, progress=False)
@@ -102,8 +101,8 @@ def table(files: list[str]) -> str:
     return head + "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.learner_sweep", description=__doc__.split("\n\n")[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """``mjx-vehicle learner-sweep``'s arguments."""
     p.add_argument("--plant", default="kinematic")
     p.add_argument("--path", default="ellipse")
     p.add_argument("--preset", default="quick")
@@ -113,29 +112,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], help="section.key=value for every variant")
     p.add_argument("--table", nargs="+", metavar="JSONL", help="print the Markdown table of earlier sweeps")
     p.add_argument("variants", nargs="*", help="NAME:section.key=value,… (NAME: alone is the base)")
-    args = p.parse_args(argv)
+
+
+def command(args) -> int:
+    """``mjx-vehicle learner-sweep``: one JSON line per variant on stdout (or ``--table``'s Markdown)."""
     if args.table:
         print(table(args.table), end="")
         return 0
-    try:
-        runs = [variant(v) for v in args.variants]
-        flags = {"plant": {"name": args.plant}, "path": {"name": args.path}, "seed": args.seed}
-        base = load_config(args.preset, overrides=args.set, flags=flags, plant=args.plant)
-        horizon = base.training.horizon or base.mppi.horizon
-        test = Transitions.concat(
-            [run_lap(base, None, training_seed(args.seed, TEST + j), 30_000 + j)[1] for j in range(args.test_laps)]
-        )
-        nominal_laps = closed_loop_laps(base, None, CLOSED, args.closed_loop, 31_000)
-        for name, settings in runs:
-            cfg = load_config(args.preset, overrides=[*args.set, *settings], flags=flags, plant=args.plant)
-            line = {"variant": name, "settings": settings, "plant": args.plant, "path": args.path, "seed": args.seed}
-            line |= {"protocol": cfg.training.protocol, **measure(cfg, test, horizon, nominal_laps)}
-            print(json.dumps(line), flush=True)
-    except UsageError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    runs = [variant(v) for v in args.variants]
+    flags = {"plant": {"name": args.plant}, "path": {"name": args.path}, "seed": args.seed}
+    base = load_config(args.preset, overrides=args.set, flags=flags, plant=args.plant)
+    horizon = base.training.horizon or base.mppi.horizon
+    test = Transitions.concat(
+        [run_lap(base, None, training_seed(args.seed, TEST + j), 30_000 + j)[1] for j in range(args.test_laps)]
+    )
+    nominal_laps = closed_loop_laps(base, None, CLOSED, args.closed_loop, 31_000)
+    for name, settings in runs:
+        cfg = load_config(args.preset, overrides=[*args.set, *settings], flags=flags, plant=args.plant)
+        line = {"variant": name, "settings": settings, "plant": args.plant, "path": args.path, "seed": args.seed}
+        line |= {"protocol": cfg.training.protocol, **measure(cfg, test, horizon, nominal_laps)}
+        print(json.dumps(line), flush=True)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

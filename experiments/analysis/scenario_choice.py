@@ -1,4 +1,4 @@
-"""``python -m experiments.scenario_choice --scenario NAME --candidate SPEC ... --out DIR``: the sweep
+"""``mjx-vehicle scenario-choice --scenario NAME --candidate SPEC ... --out DIR``: the sweep
 that chose a MuJoCo car scenario (docs/scenario.md, "The car's own mismatch"): each candidate is the
 registered scenario with a few settings changed; for each, nominal MPPI on every path over the
 sweep's seeds, and the mismatch decomposition of each path (``mjx-vehicle mismatch``'s), checked
@@ -17,6 +17,7 @@ import multiprocessing
 import sys
 from pathlib import Path as FilePath
 
+from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_write_text, json_dumps
 
 PATHS = ("ellipse", "sine", "figure8")
@@ -33,12 +34,12 @@ bicycle's H-step position MSE, on every path) in their ranges."""
 def parse_candidate(spec: str) -> tuple[str, list[str]]:
     name, sep, settings = spec.partition(":")
     if not name or (sep and not settings):
-        raise SystemExit(f"scenario_choice: a candidate is NAME[:section.key=value;...], got {spec!r}")
+        raise UsageError(f"a candidate is NAME[:section.key=value;...], got {spec!r}")
     return name, [s for s in settings.split(";") if s]
 
 
 def _config(scenario: str, settings: list[str], path: str, seed: int):
-    from experiments.config import load_config
+    from experiments.configuration.config import load_config
 
     flags = {"scenario": scenario, "path": {"name": path}, "seed": seed}
     return load_config("quick", overrides=settings, flags=flags, plant="mujoco-car")
@@ -53,7 +54,7 @@ def episode(scenario: str, candidate: str, settings: list[str], path: str, seed:
 
 
 def decomposition(scenario: str, candidate: str, settings: list[str], path: str, seed: int) -> dict:
-    from experiments.decomposition import decompose
+    from experiments.analysis.decomposition import decompose
 
     cfg = _config(scenario, settings, path, seed)
     return {"kind": "decomposition", "candidate": candidate, "path": path, **decompose(cfg, cfg.mppi.horizon)}
@@ -111,15 +112,18 @@ def table(scenario: str, candidates: dict[str, list[str]], rows: list[dict]) -> 
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m experiments.scenario_choice", description=__doc__.splitlines()[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """``mjx-vehicle scenario-choice``'s arguments."""
     p.add_argument("--scenario", required=True, choices=sorted(RULES))
     p.add_argument("--candidate", action="append", required=True, metavar="NAME[:SETTINGS]")
     p.add_argument("--seeds", type=int, nargs="+", default=[20, 21, 22, 23, 24])
     p.add_argument("--no-decomposition", action="store_true", help="nominal MPPI only")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=FilePath, required=True)
-    args = p.parse_args(argv)
+
+
+def command(args) -> int:
+    """``mjx-vehicle scenario-choice``: every candidate's episodes and decompositions, then the table."""
     candidates = dict(parse_candidate(spec) for spec in args.candidate)
     jobs = []
     if not args.no_decomposition:  # the long ones first
@@ -147,7 +151,3 @@ def main(argv: list[str] | None = None) -> int:
     atomic_write_text(args.out / "choice.md", table(args.scenario, candidates, rows))
     print(table(args.scenario, candidates, rows), end="")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -20,8 +20,8 @@ from controllers.cost import TrackingCost
 from controllers.models import inference_model
 from controllers.mppi import DTYPES, MPPI
 from controllers.residuals import RESIDUALS
-from experiments.config import Config, load_config
-from experiments.devices import with_device
+from experiments.configuration.config import Config, load_config
+from experiments.configuration.devices import with_device
 from mjx_vehicle.paths import PATHS
 
 VARIANTS = (

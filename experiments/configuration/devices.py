@@ -25,7 +25,7 @@ def check_device(device: str) -> None:
 
 
 def with_device(cfg, device: str):
-    """``cfg`` (an :class:`~experiments.config.Config`) with its rollouts on ``device``; a clear
+    """``cfg`` (an :class:`~experiments.configuration.config.Config`) with its rollouts on ``device``; a clear
     error when CUDA is asked for and absent."""
     import torch
 

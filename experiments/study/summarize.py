@@ -1,4 +1,4 @@
-"""``python -m experiments.summarize STUDY_DIR``: the tables of a study directory (one aggregator:
+"""``mjx-vehicle summarize STUDY_DIR``: the tables of a study directory (one aggregator:
 :mod:`experiments.study.report`), and what its trained models learned (``--models``, ``--sensitivity``,
 ``--rounds``, which read every ``model.pt`` / ``training.json`` under the directory given — a
 study's ``models/`` cache, or a ``train`` output)."""
@@ -6,13 +6,12 @@ study's ``models/`` cache, or a ``train`` output)."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from experiments.config import loads
+from experiments.configuration.config import loads
 from mjx_vehicle.conventions import POSE, SPEED, STEER
 
 
@@ -184,24 +183,25 @@ def rounds(root: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-USAGE = "usage: python -m experiments.summarize STUDY_DIR | --models DIR | --sensitivity DIR | --rounds DIR"
+MODES = {"models": "held_out", "sensitivity": "sensitivity", "rounds": "rounds"}
+"""``summarize --what``: a study's tables (the default), or what its trained models learned."""
 
 
-def main(argv: list[str]) -> int:
+def add_arguments(p) -> None:
+    """``mjx-vehicle summarize``'s arguments."""
+    p.add_argument("dir", type=Path, help="a study directory, or (with --what) a directory of trained models")
+    p.add_argument(
+        "--what", choices=["tables", *MODES], default="tables",
+        help="tables (a study's; the default), models (held-out errors), sensitivity (input sensitivity), "
+        "rounds (each aggregation round)",
+    )  # fmt: skip
+
+
+def command(args) -> int:
+    """``mjx-vehicle summarize``: the Markdown on stdout."""
     from mjx_vehicle.errors import UsageError
 
-    modes = {"--models": held_out, "--sensitivity": sensitivity, "--rounds": rounds}
-    mode, dirs = (argv[0], argv[1:]) if argv[:1] and argv[0] in modes else (None, argv)
-    if len(dirs) != 1 or not Path(dirs[0]).is_dir():
-        print(USAGE, file=sys.stderr)
-        return 2
-    try:
-        print((modes[mode] if mode else summarize)(Path(dirs[0])), end="")
-    except UsageError as exc:
-        print(f"summarize: error: {exc}", file=sys.stderr)
-        return 2
+    if not args.dir.is_dir():
+        raise UsageError(f"{args.dir} is not a directory")
+    print((summarize if args.what == "tables" else globals()[MODES[args.what]])(args.dir), end="")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))

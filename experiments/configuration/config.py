@@ -25,8 +25,8 @@ from controllers.observers import ObserverConfig
 from controllers.registry import ControllerConfig
 from controllers.residuals import ResidualConfig
 from controllers.trainer import TrainingConfig
-from experiments.devices import check_device
-from experiments.study_config import SCENARIO_SEP, StudyConfig, plant_of  # noqa: F401  (re-exported)
+from experiments.configuration.devices import check_device
+from experiments.configuration.study import SCENARIO_SEP, StudyConfig, plant_of  # noqa: F401  (re-exported)
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import EpisodeConfig
@@ -35,7 +35,7 @@ from mjx_vehicle.plants import PLANTS, PlantConfig
 from mjx_vehicle.registry import Choice
 from mjx_vehicle.render import RenderConfig
 
-PRESET_DIR = FilePath(__file__).parent / "configs"
+PRESET_DIR = FilePath(__file__).parents[1] / "configs"
 
 
 @dataclass(frozen=True)

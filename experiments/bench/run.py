@@ -20,8 +20,8 @@ from controllers.cost import TrackingCost
 from controllers.crosscheck import make_pytorch_mppi
 from controllers.models import PredictiveModel
 from controllers.mppi import DTYPES, MPPI
-from experiments.config import Config, load_config
-from experiments.devices import with_device
+from experiments.configuration.config import Config, load_config
+from experiments.configuration.devices import with_device
 from mjx_vehicle.io import atomic_write_text
 from mjx_vehicle.paths import PATHS
 
@@ -132,9 +132,9 @@ def run_bench(
     planner_steps: int = 20,
 ) -> dict:
     """The latency table (ours vs pytorch-mppi, which is timed on the CPU only), unless
-    ``learned_steps`` is 0 the learned-model rows (:mod:`experiments.bench_learned`), on ``device``,
-    unless ``plant_seconds`` is 0 the plant rows (:mod:`experiments.bench_plant`), and unless
-    ``planner_steps`` is 0 the physics planner's rows (:mod:`experiments.bench_planner`); printed
+    ``learned_steps`` is 0 the learned-model rows (:mod:`experiments.bench.learned`), on ``device``,
+    unless ``plant_seconds`` is 0 the plant rows (:mod:`experiments.bench.plant`), and unless
+    ``planner_steps`` is 0 the physics planner's rows (:mod:`experiments.bench.planner`); printed
     and, with ``out``, written as JSON."""
     rows = []
     for preset in presets:
@@ -162,16 +162,16 @@ def run_bench(
         "rows": rows,
     }
     if learned_steps:
-        from experiments.bench_learned import learned_rows
+        from experiments.bench.learned import learned_rows
 
         result["learned_steps"] = learned_steps
         result["learned"] = learned_rows(presets, learned_steps, threads, device, compile)
     if plant_seconds:
-        from experiments.bench_plant import plant_rows
+        from experiments.bench.plant import plant_rows
 
         result["plant"] = plant_rows(plant_seconds)
     if planner_steps:
-        from experiments.bench_planner import planner_rows
+        from experiments.bench.planner import planner_rows
 
         result["planner"] = planner_rows(planner_steps)
     print(
@@ -188,17 +188,17 @@ def run_bench(
             f"{t_med:>15s} {t_p95:>12s} {ratio:>6s}"
         )
     if learned_steps:
-        from experiments.bench_learned import print_rows
+        from experiments.bench.learned import print_rows
 
         print_rows(result["learned"])
     if plant_seconds:
-        from experiments import bench_plant
+        from experiments.bench import plant
 
-        bench_plant.print_rows(result["plant"])
+        plant.print_rows(result["plant"])
     if planner_steps:
-        from experiments import bench_planner
+        from experiments.bench import planner
 
-        bench_planner.print_rows(result["planner"])
+        planner.print_rows(result["planner"])
     result["targets"] = check_targets(result)
     print(f"\n{'target':42s} {'value':>8s} {'bound':>10s}")
     for t in result["targets"]:
