@@ -27,6 +27,10 @@ CONTROL_NAMES = ("accel", "steer_rate")
 CONTROL_UNITS = ("m/s^2", "rad/s")
 
 
+DT_RANGE = (1e-3, 1.0)
+"""The control periods ``vehicle.dt`` may take (s)."""
+
+
 @dataclass(frozen=True)
 class VehicleParams:
     """Vehicle limits and the control period. Defaults are the paper's Table I.
@@ -37,7 +41,8 @@ class VehicleParams:
         delta_max: bound on |δ| (rad).
         steer_rate_max: bound on |ω| (rad/s). Table I gives none; 2 rad/s keeps Σ's exploration
             (std 0.71 rad/s) mostly unclipped while staying physically plausible.
-        dt: control period (s).
+        dt: control period (s), in [:data:`DT_RANGE`]: a period of a microsecond would mean
+            millions of control steps per simulated minute, and one over a second is no closed loop.
     """
 
     wheelbase: float = 2.5
@@ -50,6 +55,9 @@ class VehicleParams:
         for key in ("wheelbase", "a_max", "delta_max", "steer_rate_max", "dt"):
             if not 0 < getattr(self, key) <= 1e6:  # and representable in float32 (the rollouts' dtype)
                 raise UsageError(f"vehicle.{key} must be in (0, 1e6], got {getattr(self, key)}")
+        low, high = DT_RANGE
+        if not low <= self.dt <= high:
+            raise UsageError(f"vehicle.dt must be a control period in [{low:g}, {high:g}] s, got {self.dt:g}")
 
     @property
     def u_min(self) -> np.ndarray:

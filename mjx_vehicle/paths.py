@@ -202,7 +202,7 @@ def load_csv_path(file: str | FilePath) -> Path:
     if not file.is_file():
         raise UsageError(f"path file not found: {file}")
     try:
-        with file.open() as fh:
+        with file.open(encoding="utf-8-sig") as fh:  # a spreadsheet's byte-order mark is not part of "t"
             header = [h.strip() for h in fh.readline().strip().split(",")]
             rows = [line for line in fh if line.strip()]
     except (OSError, UnicodeDecodeError) as exc:

@@ -112,6 +112,8 @@ BAD_INPUTS = {
     "K < 1": (["--set", "mppi.num_samples=0"], "mppi.num_samples must be ≥ 1"),
     "H < 1": (["--set", "mppi.horizon=0"], "mppi.horizon must be ≥ 1"),
     "dt <= 0": (["--set", "vehicle.dt=0"], "vehicle.dt must be in (0, 1e6]"),
+    "dt tiny": (["--set", "vehicle.dt=1e-300"], "vehicle.dt must be a control period in [0.001, 1] s, got 1e-300"),
+    "dt huge": (["--set", "vehicle.dt=5"], "vehicle.dt must be a control period in [0.001, 1] s"),
     "lambda <= 0": (["--set", "mppi.temperature=-1"], "mppi.temperature must be > 0"),
     "negative covariance": (["--set", "mppi.noise_cov=[-0.1,0.5]"], "mppi.noise_cov must be 2 positive"),
     "wrong list length": (["--set", "disturbance.amplitude=[1,2]"], "expected a list of 3 values"),

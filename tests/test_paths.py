@@ -91,6 +91,16 @@ def test_csv_with_four_rows_and_extra_columns_loads(tmp_path):
     np.testing.assert_allclose(path.sample([1.5])[0], [1.5, 0.0, 0.0, 1.0], atol=1e-9)
 
 
+def test_a_csv_saved_with_a_byte_order_mark_reads_as_without_one(tmp_path):
+    """A spreadsheet's "CSV UTF-8" starts with U+FEFF; it once read as a column "\ufefft" ("missing t")."""
+    text = "t,x,y\n0,0,0\n1,1,0\n2,2,0\n3,3,0\n4,4,0\n"
+    plain = load_csv_path(write_csv(tmp_path, text))
+    (tmp_path / "bom.csv").write_bytes(b"\xef\xbb\xbf" + text.encode())
+    marked = load_csv_path(tmp_path / "bom.csv")
+    q = np.linspace(0.0, 4.0, 9)
+    np.testing.assert_array_equal(marked.sample(q), plain.sample(q))
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
