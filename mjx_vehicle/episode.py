@@ -155,7 +155,7 @@ def run_episode(
 
     collect(plant.record())
     no_prediction = np.full(STATE_DIM, np.nan)
-    failed, reason = False, ""
+    reason = ""
     for _i in range(steps):
         t = plant.time
         u = np.asarray(controller.act(state, t, path), dtype=float)
@@ -170,14 +170,15 @@ def run_episode(
         times_ms.append(float(info.time_ms))
         ess.append(float(info.ess))
         states.append(state)
-        if not np.isfinite(state).all():
-            failed, reason = True, f"non-finite state at t={plant.time:.2f} s"
+        reason = _failure(state, plant.time, distance_to_path, episode.max_deviation)
+        if reason:
             break
-        deviation = float(distance_to_path(state[POSITION])[0])
-        if deviation > episode.max_deviation:
-            failed = True
-            reason = f"left the path by {deviation:.2f} m (> episode.max_deviation) at t={plant.time:.2f} s"
-            break
+    meta = {"path": path.name, "seed": seed, "dt": dt, "duration": duration, **(meta or {})}
+    return _log(path, dt, states, controls, predicted, times_ms, ess, reason, meta, extras)
+
+
+def _log(path, dt, states, controls, predicted, times_ms, ess, reason, meta, extras) -> EpisodeLog:
+    """The :class:`EpisodeLog` of the per-step lists ``run_episode`` kept; failed when ``reason``."""
     state_arr = np.array(states)
     t_arr = dt * np.arange(len(state_arr))
     return EpisodeLog(
@@ -188,8 +189,19 @@ def run_episode(
         predicted=np.array(predicted).reshape(-1, STATE_DIM),
         control_ms=np.array(times_ms),
         ess=np.array(ess),
-        failed=failed,
+        failed=bool(reason),
         failure_reason=reason,
-        meta={"path": path.name, "seed": seed, "dt": dt, "duration": duration, **(meta or {})},
+        meta=meta,
         extras={k: np.array(v) for k, v in extras.items()},
     )
+
+
+def _failure(state: np.ndarray, time: float, distance_to_path, max_deviation: float) -> str:
+    """Why the episode must end at this ``state`` (non-finite, or farther than ``max_deviation`` m
+    from the path) at plant time ``time`` (s), or "" when it goes on."""
+    if not np.isfinite(state).all():
+        return f"non-finite state at t={time:.2f} s"
+    deviation = float(distance_to_path(state[POSITION])[0])
+    if deviation > max_deviation:
+        return f"left the path by {deviation:.2f} m (> episode.max_deviation) at t={time:.2f} s"
+    return ""
