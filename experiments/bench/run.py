@@ -120,6 +120,51 @@ def _summary(ms: np.ndarray | None) -> dict:
     return {"available": True, "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95))}
 
 
+def _preset_row(preset: str, steps: int, threads: int | None, device: str) -> dict:
+    """One row of the latency table: ours and pytorch-mppi timed on ``preset``'s problem."""
+    cfg = with_device(load_config(preset), device)
+    torch.set_num_threads(threads or cfg.threads)
+    ours_ms, theirs_ms = time_both(cfg, steps)
+    ours, theirs = _summary(ours_ms), _summary(theirs_ms)
+    ratio = ours["median_ms"] / theirs["median_ms"] if theirs["available"] else None
+    return {
+        "preset": preset,
+        "K": cfg.mppi.num_samples,
+        "H": cfg.mppi.horizon,
+        "dtype": cfg.mppi.dtype,
+        "device": device,
+        "threads": torch.get_num_threads(),
+        "ours": ours,
+        "pytorch_mppi": theirs,
+        "ratio_ours_over_pytorch_mppi": ratio,
+    }
+
+
+def _print_rows(rows: list[dict]) -> None:
+    """The latency table, ours beside pytorch-mppi, one line per preset."""
+    print(
+        f"{'preset':8s} {'K':>6s} {'H':>3s} {'ours median':>12s} {'ours p95':>9s} {'pt-mppi median':>15s} "
+        f"{'pt-mppi p95':>12s} {'ratio':>6s}"
+    )
+    for r in rows:
+        theirs = r["pytorch_mppi"]
+        t_med = f"{theirs['median_ms']:.2f} ms" if theirs["available"] else "n/a"
+        t_p95 = f"{theirs['p95_ms']:.2f} ms" if theirs["available"] else "n/a"
+        ratio = f"{r['ratio_ours_over_pytorch_mppi']:.2f}" if r["ratio_ours_over_pytorch_mppi"] else "n/a"
+        print(
+            f"{r['preset']:8s} {r['K']:6d} {r['H']:3d} {r['ours']['median_ms']:9.2f} ms {r['ours']['p95_ms']:6.2f} ms "
+            f"{t_med:>15s} {t_p95:>12s} {ratio:>6s}"
+        )
+
+
+def _print_targets(targets: list[dict]) -> None:
+    """The speed targets, each with its value, its bound and whether it is met."""
+    print(f"\n{'target':42s} {'value':>8s} {'bound':>10s}")
+    for t in targets:
+        mark = "met" if t["met"] else "MISSED"
+        print(f"{t['target']:42s} {t['value']:8.2f} {'≤' if t['sense'] == 'max' else '≥'} {t['bound']:8.2f} {mark}")
+
+
 def run_bench(
     presets: list[str],
     steps: int = 100,
@@ -136,26 +181,7 @@ def run_bench(
     unless ``plant_seconds`` is 0 the plant rows (:mod:`experiments.bench.plant`), and unless
     ``planner_steps`` is 0 the physics planner's rows (:mod:`experiments.bench.planner`); printed
     and, with ``out``, written as JSON."""
-    rows = []
-    for preset in presets:
-        cfg = with_device(load_config(preset), device)
-        torch.set_num_threads(threads or cfg.threads)
-        ours_ms, theirs_ms = time_both(cfg, steps)
-        ours, theirs = _summary(ours_ms), _summary(theirs_ms)
-        ratio = ours["median_ms"] / theirs["median_ms"] if theirs["available"] else None
-        rows.append(
-            {
-                "preset": preset,
-                "K": cfg.mppi.num_samples,
-                "H": cfg.mppi.horizon,
-                "dtype": cfg.mppi.dtype,
-                "device": device,
-                "threads": torch.get_num_threads(),
-                "ours": ours,
-                "pytorch_mppi": theirs,
-                "ratio_ours_over_pytorch_mppi": ratio,
-            }
-        )
+    rows = [_preset_row(preset, steps, threads, device) for preset in presets]
     result = {
         "steps": steps,
         "machine": {"cpu": platform.processor() or platform.machine(), "torch": torch.__version__},
@@ -174,19 +200,7 @@ def run_bench(
         from experiments.bench.planner import planner_rows
 
         result["planner"] = planner_rows(planner_steps)
-    print(
-        f"{'preset':8s} {'K':>6s} {'H':>3s} {'ours median':>12s} {'ours p95':>9s} {'pt-mppi median':>15s} "
-        f"{'pt-mppi p95':>12s} {'ratio':>6s}"
-    )
-    for r in rows:
-        theirs = r["pytorch_mppi"]
-        t_med = f"{theirs['median_ms']:.2f} ms" if theirs["available"] else "n/a"
-        t_p95 = f"{theirs['p95_ms']:.2f} ms" if theirs["available"] else "n/a"
-        ratio = f"{r['ratio_ours_over_pytorch_mppi']:.2f}" if r["ratio_ours_over_pytorch_mppi"] else "n/a"
-        print(
-            f"{r['preset']:8s} {r['K']:6d} {r['H']:3d} {r['ours']['median_ms']:9.2f} ms {r['ours']['p95_ms']:6.2f} ms "
-            f"{t_med:>15s} {t_p95:>12s} {ratio:>6s}"
-        )
+    _print_rows(rows)
     if learned_steps:
         from experiments.bench.learned import print_rows
 
@@ -200,10 +214,7 @@ def run_bench(
 
         planner.print_rows(result["planner"])
     result["targets"] = check_targets(result)
-    print(f"\n{'target':42s} {'value':>8s} {'bound':>10s}")
-    for t in result["targets"]:
-        mark = "met" if t["met"] else "MISSED"
-        print(f"{t['target']:42s} {t['value']:8.2f} {'≤' if t['sense'] == 'max' else '≥'} {t['bound']:8.2f} {mark}")
+    _print_targets(result["targets"])
     if out is not None:
         out = FilePath(out)
         out.parent.mkdir(parents=True, exist_ok=True)
