@@ -33,6 +33,72 @@ def _position(errors: np.ndarray) -> np.ndarray:
     return np.hypot(errors[:, X], errors[:, Y])
 
 
+def _decomposition(cfg: Config, path: str, horizon: int, fit_laps: int, test_laps: int, progress: bool) -> dict:
+    """The decomposition of the bicycle's ``horizon``-step error on ``path`` (printed with ``progress``)."""
+    path_cfg = dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, name=path, file=""))
+    d = decompose(path_cfg, horizon, fit_laps, test_laps)
+    if progress and d["windows"]:
+        print(
+            f"{path}: of the bicycle's {horizon}-step position MSE ({d['nominal_mse']:.4f} m²) knowing δ(t) "
+            f"removes {d['clock_share']:.0%}, a state-only regressor {d['state_share']:.0%} "
+            f"(unexplained {d['unexplained_share']:.0%}; {d['windows']} windows)",
+            file=sys.stderr,
+            flush=True,
+        )
+    return d
+
+
+def _model_errors(log, vehicle, known, steps: int, a_y: np.ndarray) -> dict:
+    """One model's ``steps``-step prediction errors on ``log``: overall, and binned by speed and by
+    lateral acceleration ``a_y``."""
+    err = prediction_errors(log, vehicle, known, steps)
+    speed = log.state[: len(err), 3]
+    lat = np.abs(a_y[: len(err)])
+    return {
+        "rmse": np.sqrt(np.mean(err**2, axis=0)).tolist(),
+        "position_rmse": float(np.sqrt(np.mean(_position(err) ** 2))),
+        "by_speed": binned_rms(speed, err, np.linspace(speed.min(), speed.max() + 1e-9, SPEED_BINS + 1)),
+        "by_lateral_acceleration": binned_rms(lat, err, np.linspace(0.0, lat.max() + 1e-9, LATERAL_BINS + 1)),
+    }
+
+
+def _episode_entry(cfg: Config, path: str, on: bool, horizon: int, progress: bool) -> dict:
+    """One episode on ``path`` with the disturbance ``on`` or off, and the models' errors on it."""
+    run_cfg = dataclasses.replace(
+        cfg,
+        path=dataclasses.replace(cfg.path, name=path, file=""),
+        disturbance=dataclasses.replace(cfg.disturbance, enabled=on),
+    )
+    parts = build_parts(run_cfg)
+    log, metrics = run_config(run_cfg, parts=parts)
+    a_y = lateral_acceleration(log)
+    entry = {
+        "path": path,
+        "disturbance": on,
+        "failed": bool(log.failed),
+        "tracking": {k: metrics[k] for k in ("rmse_x", "rmse_y", "cross_track_rmse")},
+        "speed_range": [float(log.state[:, 3].min()), float(log.state[:, 3].max())],
+        "lateral_acceleration_max": float(np.abs(a_y).max()),
+        "models": {},
+    }
+    for model in MODELS:
+        known = parts.disturbance if model == "delta-known" else None
+        entry["models"][model] = {
+            f"{steps}": _model_errors(log, cfg.vehicle, known, steps, a_y) for steps in (1, horizon)
+        }
+    if progress:
+        n1 = entry["models"]["nominal"]["1"]["position_rmse"]
+        k1 = entry["models"]["delta-known"]["1"]["position_rmse"]
+        print(
+            f"{path}, disturbance {'on' if on else 'off'}: one-step position error {1e3 * n1:.1f} mm "
+            f"({1e3 * k1:.1f} mm with δ known); tracking x {metrics['rmse_x']:.3f} y {metrics['rmse_y']:.3f}"
+            f"{' FAILED' if log.failed else ''}",
+            file=sys.stderr,
+            flush=True,
+        )
+    return entry
+
+
 def measure(
     cfg: Config, paths: list[str], horizon: int, progress: bool = True, fit_laps: int = 6, test_laps: int = 2
 ) -> dict:
@@ -42,63 +108,9 @@ def measure(
     results, decomposition = [], {}
     for path in paths:
         if fit_laps > 0:
-            path_cfg = dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, name=path, file=""))
-            d = decomposition[path] = decompose(path_cfg, horizon, fit_laps, test_laps)
-            if progress and d["windows"]:
-                print(
-                    f"{path}: of the bicycle's {horizon}-step position MSE ({d['nominal_mse']:.4f} m²) knowing δ(t) "
-                    f"removes {d['clock_share']:.0%}, a state-only regressor {d['state_share']:.0%} "
-                    f"(unexplained {d['unexplained_share']:.0%}; {d['windows']} windows)",
-                    file=sys.stderr,
-                    flush=True,
-                )
+            decomposition[path] = _decomposition(cfg, path, horizon, fit_laps, test_laps, progress)
         for on in (True, False):
-            run_cfg = dataclasses.replace(
-                cfg,
-                path=dataclasses.replace(cfg.path, name=path, file=""),
-                disturbance=dataclasses.replace(cfg.disturbance, enabled=on),
-            )
-            parts = build_parts(run_cfg)
-            log, metrics = run_config(run_cfg, parts=parts)
-            a_y = lateral_acceleration(log)
-            entry = {
-                "path": path,
-                "disturbance": on,
-                "failed": bool(log.failed),
-                "tracking": {k: metrics[k] for k in ("rmse_x", "rmse_y", "cross_track_rmse")},
-                "speed_range": [float(log.state[:, 3].min()), float(log.state[:, 3].max())],
-                "lateral_acceleration_max": float(np.abs(a_y).max()),
-                "models": {},
-            }
-            for model in MODELS:
-                known = parts.disturbance if model == "delta-known" else None
-                per_model = {}
-                for steps in (1, horizon):
-                    err = prediction_errors(log, cfg.vehicle, known, steps)
-                    speed = log.state[: len(err), 3]
-                    lat = np.abs(a_y[: len(err)])
-                    per_model[f"{steps}"] = {
-                        "rmse": np.sqrt(np.mean(err**2, axis=0)).tolist(),
-                        "position_rmse": float(np.sqrt(np.mean(_position(err) ** 2))),
-                        "by_speed": binned_rms(
-                            speed, err, np.linspace(speed.min(), speed.max() + 1e-9, SPEED_BINS + 1)
-                        ),
-                        "by_lateral_acceleration": binned_rms(
-                            lat, err, np.linspace(0.0, lat.max() + 1e-9, LATERAL_BINS + 1)
-                        ),
-                    }
-                entry["models"][model] = per_model
-            results.append(entry)
-            if progress:
-                n1 = entry["models"]["nominal"]["1"]["position_rmse"]
-                k1 = entry["models"]["delta-known"]["1"]["position_rmse"]
-                print(
-                    f"{path}, disturbance {'on' if on else 'off'}: one-step position error {1e3 * n1:.1f} mm "
-                    f"({1e3 * k1:.1f} mm with δ known); tracking x {metrics['rmse_x']:.3f} y {metrics['rmse_y']:.3f}"
-                    f"{' FAILED' if log.failed else ''}",
-                    file=sys.stderr,
-                    flush=True,
-                )
+            results.append(_episode_entry(cfg, path, on, horizon, progress))
     report = {"plant": cfg.plant.name, "horizon": horizon, "dt": cfg.vehicle.dt, "results": results}
     if decomposition:
         report["decomposition"] = decomposition

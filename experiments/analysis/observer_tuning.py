@@ -165,8 +165,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=FilePath, required=True)
 
 
-def run(args, argv: list[str]) -> dict:
-    from experiments.configuration.config import load_config
+def _check_arguments(args) -> None:
+    """A UsageError for an evaluation seed, a bad count, an unknown plant, scenario or path."""
     from mjx_vehicle.paths import PATHS
     from mjx_vehicle.plants import PLANTS
 
@@ -186,6 +186,27 @@ def run(args, argv: list[str]) -> dict:
         )
     for path in args.paths:
         PATHS.get(path)  # an unknown path is a UsageError naming the choices
+
+
+def _run_cells(args, todo: list[tuple], rows: list[dict], log: FilePath) -> None:
+    """Run the ``todo`` episodes in a process pool, appending each row to ``rows`` and to ``log``."""
+    ctx = multiprocessing.get_context("spawn")
+    with futures.ProcessPoolExecutor(args.workers, mp_context=ctx) as pool, log.open("a") as sink:
+        jobs = [pool.submit(cell, *job) for job in todo]
+        for i, job in enumerate(futures.as_completed(jobs), 1):
+            row = job.result()
+            rows.append(row)
+            sink.write(json.dumps(row) + "\n")
+            sink.flush()
+            failed = " FAILED" if row["failed"] else ""
+            print(f"[{i}/{len(todo)}] {row['path']} seed {row['seed']} {label(row['candidate'])}: "
+                  f"{row['rmse_position']:.3f} m{failed}", file=sys.stderr, flush=True)  # fmt: skip
+
+
+def run(args, argv: list[str]) -> dict:
+    from experiments.configuration.config import load_config
+
+    _check_arguments(args)
     grid = candidates(args.alpha, args.beta, args.channels)
     for c in grid:  # every candidate is a valid [observer] before anything runs
         load_config("quick", overrides=overrides(c), plant=args.plant)
@@ -202,17 +223,7 @@ def run(args, argv: list[str]) -> dict:
     ]
     print(f"observer tuning: {len(grid)} candidates × {len(args.paths)} paths × {len(args.seeds)} seeds; "
           f"{len(todo)} episodes to run ({len(rows)} done)", file=sys.stderr, flush=True)  # fmt: skip
-    ctx = multiprocessing.get_context("spawn")
-    with futures.ProcessPoolExecutor(args.workers, mp_context=ctx) as pool, log.open("a") as sink:
-        jobs = [pool.submit(cell, *job) for job in todo]
-        for i, job in enumerate(futures.as_completed(jobs), 1):
-            row = job.result()
-            rows.append(row)
-            sink.write(json.dumps(row) + "\n")
-            sink.flush()
-            failed = " FAILED" if row["failed"] else ""
-            print(f"[{i}/{len(todo)}] {row['path']} seed {row['seed']} {label(row['candidate'])}: "
-                  f"{row['rmse_position']:.3f} m{failed}", file=sys.stderr, flush=True)  # fmt: skip
+    _run_cells(args, todo, rows, log)
     held = choose(rows, [c for c in grid if not c["extrapolate"]] or grid, args.paths)
     same = [c for c in grid if c["extrapolate"] and (c["alpha"], c["channels"]) == (held["alpha"], held["channels"])]
     chosen = {**held, "extrapolate": False}
