@@ -9,7 +9,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from experiments.analysis.decomposition import ResidualRegressor, decompose, features, rollout
+from controllers.regression import ResidualRegressor, features, rollout
+from experiments.analysis.decomposition import decompose
 from experiments.configuration.config import load_config
 from mjx_vehicle.conventions import VehicleParams
 

@@ -30,80 +30,14 @@ import copy
 import dataclasses
 
 import numpy as np
-import torch
 
-from controllers.residuals.base import body_to_world, world_to_body
+from controllers.regression import REGRESSOR, ResidualRegressor, rollout
 from experiments.configuration.config import Config
 from experiments.learning.collect import Perturbed, collect_random, training_seed, world_for
 from experiments.runner import controller_context
-from mjx_vehicle.bicycle import clamp_steer
-from mjx_vehicle.conventions import SPEED, STEER, YAW, X, Y, wrap_angle
 from mjx_vehicle.episode import run_episode
-from mjx_vehicle.mismatch import predict
 
 FIT, TEST = 900, 950  # training-seed offsets of the fit and the test laps
-REGRESSOR = "scikit-learn HistGradientBoostingRegressor per state component (max_iter 300), targets in the car's frame"
-
-
-def features(x: np.ndarray, u: np.ndarray, pose: bool) -> np.ndarray:
-    """``[N, F]``: (v, δ, a, ω), with ``pose`` also (x, y, sin θ, cos θ) before them."""
-    own = (x[:, SPEED], x[:, STEER], u[:, 0], u[:, 1])
-    if pose:
-        return np.column_stack((x[:, X], x[:, Y], np.sin(x[:, YAW]), np.cos(x[:, YAW]), *own))
-    return np.column_stack(own)
-
-
-def _rotate(x: np.ndarray, vec: np.ndarray, into_body: bool) -> np.ndarray:
-    """``vec``'s x, y turned into the car's frame (``into_body``) or back into the world's: the
-    residuals' own rotations (:func:`~controllers.residuals.base.world_to_body`), on numpy arrays."""
-    turn = world_to_body if into_body else body_to_world
-    return turn(torch.as_tensor(x), torch.as_tensor(vec)).numpy()
-
-
-class ResidualRegressor:
-    """x_{t+1} = F_bicycle(x_t, u_t) + r(x_t, u_t), r fitted by gradient boosting on the one-step
-    residuals of some transitions (x, y in the car's frame, so that a road that is the same
-    everywhere is one function of (v, δ, u)); deterministic (fixed ``random_state``)."""
-
-    def __init__(self, vehicle, pose: bool, seed: int = 0):
-        self.vehicle, self.pose, self.seed, self.models = vehicle, pose, seed, []
-
-    def fit(self, x: np.ndarray, u: np.ndarray, t: np.ndarray, x_next: np.ndarray) -> ResidualRegressor:
-        from sklearn.ensemble import HistGradientBoostingRegressor
-
-        err = x_next - predict(x, u, t, self.vehicle)
-        err[:, YAW] = wrap_angle(err[:, YAW])
-        target = _rotate(x, err, into_body=True)
-        self.scale = target.std(0) + 1e-12
-        phi = features(x, u, self.pose)
-        self.models = [
-            HistGradientBoostingRegressor(max_iter=300, random_state=self.seed).fit(phi, target[:, c] / self.scale[c])
-            for c in range(target.shape[1])
-        ]
-        return self
-
-    def residual(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        phi = features(x, u, self.pose)
-        body = np.column_stack([m.predict(phi) * s for m, s in zip(self.models, self.scale, strict=True)])
-        return _rotate(x, body, into_body=False)
-
-    def step(self, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:
-        u = np.clip(u, self.vehicle.u_min, self.vehicle.u_max)
-        return clamp_steer(predict(x, u, t, self.vehicle) + self.residual(x, u), self.vehicle.delta_max)
-
-
-def rollout(x0, controls, t0, vehicle, disturbance=None, regressor: ResidualRegressor | None = None) -> np.ndarray:
-    """Where the bicycle (plus the realised δ(t) when ``disturbance`` is given, plus the regressor's
-    residual when ``regressor`` is) ends ``[W, 5]`` after the controls ``[W, H, 2]`` from ``x0
-    [W, 5]`` at times ``t0 [W]``: W windows at once."""
-    x = np.array(x0, dtype=float)
-    for k in range(controls.shape[1]):
-        t = t0 + k * vehicle.dt
-        if regressor is not None:
-            x = regressor.step(x, controls[:, k], t)
-        else:
-            x = predict(x, controls[:, k], t, vehicle, disturbance, 1)
-    return x
 
 
 class _Brancher:
@@ -157,14 +91,8 @@ def _lap(cfg: Config, seed: int, noise: float, wrap=None):
     return log, world, controller
 
 
-def decompose(cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, stride: int = 5) -> dict:
-    """The decomposition of the bicycle's ``horizon``-step position MSE on ``cfg``'s plant and path
-    (module docstring). Laps at training seeds ``training_seed(cfg.seed, 900 + j)`` (fit) and
-    ``950 + j`` (test), each at its own phase of δ(t)."""
-    cfg = dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, protocol="transfer"))
-    noise = cfg.training.lap_noise
-    laps = [_lap(cfg, training_seed(cfg.seed, FIT + j), noise) for j in range(fit_laps)]
-    fits, pose = [lap[0] for lap in laps], not laps[0][1].plant.pose_invariant
+def _fit_regressor(cfg: Config, fits: list, pose: bool) -> ResidualRegressor:
+    """The regressor fitted on D_rand (the one ``train`` collects at ``cfg.seed``) and the fit laps."""
     tr = cfg.training
     rand = collect_random(
         lambda seed: world_for(cfg, seed),
@@ -180,8 +108,13 @@ def decompose(cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, 
     u = np.concatenate([rand.u, *(lg.control for lg in fits)])
     t = np.concatenate([rand.t, *(lg.t[:-1] for lg in fits)])
     xn = np.concatenate([rand.x_next, *(lg.state[1:] for lg in fits)])
-    regressor = ResidualRegressor(cfg.vehicle, pose, cfg.seed).fit(x, u, t, xn)
+    return ResidualRegressor(cfg.vehicle, pose, cfg.seed).fit(x, u, t, xn)
 
+
+def _test_errors(cfg, fits, regressor, noise, horizon, test_laps, stride) -> tuple[dict[str, list], int]:
+    """The squared position errors at step ``horizon`` of the bicycle (``nominal``), the bicycle
+    plus δ(t) (``clock``) and plus the regressor (``state``) over every branch of the test laps,
+    and how many test laps failed."""
     std = np.sqrt(max(noise, 0.0) * np.asarray(cfg.mppi.noise_cov, dtype=float))
     errors, failed = {"nominal": [], "clock": [], "state": []}, 0
     for j in range(test_laps):
@@ -205,12 +138,29 @@ def decompose(cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, 
                                          ("state", None, regressor)):  # fmt: skip
                 end = rollout(x0, us, t0, cfg.vehicle, known, learned)
                 errors[name] += np.sum((truth[:, -1, :2] - end[:, :2]) ** 2, -1).tolist()
+    return errors, failed
+
+
+def _shares(errors: dict[str, list]) -> tuple[dict, float | None, float | None]:
+    """The mean squared errors and the clock's and the state's shares of the nominal one."""
     if not errors["nominal"]:  # every lap too short for one window: nothing to judge (shares None)
-        mse, clock, state = dict.fromkeys(errors), None, None
-    else:
-        mse = {name: float(np.mean(v)) for name, v in errors.items()}
-        nominal = max(mse["nominal"], 1e-300)
-        clock, state = 1.0 - mse["clock"] / nominal, 1.0 - mse["state"] / nominal
+        return dict.fromkeys(errors), None, None
+    mse = {name: float(np.mean(v)) for name, v in errors.items()}
+    nominal = max(mse["nominal"], 1e-300)
+    return mse, 1.0 - mse["clock"] / nominal, 1.0 - mse["state"] / nominal
+
+
+def decompose(cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, stride: int = 5) -> dict:
+    """The decomposition of the bicycle's ``horizon``-step position MSE on ``cfg``'s plant and path
+    (module docstring). Laps at training seeds ``training_seed(cfg.seed, 900 + j)`` (fit) and
+    ``950 + j`` (test), each at its own phase of δ(t)."""
+    cfg = dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, protocol="transfer"))
+    noise = cfg.training.lap_noise
+    laps = [_lap(cfg, training_seed(cfg.seed, FIT + j), noise) for j in range(fit_laps)]
+    fits, pose = [lap[0] for lap in laps], not laps[0][1].plant.pose_invariant
+    regressor = _fit_regressor(cfg, fits, pose)
+    errors, failed = _test_errors(cfg, fits, regressor, noise, horizon, test_laps, stride)
+    mse, clock, state = _shares(errors)
     return {
         "nominal_mse": mse["nominal"],
         "clock_share": clock,
