@@ -91,17 +91,19 @@ def training_config(base: Config, path_fields: dict, kind: str, seed: int, proto
     )
 
 
-def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
-    """Expand ``[study]`` into its units (validating it: a learned controller needs its kind in
-    ``residuals``, a variant a plant of the study)."""
-    study = cfg.study
-    needs = {c: residual_kind(c) for c in study.controllers}  # the residual kind a learned controller needs
+def _check(study: StudyConfig, needs: dict[str, str | None]) -> None:
+    """A UsageError for a learned controller whose kind is not in ``residuals``, or a variant that
+    names no registered plant."""
     for c, kind in needs.items():
         if kind is not None and kind not in study.residuals:
             raise UsageError(f"study.controllers has {c}, which needs study.residuals to include {kind!r}")
     for spec in study.variants:
         if spec.partition(":")[0] not in PLANTS:
             raise UsageError(f"study.variants entry {spec!r} names no registered plant ({', '.join(PLANTS)})")
+
+
+def _path_configs(study: StudyConfig) -> dict[str, dict]:
+    """Path name → its ``[path]`` fields: the study's named paths, then its CSV paths by stem."""
     path_configs = {p: {"name": p, "file": ""} for p in study.paths}
     for file in study.csv_paths:
         file = str(csv_file(file))
@@ -112,8 +114,12 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
     unknown = [p for p in study.transfer_to if p not in path_configs]
     if unknown:
         raise UsageError(f"study.transfer_to: {unknown[0]!r} is neither a study path nor a CSV path's stem")
-    transfer_at = PHASES if study.transfer_phases else PAPER
-    learned = [c for c in study.controllers if needs[c]]
+    return path_configs
+
+
+def _trainings(study, plant_configs, path_configs, needs) -> dict[tuple[str, str, str, str], Training]:
+    """(plant, path, kind, protocol) → its training: each residual kind a controller uses, under
+    the transfer protocol and, where the plant is on it, the paper's."""
     trainings: dict[tuple[str, str, str, str], Training] = {}
     for plant in study.keys:
         protocols = (TRANSFER_MODEL, PAPER_MODEL) if study.on_paper_protocol(plant) else (TRANSFER_MODEL,)
@@ -123,8 +129,13 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
                     tc = training_config(plant_configs[plant], path_configs[path], kind, study.train_seed, protocol)
                     key = training_key(tc, plant, path, f"{kind}-{protocol}")
                     trainings[(plant, path, kind, protocol)] = Training(plant, path, kind, protocol, key, tc)
+    return trainings
 
+
+def _episodes(study, plant_configs, path_configs, needs, trainings) -> dict[str, Episode]:
+    """Every evaluation episode by name: unseen phases, the paper's phase, transfer cells, variants."""
     episodes: dict[str, Episode] = {}
+    transfer_at = PHASES if study.transfer_phases else PAPER
 
     def add(
         plant: str, path: str, controller: str, seed: int, evaluation: str, trained_on: str = "", model: str = ""
@@ -170,7 +181,11 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
                 for c in (c for c in usable if c not in study.reduced):
                     for s in other_seeds(study):
                         add(plant, path, c, s, spec)
+    return episodes
 
+
+def _videos(study: StudyConfig, episodes: dict[str, Episode], learned: list[str]) -> dict[str, Video]:
+    """The side-by-side videos (nominal beside the first learned controller) at the paper's phase."""
     videos: dict[str, Video] = {}
     if study.videos and learned:
         for plant in (p for p in study.keys if paper_phase_seeds(study, p)):  # no scene: the car posed
@@ -184,6 +199,11 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
                 if all(n in episodes for n in names):
                     v = Video(plant, path, names, (NOMINAL, learned[0]))
                     videos[v.name] = v
+    return videos
+
+
+def _decompositions(study, plant_configs, path_configs, learned) -> dict[str, Decomposition]:
+    """One mismatch decomposition per (plant, path) when a learned controller is studied."""
     decompositions: dict[str, Decomposition] = {}
     if learned and study.decomposition[0] > 0:
         for plant in study.keys:
@@ -191,4 +211,19 @@ def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
                 cfg_ = with_phase(with_path(plant_configs[plant], path_configs[path]), False)
                 d = Decomposition(plant, path, tuple(study.decomposition), cfg_)
                 decompositions[d.name] = d
+    return decompositions
+
+
+def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
+    """Expand ``[study]`` into its units (validating it: a learned controller needs its kind in
+    ``residuals``, a variant a plant of the study)."""
+    study = cfg.study
+    needs = {c: residual_kind(c) for c in study.controllers}  # the residual kind a learned controller needs
+    _check(study, needs)
+    path_configs = _path_configs(study)
+    learned = [c for c in study.controllers if needs[c]]
+    trainings = _trainings(study, plant_configs, path_configs, needs)
+    episodes = _episodes(study, plant_configs, path_configs, needs, trainings)
+    videos = _videos(study, episodes, learned)
+    decompositions = _decompositions(study, plant_configs, path_configs, learned)
     return Plan({t.key: t for t in trainings.values()}, episodes, videos, path_configs, decompositions)
