@@ -23,11 +23,8 @@ from experiments.study.report.tables import (
 from mjx_vehicle.io import atomic_path, atomic_write_text, json_dumps
 
 
-def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -> dict:
-    """Write every table, figure, ``summary.json`` and ``report.html``; returns the summary."""
-    out = store.out
-    rows = aggregate(plan_, store)
-    decompositions = {(d.plant, d.path): store.decomposition(n) for n, d in plan_.decompositions.items()}
+def _tables(cfg: Config, plan_, store, rows: list[dict], decompositions: dict) -> tuple[dict, list[str], list]:
+    """Table name → (head, body) of every table, the findings, and the rows of where ICODE loses."""
     tables = {
         "table2": table2(cfg, rows),
         "full": full_table(cfg, rows),
@@ -39,33 +36,31 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
         tables["decomposition"] = decomposition_table(plan_, store)
     findings, losses = where_icode_loses(cfg, rows)
     tables["losses"] = (LOSS_HEAD, losses)
-    for name, (head, body) in tables.items():
-        atomic_write_text(out / "tables" / f"{name}.md", markdown(head, body))
-        atomic_write_text(out / "tables" / f"{name}.csv", csv_text(head, body))
-    atomic_write_text(
-        out / "tables" / "where_icode_loses.md",
-        "".join(f"- {f}\n" for f in findings) + "\n" + markdown(LOSS_HEAD, losses),
-    )
-    figures = write_figures(cfg, plan_, store, plant_configs)
+    return tables, findings, losses
+
+
+def _write_map(cfg: Config, out, rows: list[dict], decompositions: dict):
+    """The map of where learning pays (``figures/map.png``), or None when no cell has a ratio."""
     points = [
         {"label": f"{m['plant']} {m['path']}", "state_share": m["state_share"], "ratio": m["ratio"],
          "failed": bool(m["learned"]["failed"] or m["observer"]["failed"])}
         for m in map_rows(cfg, rows, decompositions)
         if m["ratio"] is not None and m["state_share"] is not None
     ]  # fmt: skip
-    if points:
-        from mjx_vehicle.plotting import plot_map
+    if not points:
+        return None
+    from mjx_vehicle.plotting import plot_map
 
-        file = out / "figures" / "map.png"
-        with atomic_path(file) as tmp:
-            plot_map(points, tmp, title="where learning pays: unseen phases, the transfer model on its own path")
-        figures.append(file)
-    videos = {
-        name: (f"videos/{name}.mp4", v.labels)
-        for name, v in plan_.videos.items()
-        if (out / "videos" / f"{name}.mp4").is_file()
-    }
-    summary = {
+    file = out / "figures" / "map.png"
+    with atomic_path(file) as tmp:
+        plot_map(points, tmp, title="where learning pays: unseen phases, the transfer model on its own path")
+    return file
+
+
+def _summary(plan_, store, rows: list[dict], findings: list[str]) -> dict:
+    """``summary.json``: every episode's metrics, every unit's error, the table, the decompositions,
+    the findings and each training's wall time."""
+    return {
         "episodes": {n: store.metrics(n) for n in plan_.episodes},
         "errors": {
             f"{kind} {n}": store.error(kind, n)
@@ -87,6 +82,31 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
             if store.error("train", k) is None and store.done("train", k)
         },
     }
+
+
+def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -> dict:
+    """Write every table, figure, ``summary.json`` and ``report.html``; returns the summary."""
+    out = store.out
+    rows = aggregate(plan_, store)
+    decompositions = {(d.plant, d.path): store.decomposition(n) for n, d in plan_.decompositions.items()}
+    tables, findings, losses = _tables(cfg, plan_, store, rows, decompositions)
+    for name, (head, body) in tables.items():
+        atomic_write_text(out / "tables" / f"{name}.md", markdown(head, body))
+        atomic_write_text(out / "tables" / f"{name}.csv", csv_text(head, body))
+    atomic_write_text(
+        out / "tables" / "where_icode_loses.md",
+        "".join(f"- {f}\n" for f in findings) + "\n" + markdown(LOSS_HEAD, losses),
+    )
+    figures = write_figures(cfg, plan_, store, plant_configs)
+    map_file = _write_map(cfg, out, rows, decompositions)
+    if map_file is not None:
+        figures.append(map_file)
+    videos = {
+        name: (f"videos/{name}.mp4", v.labels)
+        for name, v in plan_.videos.items()
+        if (out / "videos" / f"{name}.mp4").is_file()
+    }
+    summary = _summary(plan_, store, rows, findings)
     atomic_write_text(out / "summary.json", json_dumps(summary))
     atomic_write_text(out / "report.html", report_html(cfg, tables, findings, figures, videos))
     print(markdown(*tables["table2"]))
