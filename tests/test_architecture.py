@@ -1,14 +1,19 @@
 """The shape of the code, read from its source with the standard library's ``ast``: no import cycle
-anywhere (imports inside functions and under ``TYPE_CHECKING`` count), and arrows between the
-three floors only downward (experiments → controllers → mjx_vehicle; controllers never see a plant)."""
+anywhere (imports inside functions and under ``TYPE_CHECKING`` count), arrows between the three
+floors only downward (experiments → controllers → mjx_vehicle; controllers never see a plant),
+modules and functions a reader holds in mind, and ``experiments/`` in the wings that
+``docs/architecture.md`` names."""
 
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("mjx_vehicle", "controllers", "experiments")
+MAX_FUNCTION_LINES = 60  # def line through last line (decorators not counted)
+MAX_TOP_LEVEL_EXPERIMENTS = 6  # modules of experiments/ beside its wings (``__init__`` not counted)
 
 
 def modules(root: Path = ROOT) -> dict[str, Path]:
@@ -151,3 +156,85 @@ def test_no_module_is_longer_than_a_few_hundred_lines():
     """STYLE.md: files of a few hundred lines at most, each one idea (the study package's rule: ~350)."""
     long = {name: n for name, f in modules().items() if (n := len(f.read_text().splitlines())) > 390}
     assert not long, f"modules over 390 lines: {long}"
+
+
+def long_functions(mods: dict[str, Path], limit: int = MAX_FUNCTION_LINES) -> dict[str, int]:
+    """``module:Qualified.name`` → its length in lines (``end_lineno − lineno + 1``: the def line
+    through its last line, docstring included, decorators not) for every function and method,
+    nested ones included, longer than ``limit``."""
+    found = {}
+    for name, file in mods.items():
+
+        def visit(node: ast.AST, prefix: str, module: str = name) -> None:
+            for child in ast.iter_child_nodes(node):
+                if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                    qualname = f"{prefix}{child.name}"
+                    if not isinstance(child, ast.ClassDef):
+                        length = child.end_lineno - child.lineno + 1
+                        if length > limit:
+                            found[f"{module}:{qualname}"] = length
+                    visit(child, f"{qualname}.", module)
+                else:
+                    visit(child, prefix, module)
+
+        visit(ast.parse(file.read_text(), str(file)), "")
+    return found
+
+
+def test_the_function_length_check_finds_a_long_function_nested_or_not(tmp_path):
+    """The check itself: a 61-line method, a 61-line nested function and the function that holds it
+    are found, each by its qualified name; a 60-line function under two decorators is not."""
+    package = tmp_path / "experiments"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+
+    def body(n: int, indent: str) -> str:
+        return "".join(f"{indent}x = {i}\n" for i in range(n))
+
+    (package / "a.py").write_text(
+        "class C:\n    def long(self):\n" + body(60, "        ")  # 61 lines with its def
+        + "\n\n@staticmethod\n@staticmethod\ndef fits():\n" + body(59, "    ")  # 60
+    )  # fmt: skip
+    (package / "b.py").write_text("def outer():\n    def inner():\n" + body(60, "        ") + "    return inner\n")
+    assert long_functions(modules(tmp_path)) == {
+        "experiments.a:C.long": 61,
+        "experiments.b:outer": 63,
+        "experiments.b:outer.inner": 61,
+    }
+
+
+def test_no_function_is_longer_than_sixty_lines():
+    """STYLE.md: functions a reader holds in mind (MJPC's planners keep each phase short)."""
+    long = long_functions(modules())
+    assert not long, f"functions over {MAX_FUNCTION_LINES} lines: " + ", ".join(
+        f"{k} ({n})" for k, n in sorted(long.items())
+    )
+
+
+def wings(root: Path = ROOT) -> set[str]:
+    """The packages directly under ``experiments/`` (folders with an ``__init__.py``)."""
+    return {d.name for d in (root / "experiments").iterdir() if (d / "__init__.py").is_file()}
+
+
+def documented_wings(doc: Path) -> set[str]:
+    """The wings that ``doc`` names: the first cells of its Markdown table rows that are a folder
+    of ``experiments/`` (`` `experiments/NAME/` ``)."""
+    cell = re.compile(r"^\|\s*`experiments/([A-Za-z_][A-Za-z0-9_]*)/`\s*\|")
+    return {m.group(1) for line in doc.read_text().splitlines() if (m := cell.match(line))}
+
+
+def test_experiments_has_few_top_level_modules_beside_its_wings():
+    """``experiments/`` is its wings plus a few modules that compose them (the CLI, the runner)."""
+    top = sorted(f.name for f in (ROOT / "experiments").glob("*.py") if f.name != "__init__.py")
+    assert len(top) <= MAX_TOP_LEVEL_EXPERIMENTS, f"experiments/ has {len(top)} top-level modules: {top}"
+
+
+def test_the_wings_in_the_architecture_doc_are_the_packages_of_experiments():
+    """docs/architecture.md's table of wings and the folders under experiments/ name the same set."""
+    doc = ROOT / "docs" / "architecture.md"
+    documented, present = documented_wings(doc), wings()
+    assert present, "no wing packages found under experiments/"
+    assert documented == present, (
+        f"wings only in {doc.name}: {sorted(documented - present)}; "
+        f"only in experiments/: {sorted(present - documented)}"
+    )
