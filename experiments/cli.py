@@ -31,7 +31,7 @@ def _config_options(p: argparse.ArgumentParser) -> None:
 def _episode_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", help="a registered plant (see `list`)")
     p.add_argument("--plant-xml", metavar="FILE", help="an MJCF file for an MJCF plant")
-    p.add_argument("--scenario", metavar="NAME", help="the plant's named scenario (see `list`; default: its default)")
+    p.add_argument("--scenario", metavar="NAME", help="a scenario (see `list`; default: the plant's) or FILE.toml")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--path", help="a registered path (see `list`)")
     group.add_argument("--path-file", metavar="CSV", help="a CSV path with header t,x,y")
@@ -131,7 +131,10 @@ def _tool_parsers(sub) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="mjx-vehicle", description=" ".join(__doc__.split("\n\n")[0].split()))
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    sub.add_parser("list", help="registered plants, paths, controllers, residuals and presets")
+    listing = sub.add_parser("list", help="registered plants, paths, controllers, residuals and presets")
+    listing.add_argument(
+        "--scenario", action="append", default=[], metavar="FILE.toml", help="also list this scenario file"
+    )
     for add in (_run_parser, _train_parser, _render_parser, _study_parser, _mismatch_parser, _bench_parser):
         add(sub)
     _tool_parsers(sub)
@@ -173,43 +176,9 @@ def _resolve(args):
 
 
 def cmd_list(args) -> int:
-    import dataclasses
+    from experiments.listing import print_listing
 
-    from controllers.registry import CONTROLLERS
-    from controllers.residuals import RESIDUALS
-    from experiments.configuration.config import presets
-    from mjx_vehicle.paths import PATHS
-    from mjx_vehicle.plants import PLANTS
-
-    registries = (
-        ("plants (config [plant] name / --plant)", PLANTS),
-        ("paths (config [path] name / --path)", PATHS),
-        ("controllers (config [controller] name / --controller)", CONTROLLERS),
-        ("residuals (config [residual] kind / train --residual)", RESIDUALS),
-    )
-    width = max(len(name) for _, registry in registries for name in registry)
-    for title, registry in registries:
-        print(f"{title}:")
-        for name in registry:
-            entry = registry.entry(name)
-            print(f"  {name:{width}s}  {entry.doc}")
-            if entry.options is not None:
-                keys = ", ".join(f.name for f in dataclasses.fields(entry.options))
-                print(f"  {'':{width}s}  options: {keys}")
-            default = entry.scenario()[0]
-            for scenario, overlay in entry.scenarios.items():
-                keys = "; ".join(
-                    f"{section}.{key}={value}" for section, table in overlay.items() for key, value in table.items()
-                )
-                tag = " (default)" if scenario == default else ""
-                print(f"  {'':{width}s}  scenario {scenario}{tag}: {keys or 'the plant as configured'}")
-    print("presets:")
-    print("  " + ", ".join(presets()))
-    broken = [line for _, registry in registries for line in registry.broken]
-    if broken:  # each was also reported on stderr when it failed
-        print("plugins that failed to load (skipped):")
-        for line in broken:
-            print(f"  {line}")
+    print_listing(args.scenario)
     return 0
 
 

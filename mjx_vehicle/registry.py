@@ -19,15 +19,18 @@ A registry fills itself the first time it is asked for a name, by importing
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import importlib.metadata
 import pkgutil
 import sys
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar, Generic, TypeVar
 
 from mjx_vehicle.errors import UsageError
+from mjx_vehicle.scenario import Scenario, is_scenario_file, read_scenario, scenario_folder
 
 T = TypeVar("T")
 
@@ -41,10 +44,11 @@ class Entry(Generic[T]):
         factory: what builds it (a class or a function).
         doc: one line for ``mjx-vehicle list``.
         options: the frozen dataclass of the config keys this entry reads, or None.
-        scenarios: named config overlays (nested dicts, as TOML), one of which choosing this entry
-            applies beneath the user's own settings — a plant's scenarios (``mjx-vehicle list``
-            shows them; the config's ``scenario`` key, ``--scenario NAME``, picks one).
-        default_scenario: the one applied when none is named ("": the first).
+        scenario_dir: a folder of scenario files (``NAME.toml``, :mod:`mjx_vehicle.scenario`), one of
+            which choosing this entry applies beneath the user's own settings — a plant's scenarios
+            (``mjx-vehicle list`` shows them; the config's ``scenario`` key, ``--scenario NAME``,
+            picks one); None: none.
+        default_scenario: the one applied when none is named ("": the first by name).
         requires: what the entry needs of the other parts — for a controller, the plant attributes
             that must be true (``bicycle``, ``simulator``); a study skips the pairs that lack them.
     """
@@ -53,24 +57,40 @@ class Entry(Generic[T]):
     factory: T
     doc: str = ""
     options: type | None = None
-    scenarios: dict[str, dict] = field(default_factory=dict)
+    scenario_dir: Path | None = None
     default_scenario: str = ""
     requires: tuple[str, ...] = ()
 
-    def __post_init__(self):
-        if self.default_scenario and self.default_scenario not in self.scenarios:
+    @functools.cached_property
+    def scenarios(self) -> dict[str, Scenario]:
+        """The scenarios of :attr:`scenario_dir` by name, the default first (read on first use)."""
+        found = scenario_folder(self.scenario_dir) if self.scenario_dir is not None else {}
+        if self.default_scenario and self.default_scenario not in found:
             raise ValueError(f"{self.name}: default scenario {self.default_scenario!r} is not one of its scenarios")
+        for scenario in found.values():
+            if scenario.plant and scenario.plant != self.name:
+                raise ValueError(f"{self.name}: scenario {scenario.file} is for {scenario.plant}")
+        first = self.default_scenario or next(iter(found), "")
+        return dict(sorted(found.items(), key=lambda item: item[0] != first))
 
-    def scenario(self, name: str = "") -> tuple[str, dict]:
-        """The scenario ``name`` (its name and overlay), or the default one when ``name`` is "";
-        ("", {}) for an entry without scenarios asked for none."""
-        name = name or self.default_scenario or next(iter(self.scenarios), "")
+    def scenario(self, name: str = "") -> Scenario:
+        """The scenario ``name``: one of :attr:`scenarios` (the default one when ``name`` is ""), or
+        a user's scenario file when ``name`` ends in ``.toml`` (a path relative to the working
+        directory; one that names another plant is refused); an empty scenario for an entry without
+        scenarios asked for none."""
+        if is_scenario_file(name):
+            chosen = read_scenario(name)
+            if chosen.plant and chosen.plant != self.name:
+                hint = f"choose it: --plant {chosen.plant}"
+                raise UsageError(f"scenario file {name} is for plant {chosen.plant}, not {self.name} ({hint})")
+            return chosen
+        name = name or next(iter(self.scenarios), "")
         if not name:
-            return "", {}
+            return Scenario("")
         if name not in self.scenarios:
             known = ", ".join(self.scenarios) or "none"
-            raise UsageError(f"unknown scenario {name!r} for {self.name}; its scenarios: {known}")
-        return name, self.scenarios[name]
+            raise UsageError(f"unknown scenario {name!r} for {self.name}; its scenarios: {known} (or a FILE.toml)")
+        return self.scenarios[name]
 
 
 class Registry(Generic[T]):
@@ -115,7 +135,7 @@ class Registry(Generic[T]):
 
     def register(self, name: str, doc: str = "", **kwargs) -> Callable[[T], T]:
         """Decorator: register ``factory`` under ``name`` (``doc`` defaults to its docstring's first
-        line); ``kwargs`` are :class:`Entry`'s ``options``, ``scenarios``, ``default_scenario``,
+        line); ``kwargs`` are :class:`Entry`'s ``options``, ``scenario_dir``, ``default_scenario``,
         ``requires``."""
 
         def decorator(factory: T) -> T:

@@ -207,11 +207,12 @@ def test_named_scenarios_are_listed_chosen_by_flag_and_recorded(cli, tmp_path):
     for args, message in (
         (
             ("--plant", "mujoco-car", "--scenario", "moon"),
-            "unknown scenario 'moon' for mujoco-car; its scenarios: clock, car, both",
+            "unknown scenario 'moon' for mujoco-car; its scenarios: clock, both, car (or a FILE.toml)",
         ),
         (
             ("--scenario", "car"),
-            "unknown scenario 'car' for kinematic; its scenarios: paper, steer, steer-clock, drag, drag-clock",
+            "unknown scenario 'car' for kinematic; its scenarios: paper, drag, drag-clock, steer, steer-clock "
+            "(or a FILE.toml)",
         ),
     ):
         code, _, err = cli("run", *args, *FAST, "--out", tmp_path / "bad")

@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controllers.observers import ObserverConfig
 from experiments.analysis.observer_tuning import candidates, choose, evaluation_seeds
 from experiments.cli import main as cli_main
 from experiments.configuration.config import load_config
+from mjx_vehicle.plants import PLANTS
 
 ROOT = Path(__file__).parent.parent
 
@@ -72,12 +74,18 @@ def test_evaluation_seeds_and_bad_input_are_refused_with_exit_2(tmp_path, capsys
 
 @pytest.mark.parametrize("tuned", sorted((ROOT / "docs" / "tuning").glob("*.toml")), ids=lambda p: p.stem)
 def test_every_tuned_observer_is_its_scenarios_default(tuned):
-    """The scenario overlays carry the observer that the tuning command wrote (docs/tuning/)."""
+    """The scenario files carry the observer that the tuning command wrote (docs/tuning/)."""
     text = tuned.read_text()
     plant = re.search(r"--plant (\S+)", text).group(1)
     scenario = re.search(r"--scenario (\S+)", text)
-    cfg = load_config("quick", plant=plant, flags={"scenario": scenario.group(1)} if scenario else {})
-    assert dataclasses.asdict(cfg.observer) == {
-        **tomllib.loads(text)["observer"],
-        "channels": tuple(tomllib.loads(text)["observer"]["channels"]),
+    entry = PLANTS.entry(plant)
+    name = scenario.group(1) if scenario else entry.default_scenario
+    observer = tomllib.loads(text)["observer"]
+    carried = tomllib.loads((entry.scenario_dir / f"{name}.toml").read_text())["observer"]
+    defaults = dataclasses.asdict(ObserverConfig())
+    assert {k: v for k, v in observer.items() if k not in carried} == {  # what the file leaves out is the default
+        k: list(v) if isinstance(v, tuple) else v for k, v in defaults.items() if k in observer and k not in carried
     }
+    assert carried == {k: v for k, v in observer.items() if k in carried}
+    cfg = load_config("quick", plant=plant, flags={"scenario": scenario.group(1)} if scenario else {})
+    assert dataclasses.asdict(cfg.observer) == {**observer, "channels": tuple(observer["channels"])}

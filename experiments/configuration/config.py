@@ -59,8 +59,9 @@ class Config:
     Attributes:
         duration: simulated time of an episode (s).
         scenario: the plant's named scenario applied beneath the user's keys ("" or absent: the
-            plant's default; ``mjx-vehicle list`` shows each plant's); the resolved config records
-            the one applied.
+            plant's default; ``mjx-vehicle list`` shows each plant's), or a scenario file
+            (``FILE.toml``, relative to the working directory); the resolved config records the one
+            applied (a file: its path as given).
         seed: seeds the controller's noise and the plant.
         threads: torch intra-op threads per process (1 is fastest for K ≤ 10⁴ here).
     """
@@ -262,18 +263,19 @@ def load_config(
 def plant_scenario(data: dict) -> tuple[str, dict]:
     """The chosen plant's scenario named by ``data["scenario"]`` (or its default): its name and
     config overlay, applied beneath the user's settings so that ``run --plant NAME`` with no other
-    flags gets it; ("", {}) for an unknown plant (the build then reports it)."""
+    flags gets it; ("", {}) for an unknown plant (the build then reports it).
+
+    A name that ends in ``.toml`` is a scenario file (relative to the working directory), recorded
+    as the path given; a file for another plant, a missing or a malformed one is a UsageError."""
     plant = data.get("plant", {})
     name = plant.get("name", PlantConfig.name) if isinstance(plant, dict) else None
     scenario = data.get("scenario", "")
     if not isinstance(scenario, str):
-        raise UsageError(f"config key scenario must be a name (str), got {_describe(scenario)}")
+        raise UsageError(f"config key scenario must be a name or a FILE.toml (str), got {_describe(scenario)}")
     if not (isinstance(name, str) and name in PLANTS):
         return "", {}
-    chosen, overlay = PLANTS.entry(name).scenario(scenario)
-    if "scenario" in overlay:
-        raise ValueError(f"plant {name}: a scenario's overlay cannot name a scenario")
-    return chosen, overlay
+    chosen = PLANTS.entry(name).scenario(scenario)
+    return chosen.name, chosen.overlay
 
 
 def to_dict(cfg) -> dict:

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from controllers.transitions import TRAINING_SEEDS
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.plants import PLANTS
+from mjx_vehicle.scenario import is_scenario_file
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,8 @@ class StudyConfig:
       friction or a speed the models were not trained on), every controller, ``other_seeds``
       (skipped when the plant is not in ``plants``).
 
-    ``scenarios``: the plants' named scenarios to run (``mjx-vehicle list``); each plant that has
+    ``scenarios``: the plants' named scenarios to run (``mjx-vehicle list``; not scenario files,
+    whose paths cannot name a plant in the tables and file names); each plant that has
     any of them runs once per scenario, as the plant ``PLANT@SCENARIO`` of the tables and file
     names; a plant with none of them (the kinematic plant), and every plant when the list is empty,
     runs once in its default scenario, under its own name.
@@ -114,6 +116,12 @@ class StudyConfig:
             plant, sep, setting = spec.partition(":")
             if not sep or not plant or "=" not in setting:
                 raise UsageError(f"study.variants entries are 'PLANT:section.key=value', got {spec!r}")
+        files = [s for s in self.scenarios if is_scenario_file(s)]
+        if files:  # a path cannot name a plant in the study's tables and file names (PLANT@SCENARIO)
+            raise UsageError(
+                f"study.scenarios are the plants' scenario names (mjx-vehicle list), not files, got {files[0]!r}; "
+                "run a scenario file with `mjx-vehicle run --scenario FILE.toml`"
+            )
         if any(SCENARIO_SEP in p for p in self.plants):
             raise UsageError(
                 f"study.plants are plant names; pick scenarios with study.scenarios, got {list(self.plants)}"

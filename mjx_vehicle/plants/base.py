@@ -5,13 +5,16 @@ A plant is a :class:`Plant` subclass built as ``cls(params, disturbance, options
 with its options dataclass (``@PLANTS.register(name, doc, options=...)`` in its own module). Its
 options are the keys of ``[plant]`` beside ``name``; an unknown key is an error naming the plant.
 The built-in plants are the modules of this package (found by scan); other packages add theirs
-through the entry-point group ``mjx_vehicle.plants``.
+through the entry-point group ``mjx_vehicle.plants``. A plant's named scenarios are TOML files in a
+folder (:mod:`mjx_vehicle.scenario`; the built-in plants': :data:`SCENARIO_DIR`/PLANT/), registered
+with it as ``scenario_dir``.
 """
 
 from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -79,6 +82,9 @@ class Plant(abc.ABC):
             return cls.simulator is not Plant.simulator
         raise ValueError(f"unknown plant requirement {requirement!r}")
 
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+"""The built-in plants' scenario folders, one per plant (``kinematic/``, ``mujoco-car/``)."""
 
 PLANTS: Registry[type[Plant]] = Registry("plant", group="mjx_vehicle.plants", scan="mjx_vehicle.plants")
 

@@ -11,7 +11,7 @@ from mjx_vehicle.conventions import SPEED, STEER, VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.integrators import rk4_step
-from mjx_vehicle.plants.base import PLANTS, Plant
+from mjx_vehicle.plants.base import PLANTS, SCENARIO_DIR, Plant
 
 
 @dataclass(frozen=True)
@@ -31,33 +31,11 @@ class KinematicOptions:
             raise UsageError(f"plant.drag must be ≥ 0 and plant.steer_gain > 0, got {self.drag}, {self.steer_gain}")
 
 
-STEER_GAIN, DRAG = 0.6, 0.05
-HELD_06 = {"alpha": 0.6, "channels": ["x", "y", "yaw"], "beta": 0.05}
-SCENARIOS = {
-    "paper": {"observer": HELD_06},
-    "steer": {"plant": {"steer_gain": STEER_GAIN}, "disturbance": {"enabled": False}, "observer": HELD_06},
-    "steer-clock": {
-        "plant": {"steer_gain": STEER_GAIN},
-        "observer": {"alpha": 0.15, "channels": ["x", "y", "yaw", "speed", "steer"], "beta": 0.05},
-    },
-    "drag": {"plant": {"drag": DRAG}, "disturbance": {"enabled": False}},
-    "drag-clock": {"plant": {"drag": DRAG}},
-}
-"""The kinematic plant's scenarios: ``paper`` (the default: the paper's plant, δ(t) its only
-mismatch) and the plant's own knobs, without δ(t) and with it — a steering gain of 0.6 (the car
-turns at 0.6× the bicycle's yaw rate for a steering angle: a mismatch of the state and the
-control) and a quadratic drag of 0.05/m (0.8 m/s² at 4 m/s). The cheap side of the map of where
-learning pays (docs/results.md). Each tuned scenario carries its observer as
-``mjx-vehicle tune-observer`` chose it on tuning seeds (docs/tuning/, the command in
-each file; a test keeps the two equal): α and channels of the held observer (``dob-mppi``), β of
-the extrapolating one (``dob-ab-mppi``). ``drag`` and ``drag-clock`` were not tuned: the defaults."""
-
-
 @PLANTS.register(
     "kinematic",
     "kinematic bicycle + δ(t) added to ẋ, RK4 at dt (the paper's setting)",
     options=KinematicOptions,
-    scenarios=SCENARIOS,
+    scenario_dir=SCENARIO_DIR / "kinematic",
     default_scenario="paper",
 )
 class KinematicPlant(Plant):

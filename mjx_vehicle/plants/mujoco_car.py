@@ -28,7 +28,7 @@ import numpy as np
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.plants.base import PLANTS, Plant
+from mjx_vehicle.plants.base import PLANTS, SCENARIO_DIR, Plant
 from mjx_vehicle.plants.car_contact import TyreModel
 from mjx_vehicle.plants.car_drive import DRIVETRAINS, Drivetrain, SteeringActuator, torque_drive
 from mjx_vehicle.plants.car_geometry import inspect_car
@@ -39,61 +39,6 @@ from mjx_vehicle.tyres import TyreParams
 
 TYRES = ("contact", "magic-formula")
 DRIVES = ("differential", "locked")
-
-CLOCK = {
-    "disturbance": {"mode": "road", "amplitude": [0.8, 0.8, 0.24]},
-    "path": {"speed_scale": 1.6},
-    "plant": {"friction": 0.5},
-    "vehicle": {"delta_max": 0.55},
-    "observer": {"alpha": 0.15, "channels": ["x", "y", "yaw", "speed", "steer"], "beta": 0.2},
-}
-"""``clock``: the MuJoCo study's first scenario (README, "The MuJoCo car"): the paper's δ(t) as a moving road
-at 0.8× its amplitude (A_θ/A_xy kept at 0.3), the paths driven 1.6× faster, a wet road (μ scale 0.5)
-and the controller's steering bound at the car's own lock (0.55 rad bicycle-equivalent for
-models/xml/car.xml's ±0.65 rad wheels). Chosen by the sweep in docs/results.md so that nominal MPPI's
-per-axis RMSE sits in the paper's 0.3–0.7 m on every path with no failure over 5 seeds, and part of
-the mismatch is the car's own (``mjx-vehicle mismatch``)."""
-
-CAR_ITSELF = {
-    "terrain": "hills",
-    "terrain_height": 1.0,
-    "terrain_wavelength": 60.0,
-    "suspension": 1.5,
-    "drivetrain": "torque",
-    "power": 60_000.0,
-    "rolling_resistance": 0.012,
-    "drag_area": 0.65,
-    "steer_rate": 1.2,
-    "steer_lag": 0.05,
-}
-"""What makes the car a road car (docs/scenario.md, "The car's own mismatch"): 1 m hills 60 m
-apart (grades and cross-slopes to 10.5%) on a 1.5 Hz suspension, a 60 kW engine driving the rear
-wheels through their torque, rolling resistance and drag, and an electric power steering that
-turns the road wheels at most 1.2 rad/s with a 50 ms lag."""
-
-CAR = {
-    "disturbance": {"enabled": False},
-    "path": {"speed_scale": 1.3},
-    "plant": {**CLOCK["plant"], **CAR_ITSELF},
-    "vehicle": CLOCK["vehicle"],
-    "observer": {"alpha": 0.15, "channels": ["x", "y", "yaw", "speed", "steer"], "beta": 0.05},
-}
-"""``car``: δ(t) off, the road car of :data:`CAR_ITSELF` on the ``clock`` scenario's wet road, the
-paths 1.3× faster. Chosen by the sweep in docs/scenario.md ("The car's own mismatch")."""
-
-BOTH = {
-    **CAR,
-    "disturbance": {**CLOCK["disturbance"], "amplitude": [0.5, 0.5, 0.15]},
-    "observer": {"alpha": 0.15, "channels": ["x", "y", "yaw"], "beta": 0.2},
-}
-"""``both``: the ``car`` car on a moving road: δ(t) at 0.5× the paper's amplitude.
-
-Each scenario carries its observer as ``mjx-vehicle tune-observer`` chose it on tuning
-seeds (docs/tuning/mujoco-car-SCENARIO.toml, the command in each file; a test keeps the two equal):
-α and channels of the held observer (``dob-mppi``), β of the extrapolating one (``dob-ab-mppi``)."""
-
-SCENARIOS = {"clock": CLOCK, "car": CAR, "both": BOTH}
-
 
 GROUND = TerrainSpec()  # the terrain keys' defaults
 
@@ -203,7 +148,7 @@ class MujocoCarOptions:
     "MuJoCo multibody car (models/xml/car.xml or --plant-xml): Magic Formula or contact tyres, δ(t) as "
     "a moving road or a chassis wrench",
     options=MujocoCarOptions,
-    scenarios=SCENARIOS,
+    scenario_dir=SCENARIO_DIR / "mujoco-car",
     default_scenario="clock",
 )
 class MujocoCarPlant(Plant):
