@@ -12,8 +12,8 @@ import torch
 
 from controllers.residuals import Residual
 from controllers.residuals.base import body_to_world
-from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
-from mjx_vehicle.conventions import SPEED, STEER, VehicleParams
+from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer, erred_bicycle_derivative
+from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.integrators import rk4_step
 
@@ -102,15 +102,7 @@ class OracleModel(PredictiveModel):
 
     def _oracle(self, x, u, t):
         drift = torch.as_tensor(self.disturbance.drift(t), dtype=x.dtype, device=x.device)
-        if self.steer_gain != 1.0:  # the wheels turn by steer_gain·δ
-            x = torch.cat((x[..., :STEER], self.steer_gain * x[..., STEER:]), -1)
-        dx = bicycle_derivative(x, u, self._wheelbase) + drift
-        if self.drag:
-            speed = x[..., SPEED]
-            dx = torch.cat(
-                (dx[..., :SPEED], (dx[..., SPEED] - self.drag * speed * speed.abs())[..., None], dx[..., STEER:]), -1
-            )
-        return dx
+        return erred_bicycle_derivative(x, u, self._wheelbase, drift, self.steer_gain, self.drag)
 
 
 class DiscreteResidualModel(PredictiveModel):

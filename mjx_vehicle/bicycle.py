@@ -38,6 +38,32 @@ def bicycle_derivative(x, u, wheelbase: float):
     )
 
 
+def erred_bicycle_derivative(x, u, wheelbase: float, drift, steer_gain: float = 1.0, drag: float = 0.0):
+    """The kinematic plant's ẋ: f_nom with its own errors, plus a drift —
+    ẋ = f_nom(x with δ → steer_gain·δ, u) + drift, then v̇ −= drag·v·|v|
+    (the wheels turn by steer_gain·δ, θ̇ = v tan(steer_gain·δ)/L; quadratic drag in 1/m). The plant
+    (numpy) and the oracle model (torch) both step it, so the oracle is the plant.
+
+    Args:
+        x: state ``[..., 5]`` (m, m, rad, m/s, rad); numpy array or torch tensor.
+        u: control ``[..., 2]`` (m/s², rad/s), same type as ``x``.
+        wheelbase: L (m).
+        drift: added to ẋ before the drag, ``[5]`` or broadcastable, same type as ``x``.
+        steer_gain, drag: the errors (1 and 0: none; then those terms are skipped, not computed).
+
+    Returns:
+        ẋ ``[..., 5]`` of the same type as ``x`` (a new array).
+    """
+    lib = torch if isinstance(x, torch.Tensor) else np
+    if steer_gain != 1.0:
+        x = lib.concatenate((x[..., :STEER], steer_gain * x[..., STEER:]), -1)
+    dx = bicycle_derivative(x, u, wheelbase) + drift
+    if drag:
+        speed = x[..., SPEED]
+        dx[..., SPEED] -= drag * speed * abs(speed)
+    return dx
+
+
 def clamp_steer(x, delta_max: float):
     """Return ``x`` with δ clamped to [−δ_max, δ_max] (the steering stop). Does not modify ``x``."""
     if isinstance(x, torch.Tensor):

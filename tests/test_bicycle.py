@@ -7,8 +7,8 @@ import pytest
 import torch
 from torchdiffeq import odeint
 
-from mjx_vehicle.bicycle import bicycle_derivative, bicycle_step
-from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.bicycle import bicycle_derivative, bicycle_step, erred_bicycle_derivative
+from mjx_vehicle.conventions import SPEED, STEER, VehicleParams
 from mjx_vehicle.integrators import rk4_step
 
 P = VehicleParams()
@@ -96,3 +96,49 @@ def test_step_clamps_controls_and_steering():
     xs = roll([0.0, 0.0, 0.0, 1.0, 1.5], [10.0, 10.0], 20)
     assert np.all(np.abs(xs[:, 4]) <= P.delta_max + 1e-12)
     np.testing.assert_allclose(np.diff(xs[:, 3]), P.a_max * P.dt)  # |a| clamped to a_max
+
+
+def _before_plant(x, u, wheelbase, drift, steer_gain, drag):
+    """KinematicPlant.derivative as it was written before the shared formula (numpy, x [5])."""
+    if steer_gain != 1.0:
+        x = np.concatenate((x[:STEER], [steer_gain * x[STEER]]))
+    dx = bicycle_derivative(x, u, wheelbase) + drift
+    dx[SPEED] -= drag * x[SPEED] * abs(x[SPEED])
+    return dx
+
+
+def _before_oracle(x, u, wheelbase, drift, steer_gain, drag):
+    """OracleModel._oracle as it was written before the shared formula (torch, x [B, 5])."""
+    if steer_gain != 1.0:
+        x = torch.cat((x[..., :STEER], steer_gain * x[..., STEER:]), -1)
+    dx = bicycle_derivative(x, u, wheelbase) + drift
+    if drag:
+        speed = x[..., SPEED]
+        dx = torch.cat((dx[..., :SPEED], (dx[..., SPEED] - drag * speed * speed.abs())[..., None], dx[..., STEER:]), -1)
+    return dx
+
+
+def _bits(a):
+    """The array's bits, so that −0.0 and 0.0 differ."""
+    a = a if isinstance(a, np.ndarray) else a.numpy()
+    return a.view(np.int64 if a.dtype == np.float64 else np.int32)
+
+
+@pytest.mark.parametrize(("steer_gain", "drag"), [(1.0, 0.0), (0.6, 0.0), (1.0, 0.05), (0.6, 0.05), (1.7, 0.3)])
+def test_the_erred_bicycle_is_bit_for_bit_what_the_plant_and_the_oracle_computed(steer_gain, drag):
+    """One formula for the kinematic plant's steering gain and drag (numpy) and the oracle's (torch):
+    the same bits as the two expressions it replaced, on speeds of both signs, zeros and −0.0."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(0.0, 3.0, (64, 5))
+    x[:8, SPEED], x[8:16, STEER] = [0.0, -0.0, 1e-300, -1e-300, 5.0, -5.0, 40.0, -40.0], 0.0
+    u = rng.normal(0.0, 1.0, (64, 2))
+    u[:4, 0] = -0.0
+    for drift in (np.zeros(5), np.r_[rng.normal(0.0, 0.5, 3), 0.0, 0.0]):  # δ(t)'s shape: nothing on v̇, δ̇
+        for i in range(len(x)):  # the plant steps one state [5]
+            ours = erred_bicycle_derivative(x[i], u[i], P.wheelbase, drift, steer_gain, drag)
+            assert np.array_equal(_bits(ours), _bits(_before_plant(x[i], u[i], P.wheelbase, drift, steer_gain, drag)))
+        for dtype in (torch.float64, torch.float32):  # the oracle steps a batch [B, 5]
+            xt, ut, dt = (torch.as_tensor(a, dtype=dtype) for a in (x, u, drift))
+            ours = erred_bicycle_derivative(xt, ut, P.wheelbase, dt, steer_gain, drag)
+            before = _before_oracle(xt, ut, P.wheelbase, dt, steer_gain, drag)
+            assert ours.dtype == dtype and torch.equal(ours, before) and np.array_equal(_bits(ours), _bits(before))

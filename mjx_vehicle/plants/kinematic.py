@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
-from mjx_vehicle.conventions import SPEED, STEER, VehicleParams
+from mjx_vehicle.bicycle import clamp_steer, erred_bicycle_derivative
+from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.integrators import rk4_step
@@ -69,11 +69,8 @@ class KinematicPlant(Plant):
         return self._time
 
     def derivative(self, x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
-        if self.steer_gain != 1.0:
-            x = np.concatenate((x[:STEER], [self.steer_gain * x[STEER]]))
-        dx = bicycle_derivative(x, u, self.params.wheelbase) + self.disturbance.drift(t)
-        dx[SPEED] -= self.drag * x[SPEED] * abs(x[SPEED])
-        return dx
+        drift = self.disturbance.drift(t)
+        return erred_bicycle_derivative(x, u, self.params.wheelbase, drift, self.steer_gain, self.drag)
 
     def reset(self, seed: int, state: np.ndarray) -> np.ndarray:
         """The plant is deterministic; ``seed`` is accepted for the shared protocol."""
