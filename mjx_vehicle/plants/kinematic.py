@@ -6,12 +6,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
-from mjx_vehicle.conventions import SPEED, STEER, VehicleParams
+from mjx_vehicle.bicycle import clamp_steer, erred_bicycle_derivative
+from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.integrators import rk4_step
-from mjx_vehicle.plants.base import PLANTS, Plant
+from mjx_vehicle.plants.base import PLANTS, SCENARIO_DIR, Plant
 
 
 @dataclass(frozen=True)
@@ -31,33 +31,11 @@ class KinematicOptions:
             raise UsageError(f"plant.drag must be ≥ 0 and plant.steer_gain > 0, got {self.drag}, {self.steer_gain}")
 
 
-STEER_GAIN, DRAG = 0.6, 0.05
-HELD_06 = {"alpha": 0.6, "channels": ["x", "y", "yaw"], "beta": 0.05}
-SCENARIOS = {
-    "paper": {"observer": HELD_06},
-    "steer": {"plant": {"steer_gain": STEER_GAIN}, "disturbance": {"enabled": False}, "observer": HELD_06},
-    "steer-clock": {
-        "plant": {"steer_gain": STEER_GAIN},
-        "observer": {"alpha": 0.15, "channels": ["x", "y", "yaw", "speed", "steer"], "beta": 0.05},
-    },
-    "drag": {"plant": {"drag": DRAG}, "disturbance": {"enabled": False}},
-    "drag-clock": {"plant": {"drag": DRAG}},
-}
-"""The kinematic plant's scenarios: ``paper`` (the default: the paper's plant, δ(t) its only
-mismatch) and the plant's own knobs, without δ(t) and with it — a steering gain of 0.6 (the car
-turns at 0.6× the bicycle's yaw rate for a steering angle: a mismatch of the state and the
-control) and a quadratic drag of 0.05/m (0.8 m/s² at 4 m/s). The cheap side of the map of where
-learning pays (docs/results.md). Each tuned scenario carries its observer as
-``mjx-vehicle tune-observer`` chose it on tuning seeds (docs/tuning/, the command in
-each file; a test keeps the two equal): α and channels of the held observer (``dob-mppi``), β of
-the extrapolating one (``dob-ab-mppi``). ``drag`` and ``drag-clock`` were not tuned: the defaults."""
-
-
 @PLANTS.register(
     "kinematic",
     "kinematic bicycle + δ(t) added to ẋ, RK4 at dt (the paper's setting)",
     options=KinematicOptions,
-    scenarios=SCENARIOS,
+    scenario_dir=SCENARIO_DIR / "kinematic",
     default_scenario="paper",
 )
 class KinematicPlant(Plant):
@@ -91,11 +69,8 @@ class KinematicPlant(Plant):
         return self._time
 
     def derivative(self, x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
-        if self.steer_gain != 1.0:
-            x = np.concatenate((x[:STEER], [self.steer_gain * x[STEER]]))
-        dx = bicycle_derivative(x, u, self.params.wheelbase) + self.disturbance.drift(t)
-        dx[SPEED] -= self.drag * x[SPEED] * abs(x[SPEED])
-        return dx
+        drift = self.disturbance.drift(t)
+        return erred_bicycle_derivative(x, u, self.params.wheelbase, drift, self.steer_gain, self.drag)
 
     def reset(self, seed: int, state: np.ndarray) -> np.ndarray:
         """The plant is deterministic; ``seed`` is accepted for the shared protocol."""
