@@ -18,12 +18,12 @@ from scipy.signal import savgol_filter
 from controllers.cost import TrackingCost
 from controllers.models import PredictiveModel
 from controllers.plans import INTERPOLATIONS, SplinePlan
+from controllers.updates import UPDATES
 from mjx_vehicle.conventions import CONTROL_DIM, VehicleParams
 from mjx_vehicle.episode import Controller, StepInfo
 from mjx_vehicle.errors import UsageError
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
-UPDATES = ("mppi", "predictive")
 
 
 @dataclass(frozen=True)
@@ -146,6 +146,7 @@ class MPPI(Controller):
             if config.smoothing_window and self.spline is None
             else None
         )
+        self.update_rule = UPDATES[config.update](self.lam, self.sigma_inv)
         self.generator = torch.Generator(device=self.device)
         self.model.to(device=self.device, dtype=self.dtype)
         self.last_info = StepInfo()
@@ -204,14 +205,7 @@ class MPPI(Controller):
         for k, x in enumerate(self.model.rollout(x0.expand(self.K, -1), self._controls(v), t)):
             total += self.cost.running(x, ref[k])
         total += self.cost.terminal(x, ref[-1])
-        if self.config.update == "mppi":  # predictive sampling ranks the rollouts by their cost alone
-            total += self.lam * torch.einsum("hkc,hc->k", eps, U * self.sigma_inv)  # λ Σ_t U_tᵀ Σ⁻¹ ε_t
-        shifted = total - total.min()  # ρ = min_k S (Eq. 7)
-        w = torch.softmax(-shifted / self.lam, dim=0)  # Eqs. 7–8
-        if self.config.update == "predictive":
-            U = v[:, int(torch.argmin(total))]
-        else:
-            U = U + torch.einsum("k,hkc->hc", w, eps)  # Eq. 9
+        U, w = self.update_rule.update(U, v, eps, total)
         if self.smoother is not None:
             U = torch.clamp(self.smoother @ U, self.u_min, self.u_max)
         self.knots, self.U = U, self._controls(U)

@@ -132,3 +132,47 @@ def test_warm_start_shifts_the_sequence():
 def test_bad_hyper_parameters_are_refused(kwargs, key):
     with pytest.raises(UsageError, match=f"mppi.{key}"):
         MPPIConfig(**kwargs)
+
+
+PINNED_PLANS = {  # recorded from the string-branch update of commit 79ffa7f, before the rules were classes
+    ("mppi", 0): ([0.4261038765392763, 0.3832177913815068, 1.1854672720489254, -0.07797418833756162], 4.4265469203274),
+    ("mppi", 3): ([0.6800910993543836, -0.6618882607240859, 1.1145736464334375, 1.999999966771599], 9.568702840531405),
+    ("predictive", 0): (
+        [0.42615247022106423, 0.38341815115056865, 1.1852374124113574, -0.07543088254946936],
+        4.4354308818835095,
+    ),
+    ("predictive", 3): ([0.6964937717707361, -0.6757618977467097, 1.1136705402592257, 2.0], 9.644566227420022),
+}
+
+
+@pytest.mark.parametrize(("update", "knots"), sorted(PINNED_PLANS))
+def test_each_update_rule_gives_the_plan_it_gave_before_it_was_a_class(update, knots):
+    """Two acts (two annealed iterations each, per-step and spline plans) reproduce the controls and
+    the plan that the string-branch update gave: the refactor into rule classes changed no number."""
+    cfg = MPPIConfig(
+        num_samples=32,
+        horizon=6,
+        smoothing_window=0 if knots else 3,
+        smoothing_order=1,
+        dtype="float64",
+        update=update,
+        knots=knots,
+        keep_plan=bool(knots),
+        iterations=2,
+        anneal=0.5,
+    )
+    P = VehicleParams()
+    ctrl = MPPI(PredictiveModel(P), TrackingCost(CostWeights()), cfg, P, seed=3)
+    path, x = PATHS.get("ellipse")(), np.array([0.3, -0.2, 0.1, 2.0, 0.0])
+    controls = np.concatenate([ctrl.act(x, 0.0, path), ctrl.act(x + 0.05, 0.05, path)])
+    expected, plan_sum = PINNED_PLANS[(update, knots)]
+    np.testing.assert_allclose(controls, expected, rtol=1e-12, atol=1e-14)
+    assert ctrl.U.sum().item() == pytest.approx(plan_sum, rel=1e-12)
+
+
+def test_update_rules_are_registered_by_name_and_an_unknown_one_is_refused():
+    from controllers.updates import UPDATES, PredictiveSampling, WeightedAverage
+
+    assert UPDATES == {"mppi": WeightedAverage, "predictive": PredictiveSampling}
+    with pytest.raises(UsageError, match=r"^mppi.update must be one of mppi, predictive, got 'nope'$"):
+        MPPIConfig(update="nope")
