@@ -10,8 +10,8 @@ time). MPPI's sampling, weighting and smoothing are unchanged; only the model is
 from __future__ import annotations
 
 import dataclasses
+import typing
 from collections.abc import Iterator
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -52,36 +52,22 @@ class SimulatorModel(PredictiveModel):
         return self._run(u[None])[0]
 
 
-PLANNER_KEYS = ("knots", "interpolation", "keep_plan", "update", "iterations", "anneal")
-"""The keys of :class:`PhysicsMPPIOptions` that replace the ``[mppi]`` ones of the same name."""
+PLANNER_DEFAULTS = {
+    "knots": 0,
+    "interpolation": "cubic",
+    "keep_plan": False,
+    "update": "mppi",
+    "iterations": 2,
+    "anneal": 0.5,
+}
+"""The ``[mppi]`` keys that :class:`PhysicsMPPIOptions` replaces for this controller, with its
+defaults (two annealed iterations: a physics rollout is dear, so each sample should count); their
+types and checks are :class:`~controllers.mppi.MPPIConfig`'s own."""
+PLANNER_KEYS = tuple(PLANNER_DEFAULTS)
 
 
-@dataclass(frozen=True)
-class PhysicsMPPIOptions:
-    """``[controller]`` keys of ``mujoco-mppi``: MJPC's planner on the plant's own physics.
-
-    Attributes:
-        samples: K, the physics rollouts per optimisation (instead of ``mppi.num_samples``: each
-            costs H × substeps physics steps).
-        threads: threads that step them (0: all CPUs).
-        knots, interpolation, keep_plan, update, iterations, anneal: the plan's parameterisation
-            and update, as the ``[mppi]`` keys of these names (:class:`controllers.mppi.MPPIConfig`),
-            which they replace for this controller.
-        timestep: the planning copies' physics step (s; 0: the plant's own). It must divide the
-            control period; a coarser one is cheaper per rollout and less exact.
-        horizon: the planner's H in control periods (0: ``mppi.horizon``).
-    """
-
-    samples: int = 256
-    threads: int = 0
-    knots: int = 0
-    interpolation: str = "cubic"
-    keep_plan: bool = False
-    update: str = "mppi"
-    iterations: int = 2
-    anneal: float = 0.5
-    timestep: float = 0.025
-    horizon: int = 0
+class _PhysicsMPPIChecks:
+    """The checks and the :meth:`mppi` of :class:`PhysicsMPPIOptions` (whose fields are built below)."""
 
     def __post_init__(self):
         if self.samples < 2 or self.threads < 0:
@@ -103,4 +89,44 @@ class PhysicsMPPIOptions:
                 **{key: getattr(self, key) for key in PLANNER_KEYS},
             )
         except UsageError as e:  # the same checks, named as this controller's keys
-            raise UsageError(str(e).replace("mppi.", "controller.")) from None
+            raise UsageError(
+                str(e).replace("mppi.num_samples", "controller.samples").replace("mppi.", "controller.")
+            ) from None
+
+
+def _planner_fields() -> list[tuple[str, type, dataclasses.Field]]:
+    """The plan keys as :class:`~controllers.mppi.MPPIConfig` declares them (name and type), with
+    this controller's defaults."""
+    hints = typing.get_type_hints(MPPIConfig)
+    return [(key, hints[key], dataclasses.field(default=default)) for key, default in PLANNER_DEFAULTS.items()]
+
+
+PhysicsMPPIOptions = dataclasses.make_dataclass(
+    "PhysicsMPPIOptions",
+    [
+        ("samples", int, dataclasses.field(default=256)),
+        ("threads", int, dataclasses.field(default=0)),
+        *_planner_fields(),
+        ("timestep", float, dataclasses.field(default=0.025)),
+        ("horizon", int, dataclasses.field(default=0)),
+    ],
+    bases=(_PhysicsMPPIChecks,),
+    frozen=True,
+    namespace={
+        "__module__": __name__,
+        "__doc__": """``[controller]`` keys of ``mujoco-mppi``: MJPC's planner on the plant's own physics.
+
+    Attributes:
+        samples: K, the physics rollouts per optimisation (instead of ``mppi.num_samples``: each
+            costs H × substeps physics steps).
+        threads: threads that step them (0: all CPUs).
+        knots, interpolation, keep_plan, update, iterations, anneal: the plan's parameterisation
+            and update, as the ``[mppi]`` keys of these names (:class:`controllers.mppi.MPPIConfig`,
+            which declares them), which they replace for this controller (defaults
+            :data:`PLANNER_DEFAULTS`).
+        timestep: the planning copies' physics step (s; 0: the plant's own). It must divide the
+            control period; a coarser one is cheaper per rollout and less exact.
+        horizon: the planner's H in control periods (0: ``mppi.horizon``).
+    """,
+    },
+)

@@ -144,3 +144,25 @@ def test_the_physics_planner_names_its_own_keys():
         PhysicsMPPIOptions(knots=H + 1).mppi(base)
     with pytest.raises(UsageError, match="controller.timestep"):
         PhysicsMPPIOptions(timestep=-0.01)
+
+
+def test_the_physics_planner_declares_no_plan_key_of_its_own():
+    """The six plan keys of ``mujoco-mppi`` are MPPIConfig's (names and types, in the order
+    ``mjx-vehicle list`` shows), with this controller's defaults as before."""
+    import dataclasses
+    import typing
+
+    fields = {f.name: f for f in dataclasses.fields(PhysicsMPPIOptions)}
+    assert list(fields) == [
+        "samples", "threads", "knots", "interpolation", "keep_plan", "update", "iterations", "anneal", "timestep",
+        "horizon",
+    ]  # fmt: skip
+    mppi, physics = typing.get_type_hints(MPPIConfig), typing.get_type_hints(PhysicsMPPIOptions)
+    plan = ("knots", "interpolation", "keep_plan", "update", "iterations", "anneal")
+    assert all(physics[key] is mppi[key] for key in plan)
+    assert [fields[key].default for key in plan] == [0, "cubic", False, "mppi", 2, 0.5]
+    assert (PhysicsMPPIOptions().samples, PhysicsMPPIOptions().timestep, PhysicsMPPIOptions().horizon) == (
+        256,
+        0.025,
+        0,
+    )
