@@ -1,7 +1,7 @@
 """``mujoco-mppi``: MPPI whose rollouts run the plant's own physics — the MJPC / hydrax idea of
 sampling MPC on the simulator itself, and the ceiling on a physics plant.
 
-The controller never sees MuJoCo: the world hands it a simulator (``ControllerContext.simulator``,
+The controller never sees MuJoCo: the world hands it a simulator (``Task.simulator``,
 from ``Plant.simulator``) whose ``rollout(controls [H, K, 2]) -> states [H, K, 5]`` starts K copies
 from the plant's current full state (positions, velocities, servo set-points, tyre deflections,
 time). MPPI's sampling, weighting and smoothing are unchanged; only the model is.

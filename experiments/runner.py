@@ -10,9 +10,11 @@ from pathlib import Path as FilePath
 import torch
 
 from controllers.checkpoint import checkpoint_header
+from controllers.cost import TrackingCost
 from controllers.families.learned import residual_kind
-from controllers.registry import CONTROLLERS, ControllerContext
+from controllers.registry import CONTROLLERS
 from controllers.residuals import Residual
+from controllers.task import Settings, Task
 from experiments.configuration.config import Config, dumps
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import Controller, EpisodeLog, run_episode
@@ -35,7 +37,7 @@ class World:
 
 @dataclass
 class EpisodeParts(World):
-    """A :class:`World` and the controller that drives it (whose context saw the same realisation);
+    """A :class:`World` and the controller that drives it (whose task saw the same realisation);
     ``model_plant``: the plant a learned controller's checkpoint was trained on (None without one)."""
 
     controller: Controller
@@ -54,32 +56,32 @@ def build_world(cfg: Config) -> World:
     return World(build_path(cfg), disturbance, plant)
 
 
-def controller_context(
-    cfg: Config, world: World, seed: int | None = None, residual: Residual | None = None
-) -> ControllerContext:
-    """The context a controller factory gets: ``cfg``'s sections, what it may know of the world (the
-    disturbance realisation the plant applies, the plant's copies of itself) and, for ``train``, a
-    residual in memory."""
-    return ControllerContext(
-        vehicle=cfg.vehicle,
-        mppi=cfg.mppi,
-        cost=cfg.cost,
-        disturbance=world.disturbance,
-        seed=cfg.seed if seed is None else seed,
-        options=cfg.controller.options,
-        guard=cfg.guard,
-        observer=cfg.observer,
-        residual=residual,
-        simulator=world.plant.simulator,
-        bicycle_plant=world.plant.bicycle,
-        bicycle_errors=(getattr(world.plant, "steer_gain", 1.0), getattr(world.plant, "drag", 0.0)),
-    )
+def controller_task(cfg: Config, world: World) -> Task:
+    """The task a controller factory gets: ``cfg``'s cost and ``[mppi]``, and what it may know of the
+    world (the plant's facts, with the δ(t) realisation it applies, and the plant's copies of itself)."""
+    return Task(TrackingCost(cfg.cost), cfg.mppi, world.plant.facts(), world.plant.simulator)
+
+
+def controller_settings(cfg: Config, seed: int | None = None, residual: Residual | None = None) -> Settings:
+    """The controller's own settings from ``cfg`` (``seed`` in place of ``cfg.seed`` where given) and,
+    for ``train``, a residual in memory."""
+    seed = cfg.seed if seed is None else seed
+    return Settings(cfg.vehicle, seed, cfg.controller.options, cfg.guard, cfg.observer, residual)
+
+
+def build_controller(
+    name: str, cfg: Config, world: World, seed: int | None = None, residual: Residual | None = None
+) -> Controller:
+    """The registered controller ``name`` for ``cfg`` in ``world`` (:func:`controller_task`,
+    :func:`controller_settings`)."""
+    factory = CONTROLLERS.get(name)
+    return factory(controller_task(cfg, world), controller_settings(cfg, seed, residual))
 
 
 def build_parts(cfg: Config) -> EpisodeParts:
     """Everything one episode of ``cfg`` needs, built once (``run``, ``study`` and ``train`` share it)."""
     world = build_world(cfg)
-    controller = CONTROLLERS.get(cfg.controller.name)(controller_context(cfg, world))
+    controller = build_controller(cfg.controller.name, cfg, world)
     model_plant = None
     model = getattr(cfg.controller.options, "model", "") if residual_kind(cfg.controller.name) else ""
     if model:

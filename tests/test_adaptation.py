@@ -9,15 +9,14 @@ import pytest
 import torch
 
 from controllers.adaptation import AdaptiveModel, RLSHead, constant_basis
-from controllers.cost import CostWeights
 from controllers.families.learned import AdaptOptions, learned_adapt_mppi, learned_dob_mppi
 from controllers.guard import ObservedModel
 from controllers.models import PredictiveModel
 from controllers.mppi import MPPIConfig
 from controllers.observers import ObserverConfig
-from controllers.registry import CONTROLLERS, ControllerContext
 from controllers.residuals import make_residual
 from controllers.residuals.icode import ICODEOptions
+from controllers.task import Settings, Task
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
@@ -105,9 +104,11 @@ def test_forgetting_returns_the_unvisited_directions_to_the_prior():
     assert float(head.theta[1:].abs().max()) == 0 and float(head.theta[:, 1:].abs().max()) == 0
 
 
-def context(**kwargs) -> ControllerContext:
-    mppi = MPPIConfig(num_samples=128, horizon=12)
-    return ControllerContext(P, mppi, CostWeights(), Disturbance(), seed=0, **kwargs)
+TASK = Task(mppi=MPPIConfig(num_samples=128, horizon=12))
+
+
+def settings(**kwargs) -> Settings:
+    return Settings(P, **kwargs)
 
 
 def zero_icode():
@@ -123,10 +124,10 @@ def test_the_identity_ablation_acts_as_the_learned_observer():
     from mjx_vehicle.plants.kinematic import KinematicPlant
 
     path = PATHS.get("ellipse")()
-    ctx = context(residual=zero_icode())
+    own = settings(residual=zero_icode())
+    identity = dataclasses.replace(own, options=AdaptOptions(basis="identity"))
     runs = []
-    for controller in (learned_adapt_mppi(dataclasses.replace(ctx, options=AdaptOptions(basis="identity")), "icode"),
-                       learned_dob_mppi(ctx, "icode")):  # fmt: skip
+    for controller in (learned_adapt_mppi(TASK, identity, "icode"), learned_dob_mppi(TASK, own, "icode")):
         plant = KinematicPlant(P, Disturbance())
         state = plant.reset(0, path.initial_state(P.wheelbase))
         controller.reset()
@@ -147,7 +148,7 @@ def test_the_adapted_model_learns_a_steering_gain_the_bicycle_gets_wrong():
     model's one-step prediction error is well below the nominal bicycle's (physics, not a fit to
     one drift: the lost steering rate depends on the control, which the ICODE basis carries)."""
     from experiments.configuration.config import load_config
-    from experiments.runner import build_world, controller_context
+    from experiments.runner import build_controller, build_world
     from mjx_vehicle.episode import run_episode
 
     def episode(name: str):
@@ -159,7 +160,7 @@ def test_the_adapted_model_learns_a_steering_gain_the_bicycle_gets_wrong():
             ],
         )  # fmt: skip
         world = build_world(cfg)
-        controller = CONTROLLERS.get(name)(controller_context(cfg, world, residual=zero_icode()))
+        controller = build_controller(name, cfg, world, residual=zero_icode())
         return run_episode(world.plant, controller, world.path, 12.0, 0), world.path
 
     log, path = episode("icode-adapt-mppi")
@@ -183,10 +184,10 @@ def test_the_adaptation_keys_are_checked():
         AdaptOptions(forgetting=1.0)
     with pytest.raises(UsageError, match="controller.ridge"):
         AdaptOptions(ridge=0.0)
-    ctx = context(residual=zero_icode(), observer=ObserverConfig(alpha=1.0))
+    own = settings(residual=zero_icode(), observer=ObserverConfig(alpha=1.0))
     with pytest.raises(UsageError, match="forgetting factor"):
-        learned_adapt_mppi(ctx, "icode")
-    adapted = learned_adapt_mppi(dataclasses.replace(ctx, options=AdaptOptions(forgetting=0.9)), "icode")
+        learned_adapt_mppi(TASK, own, "icode")
+    adapted = learned_adapt_mppi(TASK, dataclasses.replace(own, options=AdaptOptions(forgetting=0.9)), "icode")
     assert adapted.learned.head.forgetting == 0.9 and adapted.learned.head.ridge == 0.1
 
 

@@ -16,7 +16,7 @@ from controllers.families.learned import residual_kind
 from controllers.registry import CONTROLLERS
 from controllers.residuals import make_residual
 from experiments.configuration.config import load_config
-from experiments.runner import build_world, controller_context
+from experiments.runner import build_controller, build_world
 from experiments.study.plan import applies
 from mjx_vehicle.episode import Controller, StepInfo
 
@@ -41,7 +41,7 @@ def build(controller: str, plant: str, seed: int):
     residual = make_residual(kind, cfg.residual.switch(kind).options) if kind else None
     if residual is not None:
         residual.eval()  # untrained weights: the contract does not ask for a good model
-    return world, CONTROLLERS.get(controller)(controller_context(cfg, world, residual=residual))
+    return world, build_controller(controller, cfg, world, residual=residual)
 
 
 def drive(world, controller: Controller, record: bool = False) -> tuple[np.ndarray, list[StepInfo]]:

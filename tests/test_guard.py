@@ -12,12 +12,11 @@ import math
 import numpy as np
 import torch
 
-from controllers.cost import CostWeights
 from controllers.families.learned import learned_dob_mppi, learned_mppi
 from controllers.families.observer import dob_mppi
 from controllers.guard import GuardConfig
 from controllers.mppi import MPPIConfig
-from controllers.registry import ControllerContext
+from controllers.task import Settings, Task
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import run_episode
@@ -54,8 +53,9 @@ def episode(disturbance: Disturbance, factory, residual, duration: float, guard:
     path = PATHS.get("ellipse")()
     plant = KinematicPlant(P, disturbance)
     guard = guard or GuardConfig()
-    ctx = ControllerContext(P, MPPI_SMALL, CostWeights(), disturbance, seed=0, guard=guard, residual=residual)
-    log = run_episode(plant, factory(ctx, "icode") if residual is not None else factory(ctx), path, duration, 0)
+    task, settings = Task(mppi=MPPI_SMALL), Settings(P, guard=guard, residual=residual)
+    controller = factory(task, settings, "icode") if residual is not None else factory(task, settings)
+    log = run_episode(plant, controller, path, duration, 0)
     return log, episode_metrics(log, path)
 
 
@@ -114,8 +114,7 @@ def test_the_guard_scores_both_models_on_the_state_they_predicted():
     """One step of bookkeeping: after a step the guard has scored the learned and the nominal
     model on the state reached, with its weights, as the docstring states."""
     truth = drift_along_x(0.5, 0.0)
-    ctx = ControllerContext(P, MPPI_SMALL, CostWeights(), truth, seed=0, residual=constant_icode((1.0, 0, 0, 0, 0)))
-    controller = learned_mppi(ctx, "icode")
+    controller = learned_mppi(Task(mppi=MPPI_SMALL), Settings(P, residual=constant_icode((1.0, 0, 0, 0, 0))), "icode")
     path, plant = PATHS.get("ellipse")(), KinematicPlant(P, truth)
     state = plant.reset(0, path.initial_state(P.wheelbase))
     controller.reset()

@@ -10,13 +10,12 @@ import pytest
 import torch
 
 from controllers.checkpoint import load_checkpoint, save_checkpoint
-from controllers.cost import CostWeights
 from controllers.families.learned import learned_dob_mppi, learned_mppi
 from controllers.guard import GuardConfig
 from controllers.models import PredictiveModel, learned_model
 from controllers.mppi import MPPIConfig
-from controllers.registry import ControllerContext
 from controllers.residuals import ICODE, RESIDUALS, ICODEOptions, ResidualOptions, make_residual
+from controllers.task import Settings, Task
 from controllers.trainer import RANDOM, TASK, Trainer, TrainingConfig, Transitions, window_starts
 from controllers.transitions import HELD_OUT
 from experiments.configuration.config import load_config
@@ -37,9 +36,9 @@ P = VehicleParams()
 SMALL_MPPI = MPPIConfig(num_samples=128, horizon=10)
 
 
-def guarded(ctx, kind, residual):
+def guarded(task, settings, kind, residual):
     """The learned controller of ``kind`` around a residual in memory."""
-    return learned_mppi(dataclasses.replace(ctx, residual=residual), kind)
+    return learned_mppi(task, dataclasses.replace(settings, residual=residual), kind)
 
 
 def test_icode_is_exactly_affine_in_u():
@@ -187,8 +186,7 @@ def test_the_task_weight_pulls_the_fit_towards_d_task():
 
 @pytest.mark.parametrize("kind", RESIDUALS.names())
 def test_every_residual_kind_runs_inside_mppi(kind):
-    ctx = ControllerContext(P, SMALL_MPPI, CostWeights(), Disturbance(), seed=0)
-    ctrl = guarded(ctx, kind, fitted(kind).float())
+    ctrl = guarded(Task(mppi=SMALL_MPPI), Settings(P), kind, fitted(kind).float())
     path = PATHS.get("sine")()
     log = run_episode(KinematicPlant(P, Disturbance()), ctrl, path, 1.0, 0)
     assert not log.failed and np.isfinite(log.state).all()
@@ -232,7 +230,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
 def test_the_guard_falls_back_from_a_wrong_model_and_not_from_a_right_one():
     path = PATHS.get("ellipse")()
     plant = KinematicPlant(P, Disturbance(enabled=False))
-    ctx = ControllerContext(P, SMALL_MPPI, CostWeights(), Disturbance(enabled=False), seed=0)
+    task, settings = Task(mppi=SMALL_MPPI), Settings(P)
     wrong = fitted("icode").float()
     with torch.no_grad():
         for p in wrong.parameters():
@@ -240,14 +238,16 @@ def test_the_guard_falls_back_from_a_wrong_model_and_not_from_a_right_one():
         f_out = wrong.f_head if wrong.shared else wrong.f_net[-1]
         f_out.bias.copy_(torch.tensor([3.0, -3.0, 2.0, 0.0, 0.0]))  # a large drift that is not there
         wrong.y_scale.fill_(1.0)
-    log = run_episode(plant, guarded(ctx, "icode", wrong), path, 6.0, 0)
+    log = run_episode(plant, guarded(task, settings, "icode", wrong), path, 6.0, 0)
     assert log.extras["fallback"].mean() > 0.6
     from mjx_vehicle.metrics import episode_metrics
 
     m = episode_metrics(log, path)
     assert m["fallback_steps"] == int(log.extras["fallback"].sum()) and m["fallback_fraction"] > 0.6
-    unguarded_ctx = dataclasses.replace(ctx, guard=GuardConfig(enabled=False))
-    unguarded = episode_metrics(run_episode(plant, guarded(unguarded_ctx, "icode", wrong), path, 6.0, 0), path)
+    unguarded_settings = dataclasses.replace(settings, guard=GuardConfig(enabled=False))
+    unguarded = episode_metrics(
+        run_episode(plant, guarded(task, unguarded_settings, "icode", wrong), path, 6.0, 0), path
+    )
     assert unguarded["fallback_steps"] == 0
     assert m["rmse_position"] < 0.5 * unguarded["rmse_position"]  # the fallback is what kept it near the path
 
@@ -255,7 +255,7 @@ def test_the_guard_falls_back_from_a_wrong_model_and_not_from_a_right_one():
     with torch.no_grad():
         for p in right.parameters():
             p.zero_()  # a residual of zero: exactly the nominal model, never worse
-    log = run_episode(plant, guarded(ctx, "icode", right), path, 3.0, 0)
+    log = run_episode(plant, guarded(task, settings, "icode", right), path, 3.0, 0)
     assert log.extras["fallback"].sum() == 0
 
 
@@ -268,12 +268,13 @@ def test_a_learned_model_with_an_observer_estimates_what_the_model_leaves_over()
     path = PATHS.get("figure8")()
     disturbance = Disturbance()
     plant = KinematicPlant(P, disturbance)
-    ctx = ControllerContext(P, MPPIConfig(num_samples=256, horizon=15), CostWeights(), disturbance, seed=0)
+    task, settings = Task(mppi=MPPIConfig(num_samples=256, horizon=15)), Settings(P)
     zero = fitted("icode").float()
     with torch.no_grad():
         for p in zero.parameters():
             p.zero_()
-    log = run_episode(plant, learned_dob_mppi(dataclasses.replace(ctx, residual=zero), "icode"), path, 12.0, 0)
+    controller = learned_dob_mppi(task, dataclasses.replace(settings, residual=zero), "icode")
+    log = run_episode(plant, controller, path, 12.0, 0)
     estimate = log.extras["drift_estimate"]
     truth = np.array([disturbance.drift(t) for t in log.t[:-1]])
     for c in (0, 1):  # ẋ and ẏ components of δ(t), lagged by the filter
@@ -281,7 +282,7 @@ def test_a_learned_model_with_an_observer_estimates_what_the_model_leaves_over()
     from mjx_vehicle.metrics import episode_metrics
 
     both = episode_metrics(log, path)
-    dob = episode_metrics(run_episode(plant, dob_mppi(ctx), path, 12.0, 0), path)
+    dob = episode_metrics(run_episode(plant, dob_mppi(task, settings), path, 12.0, 0), path)
     assert both["rmse_position"] < 1.3 * dob["rmse_position"] and not both["failed"]
     assert "icode-dob-mppi" in CONTROLLERS and "node-dob-mppi" in CONTROLLERS and "mlp-dob-mppi" in CONTROLLERS
 

@@ -85,14 +85,15 @@ def test_the_oracle_model_is_the_kinematic_plant_with_its_own_errors_and_delta()
     import torch
 
     from controllers.models import OracleModel
-    from experiments.runner import build_world, controller_context
+    from experiments.runner import build_world, controller_task
+    from mjx_vehicle.facts import PlantFacts
 
     cfg = load_config("quick", overrides=["plant.steer_gain=0.6", "plant.drag=0.05"])
     world = build_world(cfg)
-    ctx = controller_context(cfg, world)
-    assert ctx.bicycle_errors == (0.6, 0.05)
+    facts = controller_task(cfg, world).plant
+    assert facts == PlantFacts(bicycle=True, steer_gain=0.6, drag=0.05, disturbance=world.disturbance)
     oracle, nominal = (
-        OracleModel(cfg.vehicle, world.disturbance, *ctx.bicycle_errors),
+        OracleModel(cfg.vehicle, facts.disturbance, facts.steer_gain, facts.drag),
         OracleModel(cfg.vehicle, world.disturbance),
     )
     x = world.plant.reset(0, np.array([0.0, 0.0, 0.3, 4.0, 0.2]))

@@ -180,7 +180,7 @@ class Faulty(Controller):
         return np.zeros(2)
 
 
-CONTROLLERS.add("faulty", lambda ctx: Faulty(), "raises after three steps")
+CONTROLLERS.add("faulty", lambda task, settings: Faulty(), "raises after three steps")
 
 
 @register_residual

@@ -7,13 +7,12 @@ import json
 import numpy as np
 import torch
 
-from controllers.cost import CostWeights
 from controllers.families.observer import dob_mppi
 from controllers.mppi import MPPIConfig
 from controllers.observers import ObserverConfig, replay_drift
-from controllers.registry import ControllerContext
 from controllers.residuals import make_residual
 from controllers.residuals.icode import ICODEOptions
+from controllers.task import Settings, Task
 from controllers.trainer import Trainer, TrainingConfig
 from controllers.transitions import RANDOM, Transitions
 from mjx_vehicle.bicycle import bicycle_derivative
@@ -31,11 +30,9 @@ P = VehicleParams()
 def test_the_replayed_observer_is_the_one_dob_mppi_ran():
     """Replayed on dob-mppi's own log, the estimate at each step is the one the controller held."""
     for observer in (ObserverConfig(alpha=0.3), ObserverConfig(alpha=0.5, beta=0.1, extrapolate=True)):
-        ctx = ControllerContext(
-            P, MPPIConfig(num_samples=64, horizon=8), CostWeights(), Disturbance(), 0, observer=observer
-        )
+        task, settings = Task(mppi=MPPIConfig(num_samples=64, horizon=8)), Settings(P, observer=observer)
         path = PATHS.get("sine")()
-        log = run_episode(KinematicPlant(P, Disturbance()), dob_mppi(ctx), path, 3.0, 0)
+        log = run_episode(KinematicPlant(P, Disturbance()), dob_mppi(task, settings), path, 3.0, 0)
         data = Transitions.from_trajectory(log.state, log.control, log.t, RANDOM, 0)
         drift, rate, anchor = replay_drift(data, observer, P)
         held = log.extras["drift_estimate"]  # the filter's drift when each control was chosen

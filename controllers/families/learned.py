@@ -1,6 +1,6 @@
 """Learned-model controllers: MPPI over f_nom + a trained residual, guarded by the nominal model.
 
-Two families, each a function of the context and a residual kind:
+Three families, each a function of the task, the settings and a residual kind:
 
 - ``KIND-mppi`` (:func:`learned_mppi`): the residual alone, e.g. ``icode-mppi``, ``node-mppi``;
 - ``KIND-dob-mppi`` (:func:`learned_dob_mppi`): the residual plus a disturbance observer on what
@@ -19,12 +19,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from controllers.adaptation import AdaptiveModel, constant_basis
-from controllers.cost import TrackingCost
 from controllers.guard import GuardedMPPI, ObservedModel
 from controllers.models import HOLDS, PredictiveModel, inference_model
 from controllers.observers import ObserverConfig
-from controllers.registry import CONTROLLERS, ControllerContext
+from controllers.registry import CONTROLLERS
 from controllers.residuals import RESIDUALS, Residual
+from controllers.task import Settings, Task
 from mjx_vehicle.episode import Controller
 from mjx_vehicle.errors import UsageError
 
@@ -100,90 +100,93 @@ def adapted_name(kind: str) -> str:
     return f"{kind}-adapt-mppi"
 
 
-def trained_residual(ctx: ControllerContext, kind: str) -> Residual:
-    """``ctx.residual``, or the checkpoint ``ctx.options.model`` (which must hold a ``kind`` residual)."""
+def trained_residual(settings: Settings, kind: str) -> Residual:
+    """``settings.residual``, or the checkpoint ``settings.options.model`` (which must hold a ``kind`` residual)."""
     from controllers.checkpoint import load_checkpoint
 
-    if ctx.residual is not None:
-        return ctx.residual
-    model = ctx.options.model if ctx.options is not None else ""
+    if settings.residual is not None:
+        return settings.residual
+    model = settings.options.model if settings.options is not None else ""
     if not model:
         raise UsageError(
             f"controller {learned_name(kind)} (and {observed_name(kind)}, {adapted_name(kind)}) needs a trained "
             "residual: --model DIR/model.pt (from `train`)"
         )
-    residual, _ = load_checkpoint(model, ctx.vehicle, kind=kind)
+    residual, _ = load_checkpoint(model, settings.vehicle, kind=kind)
     return residual
 
 
-def _guarded(ctx: ControllerContext, kind: str, observer: ObserverConfig | None, adapt: bool = False) -> GuardedMPPI:
-    residual = trained_residual(ctx, kind)
-    options = ctx.options or (AdaptOptions() if adapt else LearnedOptions())  # train passes no options
-    scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else ctx.vehicle.dt)
-    learned, nominal = inference_model(ctx.vehicle, residual, options.hold, options.fused), PredictiveModel(ctx.vehicle)
+def _guarded(
+    task: Task, settings: Settings, kind: str, observer: ObserverConfig | None, adapt: bool = False
+) -> GuardedMPPI:
+    residual = trained_residual(settings, kind)
+    options = settings.options or (AdaptOptions() if adapt else LearnedOptions())  # train passes no options
+    vehicle, guard = settings.vehicle, settings.guard
+    scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else vehicle.dt)
+    learned, nominal = inference_model(vehicle, residual, options.hold, options.fused), PredictiveModel(vehicle)
     if adapt:
-        learned, nominal = _adapted(ctx, residual, learned, options), ObservedModel(nominal, ctx.observer)
+        learned, nominal = _adapted(settings, residual, learned, options), ObservedModel(nominal, settings.observer)
     return GuardedMPPI(
         learned,
         nominal,
-        TrackingCost(ctx.cost),
-        ctx.mppi,
-        ctx.vehicle,
-        ctx.seed,
+        task.cost,
+        task.mppi,
+        vehicle,
+        settings.seed,
         scale,
-        ctx.guard.window,
-        ctx.guard.margin,
-        ctx.guard.enabled,
+        guard.window,
+        guard.margin,
+        guard.enabled,
         observer,
     )
 
 
-def _adapted(ctx: ControllerContext, residual: Residual, learned: PredictiveModel, options) -> AdaptiveModel:
+def _adapted(settings: Settings, residual: Residual, learned: PredictiveModel, options) -> AdaptiveModel:
     if options.basis == "identity":
         basis, width = constant_basis, 1
     elif residual.uses_time:
         basis, width = residual.basis, residual.basis_width()
     else:
         basis, width = (lambda x, u, t: residual.basis(x, u)), residual.basis_width()
-    forgetting = options.forgetting or 1.0 - ctx.observer.alpha
+    forgetting = options.forgetting or 1.0 - settings.observer.alpha
     if not 0 < forgetting < 1:
         raise UsageError(
             f"controller {adapted_name(residual.kind)} needs a forgetting factor in (0, 1): set "
-            f"controller.forgetting, or observer.alpha < 1 (got {ctx.observer.alpha})"
+            f"controller.forgetting, or observer.alpha < 1 (got {settings.observer.alpha})"
         )
     ridge = 0.0 if options.basis == "identity" else options.ridge
     one_pass = options.basis == "features" and options.hold == "step" and not residual.discrete
-    return AdaptiveModel(learned, basis, width, ctx.observer, forgetting, ridge, one_pass)
+    return AdaptiveModel(learned, basis, width, settings.observer, forgetting, ridge, one_pass)
 
 
-def learned_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
+def learned_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI:
     """``KIND-mppi``: MPPI over f_nom + a trained residual of ``kind``, guarded by the nominal model
     (it falls back to nominal MPPI while the residual predicts worse)."""
-    return _guarded(ctx, kind, observer=None)
+    return _guarded(task, settings, kind, observer=None)
 
 
-def learned_dob_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
+def learned_dob_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI:
     """``KIND-dob-mppi``: :func:`learned_mppi` plus a disturbance observer (``[observer]``) that
     estimates what the residual leaves over; the guard falls back to ``dob-mppi``."""
-    return _guarded(ctx, kind, observer=ctx.observer)
+    return _guarded(task, settings, kind, observer=settings.observer)
 
 
-def learned_adapt_mppi(ctx: ControllerContext, kind: str) -> GuardedMPPI:
+def learned_adapt_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI:
     """``KIND-adapt-mppi``: :func:`learned_mppi` plus a linear head on the residual's basis, fitted
     online by RLS with forgetting on what the residual misses (``controller.basis``,
     ``controller.forgetting``; channels ``observer.channels``); the guard falls back to ``dob-mppi``."""
-    return _guarded(ctx, kind, observer=None, adapt=True)
+    return _guarded(task, settings, kind, observer=None, adapt=True)
 
 
 @dataclass(frozen=True)
 class LearnedController:
-    """The registered factory of one learned-model controller: ``family(ctx, kind)``."""
+    """The registered factory of one learned-model controller: ``family(task, settings, kind)``."""
 
-    family: Callable[[ControllerContext, str], Controller]
+    family: Callable[[Task, Settings, str], Controller]
     kind: str
 
-    def __call__(self, ctx: ControllerContext) -> Controller:
-        return self.family(ctx, self.kind)
+    def __call__(self, task: Task, settings: Settings) -> Controller:
+        return self.family(task, settings, self.kind)
 
 
 def register_learned(kind: str) -> None:

@@ -3,16 +3,16 @@ that adds the paper's δ(t) to it (the ceiling on the kinematic plant)."""
 
 from __future__ import annotations
 
-from controllers.cost import TrackingCost
 from controllers.models import OracleModel, PredictiveModel
 from controllers.mppi import MPPI
-from controllers.registry import CONTROLLERS, NOMINAL, ControllerContext
+from controllers.registry import CONTROLLERS, NOMINAL
+from controllers.task import Settings, Task
 from mjx_vehicle.errors import UsageError
 
 
 @CONTROLLERS.register(NOMINAL, "MPPI on the nominal kinematic bicycle")
-def nominal_mppi(ctx: ControllerContext) -> MPPI:
-    return MPPI(PredictiveModel(ctx.vehicle), TrackingCost(ctx.cost), ctx.mppi, ctx.vehicle, seed=ctx.seed)
+def nominal_mppi(task: Task, settings: Settings) -> MPPI:
+    return MPPI(PredictiveModel(settings.vehicle), task.cost, task.mppi, settings.vehicle, seed=settings.seed)
 
 
 @CONTROLLERS.register(
@@ -20,11 +20,14 @@ def nominal_mppi(ctx: ControllerContext) -> MPPI:
     "MPPI whose model adds δ(t) and the plant's own errors: the plant itself on kinematic, the ceiling there",
     requires=("bicycle",),
 )
-def oracle_mppi(ctx: ControllerContext) -> MPPI:
-    if not ctx.bicycle_plant:
+def oracle_mppi(task: Task, settings: Settings) -> MPPI:
+    facts = task.plant
+    if not facts.bicycle:
         raise UsageError(
             "controller oracle-mppi rolls out the kinematic bicycle plus δ(t), which is not this plant's model; "
             "on an MJCF plant use mujoco-mppi (rollouts through the plant's own physics)"
         )
-    model = OracleModel(ctx.vehicle, ctx.disturbance, *ctx.bicycle_errors)
-    return MPPI(model, TrackingCost(ctx.cost), ctx.mppi, ctx.vehicle, seed=ctx.seed)
+    if facts.disturbance is None:
+        raise UsageError("controller oracle-mppi reads the plant's δ(t), which this plant's facts() do not give")
+    model = OracleModel(settings.vehicle, facts.disturbance, facts.steer_gain, facts.drag)
+    return MPPI(model, task.cost, task.mppi, settings.vehicle, seed=settings.seed)

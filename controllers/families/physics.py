@@ -3,10 +3,10 @@ what a right model is worth."""
 
 from __future__ import annotations
 
-from controllers.cost import TrackingCost
 from controllers.mppi import MPPI
 from controllers.physics_mppi import PhysicsMPPIOptions, SimulatorModel
-from controllers.registry import CONTROLLERS, ControllerContext
+from controllers.registry import CONTROLLERS
+from controllers.task import Settings, Task
 from mjx_vehicle.errors import UsageError
 
 
@@ -16,12 +16,13 @@ from mjx_vehicle.errors import UsageError
     options=PhysicsMPPIOptions,
     requires=("simulator",),
 )
-def mujoco_mppi(ctx: ControllerContext) -> MPPI:
-    options = ctx.options
-    config = options.mppi(ctx.mppi)
-    simulator = ctx.simulator(options.samples, options.threads, options.timestep)
+def mujoco_mppi(task: Task, settings: Settings) -> MPPI:
+    options = settings.options
+    config = options.mppi(task.mppi)
+    simulator = task.simulator(options.samples, options.threads, options.timestep)
     if simulator is None:
         raise UsageError(
             "controller mujoco-mppi rolls out the plant's own physics; this plant offers none (MJCF plants do)"
         )
-    return MPPI(SimulatorModel(ctx.vehicle, simulator), TrackingCost(ctx.cost), config, ctx.vehicle, seed=ctx.seed)
+    model = SimulatorModel(settings.vehicle, simulator)
+    return MPPI(model, task.cost, config, settings.vehicle, seed=settings.seed)

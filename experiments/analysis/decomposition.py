@@ -35,7 +35,7 @@ import torch
 from controllers.residuals.base import body_to_world, world_to_body
 from experiments.configuration.config import Config
 from experiments.learning.collect import Perturbed, collect_random, training_seed, world_for
-from experiments.runner import controller_context
+from experiments.runner import build_controller
 from mjx_vehicle.bicycle import clamp_steer
 from mjx_vehicle.conventions import SPEED, STEER, YAW, X, Y, wrap_angle
 from mjx_vehicle.episode import run_episode
@@ -144,10 +144,10 @@ class _Brancher:
 def _lap(cfg: Config, seed: int, noise: float, wrap=None):
     """A lap of nominal MPPI at ``seed``'s phase (controls Σ-perturbed by ``noise``); ``wrap``
     wraps the controller (given the plant)."""
-    from controllers.registry import CONTROLLERS, NOMINAL
+    from controllers.registry import NOMINAL
 
     world = world_for(cfg, seed)
-    controller = CONTROLLERS.get(NOMINAL)(controller_context(cfg, world, seed=seed))
+    controller = build_controller(NOMINAL, cfg, world, seed=seed)
     if noise > 0:
         cov = noise * np.asarray(cfg.mppi.noise_cov, dtype=float)
         controller = Perturbed(controller, cfg.vehicle, cov, cfg.training.excitation.hold, seed)

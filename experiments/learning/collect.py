@@ -17,12 +17,12 @@ from collections.abc import Callable
 import numpy as np
 
 from controllers.families.learned import learned_name, observed_name
-from controllers.registry import CONTROLLERS, NOMINAL
+from controllers.registry import NOMINAL
 from controllers.residuals import Residual
 from controllers.trainer import Excitation
 from controllers.transitions import HELD_OUT, RANDOM, TASK, TRAINING_SEEDS, Transitions
 from experiments.configuration.config import Config
-from experiments.runner import World, build_path, build_world, controller_context
+from experiments.runner import World, build_controller, build_path, build_world
 from mjx_vehicle.conventions import POSITION, SPEED, STEER, YAW, VehicleParams, X, Y
 from mjx_vehicle.episode import EpisodeLog, run_episode
 
@@ -178,7 +178,7 @@ def run_lap(
     world = world_for(cfg, seed)
     learned, baseline = lap_controllers(cfg)
     name = baseline if residual is None else learned
-    controller = CONTROLLERS.get(name)(controller_context(cfg, world, seed=seed, residual=residual))
+    controller = build_controller(name, cfg, world, seed=seed, residual=residual)
     noise = cfg.training.lap_noise if noise is None else noise
     if noise > 0:
         cov = noise * np.asarray(cfg.mppi.noise_cov, dtype=float)

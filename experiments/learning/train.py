@@ -15,7 +15,7 @@ import torch
 
 from controllers.checkpoint import save_checkpoint
 from controllers.models import PredictiveModel, learned_model
-from controllers.registry import CONTROLLERS, NOMINAL
+from controllers.registry import NOMINAL
 from controllers.residuals import Ensemble, make_residual
 from controllers.residuals.base import resolve_inputs
 from controllers.trainer import RANDOM, TASK, Trainer, Transitions, error_report, horizon_report
@@ -28,7 +28,7 @@ from experiments.learning.collect import (
     lap_controllers,
     world_for,
 )
-from experiments.runner import build_world, check_out_dir, controller_context
+from experiments.runner import build_controller, build_world, check_out_dir
 from mjx_vehicle.io import atomic_dir, json_dumps
 from mjx_vehicle.metrics import episode_metrics
 
@@ -92,7 +92,7 @@ def train(cfg: Config, progress: bool = True):
     )
 
     def tracker(w, seed):
-        return CONTROLLERS.get(NOMINAL)(controller_context(cfg, w, seed=seed))
+        return build_controller(NOMINAL, cfg, w, seed=seed)
 
     data = collect_random(
         worlds, cfg.vehicle, tr.excitation, tr.rand_episodes, tr.rand_duration, cfg.duration, cfg.seed,

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mjx_vehicle.conventions import VehicleParams
+from mjx_vehicle.facts import PlantFacts
 from mjx_vehicle.registry import Choice, Registry
 
 
@@ -36,6 +37,9 @@ class Plant(abc.ABC):
             the plant's current state (``mujoco-mppi``), optionally at a coarser physics step, or None.
         bicycle: True when the plant *is* the kinematic bicycle moved by δ(t) added to ẋ, so that the
             bicycle plus δ(t) (``oracle-mppi``) is its model.
+        facts(): what a controller may know of the plant (:class:`~mjx_vehicle.facts.PlantFacts`);
+            by default only ``bicycle``. A plant with ``bicycle = True`` gives its δ(t) there (and its
+            steering gain and drag, where it has those errors), which ``oracle-mppi`` reads.
         pose_invariant: True when its own dynamics do not depend on where the car is or which way it
             points (a uniform, flat road; δ(t) aside); ``train`` then gives a transfer-protocol
             residual body-frame inputs (``residual.inputs = "auto"``). False, the safe default.
@@ -51,6 +55,11 @@ class Plant(abc.ABC):
         [H, K, 2]) -> states [H, K, 5]``, stepped at ``timestep`` (s; 0: the plant's own step); None
         when the plant cannot be copied (the default)."""
         return None
+
+    def facts(self) -> PlantFacts:
+        """What a controller may know of this plant: by default only whether it is the bicycle
+        plus δ(t) (``bicycle``), with none of its errors and no δ(t)."""
+        return PlantFacts(bicycle=self.bicycle)
 
     @property
     @abc.abstractmethod

@@ -10,6 +10,7 @@ from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer
 from mjx_vehicle.conventions import SPEED, STEER, VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
+from mjx_vehicle.facts import PlantFacts
 from mjx_vehicle.integrators import rk4_step
 from mjx_vehicle.plants.base import PLANTS, Plant
 
@@ -89,6 +90,10 @@ class KinematicPlant(Plant):
     @property
     def time(self) -> float:
         return self._time
+
+    def facts(self) -> PlantFacts:
+        """The bicycle plus δ(t) with its steering gain and drag (1 and 0: the paper's plant)."""
+        return PlantFacts(self.bicycle, self.steer_gain, self.drag, self.disturbance)
 
     def derivative(self, x: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
         if self.steer_gain != 1.0:

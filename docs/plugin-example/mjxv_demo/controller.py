@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.registry import CONTROLLERS, ControllerContext
+from controllers.registry import CONTROLLERS
+from controllers.task import Settings, Task
 from mjx_vehicle.conventions import SPEED, STEER, YAW, X, Y
 from mjx_vehicle.episode import Controller, StepInfo
 from mjx_vehicle.paths import Path
@@ -23,8 +24,8 @@ class PurePursuitOptions:
 
 
 class PurePursuit(Controller):
-    def __init__(self, ctx: ControllerContext):
-        self.vehicle, self.options = ctx.vehicle, ctx.options
+    def __init__(self, settings: Settings):
+        self.vehicle, self.options = settings.vehicle, settings.options
         self.last_info = StepInfo()
 
     def reset(self) -> None:
@@ -48,5 +49,6 @@ class PurePursuit(Controller):
 @CONTROLLERS.register(
     "pure-pursuit", "pure pursuit with a speed loop — from the demo plugin", options=PurePursuitOptions
 )
-def pure_pursuit(ctx: ControllerContext) -> PurePursuit:
-    return PurePursuit(ctx)
+def pure_pursuit(task: Task, settings: Settings) -> PurePursuit:
+    """Needs nothing of the task: not the cost, the horizon, nor the plant's facts (``task.plant``)."""
+    return PurePursuit(settings)

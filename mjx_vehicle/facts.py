@@ -1,0 +1,29 @@
+"""What a plant tells a controller about itself (:class:`PlantFacts`): the little that a
+controller may know of the world beyond the state it measures — read by ``oracle-mppi``, the
+ceiling that knows the plant's own model. Each plant gives its facts (``Plant.facts()``); a
+controller never sees the plant itself."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mjx_vehicle.disturbance import Disturbance
+
+
+@dataclass(frozen=True)
+class PlantFacts:
+    """A plant's known facts; the defaults are a plant that tells nothing (not the bicycle).
+
+    Attributes:
+        bicycle: the plant *is* the kinematic bicycle moved by δ(t) added to ẋ (``Plant.bicycle``),
+            so that the bicycle plus δ(t) is its model.
+        steer_gain: the wheels turn by steer_gain·δ (1: the bicycle's).
+        drag: quadratic drag, v̇ = a − drag·v·|v| (1/m; 0: the bicycle's).
+        disturbance: the δ(t) realisation the plant applies, which only the oracle may read; None
+            where the plant does not tell it.
+    """
+
+    bicycle: bool = False
+    steer_gain: float = 1.0
+    drag: float = 0.0
+    disturbance: Disturbance | None = None
