@@ -8,6 +8,7 @@ combination of feasible sequences, so it never leaves the bounds, and the contro
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
@@ -19,7 +20,7 @@ from controllers.cost import TrackingCost
 from controllers.models import PredictiveModel
 from controllers.plans import INTERPOLATIONS, SplinePlan
 from controllers.updates import UPDATES
-from mjx_vehicle.conventions import CONTROL_DIM, VehicleParams
+from mjx_vehicle.conventions import CONTROL_DIM, STATE_DIM, VehicleParams
 from mjx_vehicle.episode import Controller, StepInfo
 from mjx_vehicle.errors import UsageError
 
@@ -97,6 +98,35 @@ class MPPIConfig:
             raise UsageError(
                 f"mppi.iterations must be ≥ 1 and mppi.anneal in (0, 1], got {self.iterations}, {self.anneal}"
             )
+        check_rollout_memory(self)
+
+
+def rollout_bytes(config: MPPIConfig) -> int:
+    """The bytes of a step's biggest tensors, K × H × (state + control) of the dtype: the sampled
+    controls ``[H, K, 2]`` are held in several copies (noise, v, ε, the spline's controls) and a
+    physics rollout returns its states ``[H, K, 5]`` at once — a lower bound of the step's peak."""
+    itemsize = torch.empty((), dtype=DTYPES[config.dtype]).element_size()
+    return config.num_samples * config.horizon * (STATE_DIM + CONTROL_DIM) * itemsize
+
+
+def available_memory() -> int | None:
+    """This machine's free memory in bytes, or None where the system does not tell it."""
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_rollout_memory(config: MPPIConfig) -> None:
+    """Refuse a K × H that cannot fit in the machine's free memory (CPU rollouts) before anything is
+    allocated, instead of letting it swap the machine to death."""
+    free = available_memory() if config.device == "cpu" else None
+    need = rollout_bytes(config)
+    if free is not None and need > free:
+        raise UsageError(
+            f"mppi.num_samples = {config.num_samples} needs at least {need} bytes for its rollouts "
+            f"(K × H × (state + control) × {config.dtype}), more than the {free} bytes free on this machine"
+        )
 
 
 def savgol_matrix(horizon: int, window: int, order: int) -> np.ndarray:

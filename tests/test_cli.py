@@ -316,3 +316,28 @@ def test_the_planner_and_observer_keys_run_from_the_command_line(cli, tmp_path):
     code, _, err = cli("run", "--plant", "mujoco-car", "--controller", "mujoco-mppi", *FAST, "--set",
                        "controller.knots=11", "--out", tmp_path / "bad")  # fmt: skip
     assert code == 2 and "controller.knots" in err and not (tmp_path / "bad").exists()
+
+
+def test_a_sample_count_beyond_the_machines_memory_is_refused_before_it_is_allocated(tmp_path):
+    """K = 10⁹ at H = 20 would allocate K × H × (5 + 2) float32s (560 GB) and swap the machine to
+    death; the config is refused at load with one line naming the key and the bytes."""
+    out = tmp_path / "r"
+    args = ["run", "--plant", "kinematic", "--path", "ellipse", "--set", "mppi.num_samples=1000000000"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "experiments.cli", *args, "--out", str(out)], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 2 and not out.exists()
+    line = proc.stderr.strip()
+    assert len(line.splitlines()) == 1
+    assert line.startswith("mjx-vehicle: error: mppi.num_samples = 1000000000 needs at least 560000000000 bytes")
+
+
+def test_the_memory_trip_counts_the_dtype_and_names_the_planners_own_key():
+    from controllers.mppi import MPPIConfig, rollout_bytes
+    from controllers.physics_mppi import PhysicsMPPIOptions
+    from mjx_vehicle.errors import UsageError
+
+    assert rollout_bytes(MPPIConfig()) == 3000 * 20 * 7 * 4
+    assert rollout_bytes(MPPIConfig(dtype="float64")) == 3000 * 20 * 7 * 8
+    with pytest.raises(UsageError, match=r"^controller.samples = 1000000000 needs at least"):
+        PhysicsMPPIOptions(samples=10**9).mppi(MPPIConfig())
