@@ -88,3 +88,30 @@ def test_the_controller_contract(controller, plant):
     np.testing.assert_array_equal(again, controls)  # same config and seed → the same controls
     replay, _ = drive(world, ctrl)
     np.testing.assert_array_equal(replay, controls)  # reset forgets the episode and re-seeds
+
+
+def test_a_plugin_factory_gets_a_task_with_the_plants_facts(monkeypatch):
+    """A factory registered from outside gets ``(task, settings)``: the task carries the plant's own
+    facts (``Plant.facts()``: the kinematic plant's steering gain, drag and δ(t); the MuJoCo car's
+    default, not the bicycle), the cost and ``[mppi]``; the settings the seed and vehicle."""
+    from controllers.cost import TrackingCost
+    from controllers.task import Settings, Task
+    from experiments.runner import build_controller
+    from mjx_vehicle.facts import PlantFacts
+    from mjx_vehicle.registry import Entry
+
+    seen = []
+    monkeypatch.setitem(
+        CONTROLLERS._entries, "probe", Entry("probe", lambda task, settings: seen.append((task, settings)))
+    )
+    for plant, overrides in (("kinematic", ["plant.steer_gain=0.6", "plant.drag=0.05"]), ("mujoco-car", [])):
+        cfg = load_config("quick", overrides=[f"plant.name={plant!r}", *overrides], plant=plant)
+        world = build_world(cfg)
+        build_controller("probe", cfg, world, seed=7)
+        task, settings = seen[-1]
+        assert isinstance(task, Task) and isinstance(settings, Settings) and isinstance(task.cost, TrackingCost)
+        assert task.plant == world.plant.facts() and task.mppi is cfg.mppi and task.horizon == cfg.mppi.horizon
+        assert (settings.seed, settings.vehicle) == (7, cfg.vehicle)
+    kinematic, car = (t.plant for t, _ in seen)
+    assert kinematic == PlantFacts(True, 0.6, 0.05, kinematic.disturbance) and kinematic.disturbance is not None
+    assert car == PlantFacts()
