@@ -253,8 +253,20 @@ OTHER_BAD_INPUTS = {
     "train: unknown residual": (["train", "--residual", "gru"], "invalid choice: 'gru'"),
     "train: unknown plant": (["train", "--plant", "hovercraft"], "unknown plant 'hovercraft'"),
     "train: epochs < 1": (["train", "--set", "training.epochs=0"], "training.epochs must be ≥ 1"),
-    "train: bad excitation": (["train", "--set", "training.excitation.hold=[5,2]"], "must be ordered ranges"),
+    "train: bad excitation": (["train", "--set", "collection.excitation.hold=[5,2]"], "must be ordered ranges"),
     "train: unknown key": (["train", "--set", "training.epoch=3"], "unknown config key training.epoch"),
+    "train: a moved key": (["train", "--set", "training.protocol=paper"], "has moved: it is collection.protocol now"),
+    "train: a moved table": (["train", "--set", "training.excitation.mode=plan"], "it is collection.excitation now"),
+    "train: one tiny D_rand episode": (
+        ["train", "--set", "collection.rand_episodes=1", "--set", "collection.rand_duration=0.05"],
+        "D_rand is too small to fit: 1 transition(s) from 1 episode(s) of at most 0.05 s; 1 transition(s) and "
+        "1 window(s) of 1 step(s) are left for training after the validation split, and the fit needs 2 and 1: "
+        "raise collection.rand_duration or collection.rand_episodes",
+    ),
+    "train: no window of k steps": (
+        ["train", "--set", "collection.rand_duration=0.2", "--set", "training.rollout_steps=5"],
+        "0 window(s) of 5 step(s)",
+    ),
     "mismatch: a path file": (["mismatch", "--path-file", "x.csv"], "not --path-file"),
     "mismatch: horizon < 1": (["mismatch", "--horizon", "0"], "--horizon must be ≥ 1"),
     "mismatch: no test lap": (["mismatch", "--test-laps", "0"], "--test-laps ≥ 1"),
@@ -278,6 +290,20 @@ def test_bad_input_to_train_mismatch_and_bench_is_one_line_exit_2_nothing_writte
     assert message in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_d_rand_whose_episodes_end_at_once_is_exit_2_before_anything_is_written(cli, tmp_path):
+    """Each episode ends after its first step (0 m from the path is too far): 2 transitions, one
+    episode held out, 1 left to fit — found once D_rand is collected, before any fit or file."""
+    out = tmp_path / "out"
+    code, _, err = cli(
+        "train", "--duration", "3", "--set", "collection.rand_episodes=2", "--set", "collection.rand_duration=1.0",
+        "--set", "collection.excitation.max_distance=0", "--set", "mppi.num_samples=64", "--out", out,
+    )  # fmt: skip
+    assert code == 2, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("mjx-vehicle: error: D_rand is too small to fit: 2 transition(s)") and "ended early" in last
+    assert "Traceback" not in err and not out.exists()
 
 
 def test_render_bad_input_is_one_line_exit_2_and_writes_nothing(cli, tmp_path):

@@ -756,8 +756,8 @@ def test_fuzz_checkpoints(size, checkpoints):
 
 STUDY = (
     "--duration", "0.1", "--set", "mppi.num_samples=16", "--set", "mppi.horizon=8",
-    "--set", "residual.hidden=[4]", "--set", "training.epochs=1", "--set", "training.rounds=0",
-    "--set", "training.rand_episodes=1", "--set", "training.rand_duration=0.5",
+    "--set", "residual.hidden=[4]", "--set", "training.epochs=1", "--set", "collection.rounds=0",
+    "--set", "collection.rand_episodes=1", "--set", "collection.rand_duration=0.5",
     "--set", "study.plants=['kinematic']", "--set", "study.paths=['sine']",
     "--set", "study.controllers=['mppi','icode-mppi']", "--set", "study.residuals=['icode']",
     "--set", "study.seeds=[0]", "--set", "study.paper_seeds=[]", "--set", "study.csv_paths=[]",

@@ -114,11 +114,11 @@ def test_a_body_frame_residual_turns_with_the_car():
 
 def test_inputs_auto_follow_the_written_rule():
     opts = RESIDUALS.get("icode").Options()
-    assert resolve_inputs(opts, "transfer", pose_invariant=True).inputs == "body"
-    assert resolve_inputs(opts, "transfer", pose_invariant=False).inputs == "pose"
-    paper = resolve_inputs(opts, "paper", pose_invariant=True)
+    assert resolve_inputs(opts, draws_phases=True, pose_invariant=True).inputs == "body"
+    assert resolve_inputs(opts, draws_phases=True, pose_invariant=False).inputs == "pose"
+    paper = resolve_inputs(opts, draws_phases=False, pose_invariant=True)
     assert paper.inputs == "pose" and paper.features == ("xy", "heading")
-    assert resolve_inputs(dataclasses.replace(opts, inputs="pose"), "transfer", True).inputs == "pose"
+    assert resolve_inputs(dataclasses.replace(opts, inputs="pose"), True, True).inputs == "pose"
     with pytest.raises(UsageError, match="residual.inputs"):
         dataclasses.replace(opts, inputs="world")
 
@@ -205,7 +205,7 @@ def test_training_seeds_and_phases_are_never_an_evaluation_s_and_held_out_laps_a
     assert len(set(phases.values())) == 3  # transfer: each lap its own realisation of δ(t)
     evaluation = {dataclasses.replace(cfg.disturbance, random_phase=True).realize(s).phase for s in range(10)}
     assert not set(phases.values()) & evaluation
-    paper = dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, protocol="paper"))
+    paper = dataclasses.replace(cfg, collection=dataclasses.replace(cfg.collection, protocol="paper"))
     assert {world_for(paper, s).disturbance.phase for s in seeds.values()} == {cfg.disturbance.realize(0).phase}
     with pytest.raises(UsageError, match="evaluation seeds must be <"):
         load_config("quick", overrides=["study.seeds=[1000000]"])

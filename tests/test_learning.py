@@ -98,8 +98,8 @@ def test_training_cuts_the_one_step_error_on_a_drag_and_steering_gain_plant():
         overrides=[
             "disturbance.enabled=false",
             "path.name='ellipse'",
-            "training.rand_episodes=12",
-            "training.rand_duration=8.0",
+            "collection.rand_episodes=12",
+            "collection.rand_duration=8.0",
         ],
     )
     plant = KinematicPlant(cfg.vehicle, cfg.disturbance, KinematicOptions(drag=0.06, steer_gain=0.8))
@@ -298,13 +298,13 @@ TINY = (
     "--duration",
     "3.0",
     "--set",
-    "training.rand_episodes=2",
+    "collection.rand_episodes=2",
     "--set",
-    "training.rand_duration=2.0",
+    "collection.rand_duration=2.0",
     "--set",
     "training.epochs=3",
     "--set",
-    "training.rounds=1",
+    "collection.rounds=1",
     "--set",
     "mppi.num_samples=64",
     "--set",

@@ -97,8 +97,8 @@ def test_a_plugin_plant_path_and_controller_run_an_episode(site, tmp_path):
 def test_a_plugin_residual_trains_runs_and_takes_part_in_a_study(site, tmp_path):
     small = (
         "--duration", "2", "--set", "mppi.num_samples=64", "--set", "mppi.horizon=10",
-        "--set", "training.epochs=2", "--set", "training.rounds=1", "--set", "training.rand_episodes=2",
-        "--set", "training.rand_duration=2.0",
+        "--set", "training.epochs=2", "--set", "collection.rounds=1", "--set", "collection.rand_episodes=2",
+        "--set", "collection.rand_duration=2.0",
     )  # fmt: skip
     train = mjx([site], "train", "--plant", "lagged-kinematic", "--path", "circle", "--residual", "linear", *small,
                 "--out", "model", cwd=tmp_path)  # fmt: skip
@@ -208,8 +208,8 @@ def test_a_study_records_units_that_raise_marks_what_needs_them_and_finishes_the
     install(source, site, tmp_path)
     proc = mjx(
         [site], "study", "--duration", "1", "--set", "mppi.num_samples=32", "--set", "mppi.horizon=8",
-        "--set", "training.epochs=1", "--set", "training.rounds=0", "--set", "training.rand_episodes=2",
-        "--set", "training.rand_duration=1.0",
+        "--set", "training.epochs=1", "--set", "collection.rounds=0", "--set", "collection.rand_episodes=2",
+        "--set", "collection.rand_duration=1.0",
         "--set", "study.plants=['kinematic']", "--set", "study.paths=['sine']",
         "--set", "study.controllers=['mppi','faulty','faulty-mppi']", "--set", "study.residuals=['faulty']",
         "--set", "study.seeds=[0,1]", "--set", "study.paper_seeds=[0]", "--set", "study.csv_paths=[]",

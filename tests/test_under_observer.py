@@ -1,4 +1,4 @@
-"""Training under the observer (``training.under_observer``): the replayed observer is the one
+"""Training under the observer (``collection.under_observer``): the replayed observer is the one
 ``dob-mppi`` runs, its estimate is removed from the residual's targets, and `train` drives, judges
 and accepts the model with its observer."""
 
@@ -102,7 +102,7 @@ def test_train_under_the_observer_drives_judges_and_accepts_with_it(cli, tmp_pat
     out = tmp_path / "train"
     code, _, err = cli(
         "train", "--plant", "kinematic", "--path", "sine", "--residual", "icode", *TINY,
-        "--set", "training.under_observer=true", "--set", "training.accept_laps=1", "--out", out,
+        "--set", "collection.under_observer=true", "--set", "collection.accept_laps=1", "--out", out,
     )  # fmt: skip
     assert code == 0, err
     assert "acceptance: icode-dob-mppi against dob-mppi" in err

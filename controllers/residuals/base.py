@@ -74,18 +74,19 @@ INPUTS = ("auto", "pose", "body")
 BODY_FEATURES = ("speed", "steer")
 
 
-def resolve_inputs(options: ResidualOptions, protocol: str, pose_invariant: bool) -> ResidualOptions:
+def resolve_inputs(options: ResidualOptions, draws_phases: bool, pose_invariant: bool) -> ResidualOptions:
     """``inputs = "auto"`` made concrete by the rule written down before any measurement
-    (README, "What the networks see"): under the paper's protocol (one realisation of δ(t), one
-    path) a state-only residual can only learn δ where the lap meets it, so it sees the pose alone
-    (x, y, sin θ, cos θ: the place on the lap; speed and steering, which MPPI's samples vary, would
-    only let it mistake them for the place); under the transfer protocol it can only learn the
-    car's own physics, and on a plant whose dynamics do not depend on where the car is or which
-    way it points (``pose_invariant``: a uniform road) that physics is a function of (v, δ, u) in
-    the car's frame; otherwise it sees ``features`` in the world frame."""
+    (README, "What the networks see"): trained under one realisation of δ(t) on one path (the
+    paper's protocol: ``draws_phases`` False) a state-only residual can only learn δ where the lap
+    meets it, so it sees the pose alone (x, y, sin θ, cos θ: the place on the lap; speed and
+    steering, which MPPI's samples vary, would only let it mistake them for the place); trained
+    under realisations drawn per episode (the transfer protocol) it can only learn the car's own
+    physics, and on a plant whose dynamics do not depend on where the car is or which way it
+    points (``pose_invariant``: a uniform road) that physics is a function of (v, δ, u) in the
+    car's frame; otherwise it sees ``features`` in the world frame."""
     if options.inputs != "auto":
         return options
-    if protocol == "paper":
+    if not draws_phases:
         return dataclasses.replace(options, inputs="pose", features=("xy", "heading"))
     return dataclasses.replace(options, inputs="body" if pose_invariant else "pose")
 

@@ -10,7 +10,7 @@ it "explains" part of a mismatch that is the clock alone, and rolled out with th
 controls it is rewarded for it (docs/scenario.md measures that leak). So:
 
 - **fit laps**: ``fit_laps`` laps of nominal MPPI whose controls are perturbed by Σ-noise
-  (``training.lap_noise`` × MPPI's Σ, each draw held for ``training.excitation.hold`` periods),
+  (``collection.lap_noise`` × MPPI's Σ, each draw held for ``collection.excitation.hold`` periods),
   each at its own random phase of δ(t) drawn from a training seed (≥ 10⁶, never an evaluation's);
 - **test laps**: ``test_laps`` laps of nominal MPPI at other phases. From every ``stride``-th state
   the plant itself is branched (:meth:`Plant.simulator`, else a deep copy) and driven open loop
@@ -150,7 +150,7 @@ def _lap(cfg: Config, seed: int, noise: float, wrap=None):
     controller = CONTROLLERS.get(NOMINAL)(controller_context(cfg, world, seed=seed))
     if noise > 0:
         cov = noise * np.asarray(cfg.mppi.noise_cov, dtype=float)
-        controller = Perturbed(controller, cfg.vehicle, cov, cfg.training.excitation.hold, seed)
+        controller = Perturbed(controller, cfg.vehicle, cov, cfg.collection.excitation.hold, seed)
     if wrap is not None:
         controller = wrap(controller, world.plant)
     log = run_episode(world.plant, controller, world.path, cfg.duration, seed, cfg.episode)
@@ -161,11 +161,11 @@ def decompose(cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, 
     """The decomposition of the bicycle's ``horizon``-step position MSE on ``cfg``'s plant and path
     (module docstring). Laps at training seeds ``training_seed(cfg.seed, 900 + j)`` (fit) and
     ``950 + j`` (test), each at its own phase of δ(t)."""
-    cfg = dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, protocol="transfer"))
-    noise = cfg.training.lap_noise
+    cfg = dataclasses.replace(cfg, collection=dataclasses.replace(cfg.collection, protocol="transfer"))
+    noise = cfg.collection.lap_noise
     laps = [_lap(cfg, training_seed(cfg.seed, FIT + j), noise) for j in range(fit_laps)]
     fits, pose = [lap[0] for lap in laps], not laps[0][1].plant.pose_invariant
-    tr = cfg.training
+    tr = cfg.collection
     rand = collect_random(
         lambda seed: world_for(cfg, seed),
         cfg.vehicle,

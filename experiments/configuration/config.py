@@ -25,8 +25,9 @@ from controllers.observers import ObserverConfig
 from controllers.registry import ControllerConfig
 from controllers.residuals import ResidualConfig
 from controllers.trainer import TrainingConfig
-from experiments.configuration.devices import check_device
+from experiments.configuration.devices import check_device, check_threads
 from experiments.configuration.study import SCENARIO_SEP, StudyConfig, plant_of  # noqa: F401  (re-exported)
+from experiments.learning.collection import CollectionConfig
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import EpisodeConfig
@@ -62,7 +63,8 @@ class Config:
             plant's default; ``mjx-vehicle list`` shows each plant's); the resolved config records
             the one applied.
         seed: seeds the controller's noise and the plant.
-        threads: torch intra-op threads per process (1 is fastest for K ≤ 10⁴ here).
+        threads: torch intra-op threads per process (1 is fastest for K ≤ 10⁴ here; more than
+            the machine's cores warns at load).
     """
 
     duration: float = 30.0
@@ -75,6 +77,7 @@ class Config:
     cost: CostWeights = field(default_factory=CostWeights)
     residual: ResidualConfig = field(default_factory=ResidualConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
+    collection: CollectionConfig = field(default_factory=CollectionConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
     path: PathConfig = field(default_factory=PathConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -91,6 +94,10 @@ class Config:
             raise UsageError(f"seed must be ≥ 0, got {self.seed}")
         if not 1 <= self.threads <= 2**31 - 1:  # torch.set_num_threads takes a C int
             raise UsageError(f"threads must be in [1, 2147483647], got {self.threads}")
+
+
+MOVED = {f"training.{f.name}": f"collection.{f.name}" for f in dataclasses.fields(CollectionConfig)}
+"""Keys that have moved to another section: the old spelling is refused with the new one named."""
 
 
 # ----------------------------------------------------------------------------- building from dicts
@@ -154,6 +161,8 @@ def _build(cls, data: dict, prefix: str = "", owner: str = ""):
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
+    if unknown and prefix + unknown[0] in MOVED:
+        raise UsageError(f"config key {prefix}{unknown[0]} has moved: it is {MOVED[prefix + unknown[0]]} now")
     if unknown:
         if owner:
             where = f"for {owner} (its keys: {', '.join(fields)})"
@@ -256,6 +265,7 @@ def load_config(
     name, overlay = plant_scenario(_merge(base, user))
     cfg = _build(Config, _merge(_merge(_merge(base, overlay), user), {"scenario": name}))
     check_device(cfg.mppi.device)
+    check_threads(cfg.threads)
     return cfg
 
 

@@ -1,8 +1,11 @@
-"""Which torch device the rollouts run on: ``mppi.device`` checked against this machine."""
+"""What the config asks of this machine: ``mppi.device`` and ``threads`` checked against it."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import os
+import sys
 
 from mjx_vehicle.errors import UsageError
 
@@ -22,6 +25,19 @@ def check_device(device: str) -> None:
         raise UsageError(f"mppi.device must be cpu, cuda or cuda:N, got {device!r}")
     if not torch.cuda.is_available() or (kind.index is not None and kind.index >= torch.cuda.device_count()):
         raise UsageError(f"mppi.device {device!r}: torch {torch.__version__} sees no such CUDA device here")
+
+
+@functools.cache  # once per process and value: a study resolves the config once per plant
+def check_threads(threads: int) -> None:
+    """``threads`` above this machine's core count (``os.cpu_count()``) slows every process it
+    runs in (torch's threads then take turns on the cores): one line on stderr, not an error."""
+    cores = os.cpu_count()
+    if cores is not None and threads > cores:
+        print(
+            f"mjx-vehicle: warning: threads = {threads} is more than this machine's {cores} cores; "
+            "each process will wait for its own threads",
+            file=sys.stderr,
+        )
 
 
 def with_device(cfg, device: str):

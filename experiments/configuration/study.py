@@ -15,7 +15,7 @@ class StudyConfig:
     """Section ``[study]``: what ``mjx-vehicle study`` trains and crosses.
 
     For every plant × path × residual kind in ``residuals`` it trains one model under the transfer
-    protocol (``training.protocol``; random phases of δ(t) from training seeds, training seed
+    protocol (``collection.protocol``; random phases of δ(t) from training seeds, training seed
     ``train_seed``), and on the plants in ``paper_protocol`` a second one under the paper's
     protocol (trained under the paper's fixed phase); then it runs every controller on every plant
     and path under these evaluations:

@@ -19,14 +19,14 @@ import numpy as np
 from controllers.families.learned import learned_name, observed_name
 from controllers.registry import CONTROLLERS, NOMINAL
 from controllers.residuals import Residual
-from controllers.trainer import Excitation
 from controllers.transitions import HELD_OUT, RANDOM, TASK, TRAINING_SEEDS, Transitions
 from experiments.configuration.config import Config
+from experiments.learning.collection import Excitation, protocol_of
 from experiments.runner import World, build_path, build_world, controller_context
 from mjx_vehicle.conventions import POSITION, SPEED, STEER, YAW, VehicleParams, X, Y
 from mjx_vehicle.episode import EpisodeLog, run_episode
 
-OBSERVER = "dob-mppi"  # the baseline of the laps under training.under_observer
+OBSERVER = "dob-mppi"  # the baseline of the laps under collection.under_observer
 RAND, LAP, HELD, ACCEPT = 0, 100, 500, 700  # offsets: D_rand episodes, D_task laps, held-out laps, acceptance laps
 
 
@@ -71,11 +71,19 @@ def training_seed(seed: int, offset: int) -> int:
 
 
 def world_for(cfg: Config, seed: int) -> World:
-    """The world a training episode of seed ``seed`` runs in: under the transfer protocol a new
-    realisation of δ(t) drawn from that seed, under the paper's the config's own."""
-    transfer = cfg.training.protocol == "transfer"
-    dist = dataclasses.replace(cfg.disturbance, random_phase=transfer or cfg.disturbance.random_phase)
+    """The world a training episode of seed ``seed`` runs in: under a protocol that draws phases
+    (transfer) a new realisation of δ(t) drawn from that seed, else (paper) the config's own."""
+    draws = protocol_of(cfg.collection.protocol).draws_phases
+    dist = dataclasses.replace(cfg.disturbance, random_phase=draws or cfg.disturbance.random_phase)
     return build_world(dataclasses.replace(cfg, seed=seed, disturbance=dist))
+
+
+def rand_worlds(cfg: Config, world: World) -> Callable[[int], World]:
+    """The worlds of D_rand's episodes by seed: :func:`world_for` each seed under a protocol that
+    draws phases, else ``world`` (the config's own, built once) for every one."""
+    if protocol_of(cfg.collection.protocol).draws_phases:
+        return lambda seed: world_for(cfg, seed)
+    return lambda seed: world
 
 
 def collect_random(
@@ -103,66 +111,94 @@ def collect_random(
         tracker: for ``mode = "plan"``, ``tracker(world, seed)`` builds the controller (nominal
             MPPI) whose control is perturbed; noise_cov: the perturbation's variances (MPPI's Σ).
     """
-    ex, dt = excitation, vehicle.dt
     parts = []
     for e in range(episodes):
         rng = np.random.default_rng([seed, 7, e])
-        world = worlds(training_seed(seed, RAND + e))
-        plant, path = world.plant, world.path
-        ref_speed = path.sample(np.linspace(0.0, span, 200))[:, SPEED].max()
-        distance = path.projector(0.0, span + 1.0)
-        t0 = rng.uniform(0.0, span)
-        ref = path.sample([t0])[0]
-        x0 = np.array(
-            [
-                ref[X],
-                ref[Y],
-                ref[YAW] + rng.uniform(-ex.heading, ex.heading),
-                rng.uniform(*ex.speed) * ref_speed,
-                rng.uniform(-ex.steer, ex.steer),
-            ]
+        ep_seed = training_seed(seed, RAND + e)
+        world = worlds(ep_seed)
+        states, controls, times = _random_episode(
+            world, vehicle, excitation, duration, span, rng, ep_seed, tracker, noise_cov
         )
-        state = plant.reset(training_seed(seed, RAND + e), x0)
-        plan = ex.mode == "plan"
-        if plan:
-            ep_seed = training_seed(seed, RAND + e)
-            controller = Perturbed(tracker(world, ep_seed), vehicle, noise_cov, ex.hold, ep_seed)
-            shifted = path.shifted(t0)
-        states, controls, times = [state], [], [0.0]
-        u, hold = np.zeros(2), 0
-        for _ in range(round(duration / dt)):
-            if plan:
-                a, w = controller.act(state, plant.time, shifted)
-            else:
-                if hold <= 0:
-                    u = rng.uniform(vehicle.u_min, vehicle.u_max)
-                    hold = int(rng.integers(ex.hold[0], ex.hold[1] + 1))
-                hold -= 1
-                a, w = u
-            if state[SPEED] > ex.speed_max * ref_speed:
-                a = -abs(a)
-            elif state[SPEED] < 0.0:
-                a = abs(a)
-            if abs(state[STEER]) > ex.steer_max:
-                w = -np.sign(state[STEER]) * abs(w)
-            u_applied = np.array([a, w])
-            state = plant.step(u_applied)
-            if not np.isfinite(state).all():
-                break
-            states.append(state)
-            controls.append(u_applied)
-            times.append(plant.time)
-            if distance(state[POSITION])[0] > ex.max_distance:
-                break
         if controls:
             parts.append(Transitions.from_trajectory(np.array(states), np.array(controls), np.array(times), RANDOM, e))
     return Transitions.concat(parts)
 
 
+def _random_episode(world: World, vehicle, ex: Excitation, duration, span, rng, ep_seed: int, tracker, noise_cov):
+    """One D_rand episode (:func:`collect_random`): its states, controls and times, as lists. It
+    ends early when the state is not finite or the car is more than ``max_distance`` off the path."""
+    plant, path = world.plant, world.path
+    ref_speed = path.sample(np.linspace(0.0, span, 200))[:, SPEED].max()
+    distance = path.projector(0.0, span + 1.0)
+    t0 = rng.uniform(0.0, span)
+    state = plant.reset(ep_seed, _start_state(path.sample([t0])[0], ex, ref_speed, rng))
+    if ex.mode == "plan":
+        controller = Perturbed(tracker(world, ep_seed), vehicle, noise_cov, ex.hold, ep_seed)
+        shifted = path.shifted(t0)
+
+        def propose(state):
+            return controller.act(state, plant.time, shifted)
+    else:
+        propose = _uniform_controls(vehicle, ex.hold, rng)
+    states, controls, times = [state], [], [0.0]
+    for _ in range(round(duration / vehicle.dt)):
+        a, w = propose(state)
+        u_applied = _in_band(a, w, state, ex, ref_speed)
+        state = plant.step(u_applied)
+        if not np.isfinite(state).all():
+            break
+        states.append(state)
+        controls.append(u_applied)
+        times.append(plant.time)
+        if distance(state[POSITION])[0] > ex.max_distance:
+            break
+    return states, controls, times
+
+
+def _start_state(ref: np.ndarray, ex: Excitation, ref_speed: float, rng) -> np.ndarray:
+    """A D_rand episode's start: the reference point ``ref`` with a random heading offset, speed and steering."""
+    return np.array(
+        [
+            ref[X],
+            ref[Y],
+            ref[YAW] + rng.uniform(-ex.heading, ex.heading),
+            rng.uniform(*ex.speed) * ref_speed,
+            rng.uniform(-ex.steer, ex.steer),
+        ]
+    )
+
+
+def _uniform_controls(vehicle: VehicleParams, hold: tuple[int, int], rng) -> Callable[[np.ndarray], np.ndarray]:
+    """``propose(state) → u``: controls uniform over the bounds, each held for a number of
+    periods drawn from ``hold``."""
+    u, left = np.zeros(2), 0
+
+    def propose(_state: np.ndarray) -> np.ndarray:
+        nonlocal u, left
+        if left <= 0:
+            u = rng.uniform(vehicle.u_min, vehicle.u_max)
+            left = int(rng.integers(hold[0], hold[1] + 1))
+        left -= 1
+        return u
+
+    return propose
+
+
+def _in_band(a: float, w: float, state: np.ndarray, ex: Excitation, ref_speed: float) -> np.ndarray:
+    """``[a, ω]`` turned back toward the speed band [0, speed_max × the top speed] and the steering band ±steer_max."""
+    if state[SPEED] > ex.speed_max * ref_speed:
+        a = -abs(a)
+    elif state[SPEED] < 0.0:
+        a = abs(a)
+    if abs(state[STEER]) > ex.steer_max:
+        w = -np.sign(state[STEER]) * abs(w)
+    return np.array([a, w])
+
+
 def lap_controllers(cfg: Config) -> tuple[str, str]:
     """(the learned controller, its baseline) that drive the training's laps: ``KIND-mppi`` and
-    nominal MPPI, or under ``training.under_observer`` ``KIND-dob-mppi`` and ``dob-mppi``."""
-    if cfg.training.under_observer:
+    nominal MPPI, or under ``collection.under_observer`` ``KIND-dob-mppi`` and ``dob-mppi``."""
+    if cfg.collection.under_observer:
         return observed_name(cfg.residual.kind), OBSERVER
     return learned_name(cfg.residual.kind), NOMINAL
 
@@ -173,16 +209,16 @@ def run_lap(
     """One task lap of ``cfg.duration`` seconds at ``seed`` in :func:`world_for` its seed, driven by
     the learned-model controller of ``residual`` (its current weights), or by its baseline when
     ``residual`` is None, its controls perturbed (:class:`Perturbed`) by ``noise`` × MPPI's Σ
-    (default ``training.lap_noise``; 0: not perturbed). Returns the log and its transitions
+    (default ``collection.lap_noise``; 0: not perturbed). Returns the log and its transitions
     (source TASK, id ``episode``)."""
     world = world_for(cfg, seed)
     learned, baseline = lap_controllers(cfg)
     name = baseline if residual is None else learned
     controller = CONTROLLERS.get(name)(controller_context(cfg, world, seed=seed, residual=residual))
-    noise = cfg.training.lap_noise if noise is None else noise
+    noise = cfg.collection.lap_noise if noise is None else noise
     if noise > 0:
         cov = noise * np.asarray(cfg.mppi.noise_cov, dtype=float)
-        controller = Perturbed(controller, cfg.vehicle, cov, cfg.training.excitation.hold, seed)
+        controller = Perturbed(controller, cfg.vehicle, cov, cfg.collection.excitation.hold, seed)
     meta = {"plant": cfg.plant.name, "controller": name}
     log = run_episode(world.plant, controller, world.path, cfg.duration, seed, cfg.episode, meta)
     return log, Transitions.from_trajectory(log.state, log.control, log.t, TASK, episode)
@@ -195,7 +231,7 @@ def collect_task(cfg: Config, residual: Residual, round_: int) -> tuple[EpisodeL
 
 
 def collect_held_out(cfg: Config, residual: Residual | None, round_: int) -> list[tuple[EpisodeLog, Transitions]]:
-    """The held-out laps of one round (``training.val_laps`` of them; nominal MPPI in round 0):
+    """The held-out laps of one round (``collection.val_laps`` of them; nominal MPPI in round 0):
     seeds ``training_seed(seed, 500 + 10 × round + j)``, episode ids ``HELD_OUT + 10 × round + j``.
     Under the transfer protocol their phases are ones no training lap ran under."""
     return [
@@ -205,7 +241,7 @@ def collect_held_out(cfg: Config, residual: Residual | None, round_: int) -> lis
             training_seed(cfg.seed, HELD + 10 * round_ + j),
             HELD_OUT + 10 * round_ + j,
         )
-        for j in range(cfg.training.val_laps)
+        for j in range(cfg.collection.val_laps)
     ]
 
 
@@ -222,11 +258,11 @@ def closed_loop_laps(cfg: Config, residual: Residual | None, offset: int, n: int
 def accept(cfg: Config, residual: Residual) -> dict:
     """The closed-loop acceptance test of a trained residual: its learned-model MPPI and its
     baseline (:func:`lap_controllers`: nominal MPPI, or ``dob-mppi`` under the observer) drive
-    ``training.accept_laps`` laps at seeds ``training_seed(seed, 700 + j)`` (unperturbed; under the
+    ``collection.accept_laps`` laps at seeds ``training_seed(seed, 700 + j)`` (unperturbed; under the
     transfer protocol at phases no other training lap saw); while the learned controller tracks
     them worse than the baseline (mean position RMSE), β is halved — twice at most, then β = 0,
     the bicycle. Sets ``residual.gate``; returns what it measured."""
-    n = cfg.training.accept_laps
+    n = cfg.collection.accept_laps
 
     def rmse(model: Residual | None) -> tuple[float, int]:
         metrics = closed_loop_laps(cfg, model, ACCEPT, n, 40_000)

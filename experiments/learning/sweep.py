@@ -3,7 +3,7 @@ neither training nor model selection saw.
 
 Each variant (``NAME:section.key=value,…``) trains one residual with ``train`` (quick preset unless
 ``--preset``), then predicts ``--test-laps`` test laps — driven by nominal MPPI with its controls
-perturbed by Σ-noise (``training.lap_noise`` of the base config), so the same laps for every
+perturbed by Σ-noise (``collection.lap_noise`` of the base config), so the same laps for every
 variant, at seeds ``training_seed(seed, 900 + j)`` (under the transfer protocol, phases of δ(t) no
 training or held-out lap ran under) — H steps ahead, and drives ``--closed-loop`` laps itself (its
 learned-model MPPI, unperturbed, at seeds ``training_seed(seed, 950 + j)``) beside nominal MPPI on
@@ -130,6 +130,6 @@ def command(args) -> int:
     for name, settings in runs:
         cfg = load_config(args.preset, overrides=[*args.set, *settings], flags=flags, plant=args.plant)
         line = {"variant": name, "settings": settings, "plant": args.plant, "path": args.path, "seed": args.seed}
-        line |= {"protocol": cfg.training.protocol, **measure(cfg, test, horizon, nominal_laps)}
+        line |= {"protocol": cfg.collection.protocol, **measure(cfg, test, horizon, nominal_laps)}
         print(json.dumps(line), flush=True)
     return 0

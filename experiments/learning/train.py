@@ -1,6 +1,6 @@
 """``mjx-vehicle train``: D_rand → fit → N rounds of (run the learned controller on the task, add
 D_task, refit) — the paper's data-aggregation loop (Fig. 3) — for any plant and any residual kind,
-under the paper's protocol or the transfer protocol (``training.protocol``), validated on held-out
+under the paper's protocol or the transfer protocol (``collection.protocol``), validated on held-out
 task laps that are never trained on.
 """
 
@@ -26,9 +26,11 @@ from experiments.learning.collect import (
     collect_random,
     collect_task,
     lap_controllers,
-    world_for,
+    rand_worlds,
 )
+from experiments.learning.collection import protocol_of
 from experiments.runner import build_world, check_out_dir, controller_context
+from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_dir, json_dumps
 from mjx_vehicle.metrics import episode_metrics
 
@@ -81,28 +83,85 @@ def train(cfg: Config, progress: bool = True):
     torch.set_num_threads(cfg.threads)
     start = time.perf_counter()
     world = build_world(cfg)
-    path, tr = world.path, cfg.training
-    worlds = (lambda seed: world_for(cfg, seed)) if tr.protocol == "transfer" else (lambda seed: world)
-    options = resolve_inputs(cfg.residual.options, tr.protocol, world.plant.pose_invariant)
-    kind, horizon = cfg.residual.kind, tr.horizon or cfg.mppi.horizon
+    path, col = world.path, cfg.collection
+    options = resolve_inputs(cfg.residual.options, protocol_of(col.protocol).draws_phases, world.plant.pose_invariant)
+    kind, horizon = cfg.residual.kind, cfg.training.horizon or cfg.mppi.horizon
     say = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress else (lambda msg: None)
+    observer = cfg.observer if col.under_observer else None
+    trainer = Trainer(cfg.vehicle, cfg.training, seed=cfg.seed, progress=progress, horizon=horizon, observer=observer)
+    check_enough(cfg, trainer)  # before anything runs
     say(
-        f"collecting D_rand: {tr.rand_episodes} episodes × {tr.rand_duration:g} s on {cfg.plant.name} "
-        f"({tr.excitation.mode} excitation, {tr.protocol} protocol, {options.inputs} inputs)"
+        f"collecting D_rand: {col.rand_episodes} episodes × {col.rand_duration:g} s on {cfg.plant.name} "
+        f"({col.excitation.mode} excitation, {col.protocol} protocol, {options.inputs} inputs)"
     )
+    data = collect_rand(cfg, world)
+    check_enough(cfg, trainer, data)  # its episodes may have ended early
+    residual = make_residual(kind, options)
+    rounds, held_parts, data = aggregate(cfg, residual, trainer, data, path, say)
+    holdout = Transitions.concat(held_parts) if held_parts else data.select(np.zeros(len(data), bool))
+    acceptance = {}
+    if col.accept_laps > 0:
+        learned, baseline = lap_controllers(cfg)
+        say(f"acceptance: {learned} against {baseline} on {col.accept_laps} held-out lap(s)")
+        acceptance = accept(cfg, residual)
+    report = {
+        "kind": kind,
+        "plant": cfg.plant.name,
+        "path": path.name,
+        "protocol": col.protocol,
+        "under_observer": col.under_observer,
+        "inputs": options.inputs,
+        "horizon": horizon,
+        "gate": [float(b) for b in residual.gate],
+        "rounds": rounds,
+        "acceptance": acceptance,
+        "held_out": split_report(residual, cfg, data, trainer.last_val_idx, holdout, horizon),
+        "wall_s": time.perf_counter() - start,
+    }
+    if held_parts:
+        data = Transitions.concat([data, holdout])
+    return residual, data, report
+
+
+def check_enough(cfg: Config, trainer: Trainer, data: Transitions | None = None) -> None:
+    """Refuse, in plain words, a D_rand too small for the fitter (:meth:`Trainer.shortfall`):
+    ``data`` the collected one, or (None) ``collection.rand_episodes`` episodes that all run their
+    whole ``rand_duration`` — the most the config can give, checked before anything runs."""
+    col, dt = cfg.collection, cfg.vehicle.dt
+    early = data is not None
+    if data is None:
+        n = round(col.rand_duration / dt)
+        steps = np.zeros((n + 1, 5)), np.zeros((n, 2)), np.arange(n + 1) * dt
+        data = Transitions.concat([Transitions.from_trajectory(*steps, RANDOM, e) for e in range(col.rand_episodes)])
+    lack = trainer.shortfall(data)
+    if lack:
+        why = " (its episodes ended early: off the path or not finite)" if early else ""
+        raise UsageError(
+            f"D_rand is too small to fit: {len(data)} transition(s) from {col.rand_episodes} episode(s) of "
+            f"at most {col.rand_duration:g} s{why}; {lack}: raise collection.rand_duration or collection.rand_episodes"
+        )
+
+
+def collect_rand(cfg: Config, world) -> Transitions:
+    """D_rand at ``cfg``'s seed (:func:`~experiments.learning.collect.collect_random`) in the
+    protocol's worlds, starts drawn over the task's duration; ``plan`` excitation perturbs nominal MPPI."""
+    col = cfg.collection
 
     def tracker(w, seed):
         return CONTROLLERS.get(NOMINAL)(controller_context(cfg, w, seed=seed))
 
-    data = collect_random(
-        worlds, cfg.vehicle, tr.excitation, tr.rand_episodes, tr.rand_duration, cfg.duration, cfg.seed,
-        tracker=tracker, noise_cov=cfg.mppi.noise_cov,
+    return collect_random(
+        rand_worlds(cfg, world), cfg.vehicle, col.excitation, col.rand_episodes, col.rand_duration, cfg.duration,
+        cfg.seed, tracker=tracker, noise_cov=cfg.mppi.noise_cov,
     )  # fmt: skip
-    residual = make_residual(kind, options)
-    observer = cfg.observer if tr.under_observer else None
-    trainer = Trainer(cfg.vehicle, tr, seed=cfg.seed, progress=progress, horizon=horizon, observer=observer)
+
+
+def aggregate(cfg: Config, residual, trainer: Trainer, data: Transitions, path, say) -> tuple[list, list, Transitions]:
+    """The fit on D_rand and ``collection.rounds`` rounds of (the current model on the task, add
+    D_task, refit), each round also adding its held-out laps. Returns each round's entry of the
+    report, the held-out laps' transitions and the training data."""
     rounds, held_parts = [], []
-    for r in range(tr.rounds + 1):
+    for r in range(cfg.collection.rounds + 1):
         entry: dict = {"round": r}
         if r > 0:
             log, task = collect_task(cfg, residual, r)
@@ -118,7 +177,7 @@ def train(cfg: Config, progress: bool = True):
         entry["held_out_laps"] = [{k: episode_metrics(lg, path)[k] for k in EPISODE_KEYS} for lg, _ in held]
         holdout = Transitions.concat(held_parts) if held_parts else None
         say(
-            f"fit {r}: {kind} on {len(data)} transitions"
+            f"fit {r}: {cfg.residual.kind} on {len(data)} transitions"
             + (f", {len(holdout)} held out on task laps" if holdout else "")
         )
         history = trainer.fit(residual, data, holdout)
@@ -130,29 +189,7 @@ def train(cfg: Config, progress: bool = True):
         if "gate" in history:
             entry["gate"] = history["gate"]
         rounds.append(entry)
-    holdout = Transitions.concat(held_parts) if held_parts else data.select(np.zeros(len(data), bool))
-    acceptance = {}
-    if tr.accept_laps > 0:
-        learned, baseline = lap_controllers(cfg)
-        say(f"acceptance: {learned} against {baseline} on {tr.accept_laps} held-out lap(s)")
-        acceptance = accept(cfg, residual)
-    report = {
-        "kind": kind,
-        "plant": cfg.plant.name,
-        "path": path.name,
-        "protocol": tr.protocol,
-        "under_observer": tr.under_observer,
-        "inputs": options.inputs,
-        "horizon": horizon,
-        "gate": [float(b) for b in residual.gate],
-        "rounds": rounds,
-        "acceptance": acceptance,
-        "held_out": split_report(residual, cfg, data, trainer.last_val_idx, holdout, horizon),
-        "wall_s": time.perf_counter() - start,
-    }
-    if held_parts:
-        data = Transitions.concat([data, holdout])
-    return residual, data, report
+    return rounds, held_parts, data
 
 
 def plot_curves(report: dict, file: FilePath) -> None:

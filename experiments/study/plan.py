@@ -85,7 +85,7 @@ def training_config(base: Config, path_fields: dict, kind: str, seed: int, proto
         cfg,
         seed=seed,
         residual=cfg.residual.switch(kind),
-        training=dataclasses.replace(cfg.training, protocol=protocol),
+        collection=dataclasses.replace(cfg.collection, protocol=protocol),
         controller=ControllerConfig(),
         study=StudyConfig(),
     )
