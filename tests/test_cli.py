@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -304,6 +305,33 @@ def test_a_d_rand_whose_episodes_end_at_once_is_exit_2_before_anything_is_writte
     last = err.strip().splitlines()[-1]
     assert last.startswith("mjx-vehicle: error: D_rand is too small to fit: 2 transition(s)") and "ended early" in last
     assert "Traceback" not in err and not out.exists()
+
+
+def test_a_moved_training_key_in_a_file_says_where_it_is_now(cli, tmp_path):
+    old = tmp_path / "old.toml"
+    old.write_text('[training]\nepochs = 3\nrounds = 1\n\n[training.excitation]\nmode = "plan"\n')
+    code, _, err = cli("train", "--config", old, "--out", tmp_path / "out")
+    assert code == 2
+    assert err == "mjx-vehicle: error: config key training.excitation has moved: it is collection.excitation now\n"
+    old.write_text("[training]\nepochs = 3\nrounds = 1\n")
+    code, _, err = cli("train", "--config", old, "--out", tmp_path / "out")
+    assert code == 2 and err.strip().endswith("config key training.rounds has moved: it is collection.rounds now")
+    assert not (tmp_path / "out").exists()
+
+
+def test_threads_above_the_core_count_warn_in_one_line_at_load(capsys):
+    from experiments.configuration.devices import check_threads
+
+    cores = os.cpu_count()
+    check_threads.cache_clear()
+    assert load_config("quick", overrides=[f"threads={cores}"]).threads == cores
+    assert capsys.readouterr().err == ""
+    for _ in range(2):  # once per process and value: a study loads the config once per plant
+        assert load_config("quick", overrides=[f"threads={cores + 1}"]).threads == cores + 1  # not an error
+    err = capsys.readouterr().err
+    assert err.startswith(f"mjx-vehicle: warning: threads = {cores + 1} is more than this machine's {cores} cores")
+    assert len(err.strip().splitlines()) == 1
+    check_threads.cache_clear()
 
 
 def test_render_bad_input_is_one_line_exit_2_and_writes_nothing(cli, tmp_path):

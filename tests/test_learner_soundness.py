@@ -28,7 +28,9 @@ from controllers.trainer import (
     window_starts,
 )
 from experiments.configuration.config import load_config
-from experiments.learning.collect import HELD, LAP, RAND, training_seed, world_for
+from experiments.learning.collect import HELD, LAP, RAND, rand_worlds, training_seed, world_for
+from experiments.learning.collection import PROTOCOLS, protocol_of
+from experiments.runner import build_world
 from mjx_vehicle.bicycle import bicycle_derivative
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
@@ -209,6 +211,18 @@ def test_training_seeds_and_phases_are_never_an_evaluation_s_and_held_out_laps_a
     assert {world_for(paper, s).disturbance.phase for s in seeds.values()} == {cfg.disturbance.realize(0).phase}
     with pytest.raises(UsageError, match="evaluation seeds must be <"):
         load_config("quick", overrides=["study.seeds=[1000000]"])
+
+
+def test_the_protocol_is_told_apart_in_one_place_and_its_d_rand_worlds_follow_it():
+    assert [protocol_of(p).draws_phases for p in PROTOCOLS] == [True, False]  # transfer, paper
+    with pytest.raises(UsageError, match="collection.protocol must be one of transfer, paper"):
+        load_config("quick", overrides=["collection.protocol='fixed'"])
+    cfg = load_config("quick", overrides=["path.name='ellipse'"])
+    world = build_world(cfg)
+    seed = training_seed(0, RAND)
+    assert rand_worlds(cfg, world)(seed).disturbance.phase == world_for(cfg, seed).disturbance.phase
+    paper = dataclasses.replace(cfg, collection=dataclasses.replace(cfg.collection, protocol="paper"))
+    assert rand_worlds(paper, world)(seed) is world  # the paper's D_rand: the config's own world, built once
 
 
 def test_the_acceptance_test_scales_away_a_residual_that_tracks_worse_than_nominal_mppi():
