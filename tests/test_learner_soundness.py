@@ -28,7 +28,9 @@ from controllers.trainer import (
     window_starts,
 )
 from experiments.configuration.config import load_config
-from experiments.learning.collect import HELD, LAP, RAND, training_seed, world_for
+from experiments.learning.collect import HELD, LAP, RAND, rand_worlds, training_seed, world_for
+from experiments.learning.collection import PROTOCOLS, protocol_of
+from experiments.runner import build_world
 from mjx_vehicle.bicycle import bicycle_derivative
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
@@ -114,11 +116,11 @@ def test_a_body_frame_residual_turns_with_the_car():
 
 def test_inputs_auto_follow_the_written_rule():
     opts = RESIDUALS.get("icode").Options()
-    assert resolve_inputs(opts, "transfer", pose_invariant=True).inputs == "body"
-    assert resolve_inputs(opts, "transfer", pose_invariant=False).inputs == "pose"
-    paper = resolve_inputs(opts, "paper", pose_invariant=True)
+    assert resolve_inputs(opts, draws_phases=True, pose_invariant=True).inputs == "body"
+    assert resolve_inputs(opts, draws_phases=True, pose_invariant=False).inputs == "pose"
+    paper = resolve_inputs(opts, draws_phases=False, pose_invariant=True)
     assert paper.inputs == "pose" and paper.features == ("xy", "heading")
-    assert resolve_inputs(dataclasses.replace(opts, inputs="pose"), "transfer", True).inputs == "pose"
+    assert resolve_inputs(dataclasses.replace(opts, inputs="pose"), True, True).inputs == "pose"
     with pytest.raises(UsageError, match="residual.inputs"):
         dataclasses.replace(opts, inputs="world")
 
@@ -205,10 +207,22 @@ def test_training_seeds_and_phases_are_never_an_evaluation_s_and_held_out_laps_a
     assert len(set(phases.values())) == 3  # transfer: each lap its own realisation of δ(t)
     evaluation = {dataclasses.replace(cfg.disturbance, random_phase=True).realize(s).phase for s in range(10)}
     assert not set(phases.values()) & evaluation
-    paper = dataclasses.replace(cfg, training=dataclasses.replace(cfg.training, protocol="paper"))
+    paper = dataclasses.replace(cfg, collection=dataclasses.replace(cfg.collection, protocol="paper"))
     assert {world_for(paper, s).disturbance.phase for s in seeds.values()} == {cfg.disturbance.realize(0).phase}
     with pytest.raises(UsageError, match="evaluation seeds must be <"):
         load_config("quick", overrides=["study.seeds=[1000000]"])
+
+
+def test_the_protocol_is_told_apart_in_one_place_and_its_d_rand_worlds_follow_it():
+    assert [protocol_of(p).draws_phases for p in PROTOCOLS] == [True, False]  # transfer, paper
+    with pytest.raises(UsageError, match="collection.protocol must be one of transfer, paper"):
+        load_config("quick", overrides=["collection.protocol='fixed'"])
+    cfg = load_config("quick", overrides=["path.name='ellipse'"])
+    world = build_world(cfg)
+    seed = training_seed(0, RAND)
+    assert rand_worlds(cfg, world)(seed).disturbance.phase == world_for(cfg, seed).disturbance.phase
+    paper = dataclasses.replace(cfg, collection=dataclasses.replace(cfg.collection, protocol="paper"))
+    assert rand_worlds(paper, world)(seed) is world  # the paper's D_rand: the config's own world, built once
 
 
 def test_the_acceptance_test_scales_away_a_residual_that_tracks_worse_than_nominal_mppi():
