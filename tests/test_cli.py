@@ -398,3 +398,31 @@ def test_the_memory_trip_counts_the_dtype_and_names_the_planners_own_key():
     assert rollout_bytes(MPPIConfig(dtype="float64")) == 3000 * 20 * 7 * 8
     with pytest.raises(UsageError, match=r"^controller.samples = 1000000000 needs at least"):
         PhysicsMPPIOptions(samples=10**9).mppi(MPPIConfig())
+
+
+TOOL_BAD_INPUTS = {
+    "summarize": (["/nonexistent-study"], "is not a directory"),
+    "tune-observer": (["--plant", "boat", "--out", "OUT"], "unknown plant"),
+    "learner-sweep": ([":training.lr=1"], "NAME:section.key=value"),
+    "scenario-choice": (["--scenario", "car", "--candidate", ":x", "--out", "OUT"], "a candidate is NAME"),
+    "scenario-sweep": (["--seeds", "0", "--out", "OUT"], "--seeds and --workers must be ≥ 1"),
+}
+"""Each tool that once ran only as ``python -m experiments.*``, now a subcommand: one bad input each."""
+
+
+@pytest.mark.parametrize("tool", sorted(TOOL_BAD_INPUTS))
+def test_every_tool_is_a_subcommand_with_help_and_one_line_errors(cli, tmp_path, tool):
+    from experiments.cli import TOOLS, build_parser
+
+    assert set(TOOL_BAD_INPUTS) == set(TOOLS)
+    with pytest.raises(SystemExit) as exit_:
+        build_parser().parse_args([tool, "--help"])
+    assert exit_.value.code == 0
+    args, message = TOOL_BAD_INPUTS[tool]
+    out = tmp_path / "out"
+    code, _, err = cli(tool, *[str(out) if a == "OUT" else a for a in args])
+    assert code == 2 and message in err, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
+    code, _, err = cli(tool, "--no-such-flag")
+    assert code == 2 and len(err.strip().splitlines()) == 1
