@@ -149,7 +149,7 @@ def inference_model(
 ) -> PredictiveModel:
     """:func:`learned_model` for rollouts: with ``hold = "step"`` one residual evaluation per control
     period instead of four; with ``fused`` the residual's fused inference module (a snapshot of its
-    weights; on this CPU it is slower, see README "Speed")."""
+    weights; on this CPU it is slower, see docs/speed.md, "Speed")."""
     network = residual.inference() if fused else residual
     if residual.discrete:
         return DiscreteResidualModel(vehicle, residual, network)

@@ -39,7 +39,7 @@ def test_bench_times_both_controllers_and_the_learned_models(tmp_path):
 def test_the_physics_planner_does_several_times_the_old_planners_rollouts():
     """The coarse planning copies' point, timed in one run: the default planner does ≥ 3× the
     rollouts per second of the old one (copies at the plant's 5 ms; 4.6× measured). Its ≤ 300 ms
-    per control step is the bench's target (README, "Speed"), not a wall-clock assertion here."""
+    per control step is the bench's target (docs/speed.md, "Speed"), not a wall-clock assertion here."""
     from experiments.bench.planner import planner_rows
 
     rows = {r["variant"]: r for r in planner_rows(steps=20)}

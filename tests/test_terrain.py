@@ -253,7 +253,7 @@ def test_someone_elses_car_runs_under_every_scenario(scenario):
 
 @pytest.mark.slow
 def test_the_terrain_costs_the_car_little_speed():
-    """The issue's target (≥ 20× real time on the terrain) is `bench`'s plant rows (README, "Speed":
+    """The issue's target (≥ 20× real time on the terrain) is `bench`'s plant rows (docs/speed.md, "Speed":
     25, 23, 20× median here for clock, car, both). A wall-clock threshold flakes on a shared
     machine, so this compares two things timed in the same run: a step in `both` (terrain,
     suspension, torque drive, steering actuator, moving road) costs at most 1.6× a step in `clock`

@@ -76,7 +76,7 @@ BODY_FEATURES = ("speed", "steer")
 
 def resolve_inputs(options: ResidualOptions, draws_phases: bool, pose_invariant: bool) -> ResidualOptions:
     """``inputs = "auto"`` made concrete by the rule written down before any measurement
-    (README, "What the networks see"): trained under one realisation of δ(t) on one path (the
+    (docs/learning.md, "What the networks see"): trained under one realisation of δ(t) on one path (the
     paper's protocol: ``draws_phases`` False) a state-only residual can only learn δ where the lap
     meets it, so it sees the pose alone (x, y, sin θ, cos θ: the place on the lap; speed and
     steering, which MPPI's samples vary, would only let it mistake them for the place); trained
