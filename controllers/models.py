@@ -123,6 +123,32 @@ class HeldResidualModel(PredictiveModel):
         return self.held_step(x, u, t, self.residual_term(x, u, t))
 
 
+class PlanHeldModel(HeldResidualModel):
+    """``controller.hold = "plan"``: the residual evaluated along the plan, not at every sample.
+
+    The rollout first follows the plan — the samples' mean control ū_k, from the shared start
+    state — and at each of its states x̄_k evaluates the residual at ū_k and at ū_k plus a unit of
+    each control (three evaluations, not K); every sample k then gets
+    ``r(x̄_k, ū_k) + Σ_j (r(x̄_k, ū_k + e_j) − r(x̄_k, ū_k)) (u_kj − ū_kj)``, held over the period.
+    For an input-affine residual (ICODE: f(x) + Σ g_j(x) u_j) that is exact in u and holds only the
+    state at the plan's; for others it is a secant in u as well. ``step`` (one transition, as the
+    guard and the observers use) stays the per-sample held step. H × 3 network evaluations per
+    rollout instead of H × K: the step costs about what nominal MPPI's does."""
+
+    def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float) -> Iterator[torch.Tensor]:
+        plan_x = x[:1]
+        unit = torch.eye(2, dtype=v.dtype, device=v.device)
+        for k in range(len(v)):
+            tk = t + k * self.vehicle.dt
+            plan_u = v[k].mean(0, keepdim=True)
+            at = self.residual_term(plan_x.expand(3, -1), torch.cat([plan_u, plan_u + unit]), tk)
+            slope = at[1:] - at[:1]  # [2, 5]: the residual's change per unit of each control
+            held = at[:1] + (v[k] - plan_u) @ slope
+            x = self.held_step(x, v[k], tk, held)
+            plan_x = self.held_step(plan_x, plan_u, tk, at[:1])
+            yield x
+
+
 class DriftModel(PredictiveModel):
     """The nominal model plus a drift ``drift_at(t) [5]`` added to ẋ, constant within each control
     period that begins at t (the disturbance observer's estimate: held, or extrapolated over the
@@ -136,7 +162,7 @@ class DriftModel(PredictiveModel):
         return self.held_step(x, u, t, self.drift_at(t))
 
 
-HOLDS = ("stage", "step")
+HOLDS = ("stage", "step", "plan")
 
 
 def learned_model(vehicle: VehicleParams, residual: Residual) -> PredictiveModel:
@@ -148,9 +174,10 @@ def inference_model(
     vehicle: VehicleParams, residual: Residual, hold: str = "stage", fused: bool = False
 ) -> PredictiveModel:
     """:func:`learned_model` for rollouts: with ``hold = "step"`` one residual evaluation per control
-    period instead of four; with ``fused`` the residual's fused inference module (a snapshot of its
+    period instead of four; with ``hold = "plan"`` three per period along the plan, shared by the
+    samples (:class:`PlanHeldModel`); with ``fused`` the residual's fused inference module (a snapshot of its
     weights; on this CPU it is slower, see docs/speed.md, "Speed")."""
     network = residual.inference() if fused else residual
     if residual.discrete:
         return DiscreteResidualModel(vehicle, residual, network)
-    return (HeldResidualModel if hold == "step" else PredictiveModel)(vehicle, residual, network)
+    return {"step": HeldResidualModel, "plan": PlanHeldModel}.get(hold, PredictiveModel)(vehicle, residual, network)

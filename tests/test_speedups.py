@@ -57,3 +57,33 @@ def test_holding_the_residual_over_a_step_stays_within_a_twentieth_of_its_effect
     effect = (stage - nominal).norm(dim=1)
     assert ((step - stage).norm(dim=1) <= 0.05 * effect + 1e-12).all()
     assert (step - stage).abs().max() > 0  # it is an approximation, not the same code
+
+
+@pytest.mark.parametrize("kind", ["icode", "node"])
+def test_the_residual_on_the_plan_is_the_held_step_where_the_samples_are_the_plan(kind):
+    """hold = "plan" evaluates the residual along the plan (the samples' mean control) and shares it,
+    linear in the controls, by every sample. Where every sample is the plan it is exactly the held
+    step; with samples spread about the plan it is an approximation whose error grows with the
+    spread, and for ICODE (input-affine) it is exact in the controls at the plan's own states."""
+    r = fitted_residual(kind)
+    x, u = batch(64)
+    x0 = x[:1].expand(64, -1)
+    plan = u[:1].expand(64, -1)
+    v_plan = plan[None].repeat(10, 1, 1) * torch.linspace(0.5, 1.5, 10, dtype=torch.float64)[:, None, None]
+    held = torch.stack(list(inference_model(P, r, "step").rollout(x0, v_plan, 1.0)))
+    shared = torch.stack(list(inference_model(P, r, "plan").rollout(x0, v_plan, 1.0)))
+    torch.testing.assert_close(shared, held, atol=1e-10, rtol=1e-10)
+    nominal = torch.stack(list(PredictiveModel(P).double().rollout(x0, v_plan, 1.0)))
+    errors = []
+    for spread in (0.05, 0.5):
+        noise = spread * torch.randn(10, 64, 2, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+        v = v_plan + noise - noise.mean(1, keepdim=True)  # the plan stays the samples' mean
+        exact = torch.stack(list(inference_model(P, r, "step").rollout(x0, v, 1.0)))
+        approx = torch.stack(list(inference_model(P, r, "plan").rollout(x0, v, 1.0)))
+        errors.append((approx - exact).norm(dim=-1).max())
+    effect = (held - nominal).norm(dim=-1).max()
+    assert 0 < errors[0] < errors[1] and errors[0] < 0.05 * effect
+    if kind == "icode":  # exact in u: one step from the shared start state is the held step itself
+        first_exact = inference_model(P, r, "step").step(x0, v[0], 1.0)
+        first = next(inference_model(P, r, "plan").rollout(x0, v, 1.0))
+        torch.testing.assert_close(first, first_exact, atol=1e-10, rtol=1e-10)

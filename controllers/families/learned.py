@@ -37,7 +37,9 @@ class LearnedOptions:
         model: a trained residual checkpoint (``DIR/model.pt`` from ``train``; ``run --model``).
         hold: ``step`` (default) evaluates the residual once per control period and holds it over
             the four RK4 stages — 3× faster than ``stage``, the model as trained, at the same
-            closed-loop RMSE within 3% (docs/speed.md, "Speed").
+            closed-loop RMSE within 3% (docs/speed.md, "Speed"); ``plan`` evaluates it along the
+            plan and shares it, linear in the controls, by the K samples
+            (:class:`~controllers.models.PlanHeldModel`: three evaluations per period, not K).
         fused: roll out the residual's fused inference module (ICODE: f and g stacked, one affine
             head) — measured slower on this CPU (docs/speed.md, "Speed"), kept for accelerators.
     """

@@ -29,6 +29,7 @@ VARIANTS = (
     ("icode (two networks, per RK4 stage)", "icode", False, "stage", ""),
     ("icode, fused f/g + affine head", "icode", True, "stage", ""),
     ("icode, hold = step", "icode", False, "step", ""),
+    ("icode, hold = plan (on the plan, shared by the K samples)", "icode", False, "plan", ""),
     ("icode, hold = step, torch.inference_mode", "icode", False, "step", "inference_mode"),
     ("icode, hold = step, torch.compile", "icode", False, "step", "compile"),
     ("icode-adapt, hold = step (one pass + head)", "icode", False, "step", "adapt"),
@@ -124,7 +125,8 @@ def learned_rows(
             controller = MPPI(model, TrackingCost(cfg.cost), cfg.mppi, cfg.vehicle, seed=cfg.seed)
             ms = time_controller(controller, cfg, steps, inference_mode=how == "inference_mode")
             evaluations = 1 if (residual.discrete or hold == "step") else 4
-            flops = residual.flops() * cfg.mppi.num_samples * cfg.mppi.horizon * evaluations
+            batch = 3 if hold == "plan" and not residual.discrete else cfg.mppi.num_samples
+            flops = residual.flops() * batch * cfg.mppi.horizon * evaluations
             median = float(np.median(ms))
             rows.append(
                 {
