@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from controllers.cost import TrackingCost
-from controllers.models import PredictiveModel
+from controllers.models import PlanHeldModel, PredictiveModel
 from controllers.mppi import MPPI, MPPIConfig, MPPIWrapper
 from controllers.observers import DriftFilter, ObserverConfig
 from mjx_vehicle.bicycle import clamp_steer
@@ -46,6 +47,13 @@ class ObservedModel(PredictiveModel):
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         return clamp_steer(self.inner.step(x, u, t) + self.vehicle.dt * self.filter.at(t), self.vehicle.delta_max)
+
+    def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float) -> Iterator[torch.Tensor]:
+        """A plan-held inner model rolls out about its plan with the estimate added each period
+        (the same states as :meth:`step` along the plan); any other, step by step."""
+        if isinstance(self.inner, PlanHeldModel):
+            return self.inner.rollout(x, v, t, drift_at=self.filter.at)
+        return super().rollout(x, v, t)
 
     def observe(self, x: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor, t_prev: float) -> None:
         """Update the filter with ``(x − F(x_prev, u_prev)) / dt``: the part of the last step that

@@ -124,29 +124,54 @@ class HeldResidualModel(PredictiveModel):
 
 
 class PlanHeldModel(HeldResidualModel):
-    """``controller.hold = "plan"``: the residual evaluated along the plan, not at every sample.
+    """``controller.hold = "plan"``: the residual linearised about the plan, not evaluated at every sample.
 
-    The rollout first follows the plan — the samples' mean control ū_k, from the shared start
-    state — and at each of its states x̄_k evaluates the residual at ū_k and at ū_k plus a unit of
-    each control (three evaluations, not K); every sample k then gets
-    ``r(x̄_k, ū_k) + Σ_j (r(x̄_k, ū_k + e_j) − r(x̄_k, ū_k)) (u_kj − ū_kj)``, held over the period.
-    For an input-affine residual (ICODE: f(x) + Σ g_j(x) u_j) that is exact in u and holds only the
-    state at the plan's; for others it is a secant in u as well. ``step`` (one transition, as the
-    guard and the observers use) stays the per-sample held step. H × 3 network evaluations per
-    rollout instead of H × K: the step costs about what nominal MPPI's does."""
+    The rollout also follows the plan — the samples' mean control ū_k, from the shared start
+    state, as one more row of the batch — and at each of its states x̄_k evaluates the residual
+    at (x̄_k, ū_k), at ū_k plus a unit of each control, and at x̄_k ± :attr:`PROBE` along each
+    state component (13 evaluations in one batch, not K); every sample then gets the first-order
+    expansion ``r(x̄_k, ū_k) + ∂r/∂u (u − ū_k) + ∂r/∂x (x − x̄_k)``, held over the period (the
+    plan's own row gets r(x̄_k, ū_k) exactly). For an input-affine residual (ICODE: f(x) + Σ g_j(x)
+    u_j) the u part is exact; the x part is a central secant over :attr:`PROBE`, about the spread
+    of MPPI's samples over a horizon; only the cross term (x − x̄)(u − ū) of g is left out. For other
+    kinds the u part is a secant as well. ``step`` (one transition, as the guard and the observers
+    use) stays the per-sample held step. H × 13 network evaluations per rollout instead of H × K."""
 
-    def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float) -> Iterator[torch.Tensor]:
-        plan_x = x[:1]
-        unit = torch.eye(2, dtype=v.dtype, device=v.device)
+    PROBE = (0.25, 0.25, 0.05, 0.25, 0.05)
+    """The secant's half-widths along x (m), y (m), θ (rad), v (m/s), δ (rad)."""
+
+    def _probes(self, dtype, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The 13 probes' offsets from the plan in x ``[13, 5]`` and u ``[13, 2]``, and the matrix
+        ``[7, 13]`` that turns the residual at them into ∂r/∂u (rows 0–1) and ∂r/∂x (rows 2–6)."""
+        h = torch.tensor(self.PROBE, dtype=dtype, device=device)
+        zeros = torch.zeros(3, 5, dtype=dtype, device=device)
+        dx = torch.cat([zeros, torch.diag(h), -torch.diag(h)])
+        du = torch.cat([torch.zeros(1, 2), torch.eye(2), torch.zeros(10, 2)]).to(dtype=dtype, device=device)
+        slopes = torch.zeros(7, 13, dtype=dtype, device=device)
+        slopes[0:2, 0] = -1.0
+        slopes[0, 1] = slopes[1, 2] = 1.0
+        for i in range(5):
+            slopes[2 + i, 3 + i], slopes[2 + i, 8 + i] = 0.5 / h[i], -0.5 / h[i]
+        return dx, du, slopes
+
+    def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float, drift_at=None) -> Iterator[torch.Tensor]:
+        """As :meth:`PredictiveModel.rollout`; ``drift_at(t) [5]``, when given, is added to ẋ after
+        each period as :class:`~controllers.guard.ObservedModel` adds its observer's estimate."""
+        n = v.shape[1]
+        x = torch.cat([x.expand(n, -1), x[:1]])  # the samples, then the plan
+        u_all = torch.cat([v, v.mean(1, keepdim=True)], 1)  # the plan's control: the samples' mean
+        dx, du, slopes = self._probes(x.dtype, x.device)
         for k in range(len(v)):
             tk = t + k * self.vehicle.dt
-            plan_u = v[k].mean(0, keepdim=True)
-            at = self.residual_term(plan_x.expand(3, -1), torch.cat([plan_u, plan_u + unit]), tk)
-            slope = at[1:] - at[:1]  # [2, 5]: the residual's change per unit of each control
-            held = at[:1] + (v[k] - plan_u) @ slope
-            x = self.held_step(x, v[k], tk, held)
-            plan_x = self.held_step(plan_x, plan_u, tk, at[:1])
-            yield x
+            plan_x, u = x[-1:], u_all[k]
+            r = self.residual_term(plan_x + dx, u[-1:] + du, tk)  # [13, 5]
+            jacobian = slopes @ r  # [7, 5]: ∂r/∂u, then ∂r/∂x
+            per_u, per_x = jacobian[:2], jacobian[2:]
+            held = torch.addmm(torch.addmm(r[:1] - u[-1:] @ per_u - plan_x @ per_x, u, per_u), x, per_x)
+            x = self.held_step(x, u, tk, held)
+            if drift_at is not None:
+                x = clamp_steer(x + self.vehicle.dt * drift_at(tk), self.vehicle.delta_max)
+            yield x[:n]
 
 
 class DriftModel(PredictiveModel):
@@ -165,16 +190,21 @@ class DriftModel(PredictiveModel):
 HOLDS = ("stage", "step", "plan")
 
 
-def learned_model(vehicle: VehicleParams, residual: Residual) -> PredictiveModel:
-    """The predictive model a residual of this kind belongs in (discrete kinds correct the next state)."""
-    return (DiscreteResidualModel if residual.discrete else PredictiveModel)(vehicle, residual)
+def learned_model(vehicle: VehicleParams, residual: Residual, hold: str = "stage") -> PredictiveModel:
+    """The predictive model a residual of this kind is trained and judged in (discrete kinds correct
+    the next state): the residual at every RK4 stage (``hold = "stage"``, the paper's Eq. 12), or
+    evaluated at (x_t, u_t) and held over the stages (``"step"``, and ``"plan"``, which along one
+    trajectory is the same step: ``training.hold``)."""
+    if residual.discrete:
+        return DiscreteResidualModel(vehicle, residual)
+    return (PredictiveModel if hold == "stage" else HeldResidualModel)(vehicle, residual)
 
 
 def inference_model(
     vehicle: VehicleParams, residual: Residual, hold: str = "stage", fused: bool = False
 ) -> PredictiveModel:
     """:func:`learned_model` for rollouts: with ``hold = "step"`` one residual evaluation per control
-    period instead of four; with ``hold = "plan"`` three per period along the plan, shared by the
+    period instead of four; with ``hold = "plan"`` 13 per period about the plan, linear in the
     samples (:class:`PlanHeldModel`); with ``fused`` the residual's fused inference module (a snapshot of its
     weights; on this CPU it is slower, see docs/speed.md, "Speed")."""
     network = residual.inference() if fused else residual

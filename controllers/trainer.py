@@ -36,6 +36,7 @@ from mjx_vehicle.errors import UsageError
 
 SPLITS = ("episode", "transition")
 NORMALISATIONS = ("source", "pooled")
+TRAINING_HOLDS = ("step", "stage")
 
 __all__ = [
     "RANDOM", "TASK", "Trainer", "TrainingConfig", "Transitions", "error_report", "fit_gate",
@@ -63,6 +64,9 @@ class TrainingConfig:
             D_rand's larger errors drown the task).
         patience: epochs without a better validation loss before stopping; rollout_steps: k of
             the k-step loss (1 = the paper's Eq. 12); weight_decay: Adam's L2 penalty.
+        hold: the residual in the loss, validation and gate — ``step``: at (x_t, u_t), held over
+            the RK4 stages as the controller's rollouts hold it (a quarter of the evaluations);
+            ``stage``: at every stage (Eq. 12 read literally; for ``controller.hold = "stage"``).
     """
 
     lr: float = 5e-4
@@ -77,6 +81,7 @@ class TrainingConfig:
     patience: int = 10
     rollout_steps: int = 1
     weight_decay: float = 0.0
+    hold: str = "step"
 
     def __post_init__(self):
         if not self.lr > 0:
@@ -99,6 +104,8 @@ class TrainingConfig:
                 raise UsageError(f"training.{key} must be ≥ 1, got {getattr(self, key)}")
         if self.weight_decay < 0:
             raise UsageError(f"training.weight_decay must be ≥ 0, got {self.weight_decay}")
+        if self.hold not in TRAINING_HOLDS:
+            raise UsageError(f"training.hold must be one of {', '.join(TRAINING_HOLDS)}, got {self.hold!r}")
 
 
 def source_weights(data: Transitions, idx: np.ndarray, config: TrainingConfig) -> np.ndarray:
@@ -202,9 +209,9 @@ class Trainer:
         nominal = PredictiveModel(self.vehicle)
         drift, held_drift = self._replayed(data, holdout)
         loss = self._loss(residual, data, train_idx, val_idx, nominal, drift)
-        model = learned_model(self.vehicle, residual)
+        model = learned_model(self.vehicle, residual, cfg.hold)
         # an ensemble's members learn each on its own loss (their mean is the model validated)
-        loss.members = [learned_model(self.vehicle, m) for m in getattr(residual, "members", [])] or [model]
+        loss.members = [learned_model(self.vehicle, m, cfg.hold) for m in getattr(residual, "members", [])] or [model]
         train_starts, val_starts = window_starts(data, train_idx, loss.k), window_starts(data, val_idx, loss.k)
         opt = torch.optim.Adam(residual.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         gen = torch.Generator().manual_seed(self.seed)

@@ -81,12 +81,17 @@ def test_bench_check_reads_every_target_from_its_row():
         "rows": [{"preset": "paper", "ours": {"median_ms": 25.0}, "ratio_ours_over_pytorch_mppi": 0.8}],
         "learned": [{"preset": "paper", "variant": "icode (two networks, per RK4 stage)", "bound_fraction": 0.6}],
         "plant": [{"scenario": "clock", "median_x_real_time": 19.0}],
+        "learned_vs_nominal": [
+            {"preset": "quick", "model": "icode", "hold": "plan", "default": True, "ratio_to_nominal": 1.8},
+            {"preset": "quick", "model": "icode", "hold": "step", "default": False, "ratio_to_nominal": 4.0},
+        ],
     }
     checked = {t["target"]: t for t in check_targets(result)}
     assert set(checked) == {
         "paper MPPI step (ms)", "paper MPPI / pytorch-mppi", "paper icode rollout, of the matmul bound",
-        "car, clock (× real time)",
+        "car, clock (× real time)", "quick icode-mppi / nominal MPPI (default hold)",
     }  # fmt: skip
+    assert checked["quick icode-mppi / nominal MPPI (default hold)"]["value"] == 1.8
     assert not checked["paper MPPI step (ms)"]["met"] and checked["paper MPPI / pytorch-mppi"]["met"]
     assert checked["paper icode rollout, of the matmul bound"]["met"] and not checked["car, clock (× real time)"]["met"]
-    assert len(TARGETS) == 9
+    assert len(TARGETS) == 10

@@ -87,3 +87,38 @@ def test_the_residual_on_the_plan_is_the_held_step_where_the_samples_are_the_pla
         first_exact = inference_model(P, r, "step").step(x0, v[0], 1.0)
         first = next(inference_model(P, r, "plan").rollout(x0, v, 1.0))
         torch.testing.assert_close(first, first_exact, atol=1e-10, rtol=1e-10)
+
+
+def test_the_observer_rides_on_the_plan_as_it_does_on_the_step():
+    """icode-dob-mppi's rollout with hold = "plan": the observer's estimate is added after each period
+    about the plan, as :meth:`ObservedModel.step` adds it, so where the samples are the plan the
+    observed plan rollout is the observed step rollout."""
+    from controllers.guard import ObservedModel
+    from controllers.observers import ObserverConfig
+
+    r = fitted_residual("icode")
+    x, u = batch(64)
+    x0, plan = x[:1].expand(64, -1), u[:1].expand(64, -1)
+    v = plan[None].repeat(10, 1, 1) * torch.linspace(0.5, 1.5, 10, dtype=torch.float64)[:, None, None]
+    models = [
+        ObservedModel(inference_model(P, r, hold), ObserverConfig(alpha=0.5)).double() for hold in ("step", "plan")
+    ]
+    for m in models:
+        m.filter.update(torch.tensor([0.3, -0.2, 0.05, 0.1, 0.0], dtype=torch.float64), 0.0)
+        assert m.estimate().abs().sum() > 0
+    step, shared = (torch.stack(list(m.rollout(x0, v, 1.0))) for m in models)
+    torch.testing.assert_close(shared, step, atol=1e-10, rtol=1e-10)
+    bare = torch.stack(list(inference_model(P, r, "plan").rollout(x0, v, 1.0)))
+    assert (shared - bare).abs().max() > 1e-3  # the estimate is in it
+
+
+def test_the_training_hold_is_checked_and_holds_the_residual():
+    from controllers.models import HeldResidualModel
+    from controllers.trainer import TrainingConfig
+    from mjx_vehicle.errors import UsageError
+
+    r = fitted_residual("icode")
+    assert isinstance(learned_model(P, r, TrainingConfig().hold), HeldResidualModel)
+    assert type(learned_model(P, r, "stage")) is PredictiveModel
+    with pytest.raises(UsageError, match="training.hold"):
+        TrainingConfig(hold="plan")

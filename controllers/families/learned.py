@@ -35,17 +35,18 @@ class LearnedOptions:
 
     Attributes:
         model: a trained residual checkpoint (``DIR/model.pt`` from ``train``; ``run --model``).
-        hold: ``step`` (default) evaluates the residual once per control period and holds it over
-            the four RK4 stages — 3× faster than ``stage``, the model as trained, at the same
-            closed-loop RMSE within 3% (docs/speed.md, "Speed"); ``plan`` evaluates it along the
-            plan and shares it, linear in the controls, by the K samples
-            (:class:`~controllers.models.PlanHeldModel`: three evaluations per period, not K).
+        hold: ``plan`` (default) linearises the residual about the plan's rollout and shares it
+            by the K samples (:class:`~controllers.models.PlanHeldModel`: 13 evaluations per
+            period, not K; the step costs about 1.5–2× nominal MPPI's, docs/speed.md); ``step``
+            evaluates it once per control period at every sample and holds it over the four RK4
+            stages (the model as trained, ``training.hold = "step"``); ``stage`` at every stage.
+            Their closed-loop RMSE: docs/speed.md, "Speed".
         fused: roll out the residual's fused inference module (ICODE: f and g stacked, one affine
             head) — measured slower on this CPU (docs/speed.md, "Speed"), kept for accelerators.
     """
 
     model: str = ""
-    hold: str = "step"
+    hold: str = "plan"
     fused: bool = False
 
     def __post_init__(self):
@@ -69,8 +70,12 @@ class AdaptOptions(LearnedOptions):
         ridge: the weight r > 0 of the prior Θ = 0, in observations, to which the directions of
             the basis the data stop visiting return (:class:`~controllers.adaptation.RLSHead`); the
             identity basis, whose one direction is visited at every step, takes none.
+        hold: as for the learned-model controllers, but ``step`` by default: the head's basis is
+            evaluated at every sample anyway, and with ``step`` the held residual comes from it in
+            the same pass.
     """
 
+    hold: str = "step"
     basis: str = "features"
     forgetting: float = 0.0
     ridge: float = 0.1

@@ -17,7 +17,8 @@ import torch
 
 from controllers.adaptation import AdaptiveModel
 from controllers.cost import TrackingCost
-from controllers.models import inference_model
+from controllers.families.learned import LearnedOptions
+from controllers.models import PredictiveModel, inference_model
 from controllers.mppi import DTYPES, MPPI
 from controllers.residuals import RESIDUALS
 from experiments.configuration.config import Config, load_config
@@ -147,6 +148,50 @@ def learned_rows(
                 }
             )
     return rows
+
+
+def ratio_rows(presets: list[str], steps: int, threads: int | None = None, device: str = "cpu") -> list[dict]:
+    """ICODE-MPPI's control step against nominal MPPI's, the two (and ICODE at each hold) timed
+    alternately step by step in one run, so that the machine's load hits them alike: per preset a
+    row per hold, ``"model": "icode"``, with ``ratio_to_nominal`` (the ratio of medians); the
+    config's default hold first, with ``"default": true``."""
+    rows = []
+    for preset in presets:
+        cfg = with_device(load_config(preset), device)
+        torch.set_num_threads(threads or cfg.threads)
+        residual = residual_of("icode", cfg)
+        default = getattr(cfg.controller.options, "hold", LearnedOptions.hold)
+        holds = [default, *[h for h in ("plan", "step") if h != default]]
+        models = {"nominal": PredictiveModel(cfg.vehicle)} | {
+            h: inference_model(cfg.vehicle, residual, h) for h in holds
+        }
+        controllers = {
+            k: MPPI(m, TrackingCost(cfg.cost), cfg.mppi, cfg.vehicle, seed=cfg.seed) for k, m in models.items()
+        }
+        ms = {k: [] for k in controllers}
+        for _ in range(steps):  # one step of each in turn
+            for k, c in controllers.items():
+                ms[k].extend(time_controller(c, cfg, 1, warmup=0 if ms[k] else 5))
+        nominal = float(np.median(ms["nominal"]))
+        for h in holds:
+            median = float(np.median(ms[h]))
+            rows.append(
+                {
+                    "preset": preset, "model": "icode", "hold": h, "default": h == default,
+                    "K": cfg.mppi.num_samples, "H": cfg.mppi.horizon, "hidden": list(cfg.residual.options.hidden),
+                    "median_ms": median, "nominal_median_ms": nominal, "ratio_to_nominal": median / nominal,
+                }
+            )  # fmt: skip
+    return rows
+
+
+def print_ratio_rows(rows: list[dict]) -> None:
+    title = "ICODE-MPPI against nominal MPPI, alternated"
+    print(f"\n{'preset':7s} {title:46s} {'median':>10s} {'nominal':>10s} {'ratio':>6s}")
+    for r in rows:
+        label = f"icode, hold = {r['hold']}" + (" (default)" if r["default"] else "")
+        times = f"{r['median_ms']:7.1f} ms {r['nominal_median_ms']:7.1f} ms"
+        print(f"{r['preset']:7s} {label:46s} {times} {r['ratio_to_nominal']:6.2f}")
 
 
 def print_rows(rows: list[dict]) -> None:

@@ -34,6 +34,8 @@ TARGETS = (
     ("quick MPPI / pytorch-mppi", "rows", {"preset": "quick"}, ("ratio_ours_over_pytorch_mppi",), 1.0, "max"),
     ("quick icode-mppi step (ms)", "learned", {"preset": "quick", "variant": "icode, hold = step"},
      ("median_ms",), 50.0, "max"),
+    ("quick icode-mppi / nominal MPPI (default hold)", "learned_vs_nominal",
+     {"preset": "quick", "model": "icode", "default": True}, ("ratio_to_nominal",), 2.5, "max"),
     ("paper icode rollout, of the matmul bound", "learned",
      {"preset": "paper", "variant": "icode (two networks, per RK4 stage)"}, ("bound_fraction",), 0.5, "min"),
     ("car, clock (× real time)", "plant", {"scenario": "clock"}, ("median_x_real_time",), 20.0, "min"),
@@ -188,10 +190,11 @@ def run_bench(
         "rows": rows,
     }
     if learned_steps:
-        from experiments.bench.learned import learned_rows
+        from experiments.bench.learned import learned_rows, ratio_rows
 
         result["learned_steps"] = learned_steps
         result["learned"] = learned_rows(presets, learned_steps, threads, device, compile)
+        result["learned_vs_nominal"] = ratio_rows(presets, max(learned_steps, 30), threads, device)
     if plant_seconds:
         from experiments.bench.plant import plant_rows
 
@@ -202,9 +205,10 @@ def run_bench(
         result["planner"] = planner_rows(planner_steps)
     _print_rows(rows)
     if learned_steps:
-        from experiments.bench.learned import print_rows
+        from experiments.bench.learned import print_ratio_rows, print_rows
 
         print_rows(result["learned"])
+        print_ratio_rows(result["learned_vs_nominal"])
     if plant_seconds:
         from experiments.bench import plant
 

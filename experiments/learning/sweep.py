@@ -47,7 +47,7 @@ def measure(cfg, test: Transitions, horizon: int, nominal_laps: list[dict]) -> d
 
     start = time.perf_counter()
     residual, _, report = train(cfg, progress=False)
-    model, nominal = learned_model(cfg.vehicle, residual), PredictiveModel(cfg.vehicle)
+    model, nominal = learned_model(cfg.vehicle, residual, cfg.training.hold), PredictiveModel(cfg.vehicle)
     gated = horizon_report(model, nominal, test, horizon)
     gate = residual.gate.clone()
     with torch.no_grad():

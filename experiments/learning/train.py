@@ -46,7 +46,7 @@ def split_report(
 ) -> dict:
     """Held-out errors, learned vs nominal: one-step per component and the H-step position RMSE
     (``position_rmse_h``), on D_rand's held-out episodes and on the held-out task laps."""
-    model, nominal = learned_model(cfg.vehicle, residual), PredictiveModel(cfg.vehicle)
+    model, nominal = learned_model(cfg.vehicle, residual, cfg.training.hold), PredictiveModel(cfg.vehicle)
     held = np.zeros(len(data), dtype=bool)
     held[val_idx] = True
     out = {}

@@ -86,7 +86,7 @@ def held_out(root: Path) -> str:
         cells = []
         for source in (RANDOM, TASK):
             rep = error_report(
-                learned_model(cfg.vehicle, residual),
+                learned_model(cfg.vehicle, residual, cfg.training.hold),
                 PredictiveModel(cfg.vehicle),
                 data.select(held & (data.source == source)),
                 cfg.vehicle.dt,
