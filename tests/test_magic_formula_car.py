@@ -84,11 +84,16 @@ def test_the_tyre_forces_in_the_simulation_follow_the_librarys_tyre_curve():
     wrench = physics._tyre_wrench(physics.time)[0]  # advances the deflections by one substep
     kappa, alpha = physics.deflection[0, :, 0] / sigma, np.arctan(physics.deflection[0, :, 1] / sigma)
     assert np.abs(alpha).max() > 1e-3 and np.abs(kappa).max() > 1e-4 and (load > 1000).all()
+    data = plant.physics.batch.get_data(0)
+    axes = data.xmat[plant.geometry.chassis].reshape(3, 3)
     for w in range(len(load)):
+        # a tyre left of the chassis is the library's mirrored: α and F_y change sign
+        body = plant.geometry.wheels.bodies[w]
+        m = -1.0 if (data.xpos[body] - data.xpos[plant.geometry.chassis]) @ axes[:, 1] > 0 else 1.0
         fx0 = tm.formula_longitudinal(kappa[w], 0.0, load[w], plant.tyres.params)
-        fy0, mu_y = tm.formula_lateral(alpha[w], 0.0, load[w], plant.tyres.params)
-        fx = tm.formula_longitudinal_comb(kappa[w], alpha[w], fx0, plant.tyres.params)
-        fy = tm.formula_lateral_comb(kappa[w], alpha[w], 0.0, mu_y, load[w], fy0, plant.tyres.params)
+        fy0, mu_y = tm.formula_lateral(m * alpha[w], 0.0, load[w], plant.tyres.params)
+        fx = tm.formula_longitudinal_comb(kappa[w], m * alpha[w], fx0, plant.tyres.params)
+        fy = m * tm.formula_lateral_comb(kappa[w], m * alpha[w], 0.0, mu_y, load[w], fy0, plant.tyres.params)
         force = wrench[w, :3]
         assert force @ kin["forward"][0, w] == pytest.approx(fx, rel=1e-9, abs=1e-6)
         assert force @ kin["left"][0, w] == pytest.approx(fy, rel=1e-9, abs=1e-6)

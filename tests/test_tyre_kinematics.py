@@ -9,8 +9,10 @@ velocity (V_sx, V_sy) of the tyre's material point at the contact. The tyre defl
 relaxation ODE of car_physics.py, u̇ = V_s − |V_cx| u / σ, solved exactly over each substep with V
 held; κ = u_x / σ, tan α = u_y / σ. The forces must then be CommonRoad's
 ``vehiclemodels.utils.tire_model`` chain at those (κ, α) and the wheel's touch-sensor load, applied
-at the contact point — so wrong slip kinematics, a wrong relaxation or a wrong tyre curve fail here,
-not only a wrong evaluation of the curve."""
+at the contact point, a left wheel's tyre the library's mirrored (F_y(κ, α) = −F_y^lib(κ, −α),
+F_x(κ, α) = F_x^lib(κ, −α), the wheel found left of the chassis here) — so wrong slip kinematics,
+a wrong relaxation, a wrong tyre curve or an unmirrored left tyre fail here, not only a wrong
+evaluation of the curve."""
 
 import math
 
@@ -59,6 +61,9 @@ class Wheel:
         assert len(touch) == 1
         self.sensor_adr = int(model.sensor_adr[touch[0]])
         self.chassis = chassis
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)  # the reference pose: which side of the chassis the wheel is on
+        self.left = (data.xpos[body] - data.xpos[chassis]) @ data.xmat[chassis].reshape(3, 3)[:, 1] > 0
 
     def kinematics(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict:
         """Contact point, wheel frame and the road-relative velocities, from MuJoCo's API."""
@@ -90,16 +95,20 @@ class Wheel:
             "vsy": material @ left,
             "load": float(data.sensordata[self.sensor_adr]),
             "com": data.xipos[self.body].copy(),
+            "on_left": self.left,
         }
 
 
-def library_forces(kappa, alpha, load, tyre):
-    """CommonRoad's combined-slip chain (vehicle_dynamics_mb's order) at zero camber."""
+def library_forces(kappa, alpha, load, tyre, left=False):
+    """CommonRoad's combined-slip chain (vehicle_dynamics_mb's order) at zero camber; on a ``left``
+    wheel mirrored (α and F_y negated: the tyre turned round to face the other way)."""
+    mirror = -1.0 if left else 1.0
+    alpha = mirror * alpha
     fx0 = tm.formula_longitudinal(kappa, 0.0, load, tyre)
     fy0, mu_y = tm.formula_lateral(alpha, 0.0, load, tyre)
     return (
         tm.formula_longitudinal_comb(kappa, alpha, fx0, tyre),
-        tm.formula_lateral_comb(kappa, alpha, 0.0, mu_y, load, fy0, tyre),
+        mirror * tm.formula_lateral_comb(kappa, alpha, 0.0, mu_y, load, fy0, tyre),
     )
 
 
@@ -202,7 +211,7 @@ def test_the_tyre_forces_over_a_manoeuvre_are_commonroads_at_the_recomputed_slip
             if k["load"] <= 0:  # an airborne wheel pushes nothing (the library would divide by 0)
                 np.testing.assert_array_equal(r["wrench"][w], 0.0)
                 continue
-            fx, fy = library_forces(kappa[n, w], alpha[n, w], k["load"], tyre)
+            fx, fy = library_forces(kappa[n, w], alpha[n, w], k["load"], tyre, left=k["on_left"])
             assert force[w] @ k["forward"] == pytest.approx(fx, rel=1e-9, abs=1e-6)
             assert force[w] @ k["left"] == pytest.approx(fy, rel=1e-9, abs=1e-6)
             assert force[w, 2] == pytest.approx(0.0, abs=1e-9)

@@ -149,13 +149,19 @@ class TyreContact:
         slip = d / tm.relaxation
         p = k["contact"]
         grip = self.grip.height(p[..., 0], p[..., 1]) if self.grip is not None else None
-        fx, fy = self._formula(slip[..., 0], np.arctan(slip[..., 1]), self.load, grip)
+        alpha = np.arctan(slip[..., 1])
+        # a left tyre is the right one mirrored: its slip angle and lateral force change sign, so that
+        # the curve's asymmetric terms (S_v of r_vy1, which pushes sideways under κ; the shifts r_hx1,
+        # r_by3 in α) mirror too and a car with zero steering runs straight
+        mirror = self.geometry.wheels.mirror
+        fx, fy = self._formula(slip[..., 0], mirror * alpha, self.load, grip)
+        fy *= mirror
         fade = (self.load > 0) * 0.5 * (1.0 + np.cos(np.pi * np.minimum(rolling / tm.low_speed, 1.0)))
         fx -= fade * tm.damping[0] * k["vsx"]
         fy -= fade * tm.damping[1] * k["vsy"]
         force = fx[..., None] * k["forward"] + fy[..., None] * k["left"]
         self.tyre_force, self.tyre_contact = force, k["contact"]
-        self.tyre_slip[..., 0], self.tyre_slip[..., 1] = slip[..., 0], np.arctan(slip[..., 1])
+        self.tyre_slip[..., 0], self.tyre_slip[..., 1] = slip[..., 0], alpha
         if self.radial:  # and the ground's support, along its normal
             force = force + self.load[..., None] * k["normal"]
         lever = k["contact"] - self.bound("xipos")[:, self.geometry.wheels.bodies]

@@ -24,6 +24,8 @@ class Wheels:
         radius: the tyre geom's radius (m).
         sign: +1 where positive spin rolls the car forward, −1 where the hinge axis points the other way.
         loads: the ``sensordata`` addresses of the wheels' touch sensors (Magic Formula tyres), or empty.
+        mirror: −1 for a wheel left of the chassis's centre line, +1 otherwise: a left tyre is the
+            mirror image of a right one, so its asymmetric Magic Formula terms act the other way.
         root: the body whose subtree centre of mass MuJoCo's ``cvel`` refers to.
     """
 
@@ -34,6 +36,7 @@ class Wheels:
     radius: np.ndarray
     sign: np.ndarray
     loads: np.ndarray
+    mirror: np.ndarray
     root: int
 
 
@@ -53,7 +56,9 @@ def find_wheels(model: mujoco.MjModel, data: mujoco.MjData, chassis: int) -> Whe
         ]
         if geoms and all(r[0] != b for r in rows):
             rows.append((b, j, geoms[0]))
-    forward = data.xmat[chassis].reshape(3, 3)[:, 0]
+    axes = data.xmat[chassis].reshape(3, 3)
+    forward = axes[:, 0]
+    left = [float((data.xpos[b] - data.xpos[chassis]) @ axes[:, 1]) for b, _, _ in rows]
     sign = [float(np.sign(np.cross(data.xaxis[j], [0.0, 0.0, 1.0]) @ forward)) or 1.0 for _, j, _ in rows]
     load_of = {}  # wheel body → sensordata address of its touch sensor (Magic Formula tyres only)
     for sensor in range(model.nsensor):
@@ -68,6 +73,7 @@ def find_wheels(model: mujoco.MjModel, data: mujoco.MjData, chassis: int) -> Whe
         radius=np.array([model.geom_size[g, 0] for _, _, g in rows]),
         sign=np.array(sign),
         loads=np.array(loads, dtype=int),
+        mirror=np.where(np.array(left) > 1e-9, -1.0, 1.0),
         root=int(model.body_rootid[chassis]),
     )
 

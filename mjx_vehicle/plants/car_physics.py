@@ -20,6 +20,8 @@ u̇ = V_sx − |V_cx| u / σ, v̇ = V_sy − |V_cx| v / σ, and κ = u/σ, tan �
 speed anywhere, and a parked car is held by the tyre's stiffness instead of creeping. Below
 ``low_speed`` a damping of the slip velocity fades in (Pacejka's low-speed damping) so that the
 undamped tyre spring does not ring at standstill. The force (F_x, F_y) acts at p on the wheel body.
+A tyre left of the chassis is the mirror image of one on the right (α and F_y change sign), so the
+curve's asymmetric terms cancel across the car and a car steered straight runs straight.
 
 Road mode: the road moves with the velocity field w(p, t) = δ_xy(t) + δ_θ(t) ẑ × (p − r), r the
 rear axle: slip is taken relative to it, so a car that rolls without slip gains exactly the paper's
