@@ -14,6 +14,7 @@ from mjx_vehicle.plants.mujoco_car import MujocoCarOptions, MujocoCarPlant
 
 P = VehicleParams()
 CALM = Disturbance(enabled=False)
+G = 9.81
 OTHER_CAR = Path(__file__).parent / "data" / "other_car.xml"
 CARS = ["", str(OTHER_CAR)]
 
@@ -52,3 +53,47 @@ def test_steering_left_and_right_gives_mirrored_motion(xml):
     left, right = runs
     assert left[-1, 1] > 5.0  # a real turn
     np.testing.assert_allclose(left[:, :5] * [1, -1, -1, 1, -1], right[:, :5], rtol=0, atol=1e-7)
+
+
+def loads_after_reset(plant, state, seconds):
+    """Every wheel's normal load ``[N, W]`` (N) at reset and after each physics substep."""
+    physics, loads = plant.physics, []
+    tyre_step = physics._tyre_wrench
+
+    def observed(t):  # the plant reads the loads of the last substep here
+        loads.append(physics.load[0].copy())
+        return tyre_step(t)
+
+    physics._tyre_wrench = observed
+    plant.reset(0, np.asarray(state, dtype=float))
+    drive(plant, [0.0, 0.0], seconds)
+    return np.array(loads)
+
+
+def static_loads(plant):
+    """Each wheel's share of m·g at rest: the axles by the lever rule about the centre of mass,
+    shared equally by each axle's wheels."""
+    physics = plant.physics
+    heading = physics.bound("site_xmat")[0, plant.geometry.rear_axle].reshape(3, 3)[:, 0]
+    x = physics.bound("geom_xpos")[0, plant.geometry.wheels.geoms] @ heading
+    com = physics.bound("subtree_com")[0, physics.root] @ heading
+    front = x > x.mean()
+    share = np.where(front, com - x[~front].mean(), x[front].mean() - com) / (x[front].mean() - x[~front].mean())
+    return plant.mass * G * share / np.where(front, front.sum(), (~front).sum())
+
+
+@pytest.mark.parametrize(
+    "options, v",
+    [({}, 0.0), ({}, 6.0), ({"suspension": 1.5}, 0.0), ({"xml": str(OTHER_CAR)}, 0.0)],
+    ids=["parked", "rolling", "suspension", "other-car"],
+)
+def test_a_reset_car_starts_on_its_static_wheel_loads(options, v):
+    """The car is placed at rest on MuJoCo's soft contacts (Newton on its height, roll, pitch and
+    suspension), not just touching them: over the first 0.5 s no wheel's load leaves its static
+    share of m·g by more than 1.5% (measured ≤ 0.3%). Placed just touching, every wheel had no load
+    for the first two substeps and then landed at 1.54× it (1.17× on the suspension, 1.23× the AWD car)."""
+    plant = car(**options)
+    loads = loads_after_reset(plant, [0.0, 0.0, 0.0, v, 0.0], 0.5)
+    static = static_loads(plant)
+    assert static.sum() == pytest.approx(plant.mass * G, rel=1e-9)
+    assert np.abs(loads / static - 1.0).max() < 0.015

@@ -193,10 +193,10 @@ def test_the_tyre_forces_over_a_manoeuvre_are_commonroads_at_the_recomputed_slip
     loads = np.array([[w["load"] for w in r["mine"]] for r in rows])
     np.testing.assert_array_equal(np.array([r["load"] for r in rows]), loads)  # the touch sensors
     assert kappa.min() < -0.005 and kappa.max() > 0.005 and np.abs(alpha).max() > 0.02
-    # the car is placed on the ground without penetration: its first substeps have no load (below)
+    # the car is placed at rest on its wheels: every wheel is loaded from the first substep
     loaded = loads > 0
-    assert loaded[round(0.05 / h) :].all() and loads[loaded].min() > 1500
-    assert loads.max() / loads[loaded].min() > 1.5
+    assert loaded.all() and loads.min() > 1500
+    assert loads.max() / loads.min() > 1.5
     # the relaxed slip follows the instantaneous one (time constant σ/V ≈ 0.07 s): in the held turn
     instant = np.array(
         [[[w["vsx"] / abs(w["vcx"]), math.atan(w["vsy"] / abs(w["vcx"]))] for w in r["mine"]] for r in rows]

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from mjx_vehicle.tyres import TyreParams
@@ -38,6 +39,40 @@ class TyreModel:
 
 
 _NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
+def settle(model: mujoco.MjModel, data: mujoco.MjData, dofs: np.ndarray, tolerance: float = 1e-6) -> float:
+    """Move ``data.qpos`` to where the car rests on MuJoCo's soft contacts: Newton's method on the
+    accelerations of ``dofs`` (its height, roll, pitch and any suspension) at zero velocity, the
+    Jacobian by finite differences, the other freedoms held. Placed just touching, a car would fall
+    through the contacts' softness (0.13 mm on the default car) with no load at first and land at
+    1.5× its static load. ``data.ctrl`` holds the servos' set-points. Returns the largest remaining
+    acceleration (m/s² or rad/s²)."""
+    qvel = np.zeros(model.nv)
+    data.qvel[:] = 0.0
+
+    def accelerations() -> np.ndarray:
+        mujoco.mj_forward(model, data)
+        return data.qacc[dofs].copy()
+
+    qvel[dofs[0]] = -1e-5  # start just inside the contacts (at distance 0 MuJoCo makes none)
+    mujoco.mj_integratePos(model, data.qpos, qvel, 1.0)
+    residual = accelerations()
+    for _ in range(12):
+        if np.abs(residual).max() < tolerance:
+            break
+        base, jacobian = data.qpos.copy(), np.empty((len(dofs), len(dofs)))
+        for i, dof in enumerate(dofs):
+            qvel[:] = 0.0
+            qvel[dof] = 1e-7
+            mujoco.mj_integratePos(model, data.qpos, qvel, 1.0)
+            jacobian[:, i] = (accelerations() - residual) / 1e-7
+            data.qpos[:] = base
+        qvel[:] = 0.0
+        qvel[dofs] = -np.linalg.lstsq(jacobian, residual, rcond=None)[0]
+        mujoco.mj_integratePos(model, data.qpos, qvel, 1.0)
+        residual = accelerations()
+    return float(np.abs(residual).max())
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

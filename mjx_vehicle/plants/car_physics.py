@@ -38,7 +38,7 @@ from mujoco import batch as mjbatch
 
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
-from mjx_vehicle.plants.car_contact import UP, TyreContact, TyreModel, _cross
+from mjx_vehicle.plants.car_contact import UP, TyreContact, TyreModel, _cross, settle
 from mjx_vehicle.plants.car_drive import GRAVITY, Drivetrain, SteeringActuator, brake_torque
 from mjx_vehicle.plants.car_geometry import CarGeometry
 from mjx_vehicle.plants.terrain import Terrain
@@ -133,6 +133,9 @@ class CarPhysics(TyreContact):
         self.deflection = np.zeros((nsim, len(w.bodies), 2))
         self.brake_anchor = np.zeros((nsim, len(w.bodies)))
         self._wheel_qpos = np.array([model.jnt_qposadr[j] for j in w.joints], dtype=int)
+        held = {g.dof_adr, g.dof_adr + 1, g.dof_adr + 5, *model.jnt_dofadr[list(g.steer_joints)], *w.dofs}
+        self._free = np.array([d for d in range(model.nv) if d not in held], dtype=int)  # height, roll, pitch, …
+        self._rest = mujoco.MjData(model)
         self._reference(model)
         self._live = {name: self.batch.bind(name) for name in MUJOCO_STATE}
         # what the last substep applied, for videos: tyre force and contact point (world), slip (κ, α)
@@ -189,7 +192,9 @@ class CarPhysics(TyreContact):
 
     def reset(self, state: np.ndarray) -> None:
         """Place every copy at ``state`` (rear axle at (x, y), yaw θ, speed v relative to the road,
-        steering δ), rolling without slip relative to the road, at time 0."""
+        steering δ), rolling without slip relative to the road, at time 0, at rest on its wheels
+        (:func:`~mjx_vehicle.plants.car_contact.settle`; on a terrain the tyres' own springs,
+        compressed by the car's weight)."""
         m, g, w = self.model, self.geometry, self.geometry.wheels
         x, y, yaw, v, delta = (float(s) for s in state)
         self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
@@ -206,6 +211,12 @@ class CarPhysics(TyreContact):
             origin, quat, normal, heading = self._on_ground(x, y, yaw)
             qpos[:, a : a + 3], qpos[:, a + 3 : a + 7] = origin, quat
         qpos[:, self._steer_qpos] = g.wheel_angles(delta)
+        if not self.radial:  # at rest on MuJoCo's contacts, not just touching them
+            rest = self._rest
+            rest.qpos[:], rest.ctrl[:] = qpos[0], 0.0
+            rest.ctrl[self._steer_act] = g.wheel_angles(delta)
+            settle(m, rest, self._free)
+            qpos[:] = rest.qpos
         self.batch.forward(stage=mujoco.mjtStage.mjSTAGE_POS)
         self._update_ground()
         drift = self._drift_now(0.0) if self.road else np.zeros(3)  # the road's motion; gusts start at rest
