@@ -77,6 +77,17 @@ def _magic(b, c, e, x):
     return c * np.arctan(b * x - e * (b * x - np.arctan(b * x)))
 
 
+def _peak(c: float, e: float) -> float:
+    """Where ``sin(C·atan(x − E·(x − atan x)))`` first peaks: x − E·(x − atan x) = tan(π/2C)
+    (increasing in x for E < 1; Newton from the linear guess); ∞ when C ≤ 1 (no peak)."""
+    if c <= 1.0:
+        return float("inf")
+    target, x = np.tan(0.5 * np.pi / c), np.tan(0.5 * np.pi / c)
+    for _ in range(50):
+        x -= (x - e * (x - np.arctan(x)) - target) / (1.0 - e * x * x / (1.0 + x * x))
+    return float(x)
+
+
 def longitudinal_pure(kappa, gamma, fz, p: TyreParams, mu_scale=1.0) -> np.ndarray:
     """Pure-slip F_x (N), CommonRoad's ``formula_longitudinal``.
 
@@ -175,6 +186,10 @@ class MagicFormula:
 
     Args:
         p: tyre coefficients. mu_scale: Pacejka's λ_μ (see :func:`combined_forces`).
+
+    Attributes:
+        peak_x: |s − p_hx1| at the pure-slip F_x peak D = μ_x·F_z (p_vx1's shift of the angle, 8e-6
+            rad/N, neglected), at this λ_μ: a road of friction factor g peaks at g·peak_x (B ∝ 1/λ_μ).
     """
 
     def __init__(self, p: TyreParams, mu_scale: float = 1.0):
@@ -186,6 +201,7 @@ class MagicFormula:
         # rows: pure F_x, pure F_y, combined F_x (numerator, denominator), combined F_y (numerator, denominator)
         self.c = np.array([p.p_cx1, p.p_cy1, p.r_cx1, p.r_cx1, p.r_cy1, p.r_cy1])
         self.e = np.array([p.p_ex1, p.p_ey1, p.r_ex1, p.r_ex1, p.r_ey1, p.r_ey1])
+        self.peak_x = _peak(p.p_cx1, p.p_ex1) / self.b_x
 
     def __call__(
         self, kappa: np.ndarray, alpha: np.ndarray, fz: np.ndarray, grip: np.ndarray | None = None

@@ -11,6 +11,7 @@ import pytest
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.plants.mujoco_car import MujocoCarOptions, MujocoCarPlant
+from mjx_vehicle.tyres import TyreParams, longitudinal_pure
 
 P = VehicleParams()
 CALM = Disturbance(enabled=False)
@@ -97,3 +98,39 @@ def test_a_reset_car_starts_on_its_static_wheel_loads(options, v):
     static = static_loads(plant)
     assert static.sum() == pytest.approx(plant.mass * G, rel=1e-9)
     assert np.abs(loads / static - 1.0).max() < 0.015
+
+
+def peak_slip(load, friction, braking):
+    """The slip s of the pure-slip F_x peak (CommonRoad's curve, checked against the library in
+    test_tyres.py, at λ_μ = ``friction``), found on a fine grid: driving s < 0, braking s > 0."""
+    s = np.linspace(-0.5, 0.5, 200_001)
+    fx = longitudinal_pure(s, 0.0, load, TyreParams.from_commonroad(2), friction)
+    return s[fx.argmin()] if braking else s[fx.argmax()]
+
+
+@pytest.mark.parametrize("a, v0", [(2.0, 1.0), (-2.0, 8.0)], ids=["throttle", "brake"])
+def test_on_ice_the_traction_control_holds_the_driven_tyres_near_their_peak_slip(a, v0):
+    """Full throttle from 1 m/s, or full brake from 8 m/s, on ice (μ scale 0.1) for 1.5 s. With the
+    car's traction control and ABS (the default) the rear tyres stay within 1.5× the tyre's peak
+    slip (measured 0.79× driving, 1.04× braking) and the car gets the rear axle's peak force: 0.97×
+    and 1.05× its static share of μ_x·g (the front wheels' bearing drag adds to braking). Without it
+    the servos spin the wheels to 93× the peak slip or lock them to 19× it, and the car gets 0.58×
+    and 0.73× from the sliding tyres."""
+    measured = {}
+    for traction in (True, False):
+        plant = car(friction=0.1, traction=traction)
+        plant.reset(0, np.array([0.0, 0.0, 0.0, v0, 0.0]))
+        wheels = plant.geometry.wheels
+        rear = np.isin(wheels.joints, plant.geometry.drive_joints)
+        share = plant.physics.load[0, rear].sum() * TyreParams.from_commonroad(2).p_dx1 * 0.1 / plant.mass
+        peak = peak_slip(plant.physics.load[0, rear].mean(), 0.1, braking=a < 0)
+        slips, states = [], []
+        for _ in range(round(1.5 / P.dt)):
+            states.append(plant.step(np.array([a, 0.0])))
+            slips.append(plant.physics.tyre_slip[0, rear, 0].copy())
+        achieved = (states[-1][3] - states[5][3]) / (len(states) - 6) / P.dt
+        assert achieved * a > 0.0  # it speeds up or slows down
+        measured[traction] = (np.abs(slips[5:]).max() / abs(peak), achieved / (share * np.sign(a)))
+    (slip_on, grip_on), (slip_off, grip_off) = measured[True], measured[False]
+    assert slip_on <= 1.5 and 0.9 <= grip_on <= 1.1
+    assert slip_off > 10.0 and grip_off < 0.8  # the test tells the two apart

@@ -182,12 +182,13 @@ def test_the_highest_steady_lateral_acceleration_is_mu_g(friction):
 
 def test_braking_and_acceleration_are_limited_by_mu():
     """Rear-wheel drive, braking on the driven wheels too. On a dry road the commanded ±2 m/s² is
-    reached (measured −2.009 and +1.965 m/s²). On ice (μ scale 0.1) it is not: the servos spin or
-    lock the rear wheels past the tyre's peak, so the car gets the sliding force of the rear axle
-    only, measured −0.414 m/s² braking and +0.333 m/s² driving (≈ 0.36 and 0.29 μ_x·g: a little over
-    half the car's weight, at F_x/F_z ≈ 0.065 of the slid tyre). Bounds: the measured value ± 7%
-    (a tyre 10% off in friction fails), and never above the rear axle's share (0.55) of μ_x·g."""
-    ice = {-2.0: -0.414, 2.0: 0.333}  # measured (m/s²)
+    reached (measured −2.009 and +1.965 m/s²). On ice (μ scale 0.1) it is not: the car's traction
+    control and ABS hold the rear tyres near their peak slip, so the car gets the rear axle's peak
+    force only, measured −0.599 m/s² braking and +0.556 m/s² driving (0.52 and 0.48 μ_x·g: the rear
+    axle's half of the car's weight at the tyre's peak F_x/F_z = μ_x, the front wheels' bearing drag
+    added to braking; test_car_physics.py has the slip). Bounds: the measured value ± 7% (a tyre 10%
+    off in friction fails), and never above the rear axle's share (0.55) of μ_x·g."""
+    ice = {-2.0: -0.599, 2.0: 0.556}  # measured (m/s²)
     for friction in (0.1, 1.0):
         plant = car(friction=friction)
         mu_x = parameters_vehicle2().tire.p_dx1 * friction  # the library's tyre × λ_μ

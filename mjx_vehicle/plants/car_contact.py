@@ -190,6 +190,7 @@ class TyreContact:
         # r_by3 in α) mirror too and a car with zero steering runs straight
         mirror = self.geometry.wheels.mirror
         fx, fy = self._formula(slip[..., 0], mirror * alpha, self.load, grip)
+        self._rolling, self._grip = k["vcx"], grip  # for the traction control
         fy *= mirror
         fade = (self.load > 0) * 0.5 * (1.0 + np.cos(np.pi * np.minimum(rolling / tm.low_speed, 1.0)))
         fx -= fade * tm.damping[0] * k["vsx"]

@@ -40,12 +40,14 @@ class Drivetrain:
     holds below it, so a braked car stays put on a grade it can hold), so the command's effect
     falls with speed and a load slows the car. In both modes ``rolling`` (C_rr, F = C_rr·M·g) and
     ``drag_area`` (C_d·A in m², F = ½ρ C_d A v², ρ = 1.2 kg/m³) push against the chassis's forward
-    motion (at its centre of mass)."""
+    motion (at its centre of mass). ``traction``: the servo drive's own traction control and ABS
+    (:class:`TractionControl`; Magic Formula tyres)."""
 
     mode: str = "servo"
     power: float = 0.0
     rolling: float = 0.0
     drag_area: float = 0.0
+    traction: bool = True
 
     @property
     def resists(self) -> bool:
@@ -68,6 +70,48 @@ class Drivetrain:
         """Rolling resistance and aerodynamic drag ``[nsim]`` (N, against the forward ``speed``)."""
         rolling = self.rolling * mass * GRAVITY * np.tanh(speed / 0.1)
         return rolling + 0.5 * AIR_DENSITY * self.drag_area * speed * np.abs(speed)
+
+
+class TractionControl:
+    """The car's own traction control and ABS on its speed-servo drive: every substep each drive
+    servo's set-point is held between the wheel spins at which its tyre's longitudinal slip is the
+    tyre's peak slip braking and driving (ω = (V_cx − κ·|V_cx|)/r at κ = p_hx1 ± peak_x·g, g the
+    road's friction factor there), each widened by the speed error at which the servo exerts the
+    tyre's peak torque D·r = μ_x·g·F_z·r. A servo held there rests where its torque meets the tyre's
+    peak force, and turns the wheel back if it slips further (past the peak the force falls): the
+    slip stays near the peak instead of spinning or locking the wheel (on ice, μ scale 0.1, the
+    servos would reach κ ≈ −1.35 against a peak at −0.0145). Below the peak it changes nothing. An
+    idealised controller: it knows the tyre's curve, the road's friction and the wheel loads.
+
+    Args:
+        formula: the tyres' curve (its λ_μ and peak slip, :class:`~mjx_vehicle.tyres.MagicFormula`).
+        model, geometry: the drive servos (velocity actuators: their kv·gear² is the torque per
+            rad/s of speed error) and the driven wheels.
+    """
+
+    def __init__(self, formula, model: mujoco.MjModel, geometry: CarGeometry):
+        w, joints = geometry.wheels, list(geometry.wheels.joints)
+        self.wheels = np.array([joints.index(j) for j in geometry.drive_joints], dtype=int)
+        self.actuators = np.array(geometry.drive_actuators, dtype=int)
+        stiffness = -model.actuator_biasprm[self.actuators, 2] * model.actuator_gear[self.actuators, 0] ** 2
+        radius = w.radius[self.wheels]
+        self.sign, self.inv_radius, self.shift = w.sign[self.wheels], 1.0 / radius, formula.p.p_hx1
+        self.feed = formula.mu_x * radius / stiffness  # × F_z: the speed error of the peak torque
+        self.reach = formula.peak_x / radius  # × |V_cx|: the spin from zero slip to the peak
+
+    def limit(self, ctrl: np.ndarray, rolling: np.ndarray, load: np.ndarray, grip: np.ndarray | None) -> None:
+        """Clip the drive set-points in ``ctrl [nsim, nu]`` (in place) for each wheel's rolling
+        speed V_cx ``rolling``, load ``load`` (both ``[nsim, W]``) and friction factor ``grip``
+        (``[nsim, W]`` or None: 1)."""
+        i = self.wheels
+        v = rolling[:, i]
+        speed = np.abs(v)
+        feed, reach = self.feed * load[:, i], self.reach * speed
+        if grip is not None:
+            feed, reach = feed * grip[:, i], reach * grip[:, i]
+        centre, spread = (v - self.shift * speed) * self.inv_radius, reach + feed
+        spin = ctrl[:, self.actuators] * self.sign
+        ctrl[:, self.actuators] = self.sign * np.clip(spin, centre - spread, centre + spread)
 
 
 def brake_torque(capacity, angle, spin, anchor, stiffness, damping) -> np.ndarray:

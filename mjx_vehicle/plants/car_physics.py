@@ -39,7 +39,7 @@ from mujoco import batch as mjbatch
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.plants.car_contact import UP, TyreContact, TyreModel, _cross, settle
-from mjx_vehicle.plants.car_drive import GRAVITY, Drivetrain, SteeringActuator, brake_torque
+from mjx_vehicle.plants.car_drive import GRAVITY, Drivetrain, SteeringActuator, TractionControl, brake_torque
 from mjx_vehicle.plants.car_geometry import CarGeometry
 from mjx_vehicle.plants.terrain import Terrain
 from mjx_vehicle.tyres import MagicFormula
@@ -70,8 +70,8 @@ class CarPhysics(TyreContact):
             scrubs in turns and understeers).
         nsim, nthread: copies, and the threads that step them (0: all CPUs).
         steering: the steering actuator's rate limit and lag (none by default).
-        drivetrain: the drive (speed servos or torque; in torque mode the model's drive actuators
-            must have been switched off, :func:`torque_drive`) and the resistances.
+        drivetrain: the drive (speed servos, with their traction control on Magic Formula tyres, or
+            torque: the model's drive actuators switched off, :func:`torque_drive`), the resistances.
         terrain: the ground when it is a height field (``Terrain.from_model(model)``), else None (a
             level floor at z = 0): the car is placed on it at reset, and the tyres' frames, contact
             points and the road's motion follow its normal. With the Magic Formula tyres the tyre
@@ -123,8 +123,7 @@ class CarPhysics(TyreContact):
         driven = {int(model.jnt_dofadr[j]) for j in g.drive_joints}
         self._driven = np.array([d in driven for d in w.dofs])  # per wheel
         self._subtree = np.array([b for b in range(model.nbody) if model.body_rootid[b] == self.root], dtype=int)
-        self.time = 0.0
-        self.yaw_inertia = 0.0
+        self.time = self.yaw_inertia = 0.0
         self.speed_cmd = np.zeros(nsim)
         self.steer_cmd = np.zeros(nsim)
         self.steer_act = np.zeros(nsim)
@@ -143,6 +142,8 @@ class CarPhysics(TyreContact):
         self.tyre_contact = np.zeros((nsim, len(w.bodies), 3))
         self.tyre_slip = np.zeros((nsim, len(w.bodies), 2))
         self._formula = MagicFormula(tyres.params, tyres.mu) if tyres is not None else None
+        servo_tc = self.drivetrain.traction and self.drivetrain.mode == "servo" and tyres is not None
+        self._traction = TractionControl(self._formula, model, g) if servo_tc else None
 
     def _reference(self, model: mujoco.MjModel) -> None:
         """What the file's reference pose (qpos0) tells: each wheel's spin inertia (the brakes'
@@ -312,6 +313,8 @@ class CarPhysics(TyreContact):
                 xfrc[:, self.geometry.chassis] = self._gust(self.time)
             if self.tyres is not None:
                 xfrc[:, wheels.bodies] += self._tyre_wrench(self.time)
+                if self._traction is not None:
+                    self._traction.limit(self._live["ctrl"], self._rolling, self.load, self._grip)
             if self.drivetrain.mode == "torque":
                 self._live["qfrc_applied"][:, wheels.dofs] = self._wheel_torques(a)
             if self.drivetrain.resists:

@@ -67,9 +67,11 @@ class MujocoCarOptions:
             SteeringActuator`): the most steering rate it realises (rad/s, bicycle-equivalent; 0: the
             command's) and the time constant of its lag (s; 0: none). A road car's electric power
             steering turns the road wheels at up to ≈ 0.5–1 rad/s with a bandwidth of a few Hz.
-        drivetrain, power, rolling_resistance, drag_area: the drive (:class:`~mjx_vehicle.plants.
-            car_drive.Drivetrain`): ``servo`` — the file's wheel-speed servos hold ∫a dt (an ideal
-            drive); ``torque`` — a is a force demand M·a on the driven wheels within ``power`` (W; 0:
+        drivetrain, power, rolling_resistance, drag_area, traction: the drive (:class:`~mjx_vehicle.
+            plants.car_drive.Drivetrain`): ``servo`` — the file's wheel-speed servos hold ∫a dt (an ideal
+            drive that, with ``traction`` on, keeps each driven tyre's slip near its peak: a traction
+            control and ABS, :class:`~mjx_vehicle.plants.car_drive.TractionControl`; Magic Formula
+            tyres); ``torque`` — a is a force demand M·a on the driven wheels within ``power`` (W; 0:
             none) and brakes on every wheel; and the resistances, in either mode: C_rr and C_d·A (m²).
             A mid-size road car: ≈ 60–100 kW, C_rr ≈ 0.01–0.015, C_d·A ≈ 0.6–0.7 m².
         suspension, suspension_damping: a spring and damper at each corner
@@ -104,6 +106,7 @@ class MujocoCarOptions:
     power: float = 0.0
     rolling_resistance: float = 0.0
     drag_area: float = 0.0
+    traction: bool = True
     suspension: float = 0.0
     suspension_damping: float = 0.3
     terrain: str = GROUND.terrain
@@ -210,7 +213,7 @@ class MujocoCarPlant(Plant):
         differential = self.options.drive == "differential"
         o = self.options
         steering = SteeringActuator(o.steer_rate, o.steer_lag)
-        drivetrain = Drivetrain(o.drivetrain, o.power, o.rolling_resistance, o.drag_area)
+        drivetrain = Drivetrain(o.drivetrain, o.power, o.rolling_resistance, o.drag_area, o.traction)
         model, geometry = self.model, self.geometry
         if timestep > 0 and abs(timestep - model.opt.timestep) > 1e-12:
             substeps = round(self.params.dt / timestep)
