@@ -186,14 +186,19 @@ class MagicFormula:
 
     Args:
         p: tyre coefficients. mu_scale: Pacejka's λ_μ (see :func:`combined_forces`).
+        mirror: None, or ±1 per tyre (the inputs' last axis): −1 makes a tyre the mirror image,
+            F_x(κ, −α) and −F_y(κ, −α), by flipping the curve's asymmetric terms at zero camber
+            (r_hx1, r_by3, r_vy1; the rest of the curve is even in α for F_x and odd for F_y).
 
     Attributes:
         peak_x: |s − p_hx1| at the pure-slip F_x peak D = μ_x·F_z (p_vx1's shift of the angle, 8e-6
             rad/N, neglected), at this λ_μ: a road of friction factor g peaks at g·peak_x (B ∝ 1/λ_μ).
     """
 
-    def __init__(self, p: TyreParams, mu_scale: float = 1.0):
+    def __init__(self, p: TyreParams, mu_scale: float = 1.0, mirror: np.ndarray | None = None):
         self.p = p
+        m = 1.0 if mirror is None else np.asarray(mirror, dtype=float)
+        self.r_hx1, self.r_by3, self.r_vy1 = m * p.r_hx1, m * p.r_by3, m * p.r_vy1
         self.mu_x = p.p_dx1 * mu_scale
         self.mu_y = p.p_dy1 * mu_scale
         self.b_x = p.p_kx1 / (p.p_cx1 * self.mu_x)
@@ -215,13 +220,13 @@ class MagicFormula:
         if grip is not None:
             mu_x, mu_y, b_x, b_y = mu_x * grip, mu_y * grip, b_x / grip, b_y / grip
         b_xa = p.r_bx1 * np.cos(np.arctan(p.r_bx2 * kappa))
-        b_yk = p.r_by1 * np.cos(np.arctan(p.r_by2 * (alpha - p.r_by3)))
+        b_yk = p.r_by1 * np.cos(np.arctan(p.r_by2 * (alpha - self.r_by3)))
         bx = np.stack(
             (
                 b_x * (p.p_hx1 - kappa),
                 b_y * alpha,
-                b_xa * (alpha + p.r_hx1),
-                b_xa * p.r_hx1,
+                b_xa * (alpha + self.r_hx1),
+                b_xa * self.r_hx1,
                 b_yk * (kappa + p.r_hy1),
                 b_yk * p.r_hy1,
             )
@@ -231,5 +236,5 @@ class MagicFormula:
         pure_x = mu_x * fz * np.sin(t[0] + p.p_vx1 * fz)
         pure_y = mu_y * fz * np.sin(t[1])
         weight = np.cos(t[2:])
-        s_v = mu_y * fz * p.r_vy1 * np.cos(np.arctan(p.r_vy4 * alpha)) * np.sin(p.r_vy5 * np.arctan(p.r_vy6 * kappa))
+        s_v = mu_y * fz * self.r_vy1 * np.cos(np.arctan(p.r_vy4 * alpha)) * np.sin(p.r_vy5 * np.arctan(p.r_vy6 * kappa))
         return pure_x * (weight[0] / weight[1]), pure_y * (weight[2] / weight[3]) + s_v

@@ -164,7 +164,7 @@ def test_on_a_bank_the_steady_slip_angles_match_the_single_track_model():
     share = {True: weight * com / L, False: weight * (L - com) / L}
     formula = physics._formula
     for axle in (True, False):
-        stiffness = formula(np.zeros(2), np.full(2, 1e-4), load[front == axle])[1] / 1e-4
+        stiffness = formula(np.zeros(len(load)), np.full(len(load), 1e-4), load)[1][front == axle] / 1e-4
         assert abs(force[front == axle].sum() - share[axle]) < 0.05 * share[axle], (axle, force, share)
         predicted = share[axle] / stiffness.sum()
         measured = alpha[front == axle].mean()

@@ -137,3 +137,21 @@ def test_the_folded_fast_path_equals_the_library_at_zero_camber():
     np.testing.assert_allclose(wet(k, a, z)[0], ref_x, rtol=1e-10, atol=1e-8)
     np.testing.assert_allclose(wet(k, a, z)[1], ref_y, rtol=1e-10, atol=1e-8)
     assert np.all(np.array(fast(k, a, np.zeros_like(k))) == 0.0)  # an unloaded wheel pushes nothing
+
+
+def test_a_mirrored_tyre_is_the_librarys_turned_round_and_its_peak_slip_is_the_curves():
+    """``mirror = −1`` gives F_x(κ, −α) and −F_y(κ, −α) of the library's tyre (a left wheel's);
+    ``peak_x`` is where the pure-slip F_x peaks, within p_vx1's small shift of it."""
+    k, a, z = K[..., 0], A[..., 0], Z[..., 0]
+    mirror = np.where(np.arange(k.shape[-1]) % 2 == 0, 1.0, -1.0)
+    fx, fy = MagicFormula(P, mirror=mirror)(k, a, z)
+    ref_x, ref_y = combined_forces(k, mirror * a, z, P)
+    np.testing.assert_allclose(fx, ref_x, rtol=1e-10, atol=1e-8)
+    np.testing.assert_allclose(fy, mirror * ref_y, rtol=1e-10, atol=1e-8)
+    assert np.abs(fy - MagicFormula(P)(k, a, z)[1]).max() > 1.0  # the asymmetric terms are there to mirror
+    s = np.linspace(-0.5, 0.5, 200_001)
+    for mu in (1.0, 0.1):
+        peak = MagicFormula(P, mu).peak_x
+        fx = longitudinal_pure(s, 0.0, 3000.0, P, mu)
+        assert abs(P.p_hx1 - s[fx.argmax()]) == pytest.approx(peak, rel=0.06)  # measured 3.9–4.6% off: p_vx1
+        assert P.p_hx1 - s[fx.argmin()] == pytest.approx(-peak, rel=0.06)

@@ -185,13 +185,8 @@ class TyreContact:
         p = k["contact"]
         grip = self.grip.height(p[..., 0], p[..., 1]) if self.grip is not None else None
         alpha = np.arctan(slip[..., 1])
-        # a left tyre is the right one mirrored: its slip angle and lateral force change sign, so that
-        # the curve's asymmetric terms (S_v of r_vy1, which pushes sideways under κ; the shifts r_hx1,
-        # r_by3 in α) mirror too and a car with zero steering runs straight
-        mirror = self.geometry.wheels.mirror
-        fx, fy = self._formula(slip[..., 0], mirror * alpha, self.load, grip)
+        fx, fy = self._formula(slip[..., 0], alpha, self.load, grip)  # the left tyres mirrored (CarPhysics)
         self._rolling, self._grip = k["vcx"], grip  # for the traction control
-        fy *= mirror
         fade = (self.load > 0) * 0.5 * (1.0 + np.cos(np.pi * np.minimum(rolling / tm.low_speed, 1.0)))
         fx -= fade * tm.damping[0] * k["vsx"]
         fy -= fade * tm.damping[1] * k["vsy"]

@@ -91,27 +91,28 @@ class TractionControl:
 
     def __init__(self, formula, model: mujoco.MjModel, geometry: CarGeometry):
         w, joints = geometry.wheels, list(geometry.wheels.joints)
-        self.wheels = np.array([joints.index(j) for j in geometry.drive_joints], dtype=int)
-        self.actuators = np.array(geometry.drive_actuators, dtype=int)
-        stiffness = -model.actuator_biasprm[self.actuators, 2] * model.actuator_gear[self.actuators, 0] ** 2
-        radius = w.radius[self.wheels]
-        self.sign, self.inv_radius, self.shift = w.sign[self.wheels], 1.0 / radius, formula.p.p_hx1
+        wheels = [joints.index(j) for j in geometry.drive_joints]
+        contiguous = wheels == list(range(wheels[0], wheels[0] + len(wheels)))
+        self.wheels = slice(wheels[0], wheels[-1] + 1) if contiguous else np.array(wheels)  # a view is cheaper
+        act = np.array(geometry.drive_actuators, dtype=int)
+        stiffness = -model.actuator_biasprm[act, 2] * model.actuator_gear[act, 0] ** 2
+        radius = w.radius[wheels]
+        self.inv_radius, self.shift = 1.0 / radius, formula.p.p_hx1
         self.feed = formula.mu_x * radius / stiffness  # × F_z: the speed error of the peak torque
         self.reach = formula.peak_x / radius  # × |V_cx|: the spin from zero slip to the peak
 
-    def limit(self, ctrl: np.ndarray, rolling: np.ndarray, load: np.ndarray, grip: np.ndarray | None) -> None:
-        """Clip the drive set-points in ``ctrl [nsim, nu]`` (in place) for each wheel's rolling
-        speed V_cx ``rolling``, load ``load`` (both ``[nsim, W]``) and friction factor ``grip``
-        (``[nsim, W]`` or None: 1)."""
+    def limit(self, drive: np.ndarray, rolling: np.ndarray, load: np.ndarray, grip: np.ndarray | None) -> np.ndarray:
+        """The drive set-points ``drive [nsim, n]`` (rad/s of forward spin, as the servos take them;
+        broadcastable) held in the window for each wheel's rolling speed V_cx ``rolling``, load
+        ``load`` (both ``[nsim, W]``) and friction factor ``grip`` (``[nsim, W]`` or None: 1)."""
         i = self.wheels
         v = rolling[:, i]
         speed = np.abs(v)
-        feed, reach = self.feed * load[:, i], self.reach * speed
+        spread = self.feed * load[:, i] + self.reach * speed
         if grip is not None:
-            feed, reach = feed * grip[:, i], reach * grip[:, i]
-        centre, spread = (v - self.shift * speed) * self.inv_radius, reach + feed
-        spin = ctrl[:, self.actuators] * self.sign
-        ctrl[:, self.actuators] = self.sign * np.clip(spin, centre - spread, centre + spread)
+            spread *= grip[:, i]
+        centre = (v - self.shift * speed) * self.inv_radius
+        return np.minimum(np.maximum(drive, centre - spread), centre + spread)
 
 
 def brake_torque(capacity, angle, spin, anchor, stiffness, damping) -> np.ndarray:

@@ -141,7 +141,7 @@ class CarPhysics(TyreContact):
         self.tyre_force = np.zeros((nsim, len(w.bodies), 3))
         self.tyre_contact = np.zeros((nsim, len(w.bodies), 3))
         self.tyre_slip = np.zeros((nsim, len(w.bodies), 2))
-        self._formula = MagicFormula(tyres.params, tyres.mu) if tyres is not None else None
+        self._formula = MagicFormula(tyres.params, tyres.mu, w.mirror) if tyres is not None else None
         servo_tc = self.drivetrain.traction and self.drivetrain.mode == "servo" and tyres is not None
         self._traction = TractionControl(self._formula, model, g) if servo_tc else None
 
@@ -240,7 +240,7 @@ class CarPhysics(TyreContact):
         self.deflection[:] = 0.0
         self._live["time"][:] = 0.0
         self.time = 0.0
-        self._apply_setpoints()
+        self._apply_setpoints(traction=False)
         self.batch.forward()  # everything, sensors included: the loads at t = 0
         self.load[:] = self.bound("sensordata")[:, w.loads] if len(w.loads) else 0.0
         if self.radial:
@@ -282,15 +282,18 @@ class CarPhysics(TyreContact):
     def _drift_now(self, t: float) -> np.ndarray:
         return self.disturbance.components(t) if self.drift_on else np.zeros(3)
 
-    def _apply_setpoints(self) -> None:
+    def _apply_setpoints(self, traction: bool = True) -> None:
         ctrl, g = self._live["ctrl"], self.geometry
         ctrl[:, self._steer_act] = g.wheel_angles(self.steer_act)
         if self.drivetrain.mode == "torque":  # the drive servos are off
             return
         if self.differential:
-            ctrl[:, self._drive_act] = g.drive_speeds(self.speed_cmd, self.steer_act) / g.wheel_radius
+            drive = g.drive_speeds(self.speed_cmd, self.steer_act) / g.wheel_radius
         else:
-            ctrl[:, self._drive_act] = (self.speed_cmd / g.wheel_radius)[:, None]
+            drive = (self.speed_cmd / g.wheel_radius)[:, None]
+        if traction and self._traction is not None:  # after a tyre step: its slip kinematics are current
+            drive = self._traction.limit(drive, self._rolling, self.load, self._grip)
+        ctrl[:, self._drive_act] = drive
 
     def step(self, u: np.ndarray) -> None:
         """One control period: ``u [nsim, 2]`` (clipped to the bounds) held over every substep."""
@@ -307,14 +310,12 @@ class CarPhysics(TyreContact):
             self.speed_cmd += a * h
             self.steer_cmd = np.clip(self.steer_cmd + omega * h, -self.delta_limit, self.delta_limit)
             self.steer_act += follow * (self.steer_cmd - self.steer_act)
-            self._apply_setpoints()
             xfrc[:] = 0.0
             if self.drift_on and self.mode != "road":
                 xfrc[:, self.geometry.chassis] = self._gust(self.time)
             if self.tyres is not None:
                 xfrc[:, wheels.bodies] += self._tyre_wrench(self.time)
-                if self._traction is not None:
-                    self._traction.limit(self._live["ctrl"], self._rolling, self.load, self._grip)
+            self._apply_setpoints()  # after the tyre step, whose slip the traction control reads
             if self.drivetrain.mode == "torque":
                 self._live["qfrc_applied"][:, wheels.dofs] = self._wheel_torques(a)
             if self.drivetrain.resists:
