@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from mjx_vehicle.tyres import TyreParams
@@ -38,6 +39,40 @@ class TyreModel:
 
 
 _NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
+def settle(model: mujoco.MjModel, data: mujoco.MjData, dofs: np.ndarray, tolerance: float = 1e-6) -> float:
+    """Move ``data.qpos`` to where the car rests on MuJoCo's soft contacts: Newton's method on the
+    accelerations of ``dofs`` (its height, roll, pitch and any suspension) at zero velocity, the
+    Jacobian by finite differences, the other freedoms held. Placed just touching, a car would fall
+    through the contacts' softness (0.13 mm on the default car) with no load at first and land at
+    1.5× its static load. ``data.ctrl`` holds the servos' set-points. Returns the largest remaining
+    acceleration (m/s² or rad/s²)."""
+    qvel = np.zeros(model.nv)
+    data.qvel[:] = 0.0
+
+    def accelerations() -> np.ndarray:
+        mujoco.mj_forward(model, data)
+        return data.qacc[dofs].copy()
+
+    qvel[dofs[0]] = -1e-5  # start just inside the contacts (at distance 0 MuJoCo makes none)
+    mujoco.mj_integratePos(model, data.qpos, qvel, 1.0)
+    residual = accelerations()
+    for _ in range(12):
+        if np.abs(residual).max() < tolerance:
+            break
+        base, jacobian = data.qpos.copy(), np.empty((len(dofs), len(dofs)))
+        for i, dof in enumerate(dofs):
+            qvel[:] = 0.0
+            qvel[dof] = 1e-7
+            mujoco.mj_integratePos(model, data.qpos, qvel, 1.0)
+            jacobian[:, i] = (accelerations() - residual) / 1e-7
+            data.qpos[:] = base
+        qvel[:] = 0.0
+        qvel[dofs] = -np.linalg.lstsq(jacobian, residual, rcond=None)[0]
+        mujoco.mj_integratePos(model, data.qpos, qvel, 1.0)
+        residual = accelerations()
+    return float(np.abs(residual).max())
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -149,13 +184,15 @@ class TyreContact:
         slip = d / tm.relaxation
         p = k["contact"]
         grip = self.grip.height(p[..., 0], p[..., 1]) if self.grip is not None else None
-        fx, fy = self._formula(slip[..., 0], np.arctan(slip[..., 1]), self.load, grip)
+        alpha = np.arctan(slip[..., 1])
+        fx, fy = self._formula(slip[..., 0], alpha, self.load, grip)  # the left tyres mirrored (CarPhysics)
+        self._rolling, self._grip = k["vcx"], grip  # for the traction control
         fade = (self.load > 0) * 0.5 * (1.0 + np.cos(np.pi * np.minimum(rolling / tm.low_speed, 1.0)))
         fx -= fade * tm.damping[0] * k["vsx"]
         fy -= fade * tm.damping[1] * k["vsy"]
         force = fx[..., None] * k["forward"] + fy[..., None] * k["left"]
         self.tyre_force, self.tyre_contact = force, k["contact"]
-        self.tyre_slip[..., 0], self.tyre_slip[..., 1] = slip[..., 0], np.arctan(slip[..., 1])
+        self.tyre_slip[..., 0], self.tyre_slip[..., 1] = slip[..., 0], alpha
         if self.radial:  # and the ground's support, along its normal
             force = force + self.load[..., None] * k["normal"]
         lever = k["contact"] - self.bound("xipos")[:, self.geometry.wheels.bodies]

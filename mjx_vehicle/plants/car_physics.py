@@ -20,6 +20,8 @@ u̇ = V_sx − |V_cx| u / σ, v̇ = V_sy − |V_cx| v / σ, and κ = u/σ, tan �
 speed anywhere, and a parked car is held by the tyre's stiffness instead of creeping. Below
 ``low_speed`` a damping of the slip velocity fades in (Pacejka's low-speed damping) so that the
 undamped tyre spring does not ring at standstill. The force (F_x, F_y) acts at p on the wheel body.
+A tyre left of the chassis is the mirror image of one on the right (α and F_y change sign), so the
+curve's asymmetric terms cancel across the car and a car steered straight runs straight.
 
 Road mode: the road moves with the velocity field w(p, t) = δ_xy(t) + δ_θ(t) ẑ × (p − r), r the
 rear axle: slip is taken relative to it, so a car that rolls without slip gains exactly the paper's
@@ -36,8 +38,8 @@ from mujoco import batch as mjbatch
 
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
-from mjx_vehicle.plants.car_contact import UP, TyreContact, TyreModel, _cross
-from mjx_vehicle.plants.car_drive import GRAVITY, Drivetrain, SteeringActuator, brake_torque
+from mjx_vehicle.plants.car_contact import UP, TyreContact, TyreModel, _cross, settle
+from mjx_vehicle.plants.car_drive import GRAVITY, Drivetrain, SteeringActuator, TractionControl, brake_torque
 from mjx_vehicle.plants.car_geometry import CarGeometry
 from mjx_vehicle.plants.terrain import Terrain
 from mjx_vehicle.tyres import MagicFormula
@@ -68,8 +70,8 @@ class CarPhysics(TyreContact):
             scrubs in turns and understeers).
         nsim, nthread: copies, and the threads that step them (0: all CPUs).
         steering: the steering actuator's rate limit and lag (none by default).
-        drivetrain: the drive (speed servos or torque; in torque mode the model's drive actuators
-            must have been switched off, :func:`torque_drive`) and the resistances.
+        drivetrain: the drive (speed servos, with their traction control on Magic Formula tyres, or
+            torque: the model's drive actuators switched off, :func:`torque_drive`), the resistances.
         terrain: the ground when it is a height field (``Terrain.from_model(model)``), else None (a
             level floor at z = 0): the car is placed on it at reset, and the tyres' frames, contact
             points and the road's motion follow its normal. With the Magic Formula tyres the tyre
@@ -121,8 +123,7 @@ class CarPhysics(TyreContact):
         driven = {int(model.jnt_dofadr[j]) for j in g.drive_joints}
         self._driven = np.array([d in driven for d in w.dofs])  # per wheel
         self._subtree = np.array([b for b in range(model.nbody) if model.body_rootid[b] == self.root], dtype=int)
-        self.time = 0.0
-        self.yaw_inertia = 0.0
+        self.time = self.yaw_inertia = 0.0
         self.speed_cmd = np.zeros(nsim)
         self.steer_cmd = np.zeros(nsim)
         self.steer_act = np.zeros(nsim)
@@ -131,13 +132,18 @@ class CarPhysics(TyreContact):
         self.deflection = np.zeros((nsim, len(w.bodies), 2))
         self.brake_anchor = np.zeros((nsim, len(w.bodies)))
         self._wheel_qpos = np.array([model.jnt_qposadr[j] for j in w.joints], dtype=int)
+        held = {g.dof_adr, g.dof_adr + 1, g.dof_adr + 5, *model.jnt_dofadr[list(g.steer_joints)], *w.dofs}
+        self._free = np.array([d for d in range(model.nv) if d not in held], dtype=int)  # height, roll, pitch, …
+        self._rest = mujoco.MjData(model)
         self._reference(model)
         self._live = {name: self.batch.bind(name) for name in MUJOCO_STATE}
         # what the last substep applied, for videos: tyre force and contact point (world), slip (κ, α)
         self.tyre_force = np.zeros((nsim, len(w.bodies), 3))
         self.tyre_contact = np.zeros((nsim, len(w.bodies), 3))
         self.tyre_slip = np.zeros((nsim, len(w.bodies), 2))
-        self._formula = MagicFormula(tyres.params, tyres.mu) if tyres is not None else None
+        self._formula = MagicFormula(tyres.params, tyres.mu, w.mirror) if tyres is not None else None
+        servo_tc = self.drivetrain.traction and self.drivetrain.mode == "servo" and tyres is not None
+        self._traction = TractionControl(self._formula, model, g) if servo_tc else None
 
     def _reference(self, model: mujoco.MjModel) -> None:
         """What the file's reference pose (qpos0) tells: each wheel's spin inertia (the brakes'
@@ -187,7 +193,9 @@ class CarPhysics(TyreContact):
 
     def reset(self, state: np.ndarray) -> None:
         """Place every copy at ``state`` (rear axle at (x, y), yaw θ, speed v relative to the road,
-        steering δ), rolling without slip relative to the road, at time 0."""
+        steering δ), rolling without slip relative to the road, at time 0, at rest on its wheels
+        (:func:`~mjx_vehicle.plants.car_contact.settle`; on a terrain the tyres' own springs,
+        compressed by the car's weight)."""
         m, g, w = self.model, self.geometry, self.geometry.wheels
         x, y, yaw, v, delta = (float(s) for s in state)
         self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
@@ -204,6 +212,12 @@ class CarPhysics(TyreContact):
             origin, quat, normal, heading = self._on_ground(x, y, yaw)
             qpos[:, a : a + 3], qpos[:, a + 3 : a + 7] = origin, quat
         qpos[:, self._steer_qpos] = g.wheel_angles(delta)
+        if not self.radial:  # at rest on MuJoCo's contacts, not just touching them
+            rest = self._rest
+            rest.qpos[:], rest.ctrl[:] = qpos[0], 0.0
+            rest.ctrl[self._steer_act] = g.wheel_angles(delta)
+            settle(m, rest, self._free)
+            qpos[:] = rest.qpos
         self.batch.forward(stage=mujoco.mjtStage.mjSTAGE_POS)
         self._update_ground()
         drift = self._drift_now(0.0) if self.road else np.zeros(3)  # the road's motion; gusts start at rest
@@ -226,7 +240,7 @@ class CarPhysics(TyreContact):
         self.deflection[:] = 0.0
         self._live["time"][:] = 0.0
         self.time = 0.0
-        self._apply_setpoints()
+        self._apply_setpoints(traction=False)
         self.batch.forward()  # everything, sensors included: the loads at t = 0
         self.load[:] = self.bound("sensordata")[:, w.loads] if len(w.loads) else 0.0
         if self.radial:
@@ -268,15 +282,18 @@ class CarPhysics(TyreContact):
     def _drift_now(self, t: float) -> np.ndarray:
         return self.disturbance.components(t) if self.drift_on else np.zeros(3)
 
-    def _apply_setpoints(self) -> None:
+    def _apply_setpoints(self, traction: bool = True) -> None:
         ctrl, g = self._live["ctrl"], self.geometry
         ctrl[:, self._steer_act] = g.wheel_angles(self.steer_act)
         if self.drivetrain.mode == "torque":  # the drive servos are off
             return
         if self.differential:
-            ctrl[:, self._drive_act] = g.drive_speeds(self.speed_cmd, self.steer_act) / g.wheel_radius
+            drive = g.drive_speeds(self.speed_cmd, self.steer_act) / g.wheel_radius
         else:
-            ctrl[:, self._drive_act] = (self.speed_cmd / g.wheel_radius)[:, None]
+            drive = (self.speed_cmd / g.wheel_radius)[:, None]
+        if traction and self._traction is not None:  # after a tyre step: its slip kinematics are current
+            drive = self._traction.limit(drive, self._rolling, self.load, self._grip)
+        ctrl[:, self._drive_act] = drive
 
     def step(self, u: np.ndarray) -> None:
         """One control period: ``u [nsim, 2]`` (clipped to the bounds) held over every substep."""
@@ -293,12 +310,12 @@ class CarPhysics(TyreContact):
             self.speed_cmd += a * h
             self.steer_cmd = np.clip(self.steer_cmd + omega * h, -self.delta_limit, self.delta_limit)
             self.steer_act += follow * (self.steer_cmd - self.steer_act)
-            self._apply_setpoints()
             xfrc[:] = 0.0
             if self.drift_on and self.mode != "road":
                 xfrc[:, self.geometry.chassis] = self._gust(self.time)
             if self.tyres is not None:
                 xfrc[:, wheels.bodies] += self._tyre_wrench(self.time)
+            self._apply_setpoints()  # after the tyre step, whose slip the traction control reads
             if self.drivetrain.mode == "torque":
                 self._live["qfrc_applied"][:, wheels.dofs] = self._wheel_torques(a)
             if self.drivetrain.resists:
