@@ -2,6 +2,8 @@
 own rays and contacts, the car placed on it, gravity on a grade and a bank, a braked car parked on
 a grade, the suspension's ride frequency, a user's map, and someone else's car."""
 
+import dataclasses
+import itertools
 import math
 
 import matplotlib.image
@@ -11,7 +13,7 @@ import pytest
 
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.plants.terrain import Terrain, TerrainSpec
+from mjx_vehicle.plants.terrain import FIXED, Hills, Terrain, TerrainSpec
 from mjx_vehicle.render import above_ground
 from tests.test_mujoco_car import OTHER_CAR, P, drive, plant
 
@@ -38,15 +40,51 @@ def test_the_terrain_is_the_surface_mujoco_collides_with():
     mine = car.terrain.height(xy[:, 0], xy[:, 1])
     theirs = np.array([ray_height(car, x, y) for x, y in xy])
     assert np.abs(mine - theirs).max() < 1e-5
-    built = Terrain.build(TerrainSpec("hills"))  # the analytic hills, before MuJoCo's float32 copy
-    k = 2 * math.pi / 40.0
-    assert np.allclose(built.height(xy[:, 0], xy[:, 1]), 0.5 * np.cos(k * xy[:, 0]) * np.cos(k * xy[:, 1]), atol=0.01)
-    # the smooth normal against the analytic one (grades to 7.9%)
+    spec = TerrainSpec("hills")
+    built, hills = Terrain.build(spec), Hills.draw(spec)  # the analytic hills, before MuJoCo's float32 copy
+    assert np.allclose(built.height(xy[:, 0], xy[:, 1]), hills.height(xy[:, 0], xy[:, 1]), atol=0.01)
+    # the smooth normal against the analytic one
     n = car.terrain.normal(xy[:, 0], xy[:, 1])
-    sx, cx, sy, cy = np.sin(k * xy[:, 0]), np.cos(k * xy[:, 0]), np.sin(k * xy[:, 1]), np.cos(k * xy[:, 1])
-    g = -0.5 * k * np.column_stack((sx * cy, cx * sy))
+    g = hills.gradient(xy[:, 0], xy[:, 1])
     exact = np.column_stack((-g, np.ones(len(g)))) / np.sqrt(1 + (g**2).sum(1))[:, None]
     assert np.degrees(np.arccos(np.clip((n * exact).sum(1), -1, 1))).max() < 0.2
+
+
+@pytest.mark.parametrize("grade", [0.0, 0.105, 0.03])
+def test_drawn_hills_keep_their_height_and_steepest_grade_and_a_seed_is_one_realisation(grade):
+    """Physics-free: a drawn field's peak is at most terrain_height, its steepest grade (the built
+    grid's own gradient) at most terrain_grade, one of the two attained; one seed is one field, two
+    seeds two fields, and the fixed realisation is none of theirs."""
+    spec = TerrainSpec("hills", height=1.0, wavelength=42.4, grade=grade, size=100.0)
+    fields = {}
+    for seed in (FIXED, 0, 1, 2):
+        built = Terrain.build(dataclasses.replace(spec, seed=seed))
+        peak = np.abs(built.heights).max()
+        steepest = np.linalg.norm(built.gradient(*np.meshgrid(*[np.linspace(-99, 99, 199)] * 2)), axis=-1).max()
+        assert peak <= 1.0 + 1e-9 and (grade == 0 or steepest <= grade * (1 + 1e-6))
+        assert max(peak, steepest / grade if grade else 0.0) > 1.0 - 0.01  # one bound attained (the grid's)
+        assert grade != 0.03 or steepest > 0.99 * grade  # a low grade bound is the one that binds
+        fields[seed] = built.heights
+        again = Terrain.build(dataclasses.replace(spec, seed=seed)).heights
+        assert np.array_equal(again, built.heights)
+    for a, b in itertools.combinations(fields.values(), 2):
+        assert np.abs(a - b).max() > 0.3
+    hills = Hills.draw(dataclasses.replace(spec, seed=0))
+    wavelengths = 2 * math.pi / hills.k
+    assert wavelengths == pytest.approx(42.4) and np.allclose(np.linalg.norm(hills.directions, axis=1), 1.0)
+
+
+def test_the_episode_seed_draws_the_hills_only_where_the_condition_is_drawn():
+    from mjx_vehicle.plants.mujoco_car import MujocoCarOptions
+
+    hills = MujocoCarOptions(terrain="hills")
+    assert hills.realize(7).terrain_seed == 7 and hills.realize(7).condition() == {"terrain": 7}
+    assert hills.condition() == {"terrain": "fixed"}  # not realised: the fixed hills
+    pinned = MujocoCarOptions(terrain="hills", terrain_seed=3)
+    assert pinned.realize(7) is pinned and pinned.condition() == {"terrain": 3}
+    assert MujocoCarOptions().realize(7).condition() == {}  # the file's floor: nothing random
+    with pytest.raises(UsageError, match="terrain_seed must be ≥ −1"):
+        MujocoCarOptions(terrain="hills", terrain_seed=-2)
 
 
 def test_the_tyres_frames_follow_mujocos_contact_normals():

@@ -76,14 +76,18 @@ class MujocoCarOptions:
             (:func:`~mjx_vehicle.plants.mjcf.add_suspension`): the ride frequency (Hz; 0: the file's
             car as it is, rigid unless the file says otherwise) and damping ratio. A road car: ≈ 1–1.5 Hz, 0.2–0.4.
             A rigid car on a twisted surface (hills) stands on two wheels.
-        terrain, terrain_height, terrain_wavelength, terrain_slope, terrain_size, terrain_grid: the
-            ground (:mod:`~mjx_vehicle.plants.terrain`): "" — the file's floor (a height field if the
-            file makes it one); ``hills`` — h = A·cos(2πx/λ)·cos(2πy/λ) with A = ``terrain_height``
-            (m) and λ = ``terrain_wavelength`` (m); ``plane`` — level; or a map file (``.png``: grey
-            level × ``terrain_height``; ``.npy``: heights in m; first row the +y edge), ``terrain_size``
-            m either side of the origin along x. Every terrain is tilted by ``terrain_slope`` =
-            (∂h/∂x, ∂h/∂y), and built on a grid of ``terrain_grid`` m out to ±``terrain_size`` m. It
-            replaces the file's ``floor`` geom.
+        terrain, terrain_height, terrain_wavelength, terrain_grade, terrain_seed, terrain_slope,
+            terrain_size, terrain_grid: the ground (:mod:`~mjx_vehicle.plants.terrain`): "" — the
+            file's floor (a height field if the file makes it one); ``hills`` — a random field of
+            plane waves of wavelength λ = ``terrain_wavelength`` (m) (:class:`~mjx_vehicle.plants.
+            terrain.Hills`), its peak at most A = ``terrain_height`` (m) and its steepest grade at
+            most ``terrain_grade`` (0: no bound but A's), one of the two attained; its realisation
+            is ``terrain_seed``'s (−1: drawn from the episode's seed where ``condition.draw``, else
+            the one fixed realisation; ≥ 0: that seed's, whatever the episode's); ``plane`` — level;
+            or a map file (``.png``: grey level × ``terrain_height``; ``.npy``: heights in m; first
+            row the +y edge), ``terrain_size`` m either side of the origin along x. Every terrain is
+            tilted by ``terrain_slope`` = (∂h/∂x, ∂h/∂y), and built on a grid of ``terrain_grid`` m
+            out to ±``terrain_size`` m. It replaces the file's ``floor`` geom.
         grip, grip_low: the road's friction by position, a factor on the tyres' λ_μ
             (:func:`~mjx_vehicle.plants.terrain.grip_map`): "" — uniform; ``patches`` — a
             checkerboard of 10 m squares at ``grip_low`` and 1; or a map file (as ``terrain``). Magic
@@ -109,6 +113,8 @@ class MujocoCarOptions:
     terrain: str = GROUND.terrain
     terrain_height: float = GROUND.height
     terrain_wavelength: float = GROUND.wavelength
+    terrain_grade: float = GROUND.grade
+    terrain_seed: int = GROUND.seed
     terrain_slope: tuple[float, float] = GROUND.slope
     terrain_size: float = GROUND.size
     terrain_grid: float = GROUND.grid
@@ -119,8 +125,21 @@ class MujocoCarOptions:
     def ground(self) -> TerrainSpec:
         return TerrainSpec(
             self.terrain, self.terrain_height, self.terrain_wavelength, tuple(self.terrain_slope),
-            self.terrain_size, self.terrain_grid,
+            self.terrain_size, self.terrain_grid, self.terrain_grade, self.terrain_seed,
         )  # fmt: skip
+
+    def realize(self, seed: int) -> MujocoCarOptions:
+        """The options an episode of ``seed`` runs under where the condition is drawn
+        (``condition.draw``): random hills (``terrain_seed`` −1) take that seed's realisation."""
+        if self.terrain == "hills" and self.terrain_seed < 0:
+            return dataclasses.replace(self, terrain_seed=seed)
+        return self
+
+    def condition(self) -> dict:
+        """The random elements these (realised) options fix: the hills' realisation seed ("fixed": −1)."""
+        if self.terrain != "hills":
+            return {}
+        return {"terrain": self.terrain_seed if self.terrain_seed >= 0 else "fixed"}
 
     def __post_init__(self):
         if self.tyres not in TYRES:
@@ -139,6 +158,11 @@ class MujocoCarOptions:
         for key in ("steer_rate", "steer_lag", "power", "rolling_resistance", "drag_area", "suspension"):
             if not (getattr(self, key) >= 0 and math.isfinite(getattr(self, key))):
                 raise UsageError(f"plant.{key} must be ≥ 0 (0: none), got {getattr(self, key)}")
+        if self.terrain_seed < -1 or not self.terrain_grade >= 0:
+            raise UsageError(
+                "plant.terrain_seed must be ≥ −1 and plant.terrain_grade ≥ 0, "
+                f"got {self.terrain_seed}, {self.terrain_grade}"
+            )
         if not all(math.isfinite(v) for v in (self.terrain_height, *self.terrain_slope)):
             raise UsageError(f"plant.terrain_height and plant.terrain_slope must be finite, got {self.terrain_height}")
 

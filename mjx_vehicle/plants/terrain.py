@@ -23,8 +23,12 @@ import numpy as np
 from mjx_vehicle.errors import UsageError
 
 BUILT_IN = ("hills", "plane")
-"""``hills``: h = A·cos(2πx/λ)·cos(2πy/λ) (grades and cross-slopes up to 2πA/λ), ``plane``: level;
-both tilted by ``plant.terrain_slope``. Anything else is a file."""
+"""``hills``: a random field of plane waves of wavelength λ (:class:`Hills`), its peak at most A
+and its steepest grade at most G, drawn from a realisation seed; ``plane``: level; both tilted by
+``plant.terrain_slope``. Anything else is a file."""
+HILL_WAVES = 4  # plane waves in a realisation of the hills
+FIXED = -1  # the realisation seed of the fixed hills (the paper's protocol; plants built outside an episode)
+_STREAM = 0x7E22A1  # the hills' own generator stream: [seed, _STREAM], or [_STREAM] for the fixed ones
 FLOOR = "floor"
 HFIELD = "mjxv_terrain"
 BASE_DEPTH = 1.0  # m of solid ground under the lowest point of the height field
@@ -40,6 +44,64 @@ class TerrainSpec:
     slope: tuple[float, float] = (0.0, 0.0)
     size: float = 200.0
     grid: float = 1.0
+    grade: float = 0.0
+    seed: int = FIXED
+
+
+@dataclass(frozen=True)
+class Hills:
+    """One realisation of the random hills: h(x, y) = a·Σᵢ cos(k dᵢ·(x, y) + φᵢ) over N =
+    :data:`HILL_WAVES` plane waves of wavenumber k = 2π/λ, with directions dᵢ spread over the
+    half-circle (ψ₀ + iπ/N, each jittered by ±π/4N, ψ₀ uniform) and phases φᵢ uniform, all drawn
+    from the realisation seed; a is the largest amplitude at which, over the grid, the peak |h| is
+    at most the height A and the steepest grade |∇h| at most G (``grade``; 0: no bound but A's):
+    one of the two bounds is attained. (Four waves of one wavelength have a steepest grade near
+    0.7·2πA/λ at peak A; the former hills A·cos(2πx/L)·cos(2πy/L) were two waves of wavelength
+    L/√2, of steepest grade 2πA/L.)
+
+    Attributes:
+        amplitude: a (m); k: the wavenumber (rad/m); directions: ``[N, 2]`` unit vectors; phases: ``[N]`` (rad).
+    """
+
+    amplitude: float
+    k: float
+    directions: np.ndarray
+    phases: np.ndarray
+
+    @classmethod
+    def draw(cls, spec: TerrainSpec) -> Hills:
+        """The hills of ``spec`` (height, wavelength, grade, size, grid) for its realisation ``seed``
+        (≥ 0: that seed's; :data:`FIXED`: the one fixed realisation)."""
+        if not spec.wavelength > 0:
+            raise UsageError(f"plant.terrain_wavelength must be > 0, got {spec.wavelength}")
+        if not spec.grade >= 0:
+            raise UsageError(f"plant.terrain_grade must be ≥ 0 (0: no bound), got {spec.grade}")
+        rng = np.random.default_rng([_STREAM] if spec.seed < 0 else [spec.seed, _STREAM])
+        n = HILL_WAVES
+        psi = rng.uniform(0.0, math.pi) + math.pi * np.arange(n) / n + rng.uniform(-1.0, 1.0, n) * math.pi / (4 * n)
+        unit = cls(1.0, 2 * math.pi / spec.wavelength, np.column_stack((np.cos(psi), np.sin(psi))),
+                   rng.uniform(0.0, 2 * math.pi, n))  # fmt: skip
+        x, y = _grid(spec.size, spec.grid)
+        peak = float(np.abs(unit.height(x, y)).max())
+        steepest = float(np.linalg.norm(unit.gradient(x, y), axis=-1).max())
+        amplitude = abs(spec.height) / peak if peak > 0 else 0.0
+        if spec.grade > 0 and steepest > 0:
+            amplitude = min(amplitude, spec.grade / steepest)
+        return cls(amplitude, unit.k, unit.directions, unit.phases)
+
+    def _waves(self, x, y):
+        """Each wave's argument k dᵢ·(x, y) + φᵢ (one array of the points' shape per wave) and dᵢ."""
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        for d, phi in zip(self.directions, self.phases, strict=True):
+            yield self.k * (x * d[0] + y * d[1]) + phi, d
+
+    def height(self, x, y) -> np.ndarray:
+        """h (m) at (x, y) (arrays of one shape)."""
+        return self.amplitude * sum(np.cos(arg) for arg, _ in self._waves(x, y))
+
+    def gradient(self, x, y) -> np.ndarray:
+        """(∂h/∂x, ∂h/∂y) ``[..., 2]`` at (x, y)."""
+        return -self.amplitude * self.k * sum(np.sin(arg)[..., None] * d for arg, d in self._waves(x, y))
 
 
 class Terrain:
@@ -70,10 +132,7 @@ class Terrain:
             x, y = _grid(spec.size, spec.grid)
             heights = np.zeros_like(x)
             if spec.terrain == "hills":
-                if not spec.wavelength > 0:
-                    raise UsageError(f"plant.terrain_wavelength must be > 0, got {spec.wavelength}")
-                k = 2 * math.pi / spec.wavelength
-                heights = spec.height * np.cos(k * x) * np.cos(k * y)
+                heights = Hills.draw(spec).height(x, y)
             return cls(heights + sx * x + sy * y, (spec.size, spec.size))
         heights = read_map(FilePath(spec.terrain), spec.height)
         nrow, ncol = heights.shape
