@@ -7,6 +7,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path as FilePath
 
+import numpy as np
 import torch
 
 from controllers.checkpoint import checkpoint_header
@@ -15,6 +16,7 @@ from controllers.families.learned import residual_kind
 from controllers.registry import CONTROLLERS
 from controllers.residuals import Residual
 from controllers.task import Settings, Task
+from experiments.configuration.conditions import realized_options
 from experiments.configuration.config import Config, dumps
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import Controller, EpisodeLog, run_episode
@@ -27,12 +29,14 @@ from mjx_vehicle.plants import PLANTS, Plant
 
 @dataclass
 class World:
-    """What the controller does not own: the path, the disturbance realisation and the plant
-    that applies it."""
+    """What the controller does not own: the path, the disturbance realisation, the plant that
+    applies it (its options realised for the seed: the terrain) and the start offset ``start [4]``
+    (:meth:`~mjx_vehicle.conditions.ConditionConfig.start_offset`)."""
 
     path: Path
     disturbance: Disturbance
     plant: Plant
+    start: np.ndarray
 
 
 @dataclass
@@ -50,10 +54,12 @@ def build_path(cfg: Config) -> Path:
 
 
 def build_world(cfg: Config) -> World:
-    """Path, δ(t) realised once for ``cfg.seed``, and the plant; bad input raises UsageError."""
+    """Path, δ(t) realised once for ``cfg.seed``, the plant (its options realised for the seed where
+    the condition is drawn) and the start offset: the condition of ``cfg``
+    (:func:`~experiments.configuration.conditions.condition_of`); bad input raises UsageError."""
     disturbance = cfg.disturbance.realize(cfg.seed)
-    plant = PLANTS.get(cfg.plant.name)(cfg.vehicle, disturbance, cfg.plant.options)
-    return World(build_path(cfg), disturbance, plant)
+    plant = PLANTS.get(cfg.plant.name)(cfg.vehicle, disturbance, realized_options(cfg))
+    return World(build_path(cfg), disturbance, plant, cfg.condition.start_offset(cfg.seed))
 
 
 def controller_task(cfg: Config, world: World) -> Task:
@@ -92,7 +98,7 @@ def build_parts(cfg: Config) -> EpisodeParts:
                 f"it now runs on plant {cfg.plant.name}",
                 file=sys.stderr,
             )
-    return EpisodeParts(world.path, world.disturbance, world.plant, controller, model_plant)
+    return EpisodeParts(world.path, world.disturbance, world.plant, world.start, controller, model_plant)
 
 
 def run_config(cfg: Config, record_horizon: bool = False, parts: EpisodeParts | None = None) -> tuple[EpisodeLog, dict]:
@@ -103,7 +109,7 @@ def run_config(cfg: Config, record_horizon: bool = False, parts: EpisodeParts | 
     parts = parts or build_parts(cfg)
     parts.controller.record_horizon = record_horizon
     meta = {"plant": cfg.plant.name, "controller": cfg.controller.name}
-    log = run_episode(parts.plant, parts.controller, parts.path, cfg.duration, cfg.seed, cfg.episode, meta)
+    log = run_episode(parts.plant, parts.controller, parts.path, cfg.duration, cfg.seed, cfg.episode, meta, parts.start)
     metrics = episode_metrics(log, parts.path)
     if parts.model_plant is not None:
         metrics["model_plant"] = parts.model_plant  # the plant the checkpoint was trained on

@@ -10,6 +10,7 @@ from pathlib import Path as FilePath
 
 import numpy as np
 
+from mjx_vehicle.conditions import offset_start
 from mjx_vehicle.conventions import CONTROL_DIM, POSITION, STATE_DIM
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.paths import Path
@@ -134,8 +135,11 @@ def run_episode(
     seed: int,
     episode: EpisodeConfig | None = None,
     meta: dict | None = None,
+    start: np.ndarray | None = None,
 ) -> EpisodeLog:
-    """Run the closed loop for ``duration`` seconds from the path's initial state.
+    """Run the closed loop for ``duration`` seconds from the path's initial state, moved by the
+    start offset ``start [4]`` (lateral m, longitudinal m, heading rad, speed m/s:
+    :func:`~mjx_vehicle.conditions.offset_start`; None: none).
 
     The episode ends early, marked failed, when the state becomes non-finite or the car is
     farther than ``episode.max_deviation`` from the path.
@@ -143,7 +147,7 @@ def run_episode(
     episode = episode or EpisodeConfig()
     dt = plant.params.dt
     steps = round(duration / dt)
-    state = plant.reset(seed, path.initial_state(plant.params.wheelbase))
+    state = plant.reset(seed, offset_start(path.initial_state(plant.params.wheelbase), start))
     controller.reset()
     distance_to_path = path.projector(0.0, duration + 1.0)
     states, controls, predicted, times_ms, ess = [state], [], [], [], []

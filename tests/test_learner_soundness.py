@@ -28,7 +28,7 @@ from controllers.trainer import (
     window_starts,
 )
 from experiments.configuration.config import load_config
-from experiments.learning.collect import HELD, LAP, RAND, rand_worlds, training_seed, world_for
+from experiments.learning.collect import RAND, rand_worlds, training_laps, training_seed, world_for
 from experiments.learning.collection import PROTOCOLS, protocol_of
 from experiments.runner import build_world
 from mjx_vehicle.bicycle import bicycle_derivative
@@ -199,22 +199,40 @@ def test_the_gate_scales_away_what_does_not_help_and_never_ends_worse_than_the_b
     assert after["learned"] < before["learned"] and after["learned"] < after["nominal"]
 
 
+def _nearest(phases: np.ndarray, others: np.ndarray) -> float:
+    """The smallest distance (rad, each component on the circle, the largest of the three) between
+    a phase vector of ``phases [n, 3]`` and one of ``others [m, 3]``."""
+    d = np.abs(phases[:, None, :] - others[None, :, :]) % (2 * math.pi)
+    return float(np.minimum(d, 2 * math.pi - d).max(-1).min())
+
+
 def test_training_seeds_and_phases_are_never_an_evaluation_s_and_held_out_laps_are_not_training_laps():
-    cfg = load_config("quick", overrides=["path.name='ellipse'"])
-    seeds = {"rand": training_seed(0, RAND), "lap": training_seed(0, LAP + 1), "held": training_seed(0, HELD + 10)}
-    assert len(set(seeds.values())) == 3 and min(seeds.values()) >= 1_000_000
-    phases = {k: world_for(cfg, s).disturbance.phase for k, s in seeds.items()}
-    assert len(set(phases.values())) == 3  # transfer: each lap its own realisation of δ(t)
-    evaluation = {dataclasses.replace(cfg.disturbance, random_phase=True).realize(s).phase for s in range(10)}
-    assert not set(phases.values()) & evaluation
+    """Every episode `train` drives (D_rand, every round's D_task and held-out laps, the acceptance
+    laps: :func:`training_laps`) has a seed of its own ≥ 10⁶ and, under the transfer protocol, a
+    phase of δ(t) at least 0.01 rad (in some component) from every evaluation seed's; the same
+    measure finds the paper protocol's laps at its one phase (distance 0), so it can fail."""
+    cfg = load_config("quick", overrides=["path.name='ellipse'", "collection.val_laps=2", "collection.accept_laps=3"])
+    laps = training_laps(cfg)
+    assert [len(laps[k]) for k in ("D_rand", "D_task", "held-out", "acceptance")] == [20, 3, 8, 3]
+    configs = [c for part in laps.values() for c in part]
+    seeds = [c.seed for c in configs]
+    assert len(set(seeds)) == len(seeds) and min(seeds) >= 1_000_000
+    phases = np.array([c.disturbance.realize(c.seed).phase for c in configs])
+    evaluation = np.array([dataclasses.replace(cfg.disturbance, random_phase=True).realize(s).phase for s in range(10)])
+    assert _nearest(phases, phases[:1]) == 0.0 and _nearest(phases[1:], phases[:1]) > 0.01  # each its own
+    assert _nearest(phases, evaluation) > 0.01
     paper = dataclasses.replace(cfg, collection=dataclasses.replace(cfg.collection, protocol="paper"))
-    assert {world_for(paper, s).disturbance.phase for s in seeds.values()} == {cfg.disturbance.realize(0).phase}
+    paper_laps = [c for part in training_laps(paper).values() for c in part]
+    paper_phases = np.array([c.disturbance.realize(c.seed).phase for c in paper_laps])
+    assert _nearest(paper_phases, np.array([cfg.disturbance.realize(0).phase])) == 0.0
+    assert np.ptp(paper_phases, axis=0).max() == 0.0  # one realisation
+    assert [world_for(cfg, s).disturbance.phase for s in seeds[:3]] == [tuple(p) for p in phases[:3]]
     with pytest.raises(UsageError, match="evaluation seeds must be <"):
         load_config("quick", overrides=["study.seeds=[1000000]"])
 
 
 def test_the_protocol_is_told_apart_in_one_place_and_its_d_rand_worlds_follow_it():
-    assert [protocol_of(p).draws_phases for p in PROTOCOLS] == [True, False]  # transfer, paper
+    assert [protocol_of(p).draws_conditions for p in PROTOCOLS] == [True, False]  # transfer, paper
     with pytest.raises(UsageError, match="collection.protocol must be one of transfer, paper"):
         load_config("quick", overrides=["collection.protocol='fixed'"])
     cfg = load_config("quick", overrides=["path.name='ellipse'"])

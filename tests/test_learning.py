@@ -103,7 +103,7 @@ def test_training_cuts_the_one_step_error_on_a_drag_and_steering_gain_plant():
     )
     plant = KinematicPlant(cfg.vehicle, cfg.disturbance, KinematicOptions(drag=0.06, steer_gain=0.8))
     tr = cfg.collection
-    world = World(PATHS.get("ellipse")(), cfg.disturbance, plant)
+    world = World(PATHS.get("ellipse")(), cfg.disturbance, plant, np.zeros(4))
     data = collect_random(
         lambda seed: world, cfg.vehicle, tr.excitation, tr.rand_episodes, tr.rand_duration, cfg.duration, 0
     )

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from controllers.observers import ObserverConfig
-from experiments.analysis.observer_tuning import candidates, choose, evaluation_seeds
+from experiments.analysis.observer_tuning import candidates, choose
 from experiments.cli import main as cli_main
+from experiments.configuration.conditions import evaluation_seeds
 from experiments.configuration.config import load_config
 from mjx_vehicle.plants import PLANTS
 

@@ -87,7 +87,7 @@ def _lap(cfg: Config, seed: int, noise: float, wrap=None):
         controller = Perturbed(controller, cfg.vehicle, cov, cfg.collection.excitation.hold, seed)
     if wrap is not None:
         controller = wrap(controller, world.plant)
-    log = run_episode(world.plant, controller, world.path, cfg.duration, seed, cfg.episode)
+    log = run_episode(world.plant, controller, world.path, cfg.duration, seed, cfg.episode, start=world.start)
     return log, world, controller
 
 

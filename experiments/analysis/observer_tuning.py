@@ -24,7 +24,6 @@ import itertools
 import json
 import multiprocessing
 import sys
-import tomllib
 from pathlib import Path as FilePath
 
 import numpy as np
@@ -33,17 +32,8 @@ from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_write_text, json_dumps
 
 CHANNELS = {"xyθ": ("x", "y", "yaw"), "all": ("x", "y", "yaw", "speed", "steer")}
-CONFIGS = FilePath(__file__).parents[1] / "configs"
-
-
-def evaluation_seeds() -> set[int]:
-    """Every seed a preset's or a named study's ``[study]`` evaluates (seeds, paper_seeds, other_seeds)."""
-    seeds: set[int] = set()
-    for file in [*CONFIGS.glob("*.toml"), *(CONFIGS / "study").glob("*.toml")]:
-        study = tomllib.loads(file.read_text()).get("study", {})
-        for key in ("seeds", "paper_seeds", "other_seeds"):
-            seeds.update(int(s) for s in study.get(key, []))
-    return seeds
+PATHS = ("ellipse", "sine", "figure8")
+SEEDS = (10, 11)  # the tuning seeds (never a study's): those that tuned the scenarios' [observer]
 
 
 def candidates(alphas, betas, channels) -> list[dict]:
@@ -74,21 +64,38 @@ def overrides(c: dict) -> list[str]:
     return out
 
 
-def cell(plant: str, scenario: str, path: str, seed: int, candidate: dict, duration: float) -> dict:
+def tuning_config(plant: str, scenario: str, path: str, seed: int, candidate: dict | None = None, duration=30.0):
+    """The config of one tuning episode: ``dob-mppi`` (``candidate``'s ``[observer]``, else the
+    scenario's) on ``path`` at ``seed``, its condition drawn from the seed (a random phase of δ(t),
+    the terrain, the start offset)."""
     from experiments.configuration.config import load_config
-    from experiments.runner import run_config
 
     flags = {"scenario": scenario} if scenario else {}
-    cfg = load_config(
+    return load_config(
         "quick",
         overrides=[
             "controller.name='dob-mppi'", f"path.name={path!r}", f"seed={seed}", "disturbance.random_phase=true",
-            f"duration={duration}", *overrides(candidate),
+            "condition.draw=true", f"duration={duration}", *(overrides(candidate) if candidate else []),
         ],
         plant=plant,
         flags=flags,
     )  # fmt: skip
-    _, m = run_config(cfg)
+
+
+def tuning_rows(plant: str, scenario: str, paths=PATHS, seeds=SEEDS) -> list[dict]:
+    """The conditions a tuning of ``plant`` in ``scenario`` drives (role ``choice``), at its paths
+    and seeds (by default those that tuned the scenarios' ``[observer]``: docs/tuning/)."""
+    from experiments.configuration.conditions import CHOICE, role_rows
+
+    unit = f"tune-observer {plant}" + (f"@{scenario}" if scenario else "")
+    configs = (tuning_config(plant, scenario, p, s) for p in paths for s in seeds)
+    return role_rows(unit, CHOICE, "transfer", configs)
+
+
+def cell(plant: str, scenario: str, path: str, seed: int, candidate: dict, duration: float) -> dict:
+    from experiments.runner import run_config
+
+    _, m = run_config(tuning_config(plant, scenario, path, seed, candidate, duration))
     return {"path": path, "seed": seed, "candidate": candidate, "rmse_position": m["rmse_position"],
             "rmse_x": m["rmse_x"], "rmse_y": m["rmse_y"], "failed": bool(m["failed"])}  # fmt: skip
 
@@ -155,8 +162,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """``mjx-vehicle tune-observer``'s arguments."""
     p.add_argument("--plant", required=True, help="a registered plant")
     p.add_argument("--scenario", default="", help="one of the plant's scenarios (default: its default)")
-    p.add_argument("--paths", nargs="+", default=["ellipse", "sine", "figure8"])
-    p.add_argument("--seeds", type=int, nargs="+", default=[10, 11], help="tuning seeds (never a study's)")
+    p.add_argument("--paths", nargs="+", default=list(PATHS))
+    p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS), help="tuning seeds (never a study's)")
     p.add_argument("--alpha", type=float, nargs="+", default=[0.15, 0.3, 0.6])
     p.add_argument("--beta", type=float, nargs="+", default=[0.05, 0.2], help="the extrapolating filter's β")
     p.add_argument("--channels", nargs="+", default=list(CHANNELS), choices=list(CHANNELS))
@@ -167,14 +174,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _check_arguments(args) -> None:
     """A UsageError for an evaluation seed, a bad count, an unknown plant, scenario or path."""
-    from mjx_vehicle.paths import PATHS
+    from experiments.configuration.conditions import refuse_evaluation_seeds
+    from mjx_vehicle.paths import PATHS as REGISTERED
     from mjx_vehicle.plants import PLANTS
 
-    used = sorted(set(args.seeds) & evaluation_seeds())
-    if used:
-        raise UsageError(
-            f"--seeds {used} are evaluation seeds of a preset or a named study; tune on others (e.g. 10, 11)"
-        )
+    refuse_evaluation_seeds(args.seeds, "--seeds")
     if args.workers < 1 or not args.seeds or args.duration <= 0:
         raise UsageError("--workers must be ≥ 1, --seeds non-empty and --duration > 0")
     if args.plant not in PLANTS:
@@ -185,7 +189,7 @@ def _check_arguments(args) -> None:
             f"plant {args.plant} has no scenario {args.scenario!r} (it has: {', '.join(scenarios) or 'none'})"
         )
     for path in args.paths:
-        PATHS.get(path)  # an unknown path is a UsageError naming the choices
+        REGISTERED.get(path)  # an unknown path is a UsageError naming the choices
 
 
 def _run_cells(args, todo: list[tuple], rows: list[dict], log: FilePath) -> None:
@@ -204,6 +208,7 @@ def _run_cells(args, todo: list[tuple], rows: list[dict], log: FilePath) -> None
 
 
 def run(args, argv: list[str]) -> dict:
+    from experiments.configuration.conditions import write_conditions
     from experiments.configuration.config import load_config
 
     _check_arguments(args)
@@ -211,6 +216,7 @@ def run(args, argv: list[str]) -> dict:
     for c in grid:  # every candidate is a valid [observer] before anything runs
         load_config("quick", overrides=overrides(c), plant=args.plant)
     args.out.mkdir(parents=True, exist_ok=True)
+    write_conditions(args.out, tuning_rows(args.plant, args.scenario, args.paths, args.seeds))
     log = args.out / "sweep.jsonl"
     rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.exists() else []
     done = {_key(r) for r in rows}

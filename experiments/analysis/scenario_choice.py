@@ -124,6 +124,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def command(args) -> int:
     """``mjx-vehicle scenario-choice``: every candidate's episodes and decompositions, then the table."""
+    from experiments.configuration.conditions import CHOICE, refuse_evaluation_seeds, role_rows, write_conditions
+
+    refuse_evaluation_seeds(args.seeds, "--seeds")
     candidates = dict(parse_candidate(spec) for spec in args.candidate)
     jobs = []
     if not args.no_decomposition:  # the long ones first
@@ -145,6 +148,8 @@ def command(args) -> int:
             rows.append(row)
             print(f"[{i + 1}/{len(jobs)}] {pending[done]}", file=sys.stderr, flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
+    configs = (_config(args.scenario, s, p, seed) for s in candidates.values() for p in PATHS for seed in args.seeds)
+    write_conditions(args.out, role_rows(f"scenario-choice {args.scenario}", CHOICE, "transfer", configs))
     atomic_write_text(
         args.out / "choice.json", json_dumps({"scenario": args.scenario, "candidates": candidates, "rows": rows})
     )

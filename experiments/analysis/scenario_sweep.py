@@ -22,9 +22,9 @@ from mjx_vehicle.io import atomic_write_text, json_dumps
 PATHS = ("ellipse", "sine", "figure8")
 
 
-def cell(amplitude: float, speed: float, friction: float, path: str, controller: str, seed: int) -> dict:
+def sweep_config(amplitude: float, speed: float, friction: float, path: str, controller: str, seed: int):
+    """The config of one cell's episode."""
     from experiments.configuration.config import load_config
-    from experiments.runner import run_config
 
     overrides = [
         f"disturbance.amplitude=[{amplitude},{amplitude},{0.3 * amplitude}]",
@@ -34,8 +34,13 @@ def cell(amplitude: float, speed: float, friction: float, path: str, controller:
         f"controller.name='{controller}'",
         f"seed={seed}",
     ]
-    cfg = load_config("quick", overrides=overrides, plant="mujoco-car")
-    _, m = run_config(cfg)
+    return load_config("quick", overrides=overrides, plant="mujoco-car")
+
+
+def cell(amplitude: float, speed: float, friction: float, path: str, controller: str, seed: int) -> dict:
+    from experiments.runner import run_config
+
+    _, m = run_config(sweep_config(amplitude, speed, friction, path, controller, seed))
     keys = ("rmse_x", "rmse_y", "cross_track_rmse", "failed")
     return {"A": amplitude, "speed_scale": speed, "friction": friction, "path": path, "controller": controller,
             "seed": seed, **{k: m[k] for k in keys}}  # fmt: skip
@@ -71,18 +76,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed-scale", type=float, nargs="+", default=[1.0, 1.3, 1.6])
     p.add_argument("--friction", type=float, nargs="+", default=[1.0, 0.5, 0.3])
     p.add_argument("--controllers", nargs="+", default=["mppi", "dob-mppi"])
-    p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--seeds", type=int, default=1, help="episodes per cell, at seeds FIRST, FIRST + 1, …")
+    p.add_argument("--first-seed", type=int, default=30, help="the first seed (never a study's evaluation seed)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=FilePath, required=True)
 
 
 def command(args) -> int:
     """``mjx-vehicle scenario-sweep``: every cell of the grid, then the table."""
-    if args.seeds < 1 or args.workers < 1:
-        raise UsageError(f"--seeds and --workers must be ≥ 1, got {args.seeds}, {args.workers}")
-    grid = list(
-        itertools.product(args.amplitude, args.speed_scale, args.friction, PATHS, args.controllers, range(args.seeds))
-    )
+    from experiments.configuration.conditions import CHOICE, refuse_evaluation_seeds, role_rows, write_conditions
+
+    if args.seeds < 1 or args.workers < 1 or args.first_seed < 0:
+        raise UsageError(f"--seeds and --workers must be ≥ 1, --first-seed ≥ 0, got {args.seeds}, {args.workers}")
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    refuse_evaluation_seeds(seeds, "--first-seed and --seeds give seeds")
+    grid = list(itertools.product(args.amplitude, args.speed_scale, args.friction, PATHS, args.controllers, seeds))
     rows = []
     ctx = multiprocessing.get_context("spawn")
     with futures.ProcessPoolExecutor(max_workers=args.workers, mp_context=ctx) as pool:
@@ -90,6 +98,7 @@ def command(args) -> int:
             rows.append(row)
             print(f"[{i + 1}/{len(grid)}] {row}", file=sys.stderr, flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
+    write_conditions(args.out, role_rows("scenario-sweep", CHOICE, "transfer", (sweep_config(*g) for g in grid)))
     atomic_write_text(args.out / "sweep.json", json_dumps(rows))
     atomic_write_text(args.out / "sweep.md", table(rows))
     print(table(rows), end="")

@@ -28,6 +28,7 @@ from controllers.trainer import TrainingConfig
 from experiments.configuration.devices import check_device, check_threads
 from experiments.configuration.study import SCENARIO_SEP, StudyConfig, plant_of  # noqa: F401  (re-exported)
 from experiments.learning.collection import CollectionConfig
+from mjx_vehicle.conditions import ConditionConfig
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import EpisodeConfig
@@ -87,6 +88,7 @@ class Config:
     guard: GuardConfig = field(default_factory=GuardConfig)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
     study: StudyConfig = field(default_factory=StudyConfig)
+    condition: ConditionConfig = field(default_factory=ConditionConfig)
 
     def __post_init__(self):
         if not self.duration > 0:

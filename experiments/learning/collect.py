@@ -4,9 +4,10 @@ controls the task) and the held-out task laps. The trainer (:mod:`controllers.tr
 the transitions.
 
 Seeds: everything ``train`` draws — D_rand's episodes, the D_task laps, the held-out laps and,
-under the transfer protocol, the phases of δ(t) they run under — comes from seeds at or above
-:data:`TRAINING_SEEDS` (``TRAINING_SEEDS + 1000 × seed + …``), so an evaluation seed below it is a
-realisation no training lap saw.
+under the transfer protocol, the conditions they run under (δ(t)'s phases, the terrain, the start
+offset) — comes from seeds at or above :data:`TRAINING_SEEDS` (``TRAINING_SEEDS + 1000 × seed +
+…``), so an evaluation seed below it is a condition no training lap saw (:func:`training_laps`
+lists them; the study checks it).
 """
 
 from __future__ import annotations
@@ -70,18 +71,45 @@ def training_seed(seed: int, offset: int) -> int:
     return TRAINING_SEEDS + 1000 * seed + offset
 
 
-def world_for(cfg: Config, seed: int) -> World:
-    """The world a training episode of seed ``seed`` runs in: under a protocol that draws phases
-    (transfer) a new realisation of δ(t) drawn from that seed, else (paper) the config's own."""
-    draws = protocol_of(cfg.collection.protocol).draws_phases
+def lap_config(cfg: Config, seed: int) -> Config:
+    """The config of a training episode of seed ``seed``: under a protocol that draws conditions
+    (transfer) a new condition drawn from that seed (δ(t)'s phases, the terrain, the start offset),
+    else (paper) the config's own realisation."""
+    draws = protocol_of(cfg.collection.protocol).draws_conditions
     dist = dataclasses.replace(cfg.disturbance, random_phase=draws or cfg.disturbance.random_phase)
-    return build_world(dataclasses.replace(cfg, seed=seed, disturbance=dist))
+    condition = dataclasses.replace(cfg.condition, draw=draws or cfg.condition.draw)
+    return dataclasses.replace(cfg, seed=seed, disturbance=dist, condition=condition)
+
+
+def world_for(cfg: Config, seed: int) -> World:
+    """The world a training episode of seed ``seed`` runs in (:func:`lap_config`)."""
+    return build_world(lap_config(cfg, seed))
+
+
+def training_laps(cfg: Config) -> dict[str, list[Config]]:
+    """The config of every episode ``train`` drives for ``cfg`` (each one's condition:
+    :func:`~experiments.configuration.conditions.condition_of`), by part: ``D_rand`` (under a
+    protocol that draws conditions each episode's own, else the config's one world; no start
+    offset: a D_rand episode's start is its excitation's own draw), ``D_task``
+    (one lap per round), ``held-out`` (``val_laps`` per round, round 0 included) and ``acceptance``."""
+    col = cfg.collection
+    draws = protocol_of(col.protocol).draws_conditions
+    own = dataclasses.replace(cfg, condition=dataclasses.replace(cfg.condition, lateral=0.0, longitudinal=0.0,
+                                                                  heading=0.0, speed=0.0))  # fmt: skip
+    rand = [lap_config(own, training_seed(cfg.seed, RAND + e)) if draws else own for e in range(col.rand_episodes)]
+    held = [HELD + 10 * r + j for r in range(col.rounds + 1) for j in range(col.val_laps)]
+    return {
+        "D_rand": rand,
+        "D_task": [lap_config(cfg, training_seed(cfg.seed, LAP + r)) for r in range(1, col.rounds + 1)],
+        "held-out": [lap_config(cfg, training_seed(cfg.seed, offset)) for offset in held],
+        "acceptance": [lap_config(cfg, training_seed(cfg.seed, ACCEPT + j)) for j in range(col.accept_laps)],
+    }
 
 
 def rand_worlds(cfg: Config, world: World) -> Callable[[int], World]:
     """The worlds of D_rand's episodes by seed: :func:`world_for` each seed under a protocol that
     draws phases, else ``world`` (the config's own, built once) for every one."""
-    if protocol_of(cfg.collection.protocol).draws_phases:
+    if protocol_of(cfg.collection.protocol).draws_conditions:
         return lambda seed: world_for(cfg, seed)
     return lambda seed: world
 
@@ -220,7 +248,7 @@ def run_lap(
         cov = noise * np.asarray(cfg.mppi.noise_cov, dtype=float)
         controller = Perturbed(controller, cfg.vehicle, cov, cfg.collection.excitation.hold, seed)
     meta = {"plant": cfg.plant.name, "controller": name}
-    log = run_episode(world.plant, controller, world.path, cfg.duration, seed, cfg.episode, meta)
+    log = run_episode(world.plant, controller, world.path, cfg.duration, seed, cfg.episode, meta, world.start)
     return log, Transitions.from_trajectory(log.state, log.control, log.t, TASK, episode)
 
 

@@ -22,18 +22,22 @@ class Protocol:
 
     Attributes:
         name: ``transfer`` or ``paper`` (``collection.protocol``).
-        draws_phases: every training episode — D_rand, the D_task laps, the held-out and the
-            acceptance laps — runs under a realisation of δ(t) drawn from its own training seed
-            (phases no evaluation draws), and ``inputs = "auto"`` is chosen for a model of the
-            car's own physics; False: everything under the one realisation the config names, D_rand
-            in the config's own world, and ``auto`` inputs see the pose (the place on the lap).
+        draws_conditions: every training episode — D_rand, the D_task laps, the held-out and the
+            acceptance laps — runs under a condition drawn from its own training seed (δ(t)'s
+            phases, the terrain's realisation, the start offset: :mod:`mjx_vehicle.conditions`;
+            none an evaluation draws), and ``inputs = "auto"`` is chosen for a model of the car's
+            own physics; False: everything under the one realisation the config names, D_rand in
+            the config's own world, and ``auto`` inputs see the pose (the place on the lap).
     """
 
     name: str
-    draws_phases: bool
+    draws_conditions: bool
 
 
-_PROTOCOLS = {"transfer": Protocol("transfer", draws_phases=True), "paper": Protocol("paper", draws_phases=False)}
+_PROTOCOLS = {
+    "transfer": Protocol("transfer", draws_conditions=True),
+    "paper": Protocol("paper", draws_conditions=False),
+}
 PROTOCOLS = tuple(_PROTOCOLS)
 
 

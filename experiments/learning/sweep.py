@@ -119,9 +119,16 @@ def command(args) -> int:
     if args.table:
         print(table(args.table), end="")
         return 0
+    from experiments.configuration.conditions import CHOICE, refuse_evaluation_seeds, role_rows
+    from experiments.learning.collect import lap_config
+
     runs = [variant(v) for v in args.variants]
     flags = {"plant": {"name": args.plant}, "path": {"name": args.path}, "seed": args.seed}
     base = load_config(args.preset, overrides=args.set, flags=flags, plant=args.plant)
+    seeds = [training_seed(args.seed, TEST + j) for j in range(args.test_laps)]
+    seeds += [training_seed(args.seed, CLOSED + j) for j in range(args.closed_loop)]
+    refuse_evaluation_seeds(seeds, "the test and closed-loop laps' seeds")  # training seeds: never, by construction
+    drove = role_rows("learner-sweep", CHOICE, base.collection.protocol, (lap_config(base, s) for s in seeds))
     horizon = base.training.horizon or base.mppi.horizon
     test = Transitions.concat(
         [run_lap(base, None, training_seed(args.seed, TEST + j), 30_000 + j)[1] for j in range(args.test_laps)]
@@ -131,5 +138,6 @@ def command(args) -> int:
         cfg = load_config(args.preset, overrides=[*args.set, *settings], flags=flags, plant=args.plant)
         line = {"variant": name, "settings": settings, "plant": args.plant, "path": args.path, "seed": args.seed}
         line |= {"protocol": cfg.collection.protocol, **measure(cfg, test, horizon, nominal_laps)}
+        line["conditions"] = [r["condition"] for r in drove]  # the test and closed-loop laps' (role: choice)
         print(json.dumps(line), flush=True)
     return 0

@@ -84,7 +84,9 @@ def train(cfg: Config, progress: bool = True):
     start = time.perf_counter()
     world = build_world(cfg)
     path, col = world.path, cfg.collection
-    options = resolve_inputs(cfg.residual.options, protocol_of(col.protocol).draws_phases, world.plant.pose_invariant)
+    options = resolve_inputs(
+        cfg.residual.options, protocol_of(col.protocol).draws_conditions, world.plant.pose_invariant
+    )
     kind, horizon = cfg.residual.kind, cfg.training.horizon or cfg.mppi.horizon
     say = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress else (lambda msg: None)
     observer = cfg.observer if col.under_observer else None

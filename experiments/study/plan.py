@@ -22,9 +22,9 @@ from experiments.study.vocabulary import (
     Training,
     Video,
     episode_name,
+    with_condition,
     with_controller,
     with_path,
-    with_phase,
 )
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.plants import PLANTS
@@ -80,7 +80,7 @@ def training_config(base: Config, path_fields: dict, kind: str, seed: int, proto
     """What ``train`` gets for one residual: the plant's config on that path, the paper's phase
     (the realisation of the paper protocol; the transfer protocol draws its own), the protocol, the
     training seed; the study and controller sections reset (they do not affect the model)."""
-    cfg = with_phase(with_path(base, path_fields), random=False)
+    cfg = with_condition(with_path(base, path_fields), drawn=False)
     return dataclasses.replace(
         cfg,
         seed=seed,
@@ -143,7 +143,7 @@ def _episodes(study, plant_configs, path_configs, needs, trainings) -> dict[str,
         base = plant_configs[plant]
         if evaluation not in (PHASES, PAPER):
             base = with_setting(base, evaluation.partition(":")[2])
-        ec = with_controller(with_phase(with_path(base, path_configs[path]), evaluation == PHASES), controller)
+        ec = with_controller(with_condition(with_path(base, path_configs[path]), evaluation == PHASES), controller)
         ec = dataclasses.replace(ec, seed=seed)
         key = ""
         if needs[controller]:
@@ -208,7 +208,7 @@ def _decompositions(study, plant_configs, path_configs, learned) -> dict[str, De
     if learned and study.decomposition[0] > 0:
         for plant in study.keys:
             for path in study.paths:
-                cfg_ = with_phase(with_path(plant_configs[plant], path_configs[path]), False)
+                cfg_ = with_condition(with_path(plant_configs[plant], path_configs[path]), False)
                 d = Decomposition(plant, path, tuple(study.decomposition), cfg_)
                 decompositions[d.name] = d
     return decompositions

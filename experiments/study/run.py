@@ -11,6 +11,7 @@ from experiments.runner import build_parts, build_path
 from experiments.study.executors import make_executor
 from experiments.study.plan import plan
 from experiments.study.report.write import write_outputs
+from experiments.study.roles import check
 from experiments.study.scheduler import execute, make_units
 from experiments.study.store import Store, prepare
 from experiments.study.vocabulary import with_path
@@ -35,6 +36,7 @@ def run_study(
         p: dataclasses.replace(cfg, plant=cfg.plant.switch(plant_of(p)[0])) for p in cfg.study.keys
     }
     plan_ = plan(cfg, plant_configs)
+    check(plan_)  # no evaluation condition is a choice condition (outside the paper's protocol)
     for ep in plan_.episodes.values():  # validate every part before anything runs or is written
         if not ep.training:
             build_parts(ep.config)

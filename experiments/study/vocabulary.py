@@ -10,11 +10,13 @@ from dataclasses import dataclass, field
 from experiments.configuration.config import Config
 
 PHASES = "phases"
-"""Evaluation on unseen realisations of δ(t): random phases drawn from the seed."""
+"""Evaluation on unseen conditions: δ(t)'s phases, the terrain and the start offset drawn from the seed."""
 
 
 PAPER = "paper"
-"""Evaluation at the paper's fixed phase of δ(t): the realisation the models were trained under."""
+"""Evaluation at the paper's realisation (its fixed phase of δ(t), the fixed terrain, no start
+offset): the one the paper-protocol models were trained under ("trained and tested at the paper's
+realisation")."""
 
 
 TRANSFER_MODEL, PAPER_MODEL = "transfer", "paper"
@@ -137,8 +139,15 @@ def with_path(cfg: Config, fields: dict) -> Config:
     return dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, **fields))
 
 
-def with_phase(cfg: Config, random: bool) -> Config:
-    return dataclasses.replace(cfg, disturbance=dataclasses.replace(cfg.disturbance, random_phase=random))
+def with_condition(cfg: Config, drawn: bool) -> Config:
+    """``cfg`` with its condition drawn from the seed (δ(t)'s phases, the terrain, the start
+    offset: the unseen conditions), or not (the paper's realisation: the config's phase, the fixed
+    terrain, no start offset)."""
+    return dataclasses.replace(
+        cfg,
+        disturbance=dataclasses.replace(cfg.disturbance, random_phase=drawn),
+        condition=dataclasses.replace(cfg.condition, draw=drawn),
+    )
 
 
 def with_controller(cfg: Config, controller: str, model: str = "") -> Config:

@@ -20,6 +20,7 @@ from experiments.study.report.tables import (
     training_table,
     transfer_table,
 )
+from experiments.study.roles import study_conditions
 from mjx_vehicle.io import atomic_path, atomic_write_text, json_dumps
 
 
@@ -76,6 +77,7 @@ def _summary(plan_, store, rows: list[dict], findings: list[str]) -> dict:
         "table": [{k: v for k, v in r.items() if k != "episodes"} for r in rows],
         "decompositions": {n: store.decomposition(n) for n in plan_.decompositions},
         "findings": findings,
+        "conditions": study_conditions(plan_),
         "train_wall_s": {
             k: json.loads((store.model_dir(k) / "training.json").read_text())["wall_s"]
             for k in plan_.trainings
