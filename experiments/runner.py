@@ -20,7 +20,7 @@ from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.episode import Controller, EpisodeLog, run_episode
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_dir, json_dumps
-from mjx_vehicle.metrics import episode_metrics
+from mjx_vehicle.metrics import episode_metrics, lost
 from mjx_vehicle.paths import PATHS, Path, load_csv_path
 from mjx_vehicle.plants import PLANTS, Plant
 
@@ -97,14 +97,15 @@ def build_parts(cfg: Config) -> EpisodeParts:
 
 def run_config(cfg: Config, record_horizon: bool = False, parts: EpisodeParts | None = None) -> tuple[EpisodeLog, dict]:
     """Run one episode of ``cfg`` (with ``parts`` from :func:`build_parts`, or built here) and
-    compute its metrics. ``record_horizon`` asks the controller to log its predicted trajectory at
-    every step (for videos)."""
+    compute its metrics (with ``lost``: :func:`mjx_vehicle.metrics.lost` at ``episode.max_deviation``).
+    ``record_horizon`` asks the controller to log its predicted trajectory at every step (for videos)."""
     torch.set_num_threads(cfg.threads)
     parts = parts or build_parts(cfg)
     parts.controller.record_horizon = record_horizon
     meta = {"plant": cfg.plant.name, "controller": cfg.controller.name}
     log = run_episode(parts.plant, parts.controller, parts.path, cfg.duration, cfg.seed, cfg.episode, meta)
     metrics = episode_metrics(log, parts.path)
+    metrics["lost"] = lost(metrics, cfg.episode.max_deviation)
     if parts.model_plant is not None:
         metrics["model_plant"] = parts.model_plant  # the plant the checkpoint was trained on
     return log, metrics

@@ -84,6 +84,18 @@ def episode_metrics(log: EpisodeLog, path: Path) -> dict:
     }
 
 
+def lost(metrics: dict, band: float) -> bool:
+    """The one rule for a lost episode, used everywhere (``metrics.json``'s ``lost``, the study's
+    tables, comparisons and map, the observer tuning): it failed (left the path's band of
+    ``episode.max_deviation`` = ``band`` m, or its state became non-finite), or its position RMSE
+    against the time-indexed reference exceeds ``band`` or is not finite — then the car was farther
+    than the band from its reference point at some time: it fell behind or ran ahead along the path,
+    which ``failed`` (a distance to the path) does not see. A lost run is counted apart, never
+    averaged into a mean."""
+    position = metrics.get("rmse_position")
+    return bool(metrics["failed"]) or position is None or not math.isfinite(position) or position > band
+
+
 def one_step_rmse(log: EpisodeLog) -> list | None:
     """RMSE ``[5]`` of the controller's one-step predictions against the states reached (None when
     the controller predicts nothing) — how wrong its model was on this episode."""

@@ -4,10 +4,12 @@ observer tuned for one plant and scenario, on tuning seeds that no study evaluat
 Every candidate ``[observer]`` — α × (held, or extrapolated with each β) × channels — runs
 ``dob-mppi`` (quick preset) on every path at every tuning seed, each at a random phase of δ(t)
 (``disturbance.random_phase``: a seed of its own, never one a study reports). The rule, written
-before any sweep: **the candidate with no failed episode and the lowest position RMSE, averaged
-over the paths (each path the mean over the seeds); with none failure-free, the fewest failures
-first.** Ties (equal to the millimetre) go to the simpler one: held before extrapolated, then
-fewer channels, then the lower α. The rule picks the held observer's α and channels
+before any sweep: **the candidate with no lost episode and the lowest position RMSE, averaged
+over the paths (each path the mean over the seeds); with none loss-free, the fewest lost episodes
+first.** Lost is the study's one rule (:func:`mjx_vehicle.metrics.lost`: failed, or a position
+RMSE beyond the band); rows of a sweep written before ``lost`` existed count ``failed``. Ties
+(equal to the millimetre) go to the simpler one: held before extrapolated, then fewer channels,
+then the lower α. The rule picks the held observer's α and channels
 (``dob-mppi``), then, among the extrapolated candidates with that α and those channels, β
 (``dob-ab-mppi``, which forces ``extrapolate``): the two share ``[observer]``, and each is tuned;
 the best candidate overall is reported beside them (``chosen.json``). Writes ``sweep.jsonl`` (one
@@ -90,7 +92,8 @@ def cell(plant: str, scenario: str, path: str, seed: int, candidate: dict, durat
     )  # fmt: skip
     _, m = run_config(cfg)
     return {"path": path, "seed": seed, "candidate": candidate, "rmse_position": m["rmse_position"],
-            "rmse_x": m["rmse_x"], "rmse_y": m["rmse_y"], "failed": bool(m["failed"])}  # fmt: skip
+            "rmse_x": m["rmse_x"], "rmse_y": m["rmse_y"], "failed": bool(m["failed"]),
+            "lost": bool(m["lost"])}  # fmt: skip
 
 
 def _key(row: dict) -> str:
@@ -98,28 +101,32 @@ def _key(row: dict) -> str:
 
 
 def score(rows: list[dict], c: dict, paths: list[str]) -> tuple[int, float]:
-    """(failed episodes, the position RMSE averaged over the paths) of candidate ``c``."""
+    """(lost episodes, the position RMSE averaged over the paths) of candidate ``c``."""
     mine = [r for r in rows if r["candidate"] == c]
     per_path = [[r["rmse_position"] for r in mine if r["path"] == p] for p in paths]
     if not all(per_path):
         return len(mine), float("inf")  # not measured on every path: never chosen over one that was
-    return sum(r["failed"] for r in mine), float(np.mean([np.mean(v) for v in per_path]))
+    return sum(_lost(r) for r in mine), float(np.mean([np.mean(v) for v in per_path]))
+
+
+def _lost(row: dict) -> bool:
+    return bool(row.get("lost", row["failed"]))  # a row written before "lost" existed: its failure
 
 
 def choose(rows: list[dict], grid: list[dict], paths: list[str]) -> dict:
-    """The rule (module docstring): failure-free first, then the lowest mean RMSE; ties to the
+    """The rule (module docstring): loss-free first, then the lowest mean RMSE; ties to the
     earlier (simpler) candidate of the grid."""
 
     def key(c):
-        failed, mean = score(rows, c, paths)
-        return failed, round(mean, 3), grid.index(c)  # equal to the millimetre is a tie
+        lost, mean = score(rows, c, paths)
+        return lost, round(mean, 3), grid.index(c)  # equal to the millimetre is a tie
 
     return min(grid, key=key)
 
 
 def table(rows: list[dict], grid: list[dict], paths: list[str], chosen: list[dict]) -> str:
     lines = [
-        "| observer | " + " | ".join(paths) + " | mean | failed |",
+        "| observer | " + " | ".join(paths) + " | mean | lost |",
         "|" + "---|" * (len(paths) + 3),
     ]
     for c in grid:
@@ -128,16 +135,16 @@ def table(rows: list[dict], grid: list[dict], paths: list[str], chosen: list[dic
         for p in paths:
             v = [r["rmse_position"] for r in mine if r["path"] == p]
             cells.append(f"{np.mean(v):.3f} ± {np.std(v):.3f}" if v else "—")
-        failed, mean = score(rows, c, paths)
+        lost, mean = score(rows, c, paths)
         name = f"**{label(c)}** (chosen)" if c in chosen else label(c)
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {mean:.3f} | {failed} |")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {mean:.3f} | {lost} |")
     return "\n".join(lines) + "\n"
 
 
 def tuned_toml(chosen: dict, argv: list[str], plant: str, scenario: str, seeds: list[int]) -> str:
     lines = [
         f"# The observers tuned for {plant}" + (f", scenario {scenario}" if scenario else "") + f", on seeds {seeds}",
-        "# at random phases (never a study's): no failed episode and the lowest position RMSE averaged",
+        "# at random phases (never a study's): no lost episode and the lowest position RMSE averaged",
         "# over the paths, the simpler one on a tie; α and the channels of the held observer (dob-mppi),",
         "# then β of the extrapolating one (dob-ab-mppi) with them. Made by",
         "#   mjx-vehicle " + " ".join(argv),
@@ -198,9 +205,9 @@ def _run_cells(args, todo: list[tuple], rows: list[dict], log: FilePath) -> None
             rows.append(row)
             sink.write(json.dumps(row) + "\n")
             sink.flush()
-            failed = " FAILED" if row["failed"] else ""
+            lost = " LOST" if _lost(row) else ""
             print(f"[{i}/{len(todo)}] {row['path']} seed {row['seed']} {label(row['candidate'])}: "
-                  f"{row['rmse_position']:.3f} m{failed}", file=sys.stderr, flush=True)  # fmt: skip
+                  f"{row['rmse_position']:.3f} m{lost}", file=sys.stderr, flush=True)  # fmt: skip
 
 
 def run(args, argv: list[str]) -> dict:

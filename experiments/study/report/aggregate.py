@@ -12,6 +12,7 @@ from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
 from experiments.configuration.config import Config
 from experiments.study.vocabulary import OBSERVER, PAPER, PAPER_MODEL, PHASES
+from mjx_vehicle.metrics import lost
 
 TABLE_METRICS = (
     ("rmse_x", "X error (m)"),
@@ -61,13 +62,6 @@ def aggregate(plan_, store) -> list[dict]:
             row[key] = stat([r.get(key) for r in ok])
         rows.append(row)
     return rows
-
-
-def lost(metrics: dict, band: float) -> bool:
-    """An episode that failed (it left the path's band) or whose position RMSE exceeds the band:
-    then the car was farther than the band from its reference point at some time — it fell
-    behind or ran ahead along the path, which ``failed`` (a distance to the path) does not see."""
-    return bool(metrics["failed"]) or (metrics.get("rmse_position") or 0.0) > band
 
 
 def evaluation_label(row: dict) -> str:
