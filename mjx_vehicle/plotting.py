@@ -123,20 +123,31 @@ def plot_rate_densities(rates: dict[str, tuple[np.ndarray, np.ndarray]], file: s
 
 
 def map_figure(points: list[dict], title: str = ""):
-    """The map of where learning pays: for each ``{label, state_share, ratio, failed}``, the best
-    learned controller's position RMSE ÷ the best observer's against the scenario's state share
-    (what a state-only residual could remove of the bicycle's H-step error); below the dashed line
-    at 1 learning wins. A point whose learned or observer runs failed is drawn hollow."""
+    """The map of where learning pays: for each ``{label, observer, state_share, ratio, ci, lost}``,
+    a learned controller's position RMSE ÷ an observer's (the paired ratio, its 95% interval as a
+    bar) against the scenario's state share (what a state-only residual could remove of the
+    bicycle's H-step error); below the dashed line at 1 learning wins. One colour per observer; a
+    point where either side lost a run is drawn hollow."""
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    colours = {b: f"C{i}" for i, b in enumerate(dict.fromkeys(p.get("observer", "") for p in points))}
     for p in points:
-        style = {"mfc": "none"} if p["failed"] else {}
-        ax.plot(p["state_share"], p["ratio"], "o", ms=7, color="C0", **style)
-        ax.annotate(p["label"], (p["state_share"], p["ratio"]), fontsize=7, xytext=(4, 3), textcoords="offset points")
+        style = {"mfc": "none"} if p.get("lost") else {}
+        colour = colours[p.get("observer", "")]
+        if p.get("ci") is not None:
+            low, high = p["ci"]
+            ax.plot([p["state_share"]] * 2, [low, high], "-", lw=1, color=colour)
+        ax.plot(p["state_share"], p["ratio"], "o", ms=6, color=colour, **style)
+        ax.annotate(p["label"], (p["state_share"], p["ratio"]), fontsize=6, xytext=(4, 3), textcoords="offset points")
+    for b, colour in colours.items():
+        if b:
+            ax.plot([], [], "o", color=colour, label=f"÷ {b}")
+    if any(colours):
+        ax.legend(fontsize=7)
     ax.axhline(1.0, color="k", ls="--", lw=1)
     ax.set_yscale("log")
     ax.set_xlim(-0.05, 1.05)
     ax.set_xlabel("state share of the bicycle's H-step error")
-    ax.set_ylabel("best learned ÷ best observer (position RMSE)")
+    ax.set_ylabel("learned ÷ observer (position RMSE, paired, 95% CI)")
     ax.set_title(title or "where learning pays", fontsize=10)
     fig.tight_layout()
     return fig

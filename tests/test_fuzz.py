@@ -761,7 +761,7 @@ STUDY = (
     "--set", "study.plants=['kinematic']", "--set", "study.paths=['sine']",
     "--set", "study.controllers=['mppi','icode-mppi']", "--set", "study.residuals=['icode']",
     "--set", "study.seeds=[0]", "--set", "study.paper_seeds=[]", "--set", "study.csv_paths=[]",
-    "--set", "study.variants=[]", "--set", "study.videos=false",
+    "--set", "study.variants=[]", "--set", "study.videos=false", "--set", "study.training_seeds=[0]",
 )  # fmt: skip
 STUDY_FILES = ["config.toml", "configs/kinematic.toml", "summary.json", "report.html", "tables/table2.md"]
 

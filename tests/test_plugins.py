@@ -112,6 +112,7 @@ def test_a_plugin_residual_trains_runs_and_takes_part_in_a_study(site, tmp_path)
         "--set", "study.plants=['lagged-kinematic']", "--set", "study.paths=['circle']",
         "--set", "study.controllers=['mppi','pure-pursuit','linear-mppi']", "--set", "study.residuals=['linear']",
         "--set", "study.seeds=[0]", "--set", "study.paper_seeds=[0]", "--set", "study.csv_paths=[]",
+        "--set", "study.training_seeds=[0]",
         "--set", "study.variants=[]", "--set", "study.videos=false", "--out", "study", cwd=tmp_path,
     )  # fmt: skip
     assert study.returncode == 0, study.stderr
@@ -213,6 +214,7 @@ def test_a_study_records_units_that_raise_marks_what_needs_them_and_finishes_the
         "--set", "study.plants=['kinematic']", "--set", "study.paths=['sine']",
         "--set", "study.controllers=['mppi','faulty','faulty-mppi']", "--set", "study.residuals=['faulty']",
         "--set", "study.seeds=[0,1]", "--set", "study.paper_seeds=[0]", "--set", "study.csv_paths=[]",
+        "--set", "study.training_seeds=[0]",
         "--set", "study.variants=[]", "--set", "study.videos=false", "--set", "study.paper_protocol=[]",
         "--workers", "2", "--out", "study",
         cwd=tmp_path,

@@ -57,44 +57,72 @@ def _stat(mean):
     return {"mean": mean, "std": 0.0}
 
 
+BASELINES = ("mppi", "dob-mppi", "dob-ab-mppi", "oracle-mppi")
+
+
 def _row(controller, x, y, *, failed=0, fallback=None, steer=1.0, evaluation="phases", trained_on="", path="sine"):
+    learned = controller not in BASELINES
     return {
         "plant": "kinematic", "path": path, "controller": controller, "evaluation": evaluation,
-        "trained_on": trained_on if trained_on or controller in ("mppi", "dob-mppi") else path,
-        "model": "" if controller in ("mppi", "dob-mppi") else "transfer",
-        "seeds": 4, "failed": failed, "errors": 0, "episodes": [],
+        "trained_on": trained_on if trained_on or not learned else path,
+        "model": "transfer" if learned else "", "training_seeds": [0, 1, 2] if learned else [],
+        "seeds": 4, "runs": 12 if learned else 4, "failed": failed, "lost": failed, "errors": 0, "episodes": [],
         "rmse_x": _stat(x), "rmse_y": _stat(y), "rmse_yaw": _stat(0.1), "rmse_position": _stat(math.hypot(x, y)),
         "cross_track_rmse": _stat(0.1), "cross_track_max": _stat(0.2), "steer_rate_std": _stat(steer),
         "accel_rate_std": _stat(1.0), "fallback_fraction": _stat(fallback),
     }  # fmt: skip
 
 
+def _compared(
+    controller, baseline, ratio, ci, *, path="sine", evaluation="unseen", trained_on=None, lost=0, baseline_lost=0
+):
+    return {
+        "plant": "kinematic", "scenario": "paper", "path": path, "evaluation": evaluation, "controller": controller,
+        "baseline": baseline, "trained_on": trained_on or path, "model": "transfer", "n": 12 - lost, "pairs": 12,
+        "conditions": 4, "lost": lost, "baseline_lost": baseline_lost, "ratio": ratio, "ci": ci,
+        "training_seeds": [0, 1, 2],
+    }  # fmt: skip
+
+
 def test_where_icode_loses_on_constructed_cases():
+    """Better or worse only where the paired interval excludes 1; every other reason with its number."""
     cfg = load_config("quick")
     baselines = [_row("mppi", 1.0, 1.0), _row("dob-mppi", 0.5, 0.5)]
-    # better than both in X and Y: no loss row, counted as a win against both
-    lines, losses = where_icode_loses(cfg, [*baselines, _row("icode-mppi", 0.4, 0.45)])
+    icode = _row("icode-mppi", 0.4, 0.45)
+    # better than both (both intervals below 1): no loss row, counted as better against both
+    both = [_compared("icode-mppi", "mppi", 0.42, [0.38, 0.47]), _compared("icode-mppi", "dob-mppi", 0.8, [0.7, 0.9])]
+    lines, losses = where_icode_loses(cfg, [*baselines, icode], both)
     assert losses == []
-    assert lines == ["(b) unseen δ(t), icode-mppi: better than nominal MPPI (X and Y) in 1 of 1, "
-                     "better than the observer in 1 of 1."]  # fmt: skip
-    # better than nominal, worse than the observer in Y only: one reason, against the observer
-    lines, losses = where_icode_loses(cfg, [*baselines, _row("icode-mppi", 0.4, 0.6)])
-    assert len(losses) == 1 and losses[0][4] == "X / Y 0.80 / 1.20 × dob-mppi (the observer learns nothing)"
-    assert "in 1 of 1, better than the observer in 0 of 1" in lines[0]
+    assert lines == ["(b) unseen δ(t), icode-mppi: better than nominal MPPI in 1 of 1, worse in 0; better than the "
+                     "observer in 1 of 1, worse in 0 (the paired position ratio's 95% interval below or above 1; "
+                     "the rest undecided)."]  # fmt: skip
+    # a lower mean than the observer's, but its interval contains 1: not better, and said so
+    open_ = [both[0], _compared("icode-mppi", "dob-mppi", 0.97, [0.85, 1.1])]
+    lines, losses = where_icode_loses(cfg, [*baselines, icode], open_)
+    assert losses[0][4] == (
+        "not distinguishable from dob-mppi (the observer learns nothing): position 0.97× [0.85, 1.10], "
+        "the interval contains 1"
+    )
+    assert "better than the observer in 0 of 1, worse in 0" in lines[0]
     # every other reason at once, each with its number
     rough = _row("icode-mppi", 1.2, 0.9, failed=2, fallback=0.75, steer=1.5)
-    _, losses = where_icode_loses(cfg, [*baselines, rough])
-    reasons = losses[0][4].split("; ")
-    assert reasons == [
-        "X / Y 1.20 / 0.90 × nominal MPPI",
-        "X / Y 2.40 / 1.80 × dob-mppi (the observer learns nothing)",
-        "2 of 4 episodes failed",
+    worse = [_compared("icode-mppi", "mppi", 1.2, [1.1, 1.3], lost=2),
+             _compared("icode-mppi", "dob-mppi", 2.4, [2.0, 2.9], lost=2)]  # fmt: skip
+    lines, losses = where_icode_loses(cfg, [*baselines, rough], worse)
+    assert losses[0][4].split("; ") == [
+        "worse than nominal MPPI: position 1.20× [1.10, 1.30]",
+        "worse than dob-mppi (the observer learns nothing): position 2.40× [2.00, 2.90]",
+        "2 of 12 runs lost",
         "the guard used the nominal model on 75% of steps",
         "steering-rate std 1.50 × nominal MPPI's",
     ]
+    assert "better than nominal MPPI in 0 of 1, worse in 1" in lines[0]
+    # the observer lost most conditions: no ratio, and no reason against it
+    gone = [both[0], _compared("icode-mppi", "dob-mppi", None, None, baseline_lost=3)]
+    assert where_icode_loses(cfg, [*baselines, icode], gone)[1] == []
     # at the limits nothing is reported: a fallback of one half, a steering rate of exactly the limit
     edge = _row("icode-mppi", 0.4, 0.4, fallback=0.5, steer=SMOOTHNESS_LIMIT)
-    assert where_icode_loses(cfg, [*baselines, edge])[1] == []
+    assert where_icode_loses(cfg, [*baselines, edge], both)[1] == []
     # another residual kind's controller is not ICODE's to report
     lines, losses = where_icode_loses(cfg, [*baselines, _row("node-mppi", 2.0, 2.0)])
     assert lines == ["No ICODE controller ran in this study."] and losses == []
@@ -138,36 +166,43 @@ def test_the_error_figure_plots_the_distance_to_the_time_indexed_reference(two_l
     plt.close(fig)
 
 
-def test_the_map_picks_the_winner_without_the_ceilings_and_the_best_learned_against_the_best_observer():
-    """Fewest failures first, then the lowest mean position RMSE (the observer tuning's rule)."""
-    from experiments.study.report.tables import map_rows, map_table
+def test_the_map_reports_every_learned_method_and_every_observer_with_its_paired_ratios():
+    """No best-of per cell: each learned controller and each observer has its line, its lost runs,
+    and its paired ratios against nominal MPPI and each observer (or "baseline lost k/n")."""
+    from experiments.study.report.map import map_rows, map_table
 
     cfg = load_config("quick", overrides=["study.paths=['sine']", "study.plants=['kinematic']"])
     rows = [
         _row("mppi", 1.0, 1.0), _row("dob-mppi", 0.5, 0.5),
-        _row("dob-ab-mppi", 0.3, 0.4, failed=1),  # a lower RMSE, but it left the road once
-        _row("oracle-mppi", 0.01, 0.01),  # the ceiling: never the winner
+        _row("dob-ab-mppi", 0.3, 0.4, failed=3),  # lost 3 of 4
+        _row("oracle-mppi", 0.01, 0.01),  # the ceiling: beside, never compared
         _row("icode-mppi", 0.6, 0.8), _row("icode-dob-mppi", 0.2, 0.2),
-        _row("icode-adapt-mppi", 0.1, 0.1, failed=2),
         _row("icode-mppi", 0.01, 0.01, trained_on="ellipse"),  # another path's model: not this cell's
         _row("icode-mppi", 0.01, 0.01, evaluation="paper"),  # the paper's phase: not the map's
     ]  # fmt: skip
-    (m,) = map_rows(cfg, rows, {("kinematic", "sine"): {"state_share": 0.25, "clock_share": 0.7}})
-    assert m["winner"]["controller"] == "icode-dob-mppi" and m["ceiling"]["controller"] == "oracle-mppi"
-    assert m["learned"]["controller"] == "icode-dob-mppi" and m["observer"]["controller"] == "dob-mppi"
-    assert m["ratio"] == pytest.approx(0.4)
-    _, body = map_table(cfg, rows, {("kinematic", "sine"): {"state_share": 0.25, "clock_share": 0.7}})
-    assert body == [[
-        "kinematic", "sine", "icode-dob-mppi 0.283", "icode-dob-mppi 0.283",
-        "dob-mppi 0.707", "0.40", "mppi 1.414", "oracle-mppi 0.014", "0.25 / 0.70",
-    ]]  # fmt: skip
-    failing = [r for r in rows if r["controller"] != "dob-mppi"]  # the only observer left fails once
-    (m,) = map_rows(cfg, failing)
-    assert m["observer"]["controller"] == "dob-ab-mppi" and "1/4 failed" in map_table(cfg, failing)[1][0][4]
+    compared = [
+        _compared("icode-mppi", "mppi", 0.71, [0.6, 0.8]), _compared("icode-mppi", "dob-mppi", 1.41, [1.2, 1.6]),
+        _compared("icode-mppi", "dob-ab-mppi", None, None, baseline_lost=3),
+        _compared("icode-dob-mppi", "mppi", 0.2, [0.18, 0.22], lost=1),
+        _compared("icode-dob-mppi", "dob-mppi", 0.4, [0.35, 0.45]),
+    ]  # fmt: skip
+    observers = [{**_compared("dob-mppi", "mppi", 0.5, [0.45, 0.55]), "trained_on": "", "model": ""}]
+    shares = {("kinematic", "sine"): {"state_share": 0.25, "clock_share": 0.7}}
+    lines = map_rows(cfg, rows, compared, observers, shares)
+    assert [m["method"]["controller"] for m in lines] == ["icode-mppi", "icode-dob-mppi", "dob-mppi", "dob-ab-mppi"]
+    _, body = map_table(cfg, rows, compared, observers, shares)
+    assert body[0] == [
+        "kinematic", "sine", "icode-mppi", "1.000 ± 0.000", "3 training seeds × 4 seeds", "0/12",
+        "0.71 [0.60, 0.80]", "dob-mppi 1.41 [1.20, 1.60]; dob-ab-mppi baseline lost 3/4",
+        "1.414 ± 0.000", "oracle-mppi 0.014 ± 0.000", "0.25 / 0.70",
+    ]  # fmt: skip
+    assert body[1][6] == "0.20 [0.18, 0.22], lost 1/12"
+    assert body[2][2:7] == ["dob-mppi", "0.707 ± 0.000", "4 seeds", "0/4", "0.50 [0.45, 0.55]"]
+    assert body[3][5] == "3/4" and body[3][6] == "—"  # no comparison of it given: none shown
 
 
 def test_the_map_has_a_line_for_a_held_out_csv_path_driven_by_other_paths_models():
-    from experiments.study.report.tables import map_rows, map_table
+    from experiments.study.report.map import map_rows, map_table
 
     settings = ["study.paths=['sine']", "study.plants=['kinematic']", "study.csv_paths=['paths/lane_change.csv']"]
     cfg = load_config("quick", overrides=settings)
@@ -177,25 +212,34 @@ def test_the_map_has_a_line_for_a_held_out_csv_path_driven_by_other_paths_models
         _row("icode-mppi", 0.3, 0.3, trained_on="sine", **held),
         _row("icode-mppi", 0.1, 0.1, evaluation="paper", **held),
     ]  # fmt: skip
-    (m,) = map_rows(cfg, rows)
-    assert m["path"] == "lane_change (held out)" and m["learned"]["trained_on"] == "sine"
-    assert m["ratio"] == pytest.approx(0.6)
-    (line,) = map_table(cfg, rows)[1]
-    assert line[3] == "icode-mppi (from sine) 0.424"
-    assert map_rows(load_config("quick", overrides=[*settings, "study.transfer=false"]), rows) == []
+    compared = [_compared("icode-mppi", "dob-mppi", 0.6, [0.5, 0.7], evaluation="other-path", trained_on="sine",
+                          **held)]  # fmt: skip
+    (m, observer) = map_rows(cfg, rows, compared, [])
+    assert m["path"] == "lane_change (held out)" and m["method"]["trained_on"] == "sine"
+    assert m["vs_observers"]["dob-mppi"]["ratio"] == pytest.approx(0.6)
+    assert observer["method"]["controller"] == "dob-mppi"
+    line = map_table(cfg, rows, compared, [])[1][0]
+    assert line[2] == "icode-mppi (from sine)" and line[7] == "dob-mppi 0.60 [0.50, 0.70]"
+    assert map_rows(load_config("quick", overrides=[*settings, "study.transfer=false"]), rows, compared, []) == []
 
 
-def test_an_episode_that_falls_behind_by_more_than_the_band_is_lost_and_the_map_counts_it():
-    from experiments.study.report.aggregate import lost
-    from experiments.study.report.tables import map_rows, map_table
+def test_a_lost_run_is_counted_apart_and_never_averaged_into_the_mean(tmp_path):
+    """The aggregate's mean is over the runs not lost; the lost ones are counted."""
+    from experiments.study.report.aggregate import aggregate
+    from experiments.study.vocabulary import Episode, Plan
 
-    assert lost({"failed": True, "rmse_position": 0.1}, 5.0) and lost({"failed": False, "rmse_position": 6.0}, 5.0)
-    assert not lost({"failed": False, "rmse_position": 4.9}, 5.0)
-    cfg = load_config("quick", overrides=["study.paths=['sine']", "study.plants=['kinematic']"])
-    runaway = {**_row("dob-ab-mppi", 9.0, 9.0), "lost": 4}  # never left the path's band, 12.7 m behind
-    rows = [_row("mppi", 1.0, 1.0), _row("dob-mppi", 2.0, 2.0, failed=3), runaway]
-    for r in rows[:2]:
-        r["lost"] = r["failed"]
-    (m,) = map_rows(cfg, rows)
-    assert m["observer"]["controller"] == "dob-mppi"  # 3 lost before 4 lost, whatever the RMSE
-    assert "dob-ab-mppi 12.728, 4/4 lost" == map_table(cfg, [rows[0], runaway])[1][0][4]
+    cfg = load_config("quick")
+    episodes = {e.name: e for e in (Episode("kinematic", "sine", "mppi", s, config=cfg) for s in range(3))}
+    metrics = {
+        "kinematic_sine_mppi_s0": {"failed": False, "rmse_position": 0.2},
+        "kinematic_sine_mppi_s1": {"failed": False, "rmse_position": 0.4},
+        "kinematic_sine_mppi_s2": {"failed": False, "rmse_position": 12.7},  # 12.7 m behind: lost
+    }
+
+    class Store:
+        def metrics(self, name):
+            return {"failure_reason": "", "rmse_x": 0.0, "rmse_y": 0.0, **metrics[name]}
+
+    (row,) = aggregate(Plan({}, episodes, {}, {}), Store())
+    assert (row["lost"], row["failed"], row["runs"]) == (1, 0, 3)
+    assert row["rmse_position"] == {"mean": pytest.approx(0.3), "std": pytest.approx(0.1), "n": 2}

@@ -32,6 +32,7 @@ TINY = (
     "--set", "study.plants=['kinematic']", "--set", "study.paths=['ellipse','sine']",
     "--set", "study.controllers=['mppi','dob-mppi','icode-mppi','icode-dob-mppi']",
     "--set", "study.residuals=['icode']", "--set", "study.seeds=[0,1]", "--set", "study.paper_seeds=[0]",
+    "--set", "study.training_seeds=[0]",  # one training seed here; several: test_study_statistics.py
     "--set", "study.csv_paths=['paths/lane_change.csv']", "--set", "study.variants=[]",
     "--set", "study.videos=false",  # videos: tests/test_video.py and the slow browser test
     "--set", "study.decomposition=[2,1]",
@@ -95,22 +96,24 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
         assert d["windows"] > 0 and abs(d["clock_share"] - 1.0) < 0.05  # the kinematic plant: δ(t) is all of it
         assert f"{d['state_share']:.2f} / {d['clock_share']:.2f}" in transfer
     assert "better than the observer in" in t["where_icode_loses.md"]
-    with open(out / "tables" / "map.csv") as f:  # the map: one line per plant and path, its numbers from the rows
+    with open(out / "tables" / "map.csv") as f:  # the map: every learned method and observer, no best-of
         lines = list(csv.DictReader(f))
-    assert [(m["Plant"], m["Trajectory"]) for m in lines] == [("kinematic", "ellipse"), ("kinematic", "sine")]
+    assert [(m["Plant"], m["Trajectory"], m["Method"]) for m in lines] == [
+        ("kinematic", p, c) for p in ("ellipse", "sine") for c in ("icode-mppi", "icode-dob-mppi", "dob-mppi")
+    ]
     rows = {(r["path"], r["controller"], r["evaluation"], r["model"]): r for r in summary_rows(out)}
-    assert all(r["failed"] <= r["lost"] <= r["seeds"] for r in rows.values())  # lost: failed, or far behind
+    assert all(r["failed"] <= r["lost"] <= r["runs"] for r in rows.values())  # lost: failed, or far behind
+    compared = json.loads((out / "summary.json").read_text())["comparisons"]
+    from experiments.study.report.comparisons import ratio_text
+
     for m in lines:
-        learned = min(
-            ("icode-mppi", "icode-dob-mppi"),
-            key=lambda c: rows[(m["Trajectory"], c, "phases", "transfer")]["rmse_position"]["mean"],
-        )
-        best, observer = (
-            rows[(m["Trajectory"], learned, "phases", "transfer")],
-            rows[(m["Trajectory"], "dob-mppi", "phases", "")],
-        )
-        assert m["Best learned"].startswith(f"{learned} {best['rmse_position']['mean']:.3f}")
-        assert m["Learned ÷ observer"] == f"{best['rmse_position']['mean'] / observer['rmse_position']['mean']:.2f}"
+        model = "transfer" if m["Method"].startswith("icode") else ""
+        r = rows[(m["Trajectory"], m["Method"], "phases", model)]
+        assert m["Lost"] == f"{r['lost']}/{r['runs']}"
+        if model:  # its paired ratios, as summary.json has them
+            c = next(c for c in compared if (c["path"], c["controller"], c["evaluation"], c["model"], c["baseline"])
+                     == (m["Trajectory"], m["Method"], "unseen", "transfer", "dob-mppi"))  # fmt: skip
+            assert m["÷ observer [95% CI]"] == f"dob-mppi {ratio_text(c)}"
         assert (
             m["State / clock share"] == f"{decompositions['kinematic_' + m['Trajectory']]['state_share']:.2f} / "
             f"{decompositions['kinematic_' + m['Trajectory']]['clock_share']:.2f}"
@@ -199,7 +202,8 @@ def test_a_study_trains_no_residual_that_no_selected_controller_uses():
         return sorted(t.kind for t in plan(cfg, {"kinematic": cfg}).trainings.values())
 
     assert trainings("['mppi','dob-mppi']") == []  # study.residuals still names icode
-    assert trainings("['mppi','icode-dob-mppi']") == ["icode"] * 6  # 3 paths × the transfer and the paper protocol
+    # 3 paths × the transfer and the paper protocol × the quick preset's 3 training seeds
+    assert trainings("['mppi','icode-dob-mppi']") == ["icode"] * 18
 
 
 def test_table_ii_seeds_run_the_paper_models_and_other_seeds_every_other_cell_at_the_paper_s_phase():
@@ -481,10 +485,10 @@ def test_every_named_study_resolves_and_plans(file):
         plants[key] = load_config("quick", [str(file)], flags={"scenario": scenario} if scenario else {}, plant=plant)
     p = plan(cfg, plants)
     assert p.episodes and f"--config experiments/configs/study/{file.name}" in file.read_text()  # its command
-    if file.stem == "where-learning-pays":  # the sizes its header states (≤ 90 min on 2 cores)
+    if file.stem == "where-learning-pays":  # the sizes its header states (3 training seeds per learned cell)
         assert set(cfg.study.keys) == {"mujoco-car@clock", "mujoco-car@car", "mujoco-car@both"}
-        assert len(p.trainings) == 9 and len(p.episodes) == 372
+        assert len(p.trainings) == 27 and len(p.episodes) == 732
         assert {e.trained_on for e in p.episodes.values() if e.path == "lane_change"} == {"", "figure8"}
     if file.stem == "where-learning-pays-kinematic":
         assert set(cfg.study.keys) == {"kinematic@steer", "kinematic@steer-clock"}
-        assert len(p.trainings) == 6 and len(p.episodes) == 280
+        assert len(p.trainings) == 18 and len(p.episodes) == 520

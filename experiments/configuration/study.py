@@ -16,10 +16,11 @@ class StudyConfig:
     """Section ``[study]``: what ``mjx-vehicle study`` trains and crosses.
 
     For every plant × path × residual kind in ``residuals`` it trains one model under the transfer
-    protocol (``collection.protocol``; random phases of δ(t) from training seeds, training seed
-    ``train_seed``), and on the plants in ``paper_protocol`` a second one under the paper's
-    protocol (trained under the paper's fixed phase); then it runs every controller on every plant
-    and path under these evaluations:
+    protocol (``collection.protocol``; random phases of δ(t) from training seeds), and on the
+    plants in ``paper_protocol`` a second one under the paper's protocol (trained under the paper's
+    fixed phase) — each once per training seed of ``training_seeds`` (the training config's seed:
+    independent D_rand, D_task laps and initialisation); then it runs every controller on every
+    plant and path under these evaluations, a learned one once with each training seed's model:
 
     - ``seeds``: unseen realisations of δ(t) — seed s draws a random phase for each component
       (``disturbance.random_phase``) and seeds the controller; the main table's rows (learned
@@ -67,7 +68,7 @@ class StudyConfig:
     seeds: tuple[int, ...] = (0, 1, 2)
     paper_seeds: tuple[int, ...] = (0,)
     other_seeds: tuple[int, ...] = (0,)
-    train_seed: int = 0
+    training_seeds: tuple[int, ...] = (0,)
     paper_protocol: tuple[str, ...] = ("kinematic",)
     transfer: bool = True
     csv_paths: tuple[str, ...] = ()
@@ -81,7 +82,7 @@ class StudyConfig:
     decomposition: tuple[int, int] = (6, 2)
 
     def __post_init__(self):
-        for key in ("plants", "paths", "controllers", "seeds", "reduced_seeds"):
+        for key in ("plants", "paths", "controllers", "seeds", "reduced_seeds", "training_seeds"):
             values = getattr(self, key)
             if not values:
                 raise UsageError(f"study.{key} must not be empty")
@@ -92,6 +93,7 @@ class StudyConfig:
             "controllers",
             "residuals",
             "seeds",
+            "training_seeds",
             "paper_seeds",
             "other_seeds",
             "csv_paths",
@@ -106,7 +108,7 @@ class StudyConfig:
         if fit < 0 or (fit > 0 and test < 1):
             raise UsageError(f"study.decomposition is [fit laps ≥ 0, test laps ≥ 1], got {list(self.decomposition)}")
         evaluation_seeds = (*self.seeds, *self.reduced_seeds, *self.paper_seeds, *self.other_seeds)
-        if any(s < 0 for s in (*evaluation_seeds, self.train_seed)):
+        if any(s < 0 for s in (*evaluation_seeds, *self.training_seeds)):
             raise UsageError("study seeds must be ≥ 0")
         if any(s >= TRAINING_SEEDS for s in evaluation_seeds):
             raise UsageError(f"study evaluation seeds must be < {TRAINING_SEEDS} (training draws phases from there on)")

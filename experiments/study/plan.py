@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 from pathlib import Path as FilePath
 
 from controllers.families.learned import residual_kind
@@ -117,18 +118,20 @@ def _path_configs(study: StudyConfig) -> dict[str, dict]:
     return path_configs
 
 
-def _trainings(study, plant_configs, path_configs, needs) -> dict[tuple[str, str, str, str], Training]:
-    """(plant, path, kind, protocol) → its training: each residual kind a controller uses, under
-    the transfer protocol and, where the plant is on it, the paper's."""
-    trainings: dict[tuple[str, str, str, str], Training] = {}
+def _trainings(study, plant_configs, path_configs, needs) -> dict[tuple[str, str, str, str, int], Training]:
+    """(plant, path, kind, protocol, training seed) → its training: each residual kind a controller
+    uses, under the transfer protocol and, where the plant is on it, the paper's, once per
+    training seed."""
+    trainings: dict[tuple[str, str, str, str, int], Training] = {}
     for plant in study.keys:
         protocols = (TRANSFER_MODEL, PAPER_MODEL) if study.on_paper_protocol(plant) else (TRANSFER_MODEL,)
         for path in study.paths:
             for kind in (k for k in study.residuals if k in needs.values()):  # only what a controller uses
-                for protocol in protocols:
-                    tc = training_config(plant_configs[plant], path_configs[path], kind, study.train_seed, protocol)
+                for protocol, seed in itertools.product(protocols, study.training_seeds):
+                    tc = training_config(plant_configs[plant], path_configs[path], kind, seed, protocol)
                     key = training_key(tc, plant, path, f"{kind}-{protocol}")
-                    trainings[(plant, path, kind, protocol)] = Training(plant, path, kind, protocol, key, tc)
+                    training = Training(plant, path, kind, protocol, key, tc, seed)
+                    trainings[(plant, path, kind, protocol, seed)] = training
     return trainings
 
 
@@ -145,15 +148,17 @@ def _episodes(study, plant_configs, path_configs, needs, trainings) -> dict[str,
             base = with_setting(base, evaluation.partition(":")[2])
         ec = with_controller(with_phase(with_path(base, path_configs[path]), evaluation == PHASES), controller)
         ec = dataclasses.replace(ec, seed=seed)
-        key = ""
-        if needs[controller]:
-            own = evaluation == PAPER and not trained_on and study.on_paper_protocol(plant)
-            model = model or (PAPER_MODEL if own else TRANSFER_MODEL)  # the paper's protocol at its phase
-            training = trainings[(plant, trained_on or path, needs[controller], model)]
-            key, trained_on = training.key, trained_on or path
-            ec = with_controller(ec, controller, model=f"models/{key}/model.pt")
-        ep = Episode(plant, path, controller, seed, evaluation, trained_on, ec, key, model)
-        episodes[ep.name] = ep
+        if not needs[controller]:
+            ep = Episode(plant, path, controller, seed, evaluation, trained_on, ec, "", model)
+            episodes[ep.name] = ep
+            return
+        own = evaluation == PAPER and not trained_on and study.on_paper_protocol(plant)
+        model = model or (PAPER_MODEL if own else TRANSFER_MODEL)  # the paper's protocol at its phase
+        for t in study.training_seeds:  # each training seed's model at this condition
+            training = trainings[(plant, trained_on or path, needs[controller], model, t)]
+            lc = with_controller(ec, controller, model=f"models/{training.key}/model.pt")
+            ep = Episode(plant, path, controller, seed, evaluation, trained_on or path, lc, training.key, model, t)
+            episodes[ep.name] = ep
 
     for plant in study.keys:
         usable = [c for c in study.controllers if applies(c, plant)]
@@ -185,7 +190,8 @@ def _episodes(study, plant_configs, path_configs, needs, trainings) -> dict[str,
 
 
 def _videos(study: StudyConfig, episodes: dict[str, Episode], learned: list[str]) -> dict[str, Video]:
-    """The side-by-side videos (nominal beside the first learned controller) at the paper's phase."""
+    """The side-by-side videos (nominal beside the first learned controller, its first training
+    seed's model) at the paper's phase."""
     videos: dict[str, Video] = {}
     if study.videos and learned:
         for plant in (p for p in study.keys if paper_phase_seeds(study, p)):  # no scene: the car posed
@@ -193,7 +199,8 @@ def _videos(study: StudyConfig, episodes: dict[str, Episode], learned: list[str]
             for path in study.paths:
                 names = tuple(
                     episode_name(plant, path, c, seed, PAPER, path if c != NOMINAL else "",
-                                 PAPER_MODEL if study.on_paper_protocol(plant) else TRANSFER_MODEL)
+                                 PAPER_MODEL if study.on_paper_protocol(plant) else TRANSFER_MODEL,
+                                 study.training_seeds[0] if c != NOMINAL else None)
                     for c in (NOMINAL, learned[0])
                 )  # fmt: skip
                 if all(n in episodes for n in names):

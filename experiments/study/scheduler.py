@@ -34,7 +34,7 @@ def make_units(plan_: Plan, store: Store, plant_configs: dict[str, Config], epoc
 
         def task(ep=ep):
             model = (store.model_dir(ep.training) / "model.pt").read_bytes() if ep.training else None
-            return episode_unit, (dumps(ep.config), model)
+            return episode_unit, (dumps(ep.config), model, ep.record())
 
         units.append(Unit("episode", name, needs, task))
     for name, v in plan_.videos.items():

@@ -59,8 +59,9 @@ def _json(file: FilePath) -> object | None:
         return None
 
 
-EPISODE_KEYS = ("failed", "failure_reason", "rmse_x", "rmse_y", "rmse_yaw")
-"""What a finished episode's metrics file must hold (the tables and the progress lines read them)."""
+EPISODE_KEYS = ("failed", "failure_reason", "lost", "condition", "rmse_x", "rmse_y", "rmse_yaw", "rmse_position")
+"""What a finished episode's metrics file must hold (the tables, the comparisons and the progress
+lines read them; the rest of its record: :meth:`~experiments.study.vocabulary.Episode.record`)."""
 TRAINING_KEYS = ("rounds", "held_out", "wall_s")
 
 

@@ -40,14 +40,16 @@ def summarize(root: Path) -> str:
     """Table II (the paper's layout), the transfer table and the full table of a study directory,
     recomputed from its episodes (runs that have not finished yet count as errors)."""
     from experiments.study.report.aggregate import aggregate
+    from experiments.study.report.comparisons import comparisons
     from experiments.study.report.tables import full_table, markdown, table2, transfer_table
 
     cfg, plan_, store, _ = load_study(root)
     rows = aggregate(plan_, store)
+    compared = comparisons([m for m in (store.metrics(n) for n in plan_.episodes) if m is not None])
     decompositions = {(d.plant, d.path): store.decomposition(n) for n, d in plan_.decompositions.items()}
     tables = (
         ("Table II", table2(cfg, rows)),
-        ("Transfer", transfer_table(cfg, rows, decompositions)),
+        ("Transfer", transfer_table(cfg, rows, decompositions, compared)),
         ("All controllers", full_table(cfg, rows)),
     )
     return "\n".join(f"## {title}\n\n" + markdown(*table) for title, table in tables)

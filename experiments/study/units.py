@@ -34,9 +34,10 @@ def train_unit(cfg_text: str, progress: bool = False) -> dict[str, bytes]:
         return unit_error(exc)
 
 
-def episode_unit(cfg_text: str, model: bytes | None = None) -> dict[str, bytes]:
+def episode_unit(cfg_text: str, model: bytes | None = None, record: dict | None = None) -> dict[str, bytes]:
     """Run one episode (with the checkpoint bytes of its model, if it needs one); ``episode.npz``
-    and ``metrics.json`` (or ``error.json``)."""
+    and ``metrics.json`` (or ``error.json``): ``record`` (what the study says of the episode:
+    :meth:`~experiments.study.vocabulary.Episode.record`) followed by its metrics."""
     try:
         cfg = loads(cfg_text)
         with tempfile.TemporaryDirectory() as tmp:
@@ -46,7 +47,7 @@ def episode_unit(cfg_text: str, model: bytes | None = None) -> dict[str, bytes]:
             log, metrics = run_config(cfg, record_horizon=False)
             npz = FilePath(tmp) / "episode.npz"
             log.save(npz)
-            return {"episode.npz": npz.read_bytes(), "metrics.json": json_dumps(metrics).encode()}
+            return {"episode.npz": npz.read_bytes(), "metrics.json": json_dumps({**(record or {}), **metrics}).encode()}
     except Exception as exc:
         return unit_error(exc)
 

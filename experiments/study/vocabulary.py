@@ -7,7 +7,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from experiments.configuration.config import Config
+from experiments.configuration.condition import condition_id
+from experiments.configuration.config import Config, plant_of
 
 PHASES = "phases"
 """Evaluation on unseen realisations of δ(t): random phases drawn from the seed."""
@@ -24,6 +25,13 @@ PAPER_MODEL_TAG = "paper-model"
 """The name tag of a paper-protocol model's run away from the paper's phase."""
 
 
+UNSEEN, OTHER_PATH, VARIANT = "unseen", "other-path", "variant"
+"""How ``episodes/NAME.json``'s ``evaluation`` names the study's evaluations
+(:func:`evaluation_kind`): ``paper`` (at the paper's phase, on the model's own path), ``unseen``
+(unseen phases, :data:`PHASES`), ``other-path`` (a model run on a path it was not trained on) and
+``variant`` (a plant with one setting changed)."""
+
+
 OBSERVER = "dob-mppi"
 """The observer baseline every learned controller is also compared with."""
 
@@ -36,10 +44,12 @@ def episode_name(
     evaluation: str = PHASES,
     trained_on: str = "",
     model: str = "",
+    training_seed: int | None = None,
 ) -> str:
     """The one spelling of an episode's name (``episodes/NAME.npz``): the unseen-phase runs keep
-    the short name; other evaluations, a model from another path and the paper-protocol model
-    away from the paper's phase (``paper-model``) are spelled out."""
+    the short name; other evaluations, a model from another path, the paper-protocol model away
+    from the paper's phase (``paper-model``) and a model of a training seed other than 0 (``tK``)
+    are spelled out."""
     parts = [plant, path, controller]
     if evaluation != PHASES:
         parts.append(slug(evaluation))
@@ -47,7 +57,18 @@ def episode_name(
         parts.append(PAPER_MODEL_TAG)
     if trained_on and trained_on != path:
         parts.append(f"from-{trained_on}")
+    if training_seed:
+        parts.append(f"t{training_seed}")
     return "_".join(parts) + f"_s{seed}"
+
+
+def evaluation_kind(evaluation: str, trained_on: str, path: str) -> str:
+    """The ``evaluation`` of an episode's record (:data:`UNSEEN` and its kin) from the study's own
+    (``PHASES``, ``PAPER`` or a variant ``"PLANT:section.key=value"``): a model away from its
+    path is ``other-path`` whatever the phase; a baseline is named by its phase alone."""
+    if trained_on and trained_on != path:
+        return OTHER_PATH
+    return {PHASES: UNSEEN, PAPER: PAPER}.get(evaluation, VARIANT)
 
 
 def slug(text: str) -> str:
@@ -66,6 +87,7 @@ class Training:
     protocol: str
     key: str  # models/KEY: names plant, path, kind and the hash of the config that affects the model
     config: Config
+    seed: int = 0  # the training seed (the training config's seed: D_rand, D_task, initialisation)
 
 
 @dataclass(frozen=True)
@@ -81,17 +103,45 @@ class Episode:
     config: Config | None = field(default=None, compare=False)
     training: str = ""  # Training.key this episode needs
     model: str = ""  # TRANSFER_MODEL or PAPER_MODEL for a learned controller ("" for the others)
+    training_seed: int | None = None  # the training seed of its model (None: a controller that learns nothing)
 
     @property
     def name(self) -> str:
         return episode_name(
-            self.plant, self.path, self.controller, self.seed, self.evaluation, self.trained_on, self.model
+            self.plant,
+            self.path,
+            self.controller,
+            self.seed,
+            self.evaluation,
+            self.trained_on,
+            self.model,
+            self.training_seed,
         )
 
     @property
     def group(self) -> tuple[str, str, str, str, str, str]:
-        """What the tables aggregate over seeds."""
+        """What the tables aggregate over seeds and training seeds."""
         return (self.plant, self.path, self.controller, self.evaluation, self.trained_on, self.model)
+
+    def record(self) -> dict:
+        """What ``episodes/NAME.json`` says of this episode beside its metrics: ``plant`` and
+        ``scenario`` (of the study's ``PLANT@SCENARIO``; the scenario the config resolved to),
+        ``path``, ``controller``, ``evaluation`` (:func:`evaluation_kind`), ``condition``
+        (:func:`~experiments.configuration.condition.condition_id`), ``seed``, ``training_seed``,
+        ``trained_on`` and ``model``."""
+        plant, scenario = plant_of(self.plant)
+        return {
+            "plant": plant,
+            "scenario": scenario or (self.config.scenario if self.config is not None else ""),
+            "path": self.path,
+            "controller": self.controller,
+            "evaluation": evaluation_kind(self.evaluation, self.trained_on, self.path),
+            "condition": condition_id(self.config) if self.config is not None else "",
+            "seed": self.seed,
+            "training_seed": self.training_seed,
+            "trained_on": self.trained_on,
+            "model": self.model,
+        }
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,8 @@
-"""Rows of numbers from a study's episodes: mean and std over seeds of every table metric per
-(plant, path, controller, evaluation, trained_on, model), and each learned controller's ratios against
-nominal MPPI and the observer in the same evaluation."""
+"""Rows of numbers from a study's episodes: mean and std over seeds (over training seeds, for a
+learned controller of several) of every table metric per (plant, path, controller, evaluation,
+trained_on, model), lost runs counted apart, and each learned controller's ratios of means against
+nominal MPPI and the observer in the same evaluation (the paired ratios and their intervals:
+:mod:`~experiments.study.report.comparisons`)."""
 
 from __future__ import annotations
 
@@ -28,40 +30,60 @@ TABLE_METRICS = (
 
 
 def stat(values: list) -> dict:
+    """Mean and (population) std of the finite ``values``, and how many there were (``n``)."""
     v = np.array([np.nan if x is None else x for x in values], dtype=float)
-    if not np.isfinite(v).any():
-        return {"mean": None, "std": None}
-    return {"mean": float(np.nanmean(v)), "std": float(np.nanstd(v))}
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(v.mean()), "std": float(v.std()), "n": len(v)}
+
+
+def over_training_seeds(kept: list[tuple[int | None, dict]], key: str) -> dict:
+    """``stat`` of ``key`` over training seeds: each training seed's mean over its runs (``kept``:
+    (training seed, metrics) of the runs not lost), then their mean, std and number."""
+    seeds = sorted({t for t, _ in kept}, key=str)
+    per_seed = [stat([r.get(key) for t, r in kept if t == s])["mean"] for s in seeds]
+    return stat(per_seed)
 
 
 def aggregate(plan_, store) -> list[dict]:
-    """One row per (plant, path, controller, evaluation, trained_on, model) in plan order: mean and std
-    over the seeds that ran of every table metric, with counts of seeds, failed and errored runs."""
+    """One row per (plant, path, controller, evaluation, trained_on, model) in plan order: of every
+    table metric the mean and std over the runs that are not lost (:func:`~mjx_vehicle.metrics.lost`:
+    counted apart, never averaged in) — over the seeds, or for a learned controller of several
+    training seeds over the training seeds (each one's mean over its seeds) — with the counts of
+    seeds, training seeds, runs, failed, lost and errored runs."""
     groups: dict[tuple, list] = defaultdict(list)
     for name, ep in plan_.episodes.items():
         groups[ep.group].append(name)
-    rows = []
-    for (plant, path, controller, evaluation, trained_on, model), names in groups.items():
-        runs = {n: store.metrics(n) for n in names}
-        ok = [r for r in runs.values() if r is not None]
-        lost_runs = sum(lost(r, plan_.episodes[n].config.episode.max_deviation) for n, r in runs.items() if r)
-        row = {
-            "plant": plant,
-            "path": path,
-            "controller": controller,
-            "evaluation": evaluation,
-            "trained_on": trained_on,
-            "model": model,
-            "seeds": len(names),
-            "failed": sum(bool(r["failed"]) for r in ok),
-            "lost": lost_runs,
-            "errors": len(names) - len(ok),
-            "episodes": names,
-        }
-        for key, _ in TABLE_METRICS:
-            row[key] = stat([r.get(key) for r in ok])
-        rows.append(row)
-    return rows
+    return [_row(group, names, plan_, store) for group, names in groups.items()]
+
+
+def _row(group: tuple, names: list[str], plan_, store) -> dict:
+    plant, path, controller, evaluation, trained_on, model = group
+    episodes = [plan_.episodes[n] for n in names]
+    runs = {n: store.metrics(n) for n in names}
+    ok = {n: r for n, r in runs.items() if r is not None}
+    gone = {n for n, r in ok.items() if lost(r, plan_.episodes[n].config.episode.max_deviation)}
+    kept = [(plan_.episodes[n].training_seed, r) for n, r in ok.items() if n not in gone]
+    training_seeds = sorted({e.training_seed for e in episodes if e.training_seed is not None})
+    row = {
+        "plant": plant,
+        "path": path,
+        "controller": controller,
+        "evaluation": evaluation,
+        "trained_on": trained_on,
+        "model": model,
+        "seeds": len({e.seed for e in episodes}),
+        "training_seeds": training_seeds,
+        "runs": len(names),
+        "failed": sum(bool(r["failed"]) for r in ok.values()),
+        "lost": len(gone),
+        "errors": len(names) - len(ok),
+        "episodes": names,
+    }
+    for key, _ in TABLE_METRICS:
+        row[key] = over_training_seeds(kept, key) if len(training_seeds) > 1 else stat([r.get(key) for _, r in kept])
+    return row
 
 
 def evaluation_label(row: dict) -> str:
@@ -119,10 +141,9 @@ def transfer_rows(cfg: Config, rows: list[dict]) -> list[dict]:
                 "label": evaluation_label(r),
                 "vs_nominal": (ratio(r, nominal, "rmse_x"), ratio(r, nominal, "rmse_y")),
                 "vs_observer": (ratio(r, observer, "rmse_x"), ratio(r, observer, "rmse_y")),
-                "position": (ratio(r, nominal, "rmse_position"), ratio(r, observer, "rmse_position")),
                 "steer_vs_nominal": ratio(r, nominal, "steer_rate_std"),
-                "nominal_failed": nominal["failed"] if nominal else None,
-                "observer_failed": observer["failed"] if observer else None,
+                "nominal_lost": nominal["lost"] if nominal else None,
+                "observer_lost": observer["lost"] if observer else None,
             }
         )
     order = {

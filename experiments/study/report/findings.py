@@ -5,52 +5,71 @@ from __future__ import annotations
 from collections import defaultdict
 
 from controllers.families.learned import residual_kind
+from controllers.registry import NOMINAL
 from experiments.configuration.config import Config
 from experiments.study.report.aggregate import transfer_rows
+from experiments.study.report.comparisons import paired_with
+from experiments.study.vocabulary import OBSERVER
+from mjx_vehicle.statistics import verdict
 
 SMOOTHNESS_LIMIT = 1.1  # a learned controller's steer-rate std above this × nominal's is reported
 
 
-def where_icode_loses(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
-    """Findings computed from the numbers: per evaluation, how often the ICODE controllers beat
-    nominal MPPI and the observer (both X and Y lower), then one row per cell in which an ICODE
-    controller is not better than nominal MPPI or than the observer, fails, falls back to the
-    nominal model on most steps, or steers more roughly than nominal MPPI."""
+def where_icode_loses(cfg: Config, rows: list[dict], comparisons: list[dict] | None = None):
+    """Findings computed from the numbers: per evaluation, in how many cells the ICODE controllers
+    are better or worse than nominal MPPI and than the observer — the paired position ratio's 95%
+    interval (``comparisons``) below or above 1; nothing else is called better or worse — then one
+    row per cell in which an ICODE controller is not shown better than nominal MPPI or than the
+    observer, loses runs, falls back to the nominal model on most steps, or steers more roughly
+    than nominal MPPI. Returns (lines, rows of :data:`LOSS_HEAD`)."""
+    comparisons = comparisons or []
     icode = [t for t in transfer_rows(cfg, rows) if residual_kind(t["row"]["controller"]) == "icode"]
     if not icode:
         return ["No ICODE controller ran in this study."], []
-    summary: dict[tuple, list[int]] = defaultdict(lambda: [0, 0, 0])
+    summary: dict[tuple, dict] = defaultdict(lambda: defaultdict(int))
     losses = []
     for t in icode:
         r = t["row"]
-        (nx, ny), (ox, oy) = t["vs_nominal"], t["vs_observer"]
         count = summary[(t["kind"], r["controller"])]
-        count[0] += 1
-        count[1] += nx is not None and max(nx, ny) < 1
-        count[2] += ox is not None and max(ox, oy) < 1
+        count["cells"] += 1
         reasons = []
-        if nx is not None and max(nx, ny) >= 1:
-            reasons.append(f"X / Y {nx:.2f} / {ny:.2f} × nominal MPPI")
-        if ox is not None and max(ox, oy) >= 1:
-            reasons.append(f"X / Y {ox:.2f} / {oy:.2f} × dob-mppi (the observer learns nothing)")
-        if r["failed"] or r["errors"]:
-            reasons.append(
-                f"{r['failed']} of {r['seeds']} episodes failed" + (f", {r['errors']} raised" if r["errors"] else "")
-            )
+        for baseline, name in ((NOMINAL, "nominal MPPI"), (OBSERVER, "the observer")):
+            c = paired_with(comparisons, r, baseline)
+            said = verdict(c["ci"] if c else None)
+            count[(baseline, said)] += 1
+            reason = _reason(c, said, name if baseline == NOMINAL else f"{OBSERVER} (the observer learns nothing)")
+            reasons += [reason] if reason else []
+        if r["lost"] or r["errors"]:
+            reasons.append(f"{r['lost']} of {r['runs']} runs lost" + (f", {r['errors']} raised" if r["errors"] else ""))
         fb = r["fallback_fraction"]["mean"]
         if fb is not None and fb > 0.5:
             reasons.append(f"the guard used the nominal model on {fb:.0%} of steps")
-        s = t["steer_vs_nominal"]
-        if s is not None and s > SMOOTHNESS_LIMIT:
-            reasons.append(f"steering-rate std {s:.2f} × nominal MPPI's")
+        steer = t["steer_vs_nominal"]
+        if steer is not None and steer > SMOOTHNESS_LIMIT:
+            reasons.append(f"steering-rate std {steer:.2f} × nominal MPPI's")
         if reasons:
             losses.append([r["controller"], r["plant"], r["path"], f"{t['kind']}: {t['label']}", "; ".join(reasons)])
     lines = [
-        f"{kind}, {controller}: better than nominal MPPI (X and Y) in {n_nom} of {n}, "
-        f"better than the observer in {n_obs} of {n}."
-        for (kind, controller), (n, n_nom, n_obs) in summary.items()
+        f"{kind}, {controller}: better than nominal MPPI in {n[(NOMINAL, 'better')]} of {n['cells']}, worse in "
+        f"{n[(NOMINAL, 'worse')]}; better than the observer in {n[(OBSERVER, 'better')]} of {n['cells']}, worse in "
+        f"{n[(OBSERVER, 'worse')]} (the paired position ratio's 95% interval below or above 1; the rest undecided)."
+        for (kind, controller), n in summary.items()
     ]
     return lines, losses
+
+
+def _reason(c: dict | None, said: str, name: str) -> str:
+    """Why a cell is not shown better than a baseline (``""`` where it is, or where nothing can be said)."""
+    if c is None or said == "better":
+        return ""
+    if c["ratio"] is None and 2 * c["baseline_lost"] > c["conditions"]:
+        return ""  # the baseline lost most conditions: no ratio, and not a loss of the learned controller
+    if c["ratio"] is None:
+        return f"no ratio against {name}: every pair had a lost run"
+    interval = f"position {c['ratio']:.2f}× [{c['ci'][0]:.2f}, {c['ci'][1]:.2f}]"
+    if said == "worse":
+        return f"worse than {name}: {interval}"
+    return f"not distinguishable from {name}: {interval}, the interval contains 1"
 
 
 LOSS_HEAD = ["Method", "Plant", "Trajectory", "Evaluation", "Where it loses"]

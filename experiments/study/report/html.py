@@ -53,17 +53,23 @@ def report_html(
         f"<p>Plants: {_list(cfg.study.keys)}; paths: {_list(cfg.study.paths)}; "
         f"controllers: {_list(cfg.study.controllers)}; residuals: {_list(cfg.study.residuals) or 'none'}; "
         f"{len(cfg.study.seeds)} unseen-phase seeds, {len(cfg.study.paper_seeds)} at the paper's phase (Table II), "
-        f"{len(cfg.study.other_seeds)} for the other cells at the paper's phase. "
-        "Mean ± std over seeds. Every number on this page is computed from the study directory.</p>",
+        f"{len(cfg.study.other_seeds)} for the other cells at the paper's phase; "
+        f"{len(cfg.study.training_seeds)} training seed{'s' if len(cfg.study.training_seeds) > 1 else ''} "
+        "per learned cell. Mean ± std over the runs not lost (a lost run — it failed, or its position RMSE "
+        "exceeds the path's band — is counted apart); for a learned controller of several training seeds, "
+        "over the training seeds. A ratio is paired (a run and the baseline's at its condition, over "
+        "conditions × training seeds) with its 95% bootstrap interval. "
+        "Every number on this page is computed from the study directory.</p>",
         "<h2>Table II (the paper's layout)</h2>",
         _html_table(*tables["table2"]),
         "<h2>Where ICODE-MPPI loses</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in findings) + "</ul>",
         _html_table(*tables["losses"]),
         "<h2>The map: who wins where</h2>",
-        "<p>Per plant (and scenario) and path, over the unseen phases: the winner among the controllers "
-        "that know only what the task gives (the ceilings, which know δ(t) or the plant's physics, beside "
-        "it), the best learned controller against the best observer, and the decomposition's state / clock "
-        "shares. The figure <code>map.png</code> draws the ratio against the state share.</p>",
+        "<p>Per plant (and scenario) and path, over the unseen phases: every learned controller and every "
+        "observer — no best-of on these runs — with its lost runs and its paired ratio (95% bootstrap "
+        "interval) against nominal MPPI and against each observer, beside the ceilings (which know δ(t) "
+        "or the plant's physics) and the decomposition's state / clock shares. The figure "
+        "<code>map.png</code> draws each learned ÷ observer ratio against the state share.</p>",
         _html_table(*tables["map"]),
         "<h2>Transfer: every learned controller, against nominal MPPI and the observer</h2>",
         _html_table(*tables["transfer"]),

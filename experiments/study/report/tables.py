@@ -5,13 +5,13 @@ as Markdown and CSV."""
 from __future__ import annotations
 
 import json
-from pathlib import Path as FilePath
 
 from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
 from experiments.configuration.config import Config
-from experiments.study.report.aggregate import TABLE_METRICS, evaluation_label, find_row, ratio, transfer_rows
-from experiments.study.vocabulary import PAPER, PAPER_MODEL, PHASES, TRANSFER_MODEL
+from experiments.study.report.aggregate import TABLE_METRICS, evaluation_label, find_row, transfer_rows
+from experiments.study.report.comparisons import paired_with, ratio_text
+from experiments.study.vocabulary import OBSERVER, PAPER, PAPER_MODEL, PHASES, TRANSFER_MODEL
 
 PAPER_TABLE_II = {
     "ellipse": {"mppi": (0.589, 0.557, 0.231), "icode-mppi": (0.448, 0.171, 0.244)},
@@ -83,11 +83,7 @@ def table2(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
                     )
                     if r is None:
                         continue
-                    runs = (
-                        f"{r['seeds']} seed{'s' if r['seeds'] > 1 else ''}"
-                        + (f", {r['failed']} failed" if r["failed"] else "")
-                        + (f", {r['errors']} errors" if r["errors"] else "")
-                    )
+                    runs = runs_text(r)
                     body.append(
                         [
                             plant,
@@ -100,20 +96,33 @@ def table2(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
     return head, body
 
 
+def runs_text(r: dict) -> str:
+    """What a row's mean ± std is over: its seeds, or ``T training seeds × S seeds`` where a learned
+    controller has several (the std is then over the training seeds), and its lost and errored runs."""
+    seeds = f"{r['seeds']} seed{'s' if r['seeds'] > 1 else ''}"
+    if len(r.get("training_seeds", [])) > 1:
+        seeds = f"{len(r['training_seeds'])} training seeds × {seeds}"
+    lost = f", {r['lost']} lost" if r.get("lost") else ""
+    return seeds + lost + (f", {r['errors']} errors" if r["errors"] else "")
+
+
 def _method(controller: str) -> str:
     return {NOMINAL: "MPPI", ICODE: "ICODE-MPPI"}.get(controller, controller)
 
 
 def full_table(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
-    """Every controller on its own path, at the paper's phase and over unseen phases."""
-    head = ["Plant", "Trajectory", "Evaluation", "Method", *(label for _, label in TABLE_METRICS), "Failed", "Errors"]
+    """Every controller on its own path, at the paper's phase and over unseen phases: each metric's
+    mean ± std over the runs not lost (over training seeds where there are several)."""
+    head = ["Plant", "Trajectory", "Evaluation", "Method", *(label for _, label in TABLE_METRICS), "Runs", "Failed",
+            "Lost", "Errors"]  # fmt: skip
     body = []
     for r in rows:
         if r["trained_on"] not in ("", r["path"]) or r["evaluation"] not in ("phases", "paper"):
             continue
         cells = [r["plant"], r["path"], evaluation_label(r), r["controller"]]
         cells += [cell(r[k]) for k, _ in TABLE_METRICS]
-        cells += [f"{r['failed']}/{r['seeds']}", str(r["errors"])]
+        cells += [runs_text({**r, "lost": 0, "errors": 0}), f"{r['failed']}/{r['runs']}", f"{r['lost']}/{r['runs']}"]
+        cells.append(str(r["errors"]))
         body.append(cells)
     return head, body
 
@@ -133,16 +142,17 @@ def _shares(d: dict | None) -> str:
 
 
 def transfer_table(
-    cfg: Config, rows: list[dict], decompositions: dict | None = None
+    cfg: Config, rows: list[dict], decompositions: dict | None = None, comparisons: list[dict] | None = None
 ) -> tuple[list[str], list[list[str]]]:
-    """Each learned row against nominal MPPI and the observer, beside the decomposition of its
+    """Each learned row against nominal MPPI and the observer — X / Y ratios of the means, and the
+    paired position ratio with its 95% interval (``comparisons``) — beside the decomposition of its
     plant and path (``decompositions``: (plant, path) → ``decompose``'s answer): what a
     state-only residual could remove of the bicycle's H-step error there, and what δ(t) is of it."""
-    decompositions = decompositions or {}
+    decompositions, comparisons = decompositions or {}, comparisons or []
     head = [
         "Plant", "Evaluation", "Trajectory", "Trained on", "Method", "X / Y RMSE (m)",
-        "X / Y ÷ mppi", "X / Y ÷ dob-mppi", "Position ÷ mppi / ÷ dob-mppi", "Steer-rate std ÷ mppi",
-        "Fallback share", "Failed", "Failed: mppi / dob-mppi", "State / clock share",
+        "X / Y ÷ mppi", "X / Y ÷ dob-mppi", "Position ÷ mppi, paired [95% CI]", "Position ÷ dob-mppi, paired [95% CI]",
+        "Steer-rate std ÷ mppi", "Fallback share", "Lost", "Lost: mppi / dob-mppi", "State / clock share",
     ]  # fmt: skip
     body = []
     for t in transfer_rows(cfg, rows):
@@ -152,9 +162,10 @@ def transfer_table(
         fb = "—" if r["fallback_fraction"]["mean"] is None else f"{r['fallback_fraction']['mean']:.0%}"
         body.append([
             r["plant"], f"{t['kind']}: {t['label']}", r["path"], r["trained_on"], r["controller"], xy,
-            _pair(*t["vs_nominal"]), _pair(*t["vs_observer"]), _pair(*t["position"]), steer, fb,
-            f"{r['failed']}/{r['seeds']}" + (f" ({r['errors']} errors)" if r["errors"] else ""),
-            f"{_count(t['nominal_failed'])} / {_count(t['observer_failed'])}",
+            _pair(*t["vs_nominal"]), _pair(*t["vs_observer"]),
+            *(ratio_text(paired_with(comparisons, r, b)) for b in (NOMINAL, OBSERVER)), steer, fb,
+            f"{r['lost']}/{r['runs']}" + (f" ({r['errors']} errors)" if r["errors"] else ""),
+            f"{_count(t['nominal_lost'])} / {_count(t['observer_lost'])}",
             _shares(decompositions.get((r["plant"], r["path"]))),
         ])  # fmt: skip
     return head, body
@@ -196,7 +207,7 @@ def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
     gate β. (Wall times are timings, not results: they are in ``summary.json``, so that the tables
     are functions of config and seeds.)"""
     head = [
-        "Plant", "Trajectory", "Residual", "Protocol", "Inputs", "Rounds: task X / Y (fallback)",
+        "Plant", "Trajectory", "Residual", "Protocol", "Training seed", "Inputs", "Rounds: task X / Y (fallback)",
         "One-step, held-out D_rand", "One-step, held-out task laps", "H-step position RMSE, held-out task laps",
         "H-step position RMSE, held-out D_rand", "Gate β (x, y, θ, v, δ)",
     ]  # fmt: skip
@@ -204,7 +215,8 @@ def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
     for key, t in plan_.trainings.items():
         err = store.error("train", key)
         if err is not None or not store.done("train", key):
-            body.append([t.plant, t.path, t.kind, t.protocol, f"ERROR {err}" if err else "not run", *["—"] * 6])
+            body.append([t.plant, t.path, t.kind, t.protocol, str(t.seed), f"ERROR {err}" if err else "not run",
+                         *["—"] * 6])  # fmt: skip
             continue
         rep = json.loads((store.model_dir(key) / "training.json").read_text())
         try:
@@ -223,105 +235,5 @@ def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
             cells.append(", ".join(f"{b:g}" for b in rep["gate"]))
         except (KeyError, TypeError, ValueError, IndexError, AttributeError):  # edited by hand, not by `train`
             cells = ["—", "damaged training.json", *["—"] * 5]
-        body.append([t.plant, t.path, t.kind, t.protocol, *cells])
-    return head, body
-
-
-CEILINGS = ("oracle-mppi", "mujoco-mppi")
-"""Controllers that know what no other may (δ(t), or the plant's own physics): the map shows them
-beside the winner, never as it."""
-
-
-def is_observer(controller: str) -> bool:
-    """An observer baseline: ``dob-mppi`` or another ``dob-*`` controller without a learned model."""
-    return residual_kind(controller) is None and controller.startswith("dob")
-
-
-def _best(cells: list[dict], keep) -> dict | None:
-    """The row with the fewest lost episodes (failed, or a position RMSE beyond the band:
-    :func:`~experiments.study.report.aggregate.lost`), then the lowest mean position RMSE, among
-    those whose controller ``keep`` accepts (the observer tuning's rule: a controller that leaves
-    the road in some episodes does not win by its RMSE in the others)."""
-    chosen = [r for r in cells if keep(r["controller"])]
-    return min(chosen, key=lambda r: (_lost(r), r["rmse_position"]["mean"])) if chosen else None
-
-
-def _lost(r: dict) -> int:
-    return r.get("lost", r["failed"])  # rows written before "lost" existed
-
-
-def held_out_paths(cfg: Config) -> list[str]:
-    """The CSV paths that transfer cells run on (their stems): paths no model was trained on."""
-    stems = [FilePath(f).stem for f in cfg.study.csv_paths] if cfg.study.transfer else []
-    return [p for p in stems if not cfg.study.transfer_to or p in cfg.study.transfer_to]
-
-
-def map_rows(cfg: Config, rows: list[dict], decompositions: dict | None = None) -> list[dict]:
-    """Per plant (and scenario) and path, over the unseen phases (learned controllers: the transfer
-    model on its own path; on a held-out CSV path, the models of the other paths): the winner among
-    the controllers that know only what the task gives (the fewest failures, then the lowest mean
-    position RMSE), the best
-    learned controller against the best observer, and the scenario's state and clock shares (the
-    decomposition: what a state-only residual could remove of the bicycle's H-step error there,
-    and what δ(t) is of it)."""
-    decompositions = decompositions or {}
-    out = []
-    for plant in cfg.study.keys:
-        for path in (*cfg.study.paths, *held_out_paths(cfg)):
-            own = path in cfg.study.paths
-            cells = []
-            for r in rows:
-                learned = residual_kind(r["controller"]) is not None
-                if (r["plant"], r["path"], r["evaluation"]) != (plant, path, PHASES):
-                    continue
-                if learned and (r["model"] != TRANSFER_MODEL or (own and r["trained_on"] != path)):
-                    continue
-                if r["rmse_position"]["mean"] is not None:
-                    cells.append(r)
-            if not cells:
-                continue
-
-            learned = _best(cells, lambda c: residual_kind(c) is not None)
-            observer = _best(cells, is_observer)
-            d = decompositions.get((plant, path)) or {}
-            out.append(
-                {
-                    "plant": plant,
-                    "path": path if own else f"{path} (held out)",
-                    "winner": _best(cells, lambda c: c not in CEILINGS),
-                    "learned": learned,
-                    "observer": observer,
-                    "nominal": next((r for r in cells if r["controller"] == NOMINAL), None),
-                    "ceiling": _best(cells, lambda c: c in CEILINGS),
-                    "ratio": ratio(learned, observer, "rmse_position") if learned and observer else None,
-                    "state_share": d.get("state_share"),
-                    "clock_share": d.get("clock_share"),
-                }
-            )
-    return out
-
-
-def _who(r: dict | None) -> str:
-    if r is None:
-        return "—"
-    failed = f", {r['failed']}/{r['seeds']} failed" if r["failed"] else ""
-    if _lost(r) > r["failed"]:
-        failed += f", {_lost(r)}/{r['seeds']} lost"
-    model = f" (from {r['trained_on']})" if r["trained_on"] and r["trained_on"] != r["path"] else ""
-    return f"{r['controller']}{model} {r['rmse_position']['mean']:.3f}{failed}"
-
-
-def map_table(cfg: Config, rows: list[dict], decompositions: dict | None = None) -> tuple[list[str], list[list[str]]]:
-    """The map of who wins where (:func:`map_rows`), one line per plant and path."""
-    head = [
-        "Plant", "Trajectory", "Winner: position RMSE (m)", "Best learned", "Best observer",
-        "Learned ÷ observer", "mppi", "Ceiling", "State / clock share",
-    ]  # fmt: skip
-    body = []
-    for m in map_rows(cfg, rows, decompositions):
-        share = "—" if m["state_share"] is None else f"{m['state_share']:.2f} / {m['clock_share']:.2f}"
-        body.append([
-            m["plant"], m["path"], _who(m["winner"]), _who(m["learned"]), _who(m["observer"]),
-            "—" if m["ratio"] is None else f"{m['ratio']:.2f}", _who(m["nominal"]), _who(m["ceiling"]), share,
-        ])  # fmt: skip
+        body.append([t.plant, t.path, t.kind, t.protocol, str(t.seed), *cells])
     return head, body

@@ -6,15 +6,15 @@ import json
 
 from experiments.configuration.config import Config
 from experiments.study.report.aggregate import aggregate
+from experiments.study.report.comparisons import comparisons, observer_comparisons
 from experiments.study.report.figures import write_figures
 from experiments.study.report.findings import LOSS_HEAD, where_icode_loses
 from experiments.study.report.html import report_html
+from experiments.study.report.map import map_points, map_rows, map_table
 from experiments.study.report.tables import (
     csv_text,
     decomposition_table,
     full_table,
-    map_rows,
-    map_table,
     markdown,
     table2,
     training_table,
@@ -23,30 +23,27 @@ from experiments.study.report.tables import (
 from mjx_vehicle.io import atomic_path, atomic_write_text, json_dumps
 
 
-def _tables(cfg: Config, plan_, store, rows: list[dict], decompositions: dict) -> tuple[dict, list[str], list]:
-    """Table name → (head, body) of every table, the findings, and the rows of where ICODE loses."""
+def _tables(cfg: Config, plan_, store, rows: list[dict], decompositions: dict, compared: dict):
+    """Table name → (head, body) of every table, the findings, and the rows of where ICODE loses
+    (``compared``: ``comparisons`` and ``observer_comparisons``)."""
     tables = {
         "table2": table2(cfg, rows),
         "full": full_table(cfg, rows),
-        "transfer": transfer_table(cfg, rows, decompositions),
+        "transfer": transfer_table(cfg, rows, decompositions, compared["comparisons"]),
         "training": training_table(plan_, store),
-        "map": map_table(cfg, rows, decompositions),
+        "map": map_table(cfg, rows, compared["comparisons"], compared["observer_comparisons"], decompositions),
     }
     if plan_.decompositions:
         tables["decomposition"] = decomposition_table(plan_, store)
-    findings, losses = where_icode_loses(cfg, rows)
+    findings, losses = where_icode_loses(cfg, rows, compared["comparisons"])
     tables["losses"] = (LOSS_HEAD, losses)
     return tables, findings, losses
 
 
-def _write_map(cfg: Config, out, rows: list[dict], decompositions: dict):
+def _write_map(cfg: Config, out, rows: list[dict], decompositions: dict, compared: dict):
     """The map of where learning pays (``figures/map.png``), or None when no cell has a ratio."""
-    points = [
-        {"label": f"{m['plant']} {m['path']}", "state_share": m["state_share"], "ratio": m["ratio"],
-         "failed": bool(m["learned"]["failed"] or m["observer"]["failed"])}
-        for m in map_rows(cfg, rows, decompositions)
-        if m["ratio"] is not None and m["state_share"] is not None
-    ]  # fmt: skip
+    lines = map_rows(cfg, rows, compared["comparisons"], compared["observer_comparisons"], decompositions)
+    points = map_points(lines)
     if not points:
         return None
     from mjx_vehicle.plotting import plot_map
@@ -57,9 +54,10 @@ def _write_map(cfg: Config, out, rows: list[dict], decompositions: dict):
     return file
 
 
-def _summary(plan_, store, rows: list[dict], findings: list[str]) -> dict:
-    """``summary.json``: every episode's metrics, every unit's error, the table, the decompositions,
-    the findings and each training's wall time."""
+def _summary(plan_, store, rows: list[dict], findings: list[str], compared: dict) -> dict:
+    """``summary.json``: every episode's metrics, every unit's error, the table, the comparisons
+    (each learned cell against nominal MPPI and each observer; each observer against nominal
+    MPPI), the decompositions, the findings and each training's wall time."""
     return {
         "episodes": {n: store.metrics(n) for n in plan_.episodes},
         "errors": {
@@ -74,6 +72,7 @@ def _summary(plan_, store, rows: list[dict], findings: list[str]) -> dict:
             if store.error(kind, n) is not None
         },
         "table": [{k: v for k, v in r.items() if k != "episodes"} for r in rows],
+        **compared,
         "decompositions": {n: store.decomposition(n) for n in plan_.decompositions},
         "findings": findings,
         "train_wall_s": {
@@ -88,8 +87,10 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
     """Write every table, figure, ``summary.json`` and ``report.html``; returns the summary."""
     out = store.out
     rows = aggregate(plan_, store)
+    records = [m for m in (store.metrics(n) for n in plan_.episodes) if m is not None]
+    compared = {"comparisons": comparisons(records), "observer_comparisons": observer_comparisons(records)}
     decompositions = {(d.plant, d.path): store.decomposition(n) for n, d in plan_.decompositions.items()}
-    tables, findings, losses = _tables(cfg, plan_, store, rows, decompositions)
+    tables, findings, losses = _tables(cfg, plan_, store, rows, decompositions, compared)
     for name, (head, body) in tables.items():
         atomic_write_text(out / "tables" / f"{name}.md", markdown(head, body))
         atomic_write_text(out / "tables" / f"{name}.csv", csv_text(head, body))
@@ -98,7 +99,7 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
         "".join(f"- {f}\n" for f in findings) + "\n" + markdown(LOSS_HEAD, losses),
     )
     figures = write_figures(cfg, plan_, store, plant_configs)
-    map_file = _write_map(cfg, out, rows, decompositions)
+    map_file = _write_map(cfg, out, rows, decompositions, compared)
     if map_file is not None:
         figures.append(map_file)
     videos = {
@@ -106,7 +107,7 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
         for name, v in plan_.videos.items()
         if (out / "videos" / f"{name}.mp4").is_file()
     }
-    summary = _summary(plan_, store, rows, findings)
+    summary = _summary(plan_, store, rows, findings, compared)
     atomic_write_text(out / "summary.json", json_dumps(summary))
     atomic_write_text(out / "report.html", report_html(cfg, tables, findings, figures, videos))
     print(markdown(*tables["table2"]))

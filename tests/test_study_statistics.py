@@ -1,0 +1,190 @@
+"""The study's statistics: the one lost rule, the paired ratio and its bootstrap interval on cases
+with known answers, the comparisons from episode records, training seeds in the plan, and a tiny
+study whose every ``comparisons`` ratio recomputes from ``episodes/*.json`` by the rule."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from experiments.study.report.comparisons import comparisons, observer_comparisons, ratio_text
+from mjx_vehicle.metrics import lost
+from mjx_vehicle.statistics import bootstrap_interval, paired_comparison, ratio_of_means, verdict
+
+
+def test_the_lost_rule_failed_or_a_position_rmse_beyond_the_band_or_none():
+    assert lost({"failed": True, "rmse_position": 0.1}, 5.0)
+    assert lost({"failed": False, "rmse_position": 5.01}, 5.0)  # fell behind along the path
+    assert lost({"failed": False, "rmse_position": math.nan}, 5.0)
+    assert lost({"failed": False, "rmse_position": None}, 5.0)
+    assert not lost({"failed": False, "rmse_position": 5.0}, 5.0)
+    assert not lost({"failed": False, "rmse_position": 0}, 5.0)
+
+
+def test_the_ratio_is_of_the_means_over_the_pairs_where_neither_was_lost():
+    errors = np.array([[1.0, 3.0], [2.0, 100.0], [4.0, 4.0]])  # [conditions, training seeds]
+    lost_ = np.array([[False, False], [False, True], [False, False]])
+    baseline = np.array([2.0, 4.0, 50.0])
+    baseline_lost = np.array([False, False, True])
+    c = paired_comparison(errors, lost_, baseline, baseline_lost)
+    # valid pairs: (0,0), (0,1), (1,0): learned 1 + 3 + 2 = 6, baseline 2 + 2 + 4 = 8
+    assert c["ratio"] == pytest.approx(6 / 8, abs=1e-12)
+    assert (c["pairs"], c["conditions"], c["n"], c["lost"], c["baseline_lost"]) == (6, 3, 3, 1, 1)
+    low, high = c["ci"]
+    assert low <= c["ratio"] <= high
+    valid = ~lost_ & ~baseline_lost[:, None]
+    assert ratio_of_means(errors, baseline, valid) == pytest.approx(0.75)
+    assert ratio_of_means(errors, baseline, np.zeros_like(valid)) is None
+
+
+def test_the_bootstrap_is_seeded_deterministic_and_degenerate_where_every_pair_agrees():
+    rng = np.random.default_rng(3)
+    errors, baseline = rng.uniform(0.5, 1.5, (6, 3)), rng.uniform(0.5, 1.5, 6)
+    valid = np.ones((6, 3), bool)
+    a = bootstrap_interval(errors, baseline, valid, seed=0)
+    assert a == bootstrap_interval(errors, baseline, valid, seed=0)  # the same numbers, bit for bit
+    assert a != bootstrap_interval(errors, baseline, valid, seed=1)
+    assert a[0] < ratio_of_means(errors, baseline, valid) < a[1]
+    same = np.full((4, 2), 0.8)  # every pair at ratio 0.8: every resample gives 0.8
+    low, high = bootstrap_interval(same, np.ones(4), np.ones((4, 2), bool))
+    assert low == pytest.approx(0.8) and high == pytest.approx(0.8)
+    assert bootstrap_interval(errors, baseline, np.zeros((6, 3), bool)) is None
+
+
+def test_the_interval_resamples_conditions_whole_and_narrows_with_more_of_them():
+    """A baseline run is shared by its T pairs: with one training seed the interval is that of the
+    conditions, and more conditions of the same spread narrow it."""
+    rng = np.random.default_rng(0)
+
+    def width(n_c):
+        errors = rng.normal(1.0, 0.2, (n_c, 1))
+        return np.diff(bootstrap_interval(errors, np.ones(n_c), np.ones((n_c, 1), bool)))[0]
+
+    assert width(200) < width(5)
+
+
+def test_a_baseline_lost_in_more_than_half_the_conditions_gives_no_ratio():
+    errors, no = np.ones((4, 3)), np.zeros((4, 3), bool)
+    c = paired_comparison(errors, no, np.ones(4), np.array([True, True, True, False]))
+    assert c["ratio"] is None and c["ci"] is None and c["baseline_lost"] == 3 and c["conditions"] == 4
+    assert ratio_text(c) == "baseline lost 3/4"
+    half = paired_comparison(errors, no, np.full(4, 2.0), np.array([True, True, False, False]))
+    assert half["ratio"] == pytest.approx(0.5) and half["n"] == 6  # lost in exactly half: a ratio, of the rest
+    assert ratio_text(half).startswith("0.50 [0.50, 0.50]")
+
+
+def test_better_and_worse_only_where_the_interval_excludes_one():
+    assert verdict([0.7, 0.95]) == "better" and verdict([1.02, 1.3]) == "worse"
+    assert verdict([0.9, 1.1]) == verdict([0.8, 1.0]) == verdict(None) == "undecided"
+
+
+def _record(controller, seed, rmse, *, training_seed=None, is_lost=False, path="sine", evaluation="unseen"):
+    return {
+        "plant": "kinematic", "scenario": "paper", "path": path, "controller": controller,
+        "evaluation": evaluation, "condition": f"c{seed}", "seed": seed, "training_seed": training_seed,
+        "trained_on": path if training_seed is not None else "",
+        "model": "transfer" if training_seed is not None else "",
+        "lost": is_lost, "rmse_position": rmse,
+    }  # fmt: skip
+
+
+def test_comparisons_pair_each_learned_run_with_the_baselines_run_at_its_condition():
+    records = [_record("mppi", s, 1.0 + s) for s in range(3)]
+    records += [_record("dob-mppi", s, 0.5, is_lost=s == 2) for s in range(3)]
+    records += [_record("oracle-mppi", s, 0.01) for s in range(3)]  # a ceiling: no baseline
+    records += [_record("icode-mppi", s, 0.5 * (1.0 + s), training_seed=t) for s in range(3) for t in (0, 1, 2)]
+    records += [_record("icode-mppi", 9, 0.1, training_seed=0)]  # a condition no baseline ran: unpaired
+    got = {(c["controller"], c["baseline"]): c for c in comparisons(records)}
+    assert list(got) == [("icode-mppi", "mppi"), ("icode-mppi", "dob-mppi")]  # nominal first, no ceiling
+    nominal, observer = got[("icode-mppi", "mppi")], got[("icode-mppi", "dob-mppi")]
+    assert nominal["ratio"] == pytest.approx(0.5) and nominal["n"] == 9 and nominal["training_seeds"] == [0, 1, 2]
+    assert nominal["ci"] == pytest.approx([0.5, 0.5])
+    # against the observer: its condition 2 was lost, so the pairs there are out of both means
+    assert observer["baseline_lost"] == 1 and observer["n"] == 6
+    assert observer["ratio"] == pytest.approx((0.5 + 1.0) * 3 / (0.5 * 6))
+    for key in ("plant", "scenario", "path", "evaluation", "lost", "ci"):
+        assert key in nominal
+    (obs,) = observer_comparisons(records)
+    assert (obs["controller"], obs["baseline"], obs["training_seeds"], obs["lost"]) == ("dob-mppi", "mppi", [], 1)
+
+
+def test_the_quick_preset_trains_every_learned_cell_from_three_training_seeds():
+    from experiments.configuration.config import load_config, plant_of
+    from experiments.study.plan import plan
+
+    cfg = load_config("quick")
+    assert cfg.study.training_seeds == (0, 1, 2)
+    p = plan(cfg, {k: load_config("quick", plant=plant_of(k)[0]) for k in cfg.study.keys})
+    seeds: dict[tuple, set] = {}
+    for ep in p.episodes.values():
+        if ep.training:
+            seeds.setdefault((*ep.group, ep.seed), set()).add(ep.training_seed)
+            assert p.trainings[ep.training].seed == ep.training_seed
+    assert seeds and all(s == {0, 1, 2} for s in seeds.values())
+    assert len({t.config.seed for t in p.trainings.values()}) == 3  # the training config's seed differs
+
+
+TWO_SEEDS = (
+    "--duration", "2.0", "--set", "mppi.num_samples=64", "--set", "mppi.horizon=10",
+    "--set", "residual.hidden=[16,16]", "--set", "training.epochs=2", "--set", "collection.rounds=0",
+    "--set", "collection.rand_episodes=2", "--set", "collection.rand_duration=2.0",
+    "--set", "study.plants=['kinematic']", "--set", "study.paths=['sine']",
+    "--set", "study.controllers=['mppi','dob-mppi','icode-mppi']", "--set", "study.residuals=['icode']",
+    "--set", "study.seeds=[0,1]", "--set", "study.training_seeds=[0,1]", "--set", "study.paper_seeds=[]",
+    "--set", "study.paper_protocol=[]", "--set", "study.csv_paths=[]", "--set", "study.variants=[]",
+    "--set", "study.videos=false", "--set", "study.decomposition=[0,1]",
+)  # fmt: skip
+RECORD_KEYS = ("plant", "scenario", "path", "controller", "evaluation", "condition", "training_seed", "lost",
+               "rmse_position", "rmse_x", "rmse_y")  # fmt: skip
+
+
+def _recompute(episodes: list[dict], c: dict) -> float | None:
+    """The rule, from the records alone: the learned runs of the cell, each with the baseline's run
+    at its condition; the mean of each side over the pairs where neither was lost, their ratio."""
+    at = {(e["condition"], e["seed"]): e for e in episodes if e["controller"] == c["baseline"]
+          and (e["plant"], e["scenario"], e["path"]) == (c["plant"], c["scenario"], c["path"])}  # fmt: skip
+    pairs = [
+        (e, at[(e["condition"], e["seed"])])
+        for e in episodes
+        if (e["plant"], e["scenario"], e["path"], e["evaluation"], e["controller"]) ==
+        (c["plant"], c["scenario"], c["path"], c["evaluation"], c["controller"])
+        and (e["condition"], e["seed"]) in at
+    ]  # fmt: skip
+    kept = [(a["rmse_position"], b["rmse_position"]) for a, b in pairs if not a["lost"] and not b["lost"]]
+    return np.mean([a for a, _ in kept]) / np.mean([b for _, b in kept]) if kept else None
+
+
+def test_a_study_of_two_training_seeds_records_its_episodes_and_its_ratios_recompute(cli, tmp_path):
+    out = tmp_path / "study"
+    code, _, err = cli("study", *TWO_SEEDS, "--workers", "2", "--out", out)
+    assert code == 0, err
+    episodes = {f.stem: json.loads(f.read_text()) for f in sorted((out / "episodes").glob("*.json"))}
+    assert sorted(episodes) == sorted(
+        [f"kinematic_sine_{c}_s{s}" for c in ("mppi", "dob-mppi", "icode-mppi") for s in (0, 1)]
+        + [f"kinematic_sine_icode-mppi_t1_s{s}" for s in (0, 1)]
+    )
+    for name, e in episodes.items():
+        assert all(k in e for k in RECORD_KEYS), name
+        assert (e["plant"], e["scenario"], e["path"], e["evaluation"]) == ("kinematic", "paper", "sine", "unseen")
+        assert e["training_seed"] == ((1 if "_t1_" in name else 0) if "icode" in name else None)
+        assert isinstance(e["lost"], bool) and e["lost"] == lost(e, 5.0)
+    assert episodes["kinematic_sine_mppi_s1"]["condition"] == episodes["kinematic_sine_icode-mppi_t1_s1"]["condition"]
+    assert episodes["kinematic_sine_mppi_s0"]["condition"] != episodes["kinematic_sine_mppi_s1"]["condition"]
+    summary = json.loads((out / "summary.json").read_text())
+    compared = summary["comparisons"]
+    assert [(c["controller"], c["baseline"]) for c in compared] == [("icode-mppi", "mppi"), ("icode-mppi", "dob-mppi")]
+    for c in compared:
+        assert c["training_seeds"] == [0, 1] and c["pairs"] == 4
+        expected = _recompute(list(episodes.values()), c)
+        assert (c["ratio"] is None) == (expected is None)
+        if expected is not None:
+            assert abs(c["ratio"] - expected) < 1e-6 and c["ci"][0] <= c["ratio"] <= c["ci"][1]
+    table2 = (out / "tables" / "table2.md").read_text()
+    assert "2 training seeds × 2 seeds" in table2
+    map_md = (out / "tables" / "map.md").read_text()
+    assert "| icode-mppi |" in map_md and "| dob-mppi |" in map_md  # every method, no best-of
+    models = sorted(p.name.rsplit("-", 1)[0] for p in (out / "models").iterdir() if p.is_dir())
+    assert models == ["kinematic_sine_icode-transfer"] * 2
