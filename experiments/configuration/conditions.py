@@ -26,7 +26,7 @@ acceptance test, any tuning or default), or one whose results are reported."""
 PAPER_PROTOCOL = "paper"
 """The protocol of the one labelled exception (:data:`~mjx_vehicle.conditions.PAPER_REALISATION`)."""
 
-__all__ = ["CHOICE", "EVALUATION", "PAPER_PROTOCOL", "PAPER_REALISATION", "Condition", "condition_of"]
+__all__ = ["CHOICE", "EVALUATION", "PAPER_PROTOCOL", "PAPER_REALISATION", "Condition", "condition_id", "condition_of"]
 
 
 def realized_options(cfg: Config):
@@ -70,6 +70,14 @@ def condition_of(cfg: Config) -> Condition:
     if start.any():
         elements["start"] = [float(v) for v in start]
     return Condition(f"{cfg.plant.name}@{cfg.scenario}" if cfg.scenario else cfg.plant.name, elements)
+
+
+def condition_id(cfg: Config) -> str:
+    """The id of the condition an episode of ``cfg`` runs under (:func:`condition_of`): what
+    ``episodes/NAME.json``'s ``condition`` and ``summary.json``'s ``conditions`` hold. Where the
+    plant draws nothing from the seed (the paper's realisation) the seeds share one condition and
+    differ only in MPPI's noise: a comparison pairs runs by condition and seed."""
+    return condition_of(cfg).id
 
 
 def role_rows(unit: str, role: str, protocol: str, configs: Iterable[Config]) -> list[dict]:
