@@ -19,7 +19,7 @@ test-slow: $(STAMP)
 	$(VENV)/bin/python -m pytest -q -m slow
 
 study: $(STAMP)
-	$(VENV)/bin/mjx-vehicle study --preset quick --workers 2 --out $(OUT)/study
+	$(VENV)/bin/mjx-vehicle study --preset quick --config experiments/configs/study/main.toml --workers 2 --out $(OUT)/study
 
 bench: $(STAMP)
 	$(VENV)/bin/mjx-vehicle bench --out $(OUT)/bench.json

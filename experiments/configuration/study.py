@@ -57,7 +57,9 @@ class StudyConfig:
     scene is drawn with the MuJoCo car posed at its logged states). ``decomposition``: (fit laps,
     test laps) of the mismatch decomposition (``mjx-vehicle mismatch``'s) of each plant and path a
     learned controller runs on, shown beside its rows — the ceiling of a state-only residual there;
-    0 fit laps: none.
+    0 fit laps: none. ``plant_controllers``: ``"PLANT:controller,controller"`` — on that plant (a
+    name, or ``PLANT@SCENARIO``) only these of ``controllers`` run (the default study runs Table
+    II's controllers on the kinematic plant and the map's on the car).
     """
 
     plants: tuple[str, ...] = ("kinematic", "mujoco-car")
@@ -80,6 +82,7 @@ class StudyConfig:
     reduced_seeds: tuple[int, ...] = (0,)
     videos: bool = True
     decomposition: tuple[int, int] = (6, 2)
+    plant_controllers: tuple[str, ...] = ()
 
     def __post_init__(self):
         for key in ("plants", "paths", "controllers", "seeds", "reduced_seeds", "training_seeds"):
@@ -118,6 +121,14 @@ class StudyConfig:
             plant, sep, setting = spec.partition(":")
             if not sep or not plant or "=" not in setting:
                 raise UsageError(f"study.variants entries are 'PLANT:section.key=value', got {spec!r}")
+        for spec in self.plant_controllers:
+            plant, sep, names = spec.partition(":")
+            unknown = [c for c in names.split(",") if c.strip() not in self.controllers]
+            if not sep or not plant or unknown:
+                raise UsageError(
+                    "study.plant_controllers entries are 'PLANT:controller,controller' (PLANT a plant or "
+                    f"PLANT@SCENARIO, each controller one of study.controllers), got {spec!r}"
+                )
         files = [s for s in self.scenarios if is_scenario_file(s)]
         if files:  # a path cannot name a plant in the study's tables and file names (PLANT@SCENARIO)
             raise UsageError(
@@ -128,6 +139,15 @@ class StudyConfig:
             raise UsageError(
                 f"study.plants are plant names; pick scenarios with study.scenarios, got {list(self.plants)}"
             )
+
+    def runs(self, controller: str, key: str) -> bool:
+        """Whether ``controller`` runs on the study's plant ``key``: every controller, unless an entry
+        of ``plant_controllers`` names ``key`` (or its plant) and leaves it out."""
+        for spec in self.plant_controllers:
+            plant, _, names = spec.partition(":")
+            if plant in (key, plant_of(key)[0]):
+                return controller in [c.strip() for c in names.split(",")]
+        return True
 
     def on_paper_protocol(self, key: str) -> bool:
         """Whether the plant of ``key`` (a name or ``PLANT@SCENARIO``) is in ``paper_protocol``."""

@@ -161,7 +161,7 @@ def _episodes(study, plant_configs, path_configs, needs, trainings) -> dict[str,
             episodes[ep.name] = ep
 
     for plant in study.keys:
-        usable = [c for c in study.controllers if applies(c, plant)]
+        usable = [c for c in study.controllers if applies(c, plant) and study.runs(c, plant)]
         for path in study.paths:
             for c in usable:
                 for s in seeds_of(study, c):
