@@ -4,6 +4,7 @@ recorded failures, and the Ray executor (same tables as the local one)."""
 from __future__ import annotations
 
 import csv
+import html
 import json
 import os
 import re
@@ -124,7 +125,13 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     for stem in ("trajectories_kinematic_ellipse", "error_kinematic_sine", "boxplot_kinematic", "kde_kinematic"):
         assert (out / "figures" / f"{stem}.png").stat().st_size > 5000
     page = (out / "report.html").read_text()
-    assert page.count("data:image/png;base64,") == len(list((out / "figures").glob("*.png")))
+    # the map's figure twice: on the first screen, after the findings and before Table II, and among the figures
+    assert page.count("data:image/png;base64,") == len(list((out / "figures").glob("*.png"))) + 1
+    assert page.index("<h2>Findings</h2>") < page.index('alt="map"') < page.index("<h2>Table II")
+    assert page.index("<h1>") < page.index("<h2>Findings</h2>") == page.index("<h2>")  # the first section
+    headline = json.loads((out / "summary.json").read_text())["headline"]
+    assert headline and all(f"<li>{html.escape(h)}</li>" in page for h in headline)
+    assert "icode-mppi (transfer model) against mppi" in " ".join(headline)
     assert "Where ICODE-MPPI loses" in page and "Transfer" in page
     summary = json.loads((out / "summary.json").read_text())
     assert summary["errors"] == {} and len(summary["episodes"]) == len(names)
@@ -459,7 +466,14 @@ def test_the_report_loads_in_a_headless_browser_with_every_image_and_video(tmp_p
         [chromium, *flags, "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120
     ).stdout  # fmt: skip
     images = int(re.search(r'data-images="(\d+)"', dom).group(1))
-    assert images == len(list((out / "figures").glob("*.png"))) >= 4
+    on_top = 'alt="map"' in page.read_text()  # the map's figure twice: on the first screen and among the figures
+    assert images == len(list((out / "figures").glob("*.png"))) + on_top >= 4
+    first = subprocess.run(
+        [chromium, *flags, "--window-size=1280,800", "--dump-dom", page.as_uri()], capture_output=True, text=True,
+        timeout=120,
+    ).stdout  # fmt: skip
+    bottom, height = (int(re.search(rf'data-{k}="(\d+)"', first).group(1)) for k in ("first-screen", "viewport"))
+    assert 0 < bottom <= height  # the findings and the map above the fold at 1280 × 800
     assert 'data-broken-images="0"' in dom  # every inline image decoded
     shot = tmp_path / "report.png"
     subprocess.run(

@@ -188,3 +188,51 @@ def test_a_study_of_two_training_seeds_records_its_episodes_and_its_ratios_recom
     assert "| icode-mppi |" in map_md and "| dob-mppi |" in map_md  # every method, no best-of
     models = sorted(p.name.rsplit("-", 1)[0] for p in (out / "models").iterdir() if p.is_dir())
     assert models == ["kinematic_sine_icode-transfer"] * 2
+
+
+def _entry(path, ratio, ci, controller="icode-mppi", baseline="mppi", lost=0, baseline_lost=0, trained_on=None):
+    return {
+        "plant": "mujoco-car", "scenario": "car", "path": path, "evaluation": "unseen" if trained_on is None
+        else "other-path", "controller": controller, "baseline": baseline, "trained_on": trained_on or path,
+        "model": "transfer", "n": 9, "pairs": 9, "conditions": 3, "lost": lost, "baseline_lost": baseline_lost,
+        "ratio": ratio, "ci": ci, "training_seeds": [0, 1, 2],
+    }  # fmt: skip
+
+
+def test_the_first_screens_findings_say_better_or_worse_only_where_the_interval_excludes_one():
+    from experiments.study.report.headline import headline
+
+    entries = [
+        _entry("ellipse", 0.8, [0.7, 0.9]),
+        _entry("sine", 1.2, [1.1, 1.3], lost=1),
+        _entry("figure8", 0.95, [0.85, 1.05]),
+        _entry("lane_change", None, None, baseline_lost=2, trained_on="figure8"),
+        _entry("ellipse", 0.9, [0.8, 0.95], baseline="dob-mppi"),  # icode-mppi rides on no observer: not said
+        _entry("ellipse", 0.5, [0.4, 0.6], controller="icode-dob-mppi", baseline="dob-mppi"),
+    ]
+    lines = headline(entries, transfer_phases=True)
+    assert len(lines) == 2
+    first, second = lines
+    assert first.startswith("mujoco-car@car, at unseen conditions: icode-mppi (transfer model) against mppi is ")
+    assert "better on 1 of 4 paths (ellipse 0.80× [0.70, 0.90])" in first
+    assert "worse on 1 (sine 1.20× [1.10, 1.30])" in first
+    assert "not distinguishable on 1 (figure8 0.95× [0.85, 1.05])" in first
+    assert "no ratio on 1 (lane_change (held out; figure8's models) (baseline lost 2/3))" in first
+    assert "lost 1 of 36 runs (mppi 2 of 12); 3 training seeds." in first
+    assert "icode-dob-mppi (transfer model) against dob-mppi is better on 1 of 1 paths" in second
+    assert headline([]) == ["No learned controller was compared with a baseline in this study."]
+
+
+def test_a_units_seconds_are_logged_apart_from_its_files(tmp_path):
+    from experiments.study.store import SECONDS, TIMINGS, Store
+    from experiments.study.units import timed
+
+    store = Store(tmp_path, tmp_path / "models")
+    (tmp_path / "decompositions").mkdir()
+    files = timed(lambda: {"decomposition.json": b'{"state_share": 0.1, "clock_share": 0.9}'})
+    assert float(files[SECONDS]) >= 0
+    store.write("decomposition", "kinematic_sine", files)
+    assert sorted(p.name for p in (tmp_path / "decompositions").iterdir()) == ["kinematic_sine.json"]
+    store.write("decomposition", "kinematic_sine", {**files, SECONDS: b"2.5"})  # run again: the last one counts
+    (tmp_path / TIMINGS).open("a").write("not json\n")
+    assert store.seconds() == {("decomposition", "kinematic_sine"): 2.5}

@@ -19,7 +19,7 @@ from mjx_vehicle.conventions import CONTROL_DIM, STATE_DIM
 class ICODEOptions(ResidualOptions):
     """ICODE's ``[residual]`` keys: the common ones, and ``shared`` — separate f and g networks
     (False, the paper's Fig. 1) or one trunk with two heads (True; cheaper, less accurate —
-    docs/results.md)."""
+    docs/results.md of eb31983)."""
 
     shared: bool = False
 
@@ -30,7 +30,7 @@ class ICODE(Residual):
 
     ``shared=False`` (default): two separate networks, as drawn in the paper's Fig. 1.
     ``shared=True``: one trunk, two linear heads for f and g. Either way each output passes three
-    linear layers and the input-affine structure is exact. Measured (docs/results.md): separate
+    linear layers and the input-affine structure is exact. Measured (docs/results.md of eb31983): separate
     networks fit a known input-affine residual about 3× more accurately and track better inside
     MPPI on all three kinematic paths, at 1.4× ([64, 64]) to 1.8× ([256, 256]) the cost per MPPI
     rollout.

@@ -12,7 +12,7 @@ gate β, and with β = 1) and of the bicycle on the test laps, the same on the h
 chose the model (biased toward the model: they picked it), and the closed-loop position RMSE
 ratio against nominal MPPI.
 
-The defaults of ``[training]`` and ``[residual]`` that docs/results.md ("The learner's defaults")
+The defaults of ``[training]`` and ``[residual]`` that docs/results.md of eb31983 ("The learner's defaults")
 names were chosen with this command on the ellipse with training seed 0 — never on the laps or
 seeds the study reports.
 """

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+import time
 from pathlib import Path as FilePath
 
 from experiments.configuration.config import Config, plant_of
@@ -56,5 +57,10 @@ def run_study(
     done = sum(store.done(u.kind, u.name) for u in units)
     if done:
         print(f"resuming: {done}/{len(units)} units already done", file=sys.stderr)
+    start = time.perf_counter()
     execute(units, store, pool)
-    return write_outputs(cfg, plan_, store, plant_configs)
+    summary = write_outputs(cfg, plan_, store, plant_configs)
+    ran = len(units) - done
+    print(f"study: {ran} units in {(time.perf_counter() - start) / 60:.1f} min"
+          + (f" ({done} done before)" if done else ""), file=sys.stderr)  # fmt: skip
+    return summary

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from experiments.configuration.config import Config, dumps
 from experiments.study.store import Store
-from experiments.study.units import decomposition_unit, episode_unit, train_unit, unit_error, video_unit
+from experiments.study.units import decomposition_unit, episode_unit, timed, train_unit, unit_error, video_unit
 from experiments.study.vocabulary import Plan, with_path
 from mjx_vehicle.io import json_dumps
 
@@ -119,7 +119,7 @@ def execute(units: list[Unit], store: Store, executor) -> None:
                     progress.finished(unit, _note(store, unit))
                     continue
                 fn, args = unit.task()
-                running[executor.submit(fn, *args)] = key
+                running[executor.submit(timed, fn, *args)] = key
             if not running:
                 continue
             job = executor.wait_one(list(running))

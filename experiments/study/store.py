@@ -63,6 +63,12 @@ EPISODE_KEYS = ("failed", "failure_reason", "lost", "condition", "rmse_x", "rmse
 """What a finished episode's metrics file must hold (the tables, the comparisons and the progress
 lines read them; the rest of its record: :meth:`~experiments.study.vocabulary.Episode.record`)."""
 TRAINING_KEYS = ("rounds", "held_out", "wall_s")
+SECONDS = "seconds"
+"""The key of a unit's own wall time (s) among the files it returns: logged, written as no file."""
+TIMINGS = "timings.jsonl"
+"""Each finished unit's wall time, one JSON line per unit run (``{kind, name, seconds}``; a resumed
+unit appends another): timings, which no table reads, so that the tables are functions of the
+config and the seeds."""
 
 
 class Store:
@@ -108,6 +114,11 @@ class Store:
         return record["error"] if isinstance(record, dict) and isinstance(record.get("error"), str) else None
 
     def write(self, kind: str, name: str, files: dict[str, bytes]) -> None:
+        files = dict(files)
+        seconds = files.pop(SECONDS, None)
+        if seconds is not None:  # the unit's wall time: a timing, kept apart from the results
+            with open(self.out / TIMINGS, "a") as log:
+                log.write(json.dumps({"kind": kind, "name": name, "seconds": float(seconds)}) + "\n")
         if "error.json" in files:
             with atomic_path(self.error_file(kind, name)) as tmp:
                 tmp.write_bytes(files["error.json"])
@@ -132,6 +143,23 @@ class Store:
         else:
             with atomic_path(self.out / "videos" / f"{name}.mp4") as tmp:
                 tmp.write_bytes(files["video.mp4"])
+
+    def training(self, key: str) -> dict | None:
+        """A finished training's ``training.json``, or None."""
+        report = _json(self.model_dir(key) / "training.json")
+        return report if isinstance(report, dict) else None
+
+    def seconds(self) -> dict[tuple[str, str], float]:
+        """(kind, name) → the wall time of its last run, from :data:`TIMINGS` (damaged lines skipped)."""
+        out: dict[tuple[str, str], float] = {}
+        text = _read(self.out / TIMINGS) or ""
+        for line in text.splitlines():
+            try:
+                r = json.loads(line)
+                out[(r["kind"], r["name"])] = float(r["seconds"])
+            except (ValueError, KeyError, TypeError):
+                continue
+        return out
 
     def decomposition(self, name: str) -> dict | None:
         """A finished decomposition (``decompositions/NAME.json``), or None."""

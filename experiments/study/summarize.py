@@ -197,6 +197,12 @@ def add_arguments(p) -> None:
         help="tables (a study's; the default), models (held-out errors), sensitivity (input sensitivity), "
         "rounds (each aggregation round)",
     )  # fmt: skip
+    p.add_argument(
+        "--publish", type=Path, metavar="DOCS_DIR",
+        help="write the study's tables, findings and map into DOCS_DIR (e.g. docs/results/NAME), recomputed "
+        "from its summary.json, which goes with them",
+    )  # fmt: skip
+    p.add_argument("--command", default="", help="with --publish: the command that ran the study, for its README")
 
 
 def command(args) -> int:
@@ -205,5 +211,11 @@ def command(args) -> int:
 
     if not args.dir.is_dir():
         raise UsageError(f"{args.dir} is not a directory")
+    if args.publish is not None:
+        from experiments.study.publish import publish
+
+        files = publish(args.dir, args.publish, args.command)
+        print(f"published {len(files)} files into {args.publish}")
+        return 0
     print((summarize if args.what == "tables" else globals()[MODES[args.what]])(args.dir), end="")
     return 0

@@ -5,13 +5,22 @@ in a process pool or as Ray tasks on machines without a shared file system."""
 from __future__ import annotations
 
 import tempfile
+import time
 import traceback
 from pathlib import Path as FilePath
 
 from experiments.configuration.config import loads
 from experiments.runner import run_config
+from experiments.study.store import SECONDS
 from experiments.study.vocabulary import with_controller
 from mjx_vehicle.io import json_dumps
+
+
+def timed(fn, *args) -> dict[str, bytes]:
+    """``fn(*args)``'s files and its wall time (:data:`SECONDS`), measured where it runs."""
+    start = time.perf_counter()
+    files = fn(*args)
+    return {**files, SECONDS: f"{time.perf_counter() - start:.3f}".encode()}
 
 
 def unit_error(exc: BaseException) -> dict[str, bytes]:

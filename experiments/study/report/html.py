@@ -15,6 +15,7 @@ table{border-collapse:collapse;margin:8px 0 20px;font-size:12.5px}
 td,th{border:1px solid #ccc;padding:3px 7px;text-align:left}th{background:#f2f2f2}
 img{max-width:100%;border:1px solid #ddd;margin:4px 0}pre{background:#f7f7f7;padding:8px;overflow:auto;font-size:12px}
 .fig{display:inline-block;vertical-align:top;width:48%;margin-right:1%}li{margin:2px 0}
+#findings{font-size:13px;margin:4px 0}#findings li{margin:2px 0}.map img{max-height:380px;width:auto}h1{margin:0 0 4px}
 """
 
 
@@ -24,6 +25,11 @@ window.addEventListener('load', function () {
   var broken = imgs.filter(function (i) { return !(i.complete && i.naturalWidth > 0); }).length;
   document.documentElement.setAttribute('data-images', String(imgs.length));
   document.documentElement.setAttribute('data-broken-images', String(broken));
+  var findings = document.getElementById('findings'), map = document.querySelector('.map img');
+  var bottom = Math.max(findings ? findings.getBoundingClientRect().bottom : 0,
+                        map ? map.getBoundingClientRect().bottom : 0);
+  document.documentElement.setAttribute('data-first-screen', String(Math.ceil(bottom)));
+  document.documentElement.setAttribute('data-viewport', String(window.innerHeight));
 });
 """
 
@@ -43,25 +49,45 @@ def _img(file: FilePath) -> str:
     return f'<div class="fig"><img alt="{name}" src="data:image/png;base64,{data}"><br>{name}</div>'
 
 
+def _map_figure(figures: list[FilePath]) -> str:
+    """The map's figure (``map.png``), for the first screen; "" when the study drew none."""
+    for f in figures:
+        if f.name == "map.png":
+            data = base64.b64encode(f.read_bytes()).decode()
+            return f'<div class="map"><img alt="map" src="data:image/png;base64,{data}"></div>'
+    return ""
+
+
 def report_html(
-    cfg: Config, tables: dict[str, tuple], findings: list[str], figures: list[FilePath], videos: dict[str, tuple]
+    cfg: Config,
+    tables: dict[str, tuple],
+    findings: list[str],
+    figures: list[FilePath],
+    videos: dict[str, tuple],
+    headline: list[str] = (),
+    seconds: dict[str, tuple] | None = None,
 ) -> str:
+    """The page: first the generated findings (``headline``) and the map's figure, then Table II,
+    then everything else (``seconds``: the cost tables, timings that no table file holds)."""
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>mjx-vehicle study</title>",
         f"<style>{CSS}</style><script>{CHECK}</script></head><body>",
         "<h1>mjx-vehicle study</h1>",
+        "<h2>Findings</h2><ul id='findings'>" + "".join(f"<li>{html.escape(f)}</li>" for f in headline) + "</ul>",
+        _map_figure(figures),
+        "<h2>Table II (the paper's layout)</h2>",
+        _html_table(*tables["table2"]),
+        "<h2>This study</h2>",
         f"<p>Plants: {_list(cfg.study.keys)}; paths: {_list(cfg.study.paths)}; "
         f"controllers: {_list(cfg.study.controllers)}; residuals: {_list(cfg.study.residuals) or 'none'}; "
-        f"{len(cfg.study.seeds)} unseen-phase seeds, {len(cfg.study.paper_seeds)} at the paper's phase (Table II), "
-        f"{len(cfg.study.other_seeds)} for the other cells at the paper's phase; "
+        f"{len(cfg.study.seeds)} unseen-condition seeds, {len(cfg.study.paper_seeds)} at the paper's realisation "
+        f"(Table II), {len(cfg.study.other_seeds)} for the other cells at the paper's phase; "
         f"{len(cfg.study.training_seeds)} training seed{'s' if len(cfg.study.training_seeds) > 1 else ''} "
         "per learned cell. Mean ± std over the runs not lost (a lost run — it failed, or its position RMSE "
         "exceeds the path's band — is counted apart); for a learned controller of several training seeds, "
         "over the training seeds. A ratio is paired (a run and the baseline's at its condition, over "
-        "conditions × training seeds) with its 95% bootstrap interval. "
-        "Every number on this page is computed from the study directory.</p>",
-        "<h2>Table II (the paper's layout)</h2>",
-        _html_table(*tables["table2"]),
+        "conditions × training seeds) with its 95% bootstrap interval; a finding says better or worse only "
+        "where that interval excludes 1. Every number on this page is computed from the study directory.</p>",
         "<h2>Where ICODE-MPPI loses</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in findings) + "</ul>",
         _html_table(*tables["losses"]),
         "<h2>The map: who wins where</h2>",
@@ -89,6 +115,18 @@ def report_html(
         _html_table(*tables["full"]),
         "<h2>Training</h2>",
         _html_table(*tables["training"]),
+        *(
+            [
+                "<h2>What the study cost (seconds)</h2>",
+                "<p>Wall time of each unit where it ran (<code>timings.jsonl</code>), by kind, and each "
+                "training's own clock (<code>training.json</code>): timings, so in no file of "
+                "<code>tables/</code>.</p>",
+                _html_table(*seconds["units"]),
+                _html_table(*seconds["trainings"]),
+            ]
+            if seconds
+            else []
+        ),
         "<h2>Figures</h2>",
         "".join(_img(f) for f in figures),
         "<h2>Videos</h2><ul>",

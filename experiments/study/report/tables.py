@@ -4,8 +4,6 @@ as Markdown and CSV."""
 
 from __future__ import annotations
 
-import json
-
 from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
 from experiments.configuration.config import Config
@@ -218,7 +216,7 @@ def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
             body.append([t.plant, t.path, t.kind, t.protocol, str(t.seed), f"ERROR {err}" if err else "not run",
                          *["—"] * 6])  # fmt: skip
             continue
-        rep = json.loads((store.model_dir(key) / "training.json").read_text())
+        rep = store.training(key)
         try:
             rounds = []
             for entry in rep["rounds"][1:]:

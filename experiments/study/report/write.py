@@ -9,8 +9,10 @@ from experiments.study.report.aggregate import aggregate
 from experiments.study.report.comparisons import comparisons, observer_comparisons
 from experiments.study.report.figures import write_figures
 from experiments.study.report.findings import LOSS_HEAD, where_icode_loses
+from experiments.study.report.headline import headline
 from experiments.study.report.html import report_html
 from experiments.study.report.map import map_points, map_rows, map_table
+from experiments.study.report.seconds import seconds_table, training_seconds_table, unit_seconds
 from experiments.study.report.tables import (
     csv_text,
     decomposition_table,
@@ -77,6 +79,7 @@ def _summary(plan_, store, rows: list[dict], findings: list[str], compared: dict
         "decompositions": {n: store.decomposition(n) for n in plan_.decompositions},
         "findings": findings,
         "conditions": study_conditions(plan_),
+        "trainings": {k: trimmed(store.training(k)) for k in plan_.trainings if store.training(k) is not None},
         "train_wall_s": {
             k: json.loads((store.model_dir(k) / "training.json").read_text())["wall_s"]
             for k in plan_.trainings
@@ -85,21 +88,39 @@ def _summary(plan_, store, rows: list[dict], findings: list[str], compared: dict
     }
 
 
-def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -> dict:
-    """Write every table, figure, ``summary.json`` and ``report.html``; returns the summary."""
-    out = store.out
+def study_tables(cfg: Config, plan_, store) -> tuple[dict, list[str], list, dict, list[dict], dict]:
+    """Everything the tables are computed from, and the tables: ``(tables, findings, losses,
+    compared, rows, decompositions)`` — from a study's store, or from a published ``summary.json``
+    (:class:`~experiments.study.publish.SummaryStore`), alike."""
     rows = aggregate(plan_, store)
     records = [m for m in (store.metrics(n) for n in plan_.episodes) if m is not None]
     compared = {"comparisons": comparisons(records), "observer_comparisons": observer_comparisons(records)}
     decompositions = {(d.plant, d.path): store.decomposition(n) for n, d in plan_.decompositions.items()}
     tables, findings, losses = _tables(cfg, plan_, store, rows, decompositions, compared)
+    return tables, findings, losses, compared, rows, decompositions
+
+
+def table_files(tables: dict, findings: list[str], losses: list) -> dict[str, str]:
+    """File name → text of every file of ``tables/``."""
+    files = {}
     for name, (head, body) in tables.items():
-        atomic_write_text(out / "tables" / f"{name}.md", markdown(head, body))
-        atomic_write_text(out / "tables" / f"{name}.csv", csv_text(head, body))
-    atomic_write_text(
-        out / "tables" / "where_icode_loses.md",
-        "".join(f"- {f}\n" for f in findings) + "\n" + markdown(LOSS_HEAD, losses),
-    )
+        files[f"{name}.md"], files[f"{name}.csv"] = markdown(head, body), csv_text(head, body)
+    files["where_icode_loses.md"] = "".join(f"- {f}\n" for f in findings) + "\n" + markdown(LOSS_HEAD, losses)
+    return files
+
+
+def trimmed(report: dict) -> dict:
+    """A ``training.json`` without its per-epoch loss curves (what the training table reads)."""
+    curves = ("train_loss", "val_loss")
+    return {**report, "rounds": [{k: v for k, v in r.items() if k not in curves} for r in report.get("rounds", [])]}
+
+
+def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -> dict:
+    """Write every table, figure, ``summary.json`` and ``report.html``; returns the summary."""
+    out = store.out
+    tables, findings, losses, compared, rows, decompositions = study_tables(cfg, plan_, store)
+    for name, text in table_files(tables, findings, losses).items():
+        atomic_write_text(out / "tables" / name, text)
     figures = write_figures(cfg, plan_, store, plant_configs)
     map_file = _write_map(cfg, out, rows, decompositions, compared)
     if map_file is not None:
@@ -110,7 +131,11 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
         if (out / "videos" / f"{name}.mp4").is_file()
     }
     summary = _summary(plan_, store, rows, findings, compared)
+    summary["headline"] = headline(compared["comparisons"], cfg.study.transfer_phases)
+    summary["unit_seconds"] = unit_seconds(plan_, store)
     atomic_write_text(out / "summary.json", json_dumps(summary))
-    atomic_write_text(out / "report.html", report_html(cfg, tables, findings, figures, videos))
+    seconds = {"units": seconds_table(plan_, store), "trainings": training_seconds_table(plan_, store)}
+    page = report_html(cfg, tables, findings, figures, videos, summary["headline"], seconds)
+    atomic_write_text(out / "report.html", page)
     print(markdown(*tables["table2"]))
     return summary

@@ -1,0 +1,95 @@
+"""The report's first screen: a few sentences on which controller wins where, generated from
+``summary.json``'s ``comparisons`` (never written by hand).
+
+One sentence per plant (and scenario), evaluation and learned controller against nominal MPPI —
+and, for a learned model that rides on an observer (``KIND-dob-mppi``), against that observer —
+over every path it ran on with a model of its own path or of another (a held-out path). A path is
+"better" or "worse" only where the paired ratio's 95% interval excludes 1; each is quoted with its
+interval, and the lost runs of both sides are counted.
+"""
+
+from __future__ import annotations
+
+from controllers.registry import NOMINAL
+from mjx_vehicle.statistics import verdict
+
+EVALUATIONS = {
+    "unseen": "at unseen conditions",
+    "paper": "trained and tested at the paper's realisation",
+    "other-path": "on a path its model never saw",
+}
+
+
+def _scope(e: dict) -> str:
+    return f"{e['plant']}@{e['scenario']}" if e["scenario"] else e["plant"]
+
+
+def _path(e: dict) -> str:
+    return e["path"] if e["trained_on"] in ("", e["path"]) else f"{e['path']} (held out; {e['trained_on']}'s models)"
+
+
+def _ratio(e: dict) -> str:
+    return f"{_path(e)} {e['ratio']:.2f}× [{e['ci'][0]:.2f}, {e['ci'][1]:.2f}]"
+
+
+def _baseline_of(controller: str) -> list[str]:
+    """Nominal MPPI, and the observer a learned model rides on (``KIND-dob-mppi`` → ``dob-mppi``)."""
+    return [NOMINAL, *(["dob-mppi"] if controller.endswith("-dob-mppi") else [])]
+
+
+def _groups(comparisons: list[dict], transfer_phases: bool) -> dict[tuple, list[dict]]:
+    """(scope, evaluation, controller, model, baseline) → its cells, in order. With
+    ``transfer_phases`` the held-out paths (``other-path``) ran at the unseen conditions and join
+    their controller's ``unseen`` sentence; the paper's model off its realisation is left to the
+    tables (Table II beside it)."""
+    groups: dict[tuple, list[dict]] = {}
+    for e in comparisons:
+        evaluation = "unseen" if e["evaluation"] == "other-path" and transfer_phases else e["evaluation"]
+        if e["baseline"] not in _baseline_of(e["controller"]) or evaluation not in EVALUATIONS:
+            continue
+        if evaluation == "unseen" and e["model"] == "paper":
+            continue
+        key = (_scope(e), evaluation, e["controller"], e["model"], e["baseline"])
+        groups.setdefault(key, []).append(e)
+    return dict(sorted(groups.items(), key=lambda kv: (kv[0][0].startswith("kinematic"), kv[0][0])))
+
+
+def sentence(key: tuple, cells: list[dict]) -> str:
+    """One finding: how a controller fared against a baseline over the paths of one evaluation."""
+    scope, evaluation, controller, model, baseline = key
+    said = {"better": [], "worse": [], "undecided": []}
+    no_ratio = []
+    for e in cells:
+        if e["ratio"] is None:
+            no_ratio.append(f"{_path(e)} (baseline lost {e['baseline_lost']}/{e['conditions']})")
+        else:
+            said[verdict(e["ci"])].append(_ratio(e))
+    n = len(cells)
+    parts = []
+    if said["better"]:
+        parts.append(f"better on {len(said['better'])} of {n} paths ({'; '.join(said['better'])})")
+    if said["worse"]:
+        parts.append(f"worse on {len(said['worse'])} ({'; '.join(said['worse'])})")
+    if said["undecided"]:
+        parts.append(f"not distinguishable on {len(said['undecided'])} ({'; '.join(said['undecided'])})")
+    if no_ratio:
+        parts.append(f"no ratio on {len(no_ratio)} ({'; '.join(no_ratio)})")
+    lost = sum(e["lost"] for e in cells)
+    runs = sum(e["pairs"] for e in cells)
+    base_lost = sum(e["baseline_lost"] for e in cells)
+    base_runs = sum(e["conditions"] for e in cells)
+    seeds = sorted({t for e in cells for t in e["training_seeds"]})
+    what = f"{controller}" + (f" ({model} model)" if model else "")
+    return (
+        f"{scope}, {EVALUATIONS[evaluation]}: {what} against {baseline} is " + ", ".join(parts)
+        + f"; lost {lost} of {runs} runs ({baseline} {base_lost} of {base_runs}); {len(seeds)} training seeds."
+    )  # fmt: skip
+
+
+def headline(comparisons: list[dict], transfer_phases: bool = False) -> list[str]:
+    """The findings of :mod:`this module <experiments.study.report.headline>`, one per group (the
+    MuJoCo car's first); ``transfer_phases``: ``study.transfer_phases``."""
+    groups = _groups(comparisons, transfer_phases)
+    if not groups:
+        return ["No learned controller was compared with a baseline in this study."]
+    return [sentence(key, cells) for key, cells in groups.items()]
