@@ -217,7 +217,7 @@ def test_the_first_screens_findings_say_better_or_worse_only_where_the_interval_
     assert "better on 1 of 4 paths (ellipse 0.80× [0.70, 0.90])" in first
     assert "worse on 1 (sine 1.20× [1.10, 1.30])" in first
     assert "not distinguishable on 1 (figure8 0.95× [0.85, 1.05])" in first
-    assert "no ratio on 1 (lane_change (held out; figure8's models) (baseline lost 2/3))" in first
+    assert "without a ratio on 1 (lane_change (held out; figure8's models) (baseline lost 2/3))" in first
     assert "lost 1 of 36 runs (mppi 2 of 12); 3 training seeds." in first
     assert "icode-dob-mppi (transfer model) against dob-mppi is better on 1 of 1 paths" in second
     assert headline([]) == ["No learned controller was compared with a baseline in this study."]

@@ -66,14 +66,11 @@ def sentence(key: tuple, cells: list[dict]) -> str:
             said[verdict(e["ci"])].append(_ratio(e))
     n = len(cells)
     parts = []
-    if said["better"]:
-        parts.append(f"better on {len(said['better'])} of {n} paths ({'; '.join(said['better'])})")
-    if said["worse"]:
-        parts.append(f"worse on {len(said['worse'])} ({'; '.join(said['worse'])})")
-    if said["undecided"]:
-        parts.append(f"not distinguishable on {len(said['undecided'])} ({'; '.join(said['undecided'])})")
-    if no_ratio:
-        parts.append(f"no ratio on {len(no_ratio)} ({'; '.join(no_ratio)})")
+    for word, items in (("better", said["better"]), ("worse", said["worse"]),
+                        ("not distinguishable", said["undecided"]), ("without a ratio", no_ratio)):  # fmt: skip
+        if items:
+            count = f"{len(items)} of {n} paths" if not parts else f"{len(items)}"
+            parts.append(f"{word} on {count} ({'; '.join(items)})")
     lost = sum(e["lost"] for e in cells)
     runs = sum(e["pairs"] for e in cells)
     base_lost = sum(e["baseline_lost"] for e in cells)
