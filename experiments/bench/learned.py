@@ -30,7 +30,7 @@ VARIANTS = (
     ("icode (two networks, per RK4 stage)", "icode", False, "stage", ""),
     ("icode, fused f/g + affine head", "icode", True, "stage", ""),
     ("icode, hold = step", "icode", False, "step", ""),
-    ("icode, hold = plan (on the plan, shared by the K samples)", "icode", False, "plan", ""),
+    ("icode, hold = plan (default: linearised about the plan)", "icode", False, "plan", ""),
     ("icode, hold = step, torch.inference_mode", "icode", False, "step", "inference_mode"),
     ("icode, hold = step, torch.compile", "icode", False, "step", "compile"),
     ("icode-adapt, hold = step (one pass + head)", "icode", False, "step", "adapt"),
@@ -126,7 +126,7 @@ def learned_rows(
             controller = MPPI(model, TrackingCost(cfg.cost), cfg.mppi, cfg.vehicle, seed=cfg.seed)
             ms = time_controller(controller, cfg, steps, inference_mode=how == "inference_mode")
             evaluations = 1 if (residual.discrete or hold == "step") else 4
-            batch = 3 if hold == "plan" and not residual.discrete else cfg.mppi.num_samples
+            batch = 13 if hold == "plan" and not residual.discrete else cfg.mppi.num_samples  # PlanHeldModel's probes
             flops = residual.flops() * batch * cfg.mppi.horizon * evaluations
             median = float(np.median(ms))
             rows.append(

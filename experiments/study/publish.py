@@ -104,7 +104,15 @@ def publish(study: FilePath, dest: FilePath, command: str = "") -> list[str]:
     for name, text in files.items():
         atomic_write_text(dest / name, text)
     seconds = summary.get("unit_seconds", {})
-    total = sum(sum(v) for v in seconds.values()) / 60
+    trainings = sorted(summary.get("train_wall_s", {}).values())
+    cost = (
+        f"Its units took {sum(sum(v) for v in seconds.values()) / 60:.0f} min of wall time summed over the workers"
+        " (`summary.json` `unit_seconds`)"
+        if seconds
+        else "Its units' own wall times were not recorded (a study begun before `timings.jsonl`)"
+    )
+    if trainings:
+        cost += f"; its {len(trainings)} trainings took {trainings[0]:.0f}–{trainings[-1]:.0f} s each (`train_wall_s`)"
     readme = [
         f"# {dest.name}: a published study",
         "",
@@ -112,7 +120,7 @@ def publish(study: FilePath, dest: FilePath, command: str = "") -> list[str]:
         + (f", from the study of `{command}`" if command else "") + ".",
         "Every table here is recomputed from `summary.json` (a test checks it);",
         "`findings.md` holds the report's first-screen findings, `map.png` its map.",
-        f"Its units took {total:.0f} min of wall time summed over the workers (`summary.json` `unit_seconds`).",
+        cost + ".",
         "",
         *(f"- [{n}]({n})" for n in sorted(files)),
     ]  # fmt: skip

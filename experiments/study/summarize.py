@@ -202,7 +202,10 @@ def add_arguments(p) -> None:
         help="write the study's tables, findings and map into DOCS_DIR (e.g. docs/results/NAME), recomputed "
         "from its summary.json, which goes with them",
     )  # fmt: skip
-    p.add_argument("--command", default="", help="with --publish: the command that ran the study, for its README")
+    p.add_argument(
+        "--command", dest="study_command", default="",
+        help="with --publish: the command that ran the study (and where, when), for its README",
+    )  # fmt: skip
 
 
 def command(args) -> int:
@@ -214,7 +217,7 @@ def command(args) -> int:
     if args.publish is not None:
         from experiments.study.publish import publish
 
-        files = publish(args.dir, args.publish, args.command)
+        files = publish(args.dir, args.publish, args.study_command)
         print(f"published {len(files)} files into {args.publish}")
         return 0
     print((summarize if args.what == "tables" else globals()[MODES[args.what]])(args.dir), end="")

@@ -15,7 +15,8 @@ table{border-collapse:collapse;margin:8px 0 20px;font-size:12.5px}
 td,th{border:1px solid #ccc;padding:3px 7px;text-align:left}th{background:#f2f2f2}
 img{max-width:100%;border:1px solid #ddd;margin:4px 0}pre{background:#f7f7f7;padding:8px;overflow:auto;font-size:12px}
 .fig{display:inline-block;vertical-align:top;width:48%;margin-right:1%}li{margin:2px 0}
-#findings{font-size:13px;margin:4px 0}#findings li{margin:2px 0}.map img{max-height:330px;width:auto}h1{margin:0 0 4px;font-size:24px}
+#findings{font-size:13px;margin:4px 0}#findings li{margin:2px 0}.map img{max-height:330px;width:auto}
+h1{margin:0 0 4px;font-size:24px}
 """
 
 
