@@ -59,6 +59,36 @@ def _map_figure(figures: list[FilePath]) -> str:
     return ""
 
 
+def _about(cfg: Config) -> str:
+    """What the study ran and how its numbers are made."""
+    return (
+        f"<p>Plants: {_list(cfg.study.keys)}; paths: {_list(cfg.study.paths)}; "
+        f"controllers: {_list(cfg.study.controllers)}; residuals: {_list(cfg.study.residuals) or 'none'}; "
+        f"{len(cfg.study.seeds)} unseen-condition seeds, {len(cfg.study.paper_seeds)} at the paper's realisation "
+        f"(Table II), {len(cfg.study.other_seeds)} for the other cells at the paper's phase; "
+        f"{len(cfg.study.training_seeds)} training seed{'s' if len(cfg.study.training_seeds) > 1 else ''} "
+        "per learned cell. Mean ± std over the runs not lost (a lost run — it failed, or its position RMSE "
+        "exceeds the path's band — is counted apart); for a learned controller of several training seeds, "
+        "over the training seeds. A ratio is paired (a run and the baseline's at its condition, over "
+        "conditions × training seeds) with its 95% bootstrap interval; a finding says better or worse only "
+        "where that interval excludes 1. Every number on this page is computed from the study directory.</p>"
+    )
+
+
+def _cost(seconds: dict[str, tuple] | None) -> list[str]:
+    """The cost section (``seconds``: the units' seconds by kind, and each training's)."""
+    if not seconds:
+        return []
+    return [
+        "<h2>What the study cost (seconds)</h2>",
+        "<p>Wall time of each unit where it ran (<code>timings.jsonl</code>), by kind, and each "
+        "training's own clock (<code>training.json</code>): timings, so in no file of "
+        "<code>tables/</code>.</p>",
+        _html_table(*seconds["units"]),
+        _html_table(*seconds["trainings"]),
+    ]
+
+
 def report_html(
     cfg: Config,
     tables: dict[str, tuple],
@@ -79,16 +109,7 @@ def report_html(
         "<h2>Table II (the paper's layout)</h2>",
         _html_table(*tables["table2"]),
         "<h2>This study</h2>",
-        f"<p>Plants: {_list(cfg.study.keys)}; paths: {_list(cfg.study.paths)}; "
-        f"controllers: {_list(cfg.study.controllers)}; residuals: {_list(cfg.study.residuals) or 'none'}; "
-        f"{len(cfg.study.seeds)} unseen-condition seeds, {len(cfg.study.paper_seeds)} at the paper's realisation "
-        f"(Table II), {len(cfg.study.other_seeds)} for the other cells at the paper's phase; "
-        f"{len(cfg.study.training_seeds)} training seed{'s' if len(cfg.study.training_seeds) > 1 else ''} "
-        "per learned cell. Mean ± std over the runs not lost (a lost run — it failed, or its position RMSE "
-        "exceeds the path's band — is counted apart); for a learned controller of several training seeds, "
-        "over the training seeds. A ratio is paired (a run and the baseline's at its condition, over "
-        "conditions × training seeds) with its 95% bootstrap interval; a finding says better or worse only "
-        "where that interval excludes 1. Every number on this page is computed from the study directory.</p>",
+        _about(cfg),
         "<h2>Where ICODE-MPPI loses</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in findings) + "</ul>",
         _html_table(*tables["losses"]),
         "<h2>The map: who wins where</h2>",
@@ -116,18 +137,7 @@ def report_html(
         _html_table(*tables["full"]),
         "<h2>Training</h2>",
         _html_table(*tables["training"]),
-        *(
-            [
-                "<h2>What the study cost (seconds)</h2>",
-                "<p>Wall time of each unit where it ran (<code>timings.jsonl</code>), by kind, and each "
-                "training's own clock (<code>training.json</code>): timings, so in no file of "
-                "<code>tables/</code>.</p>",
-                _html_table(*seconds["units"]),
-                _html_table(*seconds["trainings"]),
-            ]
-            if seconds
-            else []
-        ),
+        *_cost(seconds),
         "<h2>Figures</h2>",
         "".join(_img(f) for f in figures),
         "<h2>Videos</h2><ul>",
