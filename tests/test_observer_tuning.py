@@ -42,7 +42,8 @@ def main(argv: list[str]) -> int:
 def test_a_tiny_tuning_writes_its_sweep_and_tuned_section_and_resumes(tmp_path, capsys):
     out = tmp_path / "tune"
     argv = ["--plant", "kinematic", "--paths", "sine", "--seeds", "10", "--alpha", "0.3", "0.6",
-            "--beta", "0.05", "--channels", "xyθ", "--duration", "2", "--workers", "1", "--out", str(out)]  # fmt: skip
+            "--beta", "0.05", "--channels", "xyθ", "--duration", "2", "--workers", "1", "--widen", "0",
+            "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     rows = [json.loads(line) for line in (out / "sweep.jsonl").read_text().splitlines()]
     assert len(rows) == 4 and all(r["seed"] == 10 and r["path"] == "sine" for r in rows)
@@ -57,6 +58,33 @@ def test_a_tiny_tuning_writes_its_sweep_and_tuned_section_and_resumes(tmp_path, 
     assert main(argv) == 0  # a rerun resumes: nothing left to run
     assert len((out / "sweep.jsonl").read_text().splitlines()) == 4
     assert "0 episodes to run (4 done)" in capsys.readouterr().err
+
+
+def test_a_choice_at_the_edge_of_the_grid_widens_it():
+    from experiments.analysis.observer_tuning import ALPHA_FLOOR, widened
+
+    assert widened([0.15, 0.3, 0.6], 0.15) == [0.075, 0.15, 0.3, 0.6]  # the low edge: half of it
+    assert widened([0.15, 0.3, 0.6], 0.6) == [0.15, 0.3, 0.6, 1.0]  # the high edge: twice, at most 1
+    assert widened([0.15, 0.3, 0.6], 0.3) is None  # inside: a choice
+    assert widened([0.3, 1.0], 1.0) is None and widened([ALPHA_FLOOR, 0.3], ALPHA_FLOOR) is None  # the bounds
+    assert widened([0.3], 0.3) is None  # one value is no grid to widen
+
+
+def test_the_tuning_widens_its_grid_where_it_chose_an_edge(tmp_path, capsys):
+    """A real tuning on two α values always chooses an edge; with ``--widen 1`` it sweeps one more α
+    beyond that edge and chooses among the three."""
+    out = tmp_path / "tune"
+    argv = ["--plant", "kinematic", "--paths", "sine", "--seeds", "10", "--alpha", "0.3", "0.6", "--beta", "0.05",
+            "--channels", "xyθ", "--duration", "2", "--workers", "1", "--widen", "1", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    rows = [json.loads(line) for line in (out / "sweep.jsonl").read_text().splitlines()]
+    alphas = sorted({r["candidate"]["alpha"] for r in rows})
+    assert len(rows) == 6 and len(alphas) == 3 and {0.3, 0.6} <= set(alphas)
+    assert "is at the edge of the grid; widening it to" in capsys.readouterr().err
+    chosen = json.loads((out / "chosen.json").read_text())["chosen"]["alpha"]
+    held = [r for r in rows if not r["candidate"]["extrapolate"]]
+    means = {a: np.mean([r["rmse_position"] for r in held if r["candidate"]["alpha"] == a]) for a in alphas}
+    assert chosen == min(alphas, key=lambda a: (round(means[a], 3), alphas.index(a)))
 
 
 def test_evaluation_seeds_and_bad_input_are_refused_with_exit_2(tmp_path, capsys):

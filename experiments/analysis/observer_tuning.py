@@ -50,6 +50,24 @@ def candidates(alphas, betas, channels) -> list[dict]:
     return out
 
 
+ALPHA_FLOOR = 0.01
+"""The smallest α the grid is widened to (the filter's time constant dt/α: 5 s at 50 ms)."""
+WIDENINGS = 3
+"""At most this many values are added beyond an edge of the α grid (``--widen``)."""
+
+
+def widened(alphas: list[float], chosen: float) -> list[float] | None:
+    """The α grid with one value beyond the edge where ``chosen`` sits (half the smallest, or twice
+    the largest up to 1), or None when ``chosen`` is inside the grid or at a bound (1, or
+    :data:`ALPHA_FLOOR`): a choice at the edge of what was tried is not yet a choice."""
+    alphas = sorted(alphas)
+    if chosen == alphas[0] and chosen / 2 >= ALPHA_FLOOR and len(alphas) > 1:
+        return [chosen / 2, *alphas]
+    if chosen == alphas[-1] and chosen < 1.0 and len(alphas) > 1:
+        return [*alphas, min(1.0, 2 * chosen)]
+    return None
+
+
 def label(c: dict) -> str:
     ch = next(k for k, v in CHANNELS.items() if list(v) == c["channels"])
     return f"α {c['alpha']:g}, {ch}" + (f", extrapolated β {c['beta']:g}" if c["extrapolate"] else ", held")
@@ -174,6 +192,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alpha", type=float, nargs="+", default=[0.15, 0.3, 0.6])
     p.add_argument("--beta", type=float, nargs="+", default=[0.05, 0.2], help="the extrapolating filter's β")
     p.add_argument("--channels", nargs="+", default=list(CHANNELS), choices=list(CHANNELS))
+    p.add_argument(
+        "--widen", type=int, default=WIDENINGS,
+        help="where the chosen α sits at an edge of --alpha, add a value beyond it and sweep again, at most this often",
+    )  # fmt: skip
     p.add_argument("--duration", type=float, default=30.0, help="simulated seconds per episode")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=FilePath, required=True)
@@ -186,8 +208,8 @@ def _check_arguments(args) -> None:
     from mjx_vehicle.plants import PLANTS
 
     refuse_evaluation_seeds(args.seeds, "--seeds")
-    if args.workers < 1 or not args.seeds or args.duration <= 0:
-        raise UsageError("--workers must be ≥ 1, --seeds non-empty and --duration > 0")
+    if args.workers < 1 or not args.seeds or args.duration <= 0 or args.widen < 0:
+        raise UsageError("--workers must be ≥ 1, --seeds non-empty, --duration > 0 and --widen ≥ 0")
     if args.plant not in PLANTS:
         raise UsageError(f"unknown plant {args.plant!r}; choose from {', '.join(PLANTS.names())}")
     scenarios = PLANTS.entry(args.plant).scenarios or {}
@@ -214,18 +236,9 @@ def _run_cells(args, todo: list[tuple], rows: list[dict], log: FilePath) -> None
                   f"{row['rmse_position']:.3f} m{lost}", file=sys.stderr, flush=True)  # fmt: skip
 
 
-def run(args, argv: list[str]) -> dict:
-    from experiments.configuration.conditions import write_conditions
-    from experiments.configuration.config import load_config
-
-    _check_arguments(args)
-    grid = candidates(args.alpha, args.beta, args.channels)
-    for c in grid:  # every candidate is a valid [observer] before anything runs
-        load_config("quick", overrides=overrides(c), plant=args.plant)
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_conditions(args.out, tuning_rows(args.plant, args.scenario, args.paths, args.seeds))
-    log = args.out / "sweep.jsonl"
-    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.exists() else []
+def _sweep(args, alphas: list[float], rows: list[dict], log: FilePath) -> list[dict]:
+    """Run every cell of the grid over ``alphas`` not yet in ``rows``; returns the grid."""
+    grid = candidates(alphas, args.beta, args.channels)
     done = {_key(r) for r in rows}
     todo = [
         (args.plant, args.scenario, p, s, c, args.duration)
@@ -237,7 +250,32 @@ def run(args, argv: list[str]) -> dict:
     print(f"observer tuning: {len(grid)} candidates × {len(args.paths)} paths × {len(args.seeds)} seeds; "
           f"{len(todo)} episodes to run ({len(rows)} done)", file=sys.stderr, flush=True)  # fmt: skip
     _run_cells(args, todo, rows, log)
-    held = choose(rows, [c for c in grid if not c["extrapolate"]] or grid, args.paths)
+    return grid
+
+
+def run(args, argv: list[str]) -> dict:
+    """Sweep the grid (widened past an edge where the held filter's α lands on one,
+    :func:`widened`), choose, and write ``sweep.md``, ``tuned.toml``, ``chosen.json``."""
+    from experiments.configuration.conditions import write_conditions
+    from experiments.configuration.config import load_config
+
+    _check_arguments(args)
+    for c in candidates(args.alpha, args.beta, args.channels):  # every candidate is a valid [observer] first
+        load_config("quick", overrides=overrides(c), plant=args.plant)
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_conditions(args.out, tuning_rows(args.plant, args.scenario, args.paths, args.seeds))
+    log = args.out / "sweep.jsonl"
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.exists() else []
+    alphas = sorted(args.alpha)
+    for _ in range(args.widen + 1):
+        grid = _sweep(args, alphas, rows, log)
+        held = choose(rows, [c for c in grid if not c["extrapolate"]] or grid, args.paths)
+        wider = widened(alphas, held["alpha"]) if _ < args.widen else None
+        if wider is None:
+            break
+        print(f"observer tuning: α {held['alpha']:g} is at the edge of the grid; widening it to "
+              f"{', '.join(f'{a:g}' for a in wider)}", file=sys.stderr, flush=True)  # fmt: skip
+        alphas = wider
     same = [c for c in grid if c["extrapolate"] and (c["alpha"], c["channels"]) == (held["alpha"], held["channels"])]
     chosen = {**held, "extrapolate": False}
     if same:
