@@ -243,3 +243,20 @@ def test_a_lost_run_is_counted_apart_and_never_averaged_into_the_mean(tmp_path):
     (row,) = aggregate(Plan({}, episodes, {}, {}), Store())
     assert (row["lost"], row["failed"], row["runs"]) == (1, 0, 3)
     assert row["rmse_position"] == {"mean": pytest.approx(0.3), "std": pytest.approx(0.1), "n": 2}
+
+
+def test_the_physics_planner_is_called_a_ceiling_only_where_it_is_the_best_of_its_cell():
+    from experiments.study.report.map import _best_mean, _ceiling
+
+    def row(controller, mean):
+        return {"controller": controller, "rmse_position": {"mean": mean, "std": 0.0}, "lost": 0, "runs": 3}
+
+    cells = [row("mppi", 0.30), row("icode-mppi", 0.20), row("mujoco-mppi", 0.25), row("oracle-mppi", 0.10)]
+    best = _best_mean(cells)
+    assert best == 0.10
+    assert _ceiling(cells[2], best).endswith("(the physics planner, not the best here: no ceiling)")
+    assert "ceiling" not in _ceiling(cells[3], best)  # the oracle, as it is
+    assert _ceiling(cells[2], _best_mean(cells[:3])).endswith("not the best here: no ceiling)")  # ICODE beat it
+    assert _ceiling(row("mujoco-mppi", 0.15), _best_mean([*cells[:3], row("mujoco-mppi", 0.15)])).endswith(
+        "(the best here: a ceiling)"
+    )

@@ -115,8 +115,9 @@ def report_html(
         "<h2>The map: who wins where</h2>",
         "<p>Per plant (and scenario) and path, over the unseen phases: every learned controller and every "
         "observer — no best-of on these runs — with its lost runs and its paired ratio (95% bootstrap "
-        "interval) against nominal MPPI and against each observer, beside the ceilings (which know δ(t) "
-        "or the plant's physics) and the decomposition's state / clock shares. The figure "
+        "interval) against nominal MPPI and against each observer, beside the oracle (it knows δ(t)) and the "
+        "physics planner (the plant's own physics; called a ceiling only where it is the best of its cell) "
+        "and the decomposition's state / clock shares. The figure "
         "<code>map.png</code> draws each learned ÷ observer ratio against the state share.</p>",
         _html_table(*tables["map"]),
         "<h2>Transfer: every learned controller, against nominal MPPI and the observer</h2>",

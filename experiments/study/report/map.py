@@ -83,6 +83,7 @@ def map_rows(
                 "path": path if own else f"{path} (held out)",
                 "nominal": next((r for r in cells if r["controller"] == NOMINAL), None),
                 "ceilings": [r for r in cells if r["controller"] in CEILINGS],
+                "best": _best_mean(cells),
                 "state_share": d.get("state_share"),
                 "clock_share": d.get("clock_share"),
             }
@@ -90,6 +91,24 @@ def map_rows(
             for r in (*learned, *observers):
                 out.append({**shared, **_line(r, plant, comparisons, observer_comparisons, names)})
     return out
+
+
+def _best_mean(cells: list[dict]) -> float | None:
+    """The lowest mean position RMSE of the cell's controllers (runs not lost), None if none has one."""
+    means = [r["rmse_position"]["mean"] for r in cells if r["rmse_position"]["mean"] is not None]
+    return min(means) if means else None
+
+
+def _ceiling(c: dict, best: float | None) -> str:
+    """A ceiling's entry: the oracle (it knows δ(t)) as it is; the physics planner named a ceiling only
+    where it is the best controller of its cell, else "the physics planner, not the best here"."""
+    text = f"{c['controller']} {_rmse(c)}"
+    if c["controller"] != "mujoco-mppi":
+        return text
+    mean = c["rmse_position"]["mean"]
+    if mean is not None and best is not None and mean <= best:
+        return text + " (the best here: a ceiling)"
+    return text + " (the physics planner, not the best here: no ceiling)"
 
 
 def _runs(r: dict) -> str:
@@ -119,14 +138,14 @@ def map_table(
     ratio of means and its 95% bootstrap interval, or "baseline lost k/n"."""
     head = [
         "Plant", "Trajectory", "Method", "Position RMSE (m)", "Runs", "Lost", "÷ mppi [95% CI]",
-        "÷ observer [95% CI]", "mppi (m)", "Ceiling (m)", "State / clock share",
+        "÷ observer [95% CI]", "mppi (m)", "Oracle, physics planner (m)", "State / clock share",
     ]  # fmt: skip
     body = []
     for m in map_rows(cfg, rows, comparisons, observer_comparisons, decompositions):
         r = m["method"]
         share = "—" if m["state_share"] is None else f"{m['state_share']:.2f} / {m['clock_share']:.2f}"
         observers = "; ".join(f"{b} {ratio_text(c)}" for b, c in m["vs_observers"].items()) or "—"
-        ceilings = "; ".join(f"{c['controller']} {_rmse(c)}" for c in m["ceilings"]) or "—"
+        ceilings = "; ".join(_ceiling(c, m["best"]) for c in m["ceilings"]) or "—"
         body.append([
             m["plant"], m["path"], _method(r), cell(r["rmse_position"]), _runs(r), f"{r['lost']}/{r['runs']}",
             ratio_text(m["vs_nominal"]), observers, _rmse(m["nominal"]), ceilings, share,
