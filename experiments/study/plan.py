@@ -191,21 +191,25 @@ def _episodes(study, plant_configs, path_configs, needs, trainings) -> dict[str,
 
 def _videos(study: StudyConfig, episodes: dict[str, Episode], learned: list[str]) -> dict[str, Video]:
     """The side-by-side videos (nominal beside the first learned controller, its first training
-    seed's model) at the paper's phase."""
+    seed's model) at the paper's phase, or on a plant with no runs there at its first unseen
+    condition (the transfer model)."""
     videos: dict[str, Video] = {}
-    if study.videos and learned:
-        for plant in (p for p in study.keys if paper_phase_seeds(study, p)):  # no scene: the car posed
-            seed = paper_phase_seeds(study, plant)[0]
-            for path in study.paths:
-                names = tuple(
-                    episode_name(plant, path, c, seed, PAPER, path if c != NOMINAL else "",
-                                 PAPER_MODEL if study.on_paper_protocol(plant) else TRANSFER_MODEL,
-                                 study.training_seeds[0] if c != NOMINAL else None)
-                    for c in (NOMINAL, learned[0])
-                )  # fmt: skip
-                if all(n in episodes for n in names):
-                    v = Video(plant, path, names, (NOMINAL, learned[0]))
-                    videos[v.name] = v
+    if not (study.videos and learned):
+        return videos
+    for plant in study.keys:  # no scene: the car posed
+        at_paper = bool(paper_phase_seeds(study, plant))
+        seed, evaluation = (paper_phase_seeds(study, plant)[0], PAPER) if at_paper else (study.seeds[0], PHASES)
+        model = PAPER_MODEL if at_paper and study.on_paper_protocol(plant) else TRANSFER_MODEL
+        for path in study.paths:
+            names = tuple(
+                episode_name(plant, path, c, seed, evaluation, path if c != NOMINAL and at_paper else "",
+                             model if c != NOMINAL and at_paper else "",
+                             study.training_seeds[0] if c != NOMINAL else None)
+                for c in (NOMINAL, learned[0])
+            )  # fmt: skip
+            if all(n in episodes for n in names):
+                v = Video(plant, path, names, (NOMINAL, learned[0]))
+                videos[v.name] = v
     return videos
 
 
