@@ -105,9 +105,10 @@ def publish(study: FilePath, dest: FilePath, command: str = "") -> list[str]:
         atomic_write_text(dest / name, text)
     seconds = summary.get("unit_seconds", {})
     trainings = sorted(summary.get("train_wall_s", {}).values())
+    timed = sum(len(v) for v in seconds.values())
     cost = (
-        f"Its units took {sum(sum(v) for v in seconds.values()) / 60:.0f} min of wall time summed over the workers"
-        " (`summary.json` `unit_seconds`)"
+        f"Its {timed} timed units took {sum(sum(v) for v in seconds.values()) / 60:.0f} min of wall time summed "
+        f"over the workers (`summary.json` `unit_seconds`: {', '.join(f'{k} × {len(v)}' for k, v in seconds.items())})"
         if seconds
         else "Its units' own wall times were not recorded (a study begun before `timings.jsonl`)"
     )
