@@ -83,10 +83,19 @@ def sentence(key: tuple, cells: list[dict]) -> str:
     )  # fmt: skip
 
 
+MOST = 6
+"""The first screen holds at most this many lines: the first ``MOST − 1`` groups in their fixed
+order (plant, evaluation, controller — never by their numbers), then how many more there are."""
+
+
 def headline(comparisons: list[dict], transfer_phases: bool = False) -> list[str]:
     """The findings of :mod:`this module <experiments.study.report.headline>`, one per group (the
-    MuJoCo car's first); ``transfer_phases``: ``study.transfer_phases``."""
+    MuJoCo car's first), at most :data:`MOST` lines; ``transfer_phases``: ``study.transfer_phases``."""
     groups = _groups(comparisons, transfer_phases)
     if not groups:
         return ["No learned controller was compared with a baseline in this study."]
-    return [sentence(key, cells) for key, cells in groups.items()]
+    lines = [sentence(key, cells) for key, cells in groups.items()]
+    if len(lines) <= MOST:
+        return lines
+    rest = len(lines) - (MOST - 1)
+    return [*lines[: MOST - 1], f"{rest} more such findings: the map and the transfer table below, in the same terms."]
