@@ -142,7 +142,14 @@ class PlanHeldModel(HeldResidualModel):
 
     def _probes(self, dtype, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The 13 probes' offsets from the plan in x ``[13, 5]`` and u ``[13, 2]``, and the matrix
-        ``[7, 13]`` that turns the residual at them into ∂r/∂u (rows 0–1) and ∂r/∂x (rows 2–6)."""
+        ``[7, 13]`` that turns the residual at them into ∂r/∂u (rows 0–1) and ∂r/∂x (rows 2–6);
+        built once per dtype and device, not at every control step."""
+        cache = self.__dict__.setdefault("_probe_cache", {})
+        if (dtype, device) not in cache:
+            cache[(dtype, device)] = self._build_probes(dtype, device)
+        return cache[(dtype, device)]
+
+    def _build_probes(self, dtype, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         h = torch.tensor(self.PROBE, dtype=dtype, device=device)
         zeros = torch.zeros(3, 5, dtype=dtype, device=device)
         dx = torch.cat([zeros, torch.diag(h), -torch.diag(h)])

@@ -11,6 +11,7 @@ interval, and the lost runs of both sides are counted.
 from __future__ import annotations
 
 from controllers.registry import NOMINAL
+from experiments.study.vocabulary import OBSERVER
 from mjx_vehicle.statistics import verdict
 
 EVALUATIONS = {
@@ -34,7 +35,7 @@ def _ratio(e: dict) -> str:
 
 def _baseline_of(controller: str) -> list[str]:
     """Nominal MPPI, and the observer a learned model rides on (``KIND-dob-mppi`` → ``dob-mppi``)."""
-    return [NOMINAL, *(["dob-mppi"] if controller.endswith("-dob-mppi") else [])]
+    return [NOMINAL, *([OBSERVER] if controller.endswith(f"-{OBSERVER}") else [])]
 
 
 def _groups(comparisons: list[dict], transfer_phases: bool) -> dict[tuple, list[dict]]:

@@ -5,8 +5,6 @@ and the trainings' ``training.json``. Timings, not results: shown in ``report.ht
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
 SECONDS_HEAD = ["Unit", "Units timed", "Total (s)", "Median (s)", "Max (s)"]
@@ -40,11 +38,9 @@ def seconds_table(plan_, store) -> tuple[list[str], list[list[str]]]:
 
 def training_seconds(plan_, store) -> dict[str, float]:
     """Training key → its ``training.json`` ``wall_s`` (the trainings that finished)."""
-    out = {}
-    for key in plan_.trainings:
-        if store.error("train", key) is None and store.done("train", key):
-            out[key] = float(json.loads((store.model_dir(key) / "training.json").read_text())["wall_s"])
-    return out
+    done = (key for key in plan_.trainings if store.error("train", key) is None and store.done("train", key))
+    reports = {key: store.training(key) for key in done}
+    return {key: float(r["wall_s"]) for key, r in reports.items() if r is not None and "wall_s" in r}
 
 
 def training_seconds_table(plan_, store) -> tuple[list[str], list[list[str]]]:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 from experiments.configuration.config import Config
 from experiments.study.report.aggregate import aggregate
 from experiments.study.report.comparisons import comparisons, observer_comparisons
@@ -12,7 +10,7 @@ from experiments.study.report.findings import LOSS_HEAD, where_icode_loses
 from experiments.study.report.headline import headline
 from experiments.study.report.html import report_html
 from experiments.study.report.map import map_points, map_rows, map_table
-from experiments.study.report.seconds import seconds_table, training_seconds_table, unit_seconds
+from experiments.study.report.seconds import seconds_table, training_seconds, training_seconds_table, unit_seconds
 from experiments.study.report.tables import (
     csv_text,
     decomposition_table,
@@ -61,6 +59,7 @@ def _summary(plan_, store, rows: list[dict], findings: list[str], compared: dict
     """``summary.json``: every episode's metrics, every unit's error, the table, the comparisons
     (each learned cell against nominal MPPI and each observer; each observer against nominal
     MPPI), the decompositions, the findings and each training's wall time."""
+    reports = {k: store.training(k) for k in plan_.trainings}
     return {
         "episodes": {n: store.metrics(n) for n in plan_.episodes},
         "errors": {
@@ -79,12 +78,8 @@ def _summary(plan_, store, rows: list[dict], findings: list[str], compared: dict
         "decompositions": {n: store.decomposition(n) for n in plan_.decompositions},
         "findings": findings,
         "conditions": study_conditions(plan_),
-        "trainings": {k: trimmed(store.training(k)) for k in plan_.trainings if store.training(k) is not None},
-        "train_wall_s": {
-            k: json.loads((store.model_dir(k) / "training.json").read_text())["wall_s"]
-            for k in plan_.trainings
-            if store.error("train", k) is None and store.done("train", k)
-        },
+        "trainings": {k: trimmed(r) for k, r in reports.items() if r is not None},
+        "train_wall_s": training_seconds(plan_, store),
     }
 
 
