@@ -12,7 +12,7 @@ import torch
 
 from controllers.residuals import Residual
 from controllers.residuals.base import body_to_world
-from mjx_vehicle.bicycle import bicycle_derivative, clamp_steer, erred_bicycle_derivative
+from mjx_vehicle.bicycle import bicycle_derivative, bicycle_rk4, clamp_steer, erred_bicycle_derivative
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.integrators import rk4_step
@@ -56,10 +56,7 @@ class PredictiveModel(torch.nn.Module):
     def held_step(self, x: torch.Tensor, u: torch.Tensor, t: float, held: torch.Tensor) -> torch.Tensor:
         """One period of RK4 of f_nom plus ``held [B, 5]`` (or ``[5]``), constant over the stages."""
 
-        def derivative(s, a, _t):
-            return bicycle_derivative(s, a, self._wheelbase) + held
-
-        return clamp_steer(rk4_step(derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
+        return bicycle_rk4(x, u, self._wheelbase, self.vehicle.dt, held, self.vehicle.delta_max)
 
     def _nominal(self, x, u, t):
         return bicycle_derivative(x, u, self._wheelbase)
@@ -73,6 +70,8 @@ class PredictiveModel(torch.nn.Module):
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         """One control period: ``x [B, 5]``, ``u [B, 2]`` (already within bounds) → ``[B, 5]``."""
+        if self._derivative.__func__ is PredictiveModel._nominal:  # the bare bicycle: its RK4 written out
+            return bicycle_rk4(x, u, self._wheelbase, self.vehicle.dt, None, self.vehicle.delta_max)
         return clamp_steer(rk4_step(self.derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
 
     def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float) -> Iterator[torch.Tensor]:
@@ -161,23 +160,37 @@ class PlanHeldModel(HeldResidualModel):
             slopes[2 + i, 3 + i], slopes[2 + i, 8 + i] = 0.5 / h[i], -0.5 / h[i]
         return dx, du, slopes
 
-    def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float, drift_at=None) -> Iterator[torch.Tensor]:
+    def expand(self, terms, plan_x: torch.Tensor, plan_u: torch.Tensor, x: torch.Tensor, u: torch.Tensor, t):
+        """``terms(x, u, t) [B, C]`` at every sample ``x [B, 5]``, ``u [B, 2]``, expanded to first
+        order about the plan's ``(plan_x [1, 5], plan_u [1, 2])`` from its 13 probes."""
+        dx, du, slopes = self._probes(x.dtype, x.device)
+        r = terms(plan_x + dx, plan_u + du, t)  # [13, C]
+        jacobian = slopes @ r  # [7, C]: ∂r/∂u, then ∂r/∂x
+        per_u, per_x = jacobian[:2], jacobian[2:]
+        return torch.addmm(torch.addmm(r[:1] - plan_u @ per_u - plan_x @ per_x, u, per_u), x, per_x)
+
+    def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float, drift_at=None, after=None) -> Iterator[torch.Tensor]:
         """As :meth:`PredictiveModel.rollout`; ``drift_at(t) [5]``, when given, is added to ẋ after
-        each period as :class:`~controllers.guard.ObservedModel` adds its observer's estimate."""
+        each period as :class:`~controllers.guard.ObservedModel` adds its observer's estimate;
+        ``after(x, u, t) [B, 5]``, when given, is expanded about the plan as the residual is and
+        added to ẋ after each period (the online head of
+        :class:`~controllers.adaptation.AdaptiveModel`)."""
         n = v.shape[1]
         x = torch.cat([x.expand(n, -1), x[:1]])  # the samples, then the plan
         u_all = torch.cat([v, v.mean(1, keepdim=True)], 1)  # the plan's control: the samples' mean
-        dx, du, slopes = self._probes(x.dtype, x.device)
+        terms = self.residual_term
+        if after is not None:
+            terms = lambda a, b, c: torch.cat([self.residual_term(a, b, c), after(a, b, c)], -1)  # noqa: E731
+        dt, delta_max = self.vehicle.dt, self.vehicle.delta_max
         for k in range(len(v)):
-            tk = t + k * self.vehicle.dt
-            plan_x, u = x[-1:], u_all[k]
-            r = self.residual_term(plan_x + dx, u[-1:] + du, tk)  # [13, 5]
-            jacobian = slopes @ r  # [7, 5]: ∂r/∂u, then ∂r/∂x
-            per_u, per_x = jacobian[:2], jacobian[2:]
-            held = torch.addmm(torch.addmm(r[:1] - u[-1:] @ per_u - plan_x @ per_x, u, per_u), x, per_x)
-            x = self.held_step(x, u, tk, held)
+            tk = t + k * dt
+            u = u_all[k]
+            held = self.expand(terms, x[-1:], u[-1:], x, u, tk)
+            x = self.held_step(x, u, tk, held[:, :5])
+            if after is not None:
+                x = clamp_steer(x + dt * held[:, 5:], delta_max)
             if drift_at is not None:
-                x = clamp_steer(x + self.vehicle.dt * drift_at(tk), self.vehicle.delta_max)
+                x = clamp_steer(x + dt * drift_at(tk), delta_max)
             yield x[:n]
 
 

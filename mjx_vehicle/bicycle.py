@@ -38,6 +38,39 @@ def bicycle_derivative(x, u, wheelbase: float):
     )
 
 
+def bicycle_rk4(x: torch.Tensor, u: torch.Tensor, wheelbase: float, dt: float, drift=None, delta_max=None):
+    """One classical RK4 step of ``f_nom(x, u) + drift`` for torch tensors (``drift [..., 5]`` or
+    ``[5]``, constant over the step; None: 0), then δ clamped to ±``delta_max`` (None: not) —
+    :func:`~mjx_vehicle.integrators.rk4_step` of :func:`bicycle_derivative`, written out.
+
+    v̇ and δ̇ are constant over the step, so v and δ are exact at every stage, and stages 2 and 3
+    share θ̇ (which does not depend on θ): three tangents and four sines and cosines on columns
+    instead of four evaluations of the whole ``[B, 5]`` derivative — fewer tensor operations in the
+    rollouts' hottest loop, the same numbers as the generic step to rounding (a test).
+    """
+    pos_x, pos_y, yaw, speed, steer = x.unbind(-1)
+    accel, steer_rate = u[..., 0], u[..., 1]
+    if drift is not None:
+        dx, dy, dyaw, dv, dsteer = torch.as_tensor(drift, dtype=x.dtype, device=x.device).unbind(-1)
+        accel, steer_rate = accel + dv, steer_rate + dsteer
+    half, sixth = 0.5 * dt, dt / 6.0
+    v_mid, v_end = speed + half * accel, speed + dt * accel
+    s_mid, s_end = steer + half * steer_rate, steer + dt * steer_rate
+    r1 = speed * torch.tan(steer) / wheelbase
+    r2 = v_mid * torch.tan(s_mid) / wheelbase  # θ̇ at stages 2 and 3
+    r4 = v_end * torch.tan(s_end) / wheelbase
+    if drift is not None:
+        r1, r2, r4 = r1 + dyaw, r2 + dyaw, r4 + dyaw
+    yaw2, yaw3, yaw4 = yaw + half * r1, yaw + half * r2, yaw + dt * r2
+    new_x = speed * torch.cos(yaw) + 2.0 * v_mid * (torch.cos(yaw2) + torch.cos(yaw3)) + v_end * torch.cos(yaw4)
+    new_y = speed * torch.sin(yaw) + 2.0 * v_mid * (torch.sin(yaw2) + torch.sin(yaw3)) + v_end * torch.sin(yaw4)
+    if drift is not None:
+        new_x, new_y = new_x + 6.0 * dx, new_y + 6.0 * dy
+    new_steer = s_end if delta_max is None else s_end.clamp(-delta_max, delta_max)
+    columns = (pos_x + sixth * new_x, pos_y + sixth * new_y, yaw + sixth * (r1 + 4.0 * r2 + r4), v_end, new_steer)
+    return torch.stack(columns, -1)
+
+
 def erred_bicycle_derivative(x, u, wheelbase: float, drift, steer_gain: float = 1.0, drag: float = 0.0):
     """The kinematic plant's ẋ: f_nom with its own errors, plus a drift —
     ẋ = f_nom(x with δ → steer_gain·δ, u) + drift, then v̇ −= drag·v·|v|

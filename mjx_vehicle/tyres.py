@@ -17,6 +17,7 @@ The pure-slip functions divide by ``F_z``, like the library; only ``combined_for
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -66,10 +67,17 @@ class TyreParams:
         """The tyre data of CommonRoad vehicle 1–4 (all four share one tyre file)."""
         if vehicle not in (1, 2, 3, 4):
             raise UsageError(f"CommonRoad vehicle id must be 1, 2, 3 or 4, got {vehicle!r}")
-        from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
+        return cls(**_commonroad_tire(vehicle, tuple(f.name for f in fields(cls))))
 
-        tire = setup_vehicle_parameters(vehicle_id=vehicle).tire
-        return cls(**{f.name: float(getattr(tire, f.name)) for f in fields(cls)})
+
+@functools.cache
+def _commonroad_tire(vehicle: int, names: tuple[str, ...]) -> dict[str, float]:
+    """The tyre coefficients ``names`` of CommonRoad vehicle ``vehicle``, read once per process
+    (the library parses its YAML files at every call: a quarter of a second, at every car built)."""
+    from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
+
+    tire = setup_vehicle_parameters(vehicle_id=vehicle).tire
+    return {name: float(getattr(tire, name)) for name in names}
 
 
 def _magic(b, c, e, x):

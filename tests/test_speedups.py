@@ -122,3 +122,29 @@ def test_the_training_hold_is_checked_and_holds_the_residual():
     assert type(learned_model(P, r, "stage")) is PredictiveModel
     with pytest.raises(UsageError, match="training.hold"):
         TrainingConfig(hold="plan")
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_the_written_out_bicycle_step_is_the_generic_rk4(dtype):
+    """:func:`bicycle_rk4` (the rollouts' step of the bicycle plus a held drift) gives
+    :func:`rk4_step` of :func:`bicycle_derivative` to rounding, with and without the drift, per
+    sample or shared, the steering stop included."""
+    from mjx_vehicle.bicycle import bicycle_derivative, bicycle_rk4, clamp_steer
+    from mjx_vehicle.integrators import rk4_step
+
+    x, u = (a.to(dtype) for a in batch(300, 4))
+    x[:, 4] *= 6.0  # some beyond the steering stop
+    drifts = [None, 0.3 * batch(300, 5)[0].to(dtype), torch.tensor([0.2, -0.1, 0.05, 0.3, -0.4], dtype=dtype)]
+    tol = 1e-12 if dtype == torch.float64 else 2e-5
+    for drift in drifts:
+        extra = 0.0 if drift is None else drift
+
+        def f(s, a, _t, extra=extra):
+            return bicycle_derivative(s, a, P.wheelbase) + extra
+
+        generic = clamp_steer(rk4_step(f, x, u, 0.0, P.dt), P.delta_max)
+        fast = bicycle_rk4(x, u, P.wheelbase, P.dt, drift, P.delta_max)
+        torch.testing.assert_close(fast, generic, atol=tol * 100, rtol=tol)
+    assert (clamp_steer(x, P.delta_max) != x).any()  # the batch reaches the steering stop
+    nominal = PredictiveModel(P).to(dtype)
+    torch.testing.assert_close(nominal.step(x, u, 0.0), bicycle_rk4(x, u, P.wheelbase, P.dt, None, P.delta_max))
