@@ -13,11 +13,11 @@ the ablation that tells what the basis adds.
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import torch
 
-from controllers.models import PredictiveModel
+from controllers.models import PlanHeldModel, PredictiveModel
 from controllers.observers import ObserverConfig
 from controllers.residuals import Residual
 from mjx_vehicle.bicycle import clamp_steer
@@ -154,6 +154,13 @@ class AdaptiveModel(PredictiveModel):
         phi = self.basis(x, u, t)
         nxt = self._inner_step(x, u, t, phi)
         return clamp_steer(nxt + self.vehicle.dt * self.head(phi), self.vehicle.delta_max)
+
+    def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float) -> Iterator[torch.Tensor]:
+        """A plan-held ``inner`` (``controller.hold = "plan"``) rolls out about its plan, with the
+        head's drift expanded about the plan as its residual is; any other, step by step."""
+        if isinstance(self.inner, PlanHeldModel):
+            return self.inner.rollout(x, v, t, after=lambda a, b, c: self.head(self.basis(a, b, c)))
+        return super().rollout(x, v, t)
 
     def reset_estimate(self) -> None:
         self.head.reset()

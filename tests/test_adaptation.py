@@ -215,3 +215,37 @@ def test_the_one_pass_model_is_the_two_pass_model(shared):
             m.observe(x[k], x[k - 1], u[k - 1], 0.0)
     assert float(two.head.theta.abs().max()) > 0
     torch.testing.assert_close(one.step(x, u, 0.0), two.step(x, u, 0.0), rtol=0, atol=1e-9)
+
+
+def test_the_head_rides_on_the_plan_as_it_does_on_the_step():
+    """icode-adapt-mppi's rollout with hold = "plan": the head's drift is expanded about the plan as
+    the residual is, so where the samples are the plan the plan rollout is the step-by-step rollout
+    of :meth:`AdaptiveModel.step`; with samples spread about it, it stays close."""
+    from controllers.models import HeldResidualModel, PlanHeldModel
+
+    torch.manual_seed(2)
+    r = make_residual("icode", ICODEOptions(hidden=(16, 16), inputs="body")).double()
+    with torch.no_grad():
+        for p in r.parameters():
+            p.normal_(0.0, 0.3)
+    basis = lambda x, u, t: r.basis(x, u)  # noqa: E731
+    models = [
+        AdaptiveModel(inner(P, r), basis, r.basis_width(), ObserverConfig(), ridge=0.1).double()
+        for inner in (HeldResidualModel, PlanHeldModel)
+    ]
+    x, u = states(300, 6)
+    for k in range(1, 30):
+        for m in models:
+            m.observe(x[k], x[k - 1], u[k - 1], 0.0)
+    assert float(models[1].head.theta.abs().max()) > 0
+    x0, plan = x[:1].expand(64, -1), u[:1].expand(64, -1)
+    v = plan[None].repeat(10, 1, 1) * torch.linspace(0.5, 1.5, 10, dtype=D)[:, None, None]
+    step, shared = (torch.stack(list(m.rollout(x0, v, 1.0))) for m in models)
+    torch.testing.assert_close(shared, step, atol=1e-10, rtol=1e-10)
+    head_free = torch.stack(list(PlanHeldModel(P, r).double().rollout(x0, v, 1.0)))
+    assert (shared - head_free).abs().max() > 1e-4  # the head's drift is in it
+    spread = v + 0.05 * torch.randn(v.shape, dtype=D)
+    spread = spread - spread.mean(1, keepdim=True) + v.mean(1, keepdim=True)
+    near, exact = (torch.stack(list(m.rollout(x0, spread, 1.0))) for m in (models[1], models[0]))
+    effect = float((exact - head_free).detach().abs().max())
+    assert float((near - exact).detach().abs().max()) < 0.05 * effect + 1e-3

@@ -71,8 +71,10 @@ class AdaptOptions(LearnedOptions):
             the basis the data stop visiting return (:class:`~controllers.adaptation.RLSHead`); the
             identity basis, whose one direction is visited at every step, takes none.
         hold: as for the learned-model controllers, but ``step`` by default: the head's basis is
-            evaluated at every sample anyway, and with ``step`` the held residual comes from it in
-            the same pass.
+            evaluated at every sample, and the held residual comes from it in the same pass. With
+            ``plan`` the head's drift is expanded about the plan as the residual is (13 basis
+            evaluations per period, not K): 3× cheaper, but the head (normalised features, fitted
+            online) is far from linear over the samples' spread, and it tracked worse (docs/speed.md).
     """
 
     hold: str = "step"
