@@ -108,6 +108,7 @@ def _bench_parser(sub) -> None:
     bench.add_argument("--compile", action="store_true", help="also time the residual under torch.compile")
     bench.add_argument("--out", type=FilePath, help="also write the results as JSON to this file")
     bench.add_argument("--check", action="store_true", help="exit 1 when a speed target is missed")
+    bench.add_argument("--publish", type=FilePath, metavar="DIR", help="also write bench.json and its page into DIR")
 
 
 TOOLS = {
@@ -309,6 +310,12 @@ def cmd_bench(args) -> int:
         plant_seconds=args.plant_seconds,
         planner_steps=args.planner_steps,
     )
+    if args.publish is not None:
+        import shlex
+
+        from experiments.bench.publish import publish
+
+        publish(result, args.publish, shlex.join(["mjx-vehicle", *args.argv]))
     missed = [t["target"] for t in result["targets"] if not t["met"]]
     if args.check and missed:
         print(f"bench: {len(missed)} speed target(s) missed: {', '.join(missed)}")

@@ -167,6 +167,25 @@ def _print_targets(targets: list[dict]) -> None:
         print(f"{t['target']:42s} {t['value']:8.2f} {'≤' if t['sense'] == 'max' else '≥'} {t['bound']:8.2f} {mark}")
 
 
+def print_report(result: dict) -> None:
+    """Every table of a bench ``result`` (what ``bench`` prints, and what ``--publish`` writes)."""
+    _print_rows(result["rows"])
+    if "learned" in result:
+        from experiments.bench.learned import print_ratio_rows, print_rows
+
+        print_rows(result["learned"])
+        print_ratio_rows(result["learned_vs_nominal"])
+    if "plant" in result:
+        from experiments.bench import plant
+
+        plant.print_rows(result["plant"])
+    if "planner" in result:
+        from experiments.bench import planner
+
+        planner.print_rows(result["planner"])
+    _print_targets(result["targets"])
+
+
 def run_bench(
     presets: list[str],
     steps: int = 100,
@@ -203,22 +222,8 @@ def run_bench(
         from experiments.bench.planner import planner_rows
 
         result["planner"] = planner_rows(planner_steps)
-    _print_rows(rows)
-    if learned_steps:
-        from experiments.bench.learned import print_ratio_rows, print_rows
-
-        print_rows(result["learned"])
-        print_ratio_rows(result["learned_vs_nominal"])
-    if plant_seconds:
-        from experiments.bench import plant
-
-        plant.print_rows(result["plant"])
-    if planner_steps:
-        from experiments.bench import planner
-
-        planner.print_rows(result["planner"])
     result["targets"] = check_targets(result)
-    _print_targets(result["targets"])
+    print_report(result)
     if out is not None:
         out = FilePath(out)
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -74,7 +74,7 @@ def regenerate(folder: FilePath) -> dict[str, str]:
     return files
 
 
-def _commit() -> str:
+def git_commit() -> str:
     try:
         done = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10)
         return done.stdout.strip() or "unknown"
@@ -117,7 +117,7 @@ def publish(study: FilePath, dest: FilePath, command: str = "") -> list[str]:
     readme = [
         f"# {dest.name}: a published study",
         "",
-        f"Written by `mjx-vehicle summarize STUDY_DIR --publish {dest}` at commit {_commit()}"
+        f"Written by `mjx-vehicle summarize STUDY_DIR --publish {dest}` at commit {git_commit()}"
         + (f", from the study of `{command}`" if command else "") + ".",
         "Every table here is recomputed from `summary.json` (a test checks it);",
         "`findings.md` holds the report's first-screen findings, `map.png` its map.",
