@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import copy
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 
@@ -18,10 +17,12 @@ import torch
 
 from controllers.models import PredictiveModel, learned_model
 from controllers.observers import ObserverConfig, replay_drift
+from controllers.progress import Progress
 from controllers.residuals import Residual
-from controllers.transitions import RANDOM, TASK, Transitions
+from controllers.transitions import RANDOM, TASK, Branches, Transitions
 from controllers.validation import (
     _tensor,
+    branch_mse,
     error_report,
     fit_gate,
     horizon_errors,
@@ -37,6 +38,7 @@ from mjx_vehicle.errors import UsageError
 SPLITS = ("episode", "transition")
 NORMALISATIONS = ("source", "pooled")
 TRAINING_HOLDS = ("step", "stage")
+VALIDATIONS = ("closed-loop", "branched")
 
 __all__ = [
     "RANDOM", "TASK", "Trainer", "TrainingConfig", "Transitions", "error_report", "fit_gate",
@@ -67,6 +69,11 @@ class TrainingConfig:
         hold: the residual in the loss, validation and gate — ``step``: at (x_t, u_t), held over
             the RK4 stages as the controller's rollouts hold it (a quarter of the evaluations);
             ``stage``: at every stage (Eq. 12 read literally; for ``controller.hold = "stage"``).
+        validate: what early stopping, the choice of weights and the gate judge on the held-out
+            laps — ``closed-loop``: H-step windows rolled out with the laps' own logged controls;
+            ``branched``: the plant's open-loop branches off them, under controls that do not
+            depend on the lap's δ(t) (:func:`~controllers.validation.branch_errors`; the
+            closed-loop one where a fit is given no branches).
     """
 
     lr: float = 5e-4
@@ -82,6 +89,7 @@ class TrainingConfig:
     rollout_steps: int = 1
     weight_decay: float = 0.0
     hold: str = "step"
+    validate: str = "closed-loop"
 
     def __post_init__(self):
         if not self.lr > 0:
@@ -104,6 +112,8 @@ class TrainingConfig:
                 raise UsageError(f"training.{key} must be ≥ 1, got {getattr(self, key)}")
         if self.weight_decay < 0:
             raise UsageError(f"training.weight_decay must be ≥ 0, got {self.weight_decay}")
+        if self.validate not in VALIDATIONS:
+            raise UsageError(f"training.validate must be one of {', '.join(VALIDATIONS)}, got {self.validate!r}")
         if self.hold not in TRAINING_HOLDS:
             raise UsageError(f"training.hold must be one of {', '.join(TRAINING_HOLDS)}, got {self.hold!r}")
 
@@ -198,9 +208,16 @@ class Trainer:
             "after the validation split, and the fit needs 2 and 1"
         )
 
-    def fit(self, residual: Residual, data: Transitions, holdout: Transitions | None = None) -> dict:
+    def fit(
+        self,
+        residual: Residual,
+        data: Transitions,
+        holdout: Transitions | None = None,
+        branches: Branches | None = None,
+    ) -> dict:
         """Train ``residual`` in place from fresh normalisation and zero output. ``holdout``: the
-        held-out task laps (never trained on). Returns the loss history."""
+        held-out task laps (never trained on); ``branches``: the plant's open-loop branches off them
+        (judged on with ``validate = "branched"``). Returns the loss history."""
         torch.manual_seed(self.seed)
         cfg, horizon = self.config, self.horizon
         val_windows = window_starts(holdout, np.arange(len(holdout)), horizon) if holdout is not None else []
@@ -215,7 +232,8 @@ class Trainer:
         train_starts, val_starts = window_starts(data, train_idx, loss.k), window_starts(data, val_idx, loss.k)
         opt = torch.optim.Adam(residual.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         gen = torch.Generator().manual_seed(self.seed)
-        held = (holdout, val_windows, held_drift)
+        use = cfg.validate == "branched" and branches is not None and len(branches) > 0 and len(val_windows) > 0
+        held = (holdout, val_windows, held_drift, branches if use else None)
         validate, criterion, nominal_val = self._validation(model, nominal, held, loss, val_starts)
         history = {"train_loss": [], "val_loss": [], "epochs": 0, "criterion": criterion}
         start = time.perf_counter()
@@ -227,7 +245,7 @@ class Trainer:
             int(torch.count_nonzero(p)) == 0 for ly in residual.output_layers() for p in ly.parameters()
         )
         if cfg.gate and len(val_windows):
-            history["gate"] = fit_gate(model, holdout, val_windows, horizon, drift=held_drift)
+            history["gate"] = fit_gate(model, holdout, val_windows, horizon, drift=held_drift, branches=held[3])
         history["wall_s"] = time.perf_counter() - start
         history["val_errors"] = (
             error_report(model, nominal, data.select(val_idx), self.vehicle.dt) if len(val_idx) else {}
@@ -269,9 +287,10 @@ class Trainer:
 
     def _validation(self, model, nominal, held: tuple, loss: StepLoss, val_starts) -> tuple:
         """(validate, criterion, the bicycle's value): with windows on the held-out task laps
-        (``held``: the laps, their window starts, their replayed observer), the H-step position MSE
-        ÷ the bicycle's; else the loss over held-out D_rand episodes (nan when none are held out)."""
-        holdout, val_windows, held_drift = held
+        (``held``: the laps, their window starts, their replayed observer, the branches to judge on
+        or None), the H-step position MSE ÷ the bicycle's (on the branches, given them); else the
+        loss over held-out D_rand episodes (nan when none are held out)."""
+        holdout, val_windows, held_drift, branches = held
         if not len(val_windows):
 
             def validate() -> float:
@@ -282,6 +301,14 @@ class Trainer:
                 nominal_val = validate()  # the zero residual is the bicycle
             return validate, "normalised one-step loss on held-out D_rand episodes", nominal_val
         horizon = self.horizon
+        if branches is not None:  # the plant's branches off the laps, under controls free of their δ(t)
+            nominal_mse = max(branch_mse(nominal, holdout, branches, held_drift), 1e-12)
+
+            def validate() -> float:
+                return branch_mse(model, holdout, branches, held_drift) / nominal_mse
+
+            criterion = f"H-step position MSE on branches off held-out task laps ÷ the bicycle's (H = {horizon})"
+            return validate, criterion, 1.0
         every_other = val_windows[::2]  # neighbouring windows overlap in H − 1 steps: half of them suffice
         nominal_mse = max(position_mse_h(nominal, holdout, every_other, horizon, held_drift), 1e-12)
 
@@ -298,7 +325,7 @@ class Trainer:
         best, best_state, stale = nominal_val, copy.deepcopy(residual.state_dict()), 0
         if not math.isfinite(best):  # nothing held out: the last epoch's training loss decides
             best = math.inf
-        progress = _Progress(self.progress, cfg.epochs)
+        progress = Progress(self.progress, cfg.epochs)
         for epoch in range(cfg.epochs):
             perm = starts[torch.randperm(len(starts), generator=gen).numpy()]
             running, batches = 0.0, 0
@@ -358,32 +385,3 @@ class StepLoss:
                 state = observed_step(m, self.drift, state, self.u, self.t, s, j)
                 total = total + ((((self.x_next[s + j] - state) / sc) ** 2).sum(-1) * w).sum() / w.sum()
         return total / (self.k * len(models))
-
-
-class _Progress:
-    """The epochs' progress on stderr (with ``on``): a bar on a terminal, else a line every 25 epochs."""
-
-    def __init__(self, on: bool, epochs: int):
-        self.on, self.epochs, self.start, self.bar = on, epochs, time.perf_counter(), None
-        if on and sys.stderr.isatty():
-            from tqdm import tqdm
-
-            self.bar = tqdm(
-                total=epochs, desc="  epochs", unit="epoch", leave=False, file=sys.stderr, dynamic_ncols=True
-            )
-
-    def epoch(self, epoch: int, train: float, val: float) -> None:
-        if self.bar is not None:
-            self.bar.set_postfix_str(f"train {train:.4f} val {val:.4f}")
-            self.bar.update(1)
-        elif self.on and (epoch + 1) % 25 == 0:
-            print(
-                f"  epoch {epoch + 1:3d}/{self.epochs}  train {train:.4f}  val {val:.4f}  "
-                f"({time.perf_counter() - self.start:.0f} s)",
-                file=sys.stderr,
-                flush=True,
-            )
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()

@@ -60,3 +60,28 @@ class Transitions:
     def load(cls, file: str | FilePath) -> tuple[Transitions, dict]:
         with np.load(file, allow_pickle=False) as d:
             return cls(*(d[k] for k in cls.__dataclass_fields__)), json.loads(str(d["meta"]))
+
+
+@dataclass
+class Branches:
+    """B open-loop branches of the plant off logged laps: branch b starts at row ``row[b]`` of the
+    laps' :class:`Transitions` (its state and time) and is driven by controls ``u[b]`` that do not
+    depend on that lap's realisation, reaching the plant's states ``truth[b]``.
+
+    Attributes:
+        row: ``[B]`` start rows; u: ``[B, H, 2]`` controls; truth: ``[B, H, 5]`` the plant's states
+            after each of them.
+    """
+
+    row: np.ndarray
+    u: np.ndarray
+    truth: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.row)
+
+    @classmethod
+    def concat(cls, parts: list[Branches], offsets: list[int]) -> Branches:
+        """The branches of laps concatenated in this order, each part's rows moved by its lap's offset."""
+        rows = [p.row + o for p, o in zip(parts, offsets, strict=True)]
+        return cls(np.concatenate(rows), *(np.concatenate([getattr(p, k) for p in parts]) for k in ("u", "truth")))

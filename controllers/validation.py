@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from controllers.models import PredictiveModel
-from controllers.transitions import Transitions
+from controllers.transitions import Branches, Transitions
 from mjx_vehicle.bicycle import clamp_steer
 from mjx_vehicle.conventions import STATE_NAMES
 
@@ -113,6 +113,62 @@ def horizon_report(model: PredictiveModel, nominal: PredictiveModel, data: Trans
     }
 
 
+def branch_errors(
+    model: PredictiveModel, data: Transitions, branches: Branches, drift: Drift | None = None
+) -> torch.Tensor:
+    """``[B, H, 5]`` errors of ``model``'s H-step predictions on the plant's open-loop branches off
+    the laps ``data``: from each branch's start row, the branch's own controls (not the lap's), with
+    the replayed observer's ``drift`` held from that row as in :func:`observed_step`."""
+    s = torch.as_tensor(branches.row)
+    u, truth = _tensor(branches.u), _tensor(branches.truth)
+    state, t0, dt = _tensor(data.x)[s], _tensor(data.t)[s], model.vehicle.dt
+    d = None if drift is None else tuple(torch.as_tensor(v, dtype=state.dtype)[s] for v in drift)
+    errors = []
+    with torch.no_grad():
+        for j in range(u.shape[1]):
+            t = t0 + j * dt
+            state = model.step(state, u[:, j], t)
+            if d is not None:
+                over = d[0] + d[1] * (t + 0.5 * dt - d[2])[:, None]
+                state = clamp_steer(state + dt * over, model.vehicle.delta_max)
+            errors.append(truth[:, j] - state)
+    return torch.stack(errors, 1)
+
+
+def branch_mse(model: PredictiveModel, data: Transitions, branches: Branches, drift: Drift | None = None) -> float:
+    """Mean squared position error (m²) over every step of the branches' H-step predictions."""
+    e = branch_errors(model, data, branches, drift)
+    return float((e[..., 0] ** 2 + e[..., 1] ** 2).mean())
+
+
+def leak_report(
+    model: PredictiveModel, nominal: PredictiveModel, data: Transitions, branches: Branches | None, horizon: int
+) -> dict:
+    """The H-step position RMSE (m) of ``model`` and the bicycle two ways on the laps ``data``:
+    ``closed_loop`` with the laps' own logged controls (:func:`horizon_report`; they react to the
+    lap's δ(t), so a model can explain the realisation through them) and ``branched`` on the
+    plant's branches driven by controls that do not depend on it (:func:`branch_errors`); each
+    with ``ratio`` = learned ÷ nominal. ``leak``: per model, closed-loop − branched (``difference``)
+    and closed-loop ÷ branched (``ratio``), and ``ratio_of_ratios`` = the closed-loop learned ÷
+    nominal over the branched one (< 1: the laps' own controls flatter the model). ``{}`` without
+    branches or windows."""
+    closed = horizon_report(model, nominal, data, horizon)
+    if not closed or branches is None or not len(branches):
+        return {}
+    models = (("learned", model), ("nominal", nominal))
+    branched = {name: math.sqrt(branch_mse(m, data, branches)) for name, m in models}
+    branched |= {"steps": int(branches.u.shape[1]), "windows": len(branches), "starts": len(np.unique(branches.row))}
+    out = {"closed_loop": closed, "branched": branched}
+    for part in (closed, branched):
+        part["ratio"] = part["learned"] / max(part["nominal"], 1e-300)
+    out["leak"] = {
+        name: {"difference": closed[name] - branched[name], "ratio": closed[name] / max(branched[name], 1e-300)}
+        for name in ("learned", "nominal")
+    }
+    out["leak"]["ratio_of_ratios"] = closed["ratio"] / max(branched["ratio"], 1e-300)
+    return out
+
+
 def fit_gate(
     model: PredictiveModel,
     data: Transitions,
@@ -120,14 +176,22 @@ def fit_gate(
     horizon: int,
     sweeps: int = 2,
     drift: Drift | None = None,
+    branches: Branches | None = None,
 ) -> list:
     """β ∈ GATE_GRID per state component, by coordinate descent from β = 1 on the H-step position
-    MSE over the windows ``starts`` of ``data`` (β = 0 in every component is the bicycle, so the
-    result is never worse than it there; with ``drift``, the bicycle plus the replayed observer).
+    MSE over the windows ``starts`` of ``data`` — or, given ``branches``, over the plant's branches
+    off ``data`` (:func:`branch_mse`) — (β = 0 in every component is the bicycle, so the result is
+    never worse than it there; with ``drift``, the bicycle plus the replayed observer).
     Sets ``model.residual.gate``; returns β as a list."""
+
+    def score() -> float:
+        if branches is not None:
+            return branch_mse(model, data, branches, drift)
+        return position_mse_h(model, data, starts, horizon, drift)
+
     gate = model.residual.gate
     gate.fill_(1.0)
-    best = position_mse_h(model, data, starts, horizon, drift)
+    best = score()
     for _ in range(sweeps):
         for c in range(len(gate)):
             keep = float(gate[c])
@@ -135,7 +199,7 @@ def fit_gate(
                 if beta == keep:
                     continue
                 gate[c] = beta
-                mse = position_mse_h(model, data, starts, horizon, drift)
+                mse = score()
                 if mse < best - 1e-9 * best:
                     best, keep = mse, beta
             gate[c] = keep

@@ -20,8 +20,9 @@ import numpy as np
 from controllers.families.learned import learned_name, observed_name
 from controllers.registry import NOMINAL
 from controllers.residuals import Residual
-from controllers.transitions import HELD_OUT, RANDOM, TASK, TRAINING_SEEDS, Transitions
+from controllers.transitions import HELD_OUT, RANDOM, TASK, TRAINING_SEEDS, Branches, Transitions
 from experiments.configuration.config import Config
+from experiments.learning.branching import Brancher
 from experiments.learning.collection import Excitation, protocol_of
 from experiments.runner import World, build_controller, build_path, build_world
 from mjx_vehicle.conventions import POSITION, SPEED, STEER, YAW, VehicleParams, X, Y
@@ -29,6 +30,18 @@ from mjx_vehicle.episode import EpisodeLog, run_episode
 
 OBSERVER = "dob-mppi"  # the baseline of the laps under collection.under_observer
 RAND, LAP, HELD, ACCEPT = 0, 100, 500, 700  # offsets: D_rand episodes, D_task laps, held-out laps, acceptance laps
+OTHER = 600  # offset of the other realisations the held-out laps' branches also run under
+
+
+@dataclasses.dataclass
+class HeldOutLap:
+    """A held-out lap: its log, its transitions and the plant's open-loop branches off it under
+    its own realisation and under another (each None without)."""
+
+    log: EpisodeLog
+    transitions: Transitions
+    branches: Branches | None
+    other_branches: Branches | None = None
 
 
 class Perturbed:
@@ -232,13 +245,13 @@ def lap_controllers(cfg: Config) -> tuple[str, str]:
 
 
 def run_lap(
-    cfg: Config, residual: Residual | None, seed: int, episode: int, noise: float | None = None
+    cfg: Config, residual: Residual | None, seed: int, episode: int, noise: float | None = None, wrap=None
 ) -> tuple[EpisodeLog, Transitions]:
     """One task lap of ``cfg.duration`` seconds at ``seed`` in :func:`world_for` its seed, driven by
     the learned-model controller of ``residual`` (its current weights), or by its baseline when
     ``residual`` is None, its controls perturbed (:class:`Perturbed`) by ``noise`` × MPPI's Σ
     (default ``collection.lap_noise``; 0: not perturbed). Returns the log and its transitions
-    (source TASK, id ``episode``)."""
+    (source TASK, id ``episode``). ``wrap(controller, plant)``: what drives the lap instead."""
     world = world_for(cfg, seed)
     learned, baseline = lap_controllers(cfg)
     name = baseline if residual is None else learned
@@ -247,6 +260,8 @@ def run_lap(
     if noise > 0:
         cov = noise * np.asarray(cfg.mppi.noise_cov, dtype=float)
         controller = Perturbed(controller, cfg.vehicle, cov, cfg.collection.excitation.hold, seed)
+    if wrap is not None:
+        controller = wrap(controller, world.plant)
     meta = {"plant": cfg.plant.name, "controller": name}
     log = run_episode(world.plant, controller, world.path, cfg.duration, seed, cfg.episode, meta, world.start)
     return log, Transitions.from_trajectory(log.state, log.control, log.t, TASK, episode)
@@ -258,19 +273,40 @@ def collect_task(cfg: Config, residual: Residual, round_: int) -> tuple[EpisodeL
     return run_lap(cfg, residual, training_seed(cfg.seed, LAP + round_), 10_000 + round_)
 
 
-def collect_held_out(cfg: Config, residual: Residual | None, round_: int) -> list[tuple[EpisodeLog, Transitions]]:
+def collect_held_out(cfg: Config, residual: Residual | None, round_: int, horizon: int) -> list[HeldOutLap]:
     """The held-out laps of one round (``collection.val_laps`` of them; nominal MPPI in round 0):
     seeds ``training_seed(seed, 500 + 10 × round + j)``, episode ids ``HELD_OUT + 10 × round + j``.
-    Under the transfer protocol their phases are ones no training lap ran under."""
-    return [
-        run_lap(
-            cfg,
-            residual if round_ > 0 else None,
-            training_seed(cfg.seed, HELD + 10 * round_ + j),
-            HELD_OUT + 10 * round_ + j,
-        )
-        for j in range(cfg.collection.val_laps)
-    ]
+    Under the transfer protocol their phases are ones no training lap ran under. Each lap's log,
+    transitions and ``collection.val_branches`` starts of ``horizon``-step open-loop branches
+    (:class:`~experiments.learning.branching.Brancher`; None when 0) — under the transfer protocol
+    on a plant without a simulator (the kinematic one) also under another phase of δ(t), drawn
+    from seed ``training_seed(seed, 600 + 10 × round + j)``."""
+    col, steps = cfg.collection, round(cfg.duration / cfg.vehicle.dt)
+    stride = max(1, (steps - horizon) // col.val_branches + 1) if col.val_branches else 0
+    laps = []
+    for j in range(col.val_laps):
+        seed = training_seed(cfg.seed, HELD + 10 * round_ + j)
+        made: list[Brancher] = []
+        other = _other_realisation(cfg, training_seed(cfg.seed, OTHER + 10 * round_ + j))
+
+        def wrap(controller, plant, seed=seed, made=made, other=other):
+            other = None if plant.offers("simulator") else other
+            made.append(
+                Brancher(controller, plant, cfg.vehicle, horizon, stride, steps, cfg.mppi.noise_cov, seed, other)
+            )
+            return made[-1]
+
+        log, part = run_lap(cfg, residual if round_ > 0 else None, seed, HELD_OUT + 10 * round_ + j,
+                            wrap=wrap if stride else None)  # fmt: skip
+        laps.append(HeldOutLap(log, part, *(made[0].branches(len(part)) if made else (None, None))))
+    return laps
+
+
+def _other_realisation(cfg: Config, seed: int):
+    """Another phase of δ(t) (seed ``seed``) under a protocol that draws conditions, else None."""
+    if not (protocol_of(cfg.collection.protocol).draws_conditions and cfg.disturbance.enabled):
+        return None
+    return dataclasses.replace(cfg.disturbance, random_phase=True).realize(seed)
 
 
 def closed_loop_laps(cfg: Config, residual: Residual | None, offset: int, n: int, first_episode: int) -> list[dict]:

@@ -115,6 +115,11 @@ class CollectionConfig:
             control that does not depend on δ(t), so that the controller's reaction to δ(t) is not
             learned as an effect of the control and the held-out laps expose a model that did
             (0: unperturbed closed-loop laps, the paper's D_task).
+        val_branches: open-loop branches of the plant started along each held-out lap (each
+            with 4 noise draws; :mod:`~experiments.learning.branching`), driven by controls that do
+            not depend on the lap's δ(t): the leak-free H-step error ``training.json`` reports
+            beside the closed-loop one, and what validation uses with ``training.validate =
+            "branched"``. 0: none.
         accept_laps: after training, the closed-loop acceptance test on that many more laps (the
             learned controller against nominal MPPI; β halved while it tracks worse, at last 0; 0:
             no test).
@@ -135,6 +140,7 @@ class CollectionConfig:
     val_laps: int = 1
     lap_noise: float = 1.0
     accept_laps: int = 2
+    val_branches: int = 16
     rand_episodes: int = 20
     rand_duration: float = 10.0
     excitation: Excitation = field(default_factory=Excitation)
@@ -146,8 +152,8 @@ class CollectionConfig:
             raise UsageError(f"collection.rounds must be ≥ 0, got {self.rounds}")
         if not (self.lap_noise >= 0 and math.isfinite(self.lap_noise)):
             raise UsageError(f"collection.lap_noise must be ≥ 0, got {self.lap_noise}")
-        if self.val_laps < 0 or self.accept_laps < 0:
-            raise UsageError("collection.val_laps and .accept_laps must be ≥ 0")
+        if self.val_laps < 0 or self.accept_laps < 0 or self.val_branches < 0:
+            raise UsageError("collection.val_laps, .accept_laps and .val_branches must be ≥ 0")
         if self.rand_episodes < 1:
             raise UsageError(f"collection.rand_episodes must be ≥ 1, got {self.rand_episodes}")
         if not self.rand_duration > 0:

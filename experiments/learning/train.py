@@ -19,6 +19,8 @@ from controllers.registry import NOMINAL
 from controllers.residuals import Ensemble, make_residual
 from controllers.residuals.base import resolve_inputs
 from controllers.trainer import RANDOM, TASK, Trainer, Transitions, error_report, horizon_report
+from controllers.transitions import Branches
+from controllers.validation import leak_report
 from experiments.configuration.config import Config, dumps
 from experiments.learning.collect import (
     accept,
@@ -42,10 +44,19 @@ EPISODE_KEYS = ("rmse_x", "rmse_y", "rmse_yaw", "cross_track_rmse", "fallback_fr
 
 
 def split_report(
-    residual, cfg: Config, data: Transitions, val_idx: np.ndarray, holdout: Transitions, horizon: int
+    residual,
+    cfg: Config,
+    data: Transitions,
+    val_idx: np.ndarray,
+    holdout: Transitions,
+    horizon: int,
+    branches=(None, None),
 ) -> dict:
     """Held-out errors, learned vs nominal: one-step per component and the H-step position RMSE
-    (``position_rmse_h``), on D_rand's held-out episodes and on the held-out task laps."""
+    (``position_rmse_h``), on D_rand's held-out episodes and on the held-out task laps; on these
+    also the leak-free one on the plant's ``branches`` off them (``position_rmse_h_branched``:
+    under their own realisation; ``…_other``: under another) and the two's ``control_leak``
+    (``…_other``; :func:`~controllers.validation.leak_report`)."""
     model, nominal = learned_model(cfg.vehicle, residual, cfg.training.hold), PredictiveModel(cfg.vehicle)
     held = np.zeros(len(data), dtype=bool)
     held[val_idx] = True
@@ -57,6 +68,15 @@ def split_report(
                 **error_report(model, nominal, part, cfg.vehicle.dt),
                 "position_rmse_h": horizon_report(model, nominal, part, horizon),
             }
+            own, other = branches if name == "D_task" else (None, None)
+            for suffix, leak in (("", leak_report(model, nominal, part, own, horizon)),
+                                 ("_other", leak_report(model, nominal, part, other, horizon))):  # fmt: skip
+                if leak:
+                    out[name] |= {
+                        "position_rmse_h": leak["closed_loop"],
+                        f"position_rmse_h_branched{suffix}": leak["branched"],
+                        f"control_leak{suffix}": leak["leak"],
+                    }
             if isinstance(residual, Ensemble):
                 out[name]["ensemble"] = disagreement(residual, part)
     return out
@@ -99,7 +119,7 @@ def train(cfg: Config, progress: bool = True):
     data = collect_rand(cfg, world)
     check_enough(cfg, trainer, data)  # its episodes may have ended early
     residual = make_residual(kind, options)
-    rounds, held_parts, data = aggregate(cfg, residual, trainer, data, path, say)
+    rounds, held_parts, branches, data = aggregate(cfg, residual, trainer, data, path, say)
     holdout = Transitions.concat(held_parts) if held_parts else data.select(np.zeros(len(data), bool))
     acceptance = {}
     if col.accept_laps > 0:
@@ -117,7 +137,7 @@ def train(cfg: Config, progress: bool = True):
         "gate": [float(b) for b in residual.gate],
         "rounds": rounds,
         "acceptance": acceptance,
-        "held_out": split_report(residual, cfg, data, trainer.last_val_idx, holdout, horizon),
+        "held_out": split_report(residual, cfg, data, trainer.last_val_idx, holdout, horizon, branches),
         "wall_s": time.perf_counter() - start,
     }
     if held_parts:
@@ -158,11 +178,12 @@ def collect_rand(cfg: Config, world) -> Transitions:
     )  # fmt: skip
 
 
-def aggregate(cfg: Config, residual, trainer: Trainer, data: Transitions, path, say) -> tuple[list, list, Transitions]:
+def aggregate(cfg: Config, residual, trainer: Trainer, data: Transitions, path, say) -> tuple:
     """The fit on D_rand and ``collection.rounds`` rounds of (the current model on the task, add
     D_task, refit), each round also adding its held-out laps. Returns each round's entry of the
-    report, the held-out laps' transitions and the training data."""
-    rounds, held_parts = [], []
+    report, the held-out laps' transitions, the plant's branches off them (None without) and the
+    training data."""
+    rounds, held_parts, branch_parts, branches = [], [], [], (None, None)
     for r in range(cfg.collection.rounds + 1):
         entry: dict = {"round": r}
         if r > 0:
@@ -174,15 +195,18 @@ def aggregate(cfg: Config, residual, trainer: Trainer, data: Transitions, path, 
                 f"round {r}: {lap_controllers(cfg)[0]} on the task: x {m['rmse_x']:.3f} y {m['rmse_y']:.3f} m, "
                 f"fallback {m['fallback_fraction']:.0%}{' FAILED' if m['failed'] else ''}; D = {len(data)} transitions"
             )
-        held = collect_held_out(cfg, residual, r)
-        held_parts += [t for _, t in held]
-        entry["held_out_laps"] = [{k: episode_metrics(lg, path)[k] for k in EPISODE_KEYS} for lg, _ in held]
+        held = collect_held_out(cfg, residual, r, trainer.horizon)
+        for lap in held:  # a lap's branch rows count from its first row in the concatenated laps
+            branch_parts.append((lap.branches, lap.other_branches, sum(map(len, held_parts))))
+            held_parts.append(lap.transitions)
+        entry["held_out_laps"] = [{k: episode_metrics(lap.log, path)[k] for k in EPISODE_KEYS} for lap in held]
         holdout = Transitions.concat(held_parts) if held_parts else None
+        branches = tuple(_joined(branch_parts, k) for k in (0, 1))
         say(
             f"fit {r}: {cfg.residual.kind} on {len(data)} transitions"
             + (f", {len(holdout)} held out on task laps" if holdout else "")
         )
-        history = trainer.fit(residual, data, holdout)
+        history = trainer.fit(residual, data, holdout, branches[0])
         entry |= {
             "transitions": len(data),
             "task_transitions": int((data.source == TASK).sum()),
@@ -191,7 +215,15 @@ def aggregate(cfg: Config, residual, trainer: Trainer, data: Transitions, path, 
         if "gate" in history:
             entry["gate"] = history["gate"]
         rounds.append(entry)
-    return rounds, held_parts, data
+    return rounds, held_parts, branches, data
+
+
+def _joined(parts: list[tuple], k: int) -> Branches | None:
+    """The branches ``k`` (0: under each lap's own realisation, 1: under another) of the laps
+    ``parts`` (own, other, the lap's first row), joined; None when some lap has none."""
+    if not parts or any(p[k] is None for p in parts):
+        return None
+    return Branches.concat([p[k] for p in parts], [p[2] for p in parts])
 
 
 def plot_curves(report: dict, file: FilePath) -> None:
