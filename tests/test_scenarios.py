@@ -107,3 +107,21 @@ def test_list_shows_each_plants_scenarios_and_a_users_file_under_its_plant(cli, 
 def test_a_study_names_scenarios_not_files():
     with pytest.raises(UsageError, match="not files"):
         StudyConfig(scenarios=("car", "mine.toml"))
+
+
+def test_every_controllers_bicycle_is_given_the_cars_steering_rate():
+    """The car's power steering turns at most plant.steer_rate: [vehicle], which every controller's
+    bicycle and the trainer read, is tightened to it; a config that asks for less keeps its own."""
+    from experiments.configuration.config import load_config
+    from experiments.runner import build_controller, build_world
+
+    car = load_config("quick", [], [], flags={"scenario": "car"}, plant="mujoco-car")
+    assert car.plant.options.steer_rate == 1.2 and car.vehicle.steer_rate_max == 1.2
+    slower = load_config("quick", [], ["plant.steer_rate=0.8"], flags={"scenario": "car"}, plant="mujoco-car")
+    assert slower.vehicle.steer_rate_max == 0.8
+    own = load_config("quick", [], ["vehicle.steer_rate_max=1.0"], flags={"scenario": "car"}, plant="mujoco-car")
+    assert own.vehicle.steer_rate_max == 1.0
+    unlimited = load_config("quick", [], ["plant.steer_rate=0"], flags={"scenario": "car"}, plant="mujoco-car")
+    assert unlimited.vehicle.steer_rate_max == 2.0
+    controller = build_controller("dob-mppi", car, build_world(car))
+    assert float(controller.mppi.u_max[1]) == pytest.approx(1.2)

@@ -266,10 +266,22 @@ def load_config(
         mine = user.get("plant", {}) if isinstance(user.get("plant"), dict) else {}
         user = {**user, "plant": {**{k: v for k, v in mine.items() if k in keys}, "name": plant}}
     name, overlay = plant_scenario(_merge(base, user))
-    cfg = _build(Config, _merge(_merge(_merge(base, overlay), user), {"scenario": name}))
+    cfg = with_known_limits(_build(Config, _merge(_merge(_merge(base, overlay), user), {"scenario": name})))
     check_device(cfg.mppi.device)
     check_threads(cfg.threads)
     return cfg
+
+
+def with_known_limits(cfg: Config) -> Config:
+    """``cfg`` with ``[vehicle]`` tightened to the plant's own bounds (its options' ``limits()``,
+    e.g. the MuJoCo car's power-steering rate): ``[vehicle]`` is what every controller's bicycle,
+    the trainer and the plant's command clip read, so each controller is given the same known
+    facts of the plant (a config that asks for less keeps its own)."""
+    limits = getattr(cfg.plant.options, "limits", None)
+    if limits is None:
+        return cfg
+    tighter = {key: min(getattr(cfg.vehicle, key), value) for key, value in limits().items()}
+    return dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle, **tighter)) if tighter else cfg
 
 
 def plant_scenario(data: dict) -> tuple[str, dict]:

@@ -138,6 +138,11 @@ class MujocoCarOptions:
             return dataclasses.replace(self, terrain_seed=seed)
         return self
 
+    def limits(self) -> dict[str, float]:
+        """The bounds of the car's own spec that every controller's bicycle is given (``[vehicle]``
+        keys): the power steering's rate, where it has one."""
+        return {"steer_rate_max": self.steer_rate} if self.steer_rate > 0 else {}
+
     def condition(self) -> dict:
         """The random elements these (realised) options fix: the hills' realisation seed ("fixed": −1)."""
         if self.terrain != "hills":
