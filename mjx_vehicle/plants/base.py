@@ -36,6 +36,9 @@ class Plant(abc.ABC):
     Optional surface, with defaults here:
         renderable: ``(MjModel, MjData)`` for plants that can be drawn, else None.
         record(): per-step arrays the episode log keeps (e.g. ``qpos`` for videos).
+        place(state, time): ``reset`` at time ``time`` instead of 0 (a plant whose δ(t) has moved on),
+            for an experiment that starts a plant of one realisation from another's state; or
+            NotImplementedError (the default).
         simulator(nsim, nthread, timestep): copies of the plant that a controller can roll out from
             the plant's current state (``mujoco-mppi``), optionally at a coarser physics step, or None.
         bicycle: True when the plant *is* the kinematic bicycle moved by δ(t) added to ẋ, so that the
@@ -58,6 +61,12 @@ class Plant(abc.ABC):
         [H, K, 2]) -> states [H, K, 5]``, stepped at ``timestep`` (s; 0: the plant's own step); None
         when the plant cannot be copied (the default)."""
         return None
+
+    def place(self, state: np.ndarray, time: float) -> np.ndarray:
+        """Put the plant at ``state [5]`` at time ``time`` (s), whatever it did before, and return the
+        state it reached: :meth:`reset` at ``time`` (what the plant holds beyond the five states, its
+        choice for them as ``reset``'s). Not every plant can (the default raises NotImplementedError)."""
+        raise NotImplementedError(f"plant {type(self).__name__} cannot be placed at a state and time")
 
     def facts(self) -> PlantFacts:
         """What a controller may know of this plant: by default only whether it is the bicycle
@@ -82,13 +91,15 @@ class Plant(abc.ABC):
     @classmethod
     def offers(cls, requirement: str) -> bool:
         """Whether this plant class offers what a controller ``requires`` (``bicycle``, ``simulator``)
-        or a scene to draw (``render``)."""
+        or a scene to draw (``render``), or to be placed at a state and time (``place``)."""
         if requirement == "bicycle":
             return cls.bicycle
         if requirement == "render":
             return cls.renderable is not Plant.renderable
         if requirement == "simulator":
             return cls.simulator is not Plant.simulator
+        if requirement == "place":
+            return cls.place is not Plant.place
         raise ValueError(f"unknown plant requirement {requirement!r}")
 
 

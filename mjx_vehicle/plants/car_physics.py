@@ -191,9 +191,9 @@ class CarPhysics(TyreContact):
         self.batch.forward(stage=STAGE_VEL)
         self._update_ground()
 
-    def reset(self, state: np.ndarray) -> None:
+    def reset(self, state: np.ndarray, time: float = 0.0) -> None:
         """Place every copy at ``state`` (rear axle at (x, y), yaw θ, speed v relative to the road,
-        steering δ), rolling without slip relative to the road, at time 0, at rest on its wheels
+        steering δ), rolling without slip relative to the road, at ``time`` (s), at rest on its wheels
         (:func:`~mjx_vehicle.plants.car_contact.settle`; on a terrain the tyres' own springs,
         compressed by the car's weight)."""
         m, g, w = self.model, self.geometry, self.geometry.wheels
@@ -220,7 +220,7 @@ class CarPhysics(TyreContact):
             qpos[:] = rest.qpos
         self.batch.forward(stage=mujoco.mjtStage.mjSTAGE_POS)
         self._update_ground()
-        drift = self._drift_now(0.0) if self.road else np.zeros(3)  # the road's motion; gusts start at rest
+        drift = self._drift_now(time) if self.road else np.zeros(3)  # the road's motion; gusts start at rest
         yaw_rate = v * math.tan(delta) / g.wheelbase
         rear = self.bound("site_xpos")[:, g.rear_axle]  # [n, 3]
         omega = yaw_rate + drift[2]  # the road turns the car with it
@@ -238,13 +238,13 @@ class CarPhysics(TyreContact):
         self.speed_cmd[:], self.steer_cmd[:], self.steer_act[:] = v, delta, delta
         self.yaw[:] = yaw
         self.deflection[:] = 0.0
-        self._live["time"][:] = 0.0
-        self.time = 0.0
+        self._live["time"][:] = time
+        self.time = float(time)
         self._apply_setpoints(traction=False)
         self.batch.forward()  # everything, sensors included: the loads at t = 0
         self.load[:] = self.bound("sensordata")[:, w.loads] if len(w.loads) else 0.0
         if self.radial:
-            self.load[:] = self._radial_load(self.slip_kinematics(0.0))
+            self.load[:] = self._radial_load(self.slip_kinematics(time))
         self.yaw_inertia = self._composite_yaw_inertia()
         self.batch.forward(stage=STAGE_VEL)
 

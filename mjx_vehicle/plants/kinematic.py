@@ -83,6 +83,12 @@ class KinematicPlant(Plant):
         self._time = 0.0
         return self._state.copy()
 
+    def place(self, state: np.ndarray, time: float) -> np.ndarray:
+        """At ``state`` at time ``time`` (s): the whole state of this plant, so exactly where it would be."""
+        self.reset(0, state)
+        self._time = float(time)
+        return self._state.copy()
+
     def step(self, u: np.ndarray) -> np.ndarray:
         u = np.clip(np.asarray(u, dtype=float), self.params.u_min, self.params.u_max)
         x = rk4_step(self.derivative, self._state, u, self._time, self.params.dt)

@@ -274,6 +274,13 @@ class MujocoCarPlant(Plant):
         self.physics.reset(np.asarray(state, dtype=float))
         return self.physics.observe()[0]
 
+    def place(self, state: np.ndarray, time: float) -> np.ndarray:
+        """:meth:`reset` at time ``time`` (s): the car at ``state`` rolling without slip on its own
+        ground (its terrain) and road (δ(t) at ``time``), at rest on its wheels — its yaw rate the
+        kinematic one, its tyres undeflected: the car's hidden state as a reset makes it."""
+        self.physics.reset(np.asarray(state, dtype=float), time)
+        return self.physics.observe()[0]
+
     def step(self, u: np.ndarray) -> np.ndarray:
         self.physics.step(np.asarray(u, dtype=float)[None])
         return self.physics.observe()[0]
