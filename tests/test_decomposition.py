@@ -57,8 +57,29 @@ def test_a_branch_is_the_plant_itself_driven_by_the_branch_s_controls(plant):
     for _ in range(5):
         car.step(np.array([0.5, 0.2]))
     controls = np.random.default_rng(0).uniform(-1.0, 1.0, size=(8, 2))
-    brancher = _Brancher(None, car, 8, 1, lambda i: controls)
+    brancher = _Brancher(None, car, 8, 1, lambda i: controls, own=True)
     branch = brancher._drive(controls)
     assert (brancher.sim is None) == (plant == "kinematic")
     itself = np.array([car.step(u) for u in controls])
     np.testing.assert_allclose(branch, itself, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("plant", ["kinematic", "mujoco-car"])
+def test_a_plant_placed_at_a_state_and_time_starts_there_and_the_kinematic_one_goes_on_exactly(plant):
+    """What a branch world is driven from: :meth:`Plant.place` at another plant's state and time. The
+    kinematic plant's state is all of it, so the placed one continues exactly as the plant does; the
+    car starts at that state (its hidden state its own) and time."""
+    from experiments.runner import build_world
+
+    cfg = load_config("quick", plant=plant)
+    world = build_world(cfg)
+    car, other = world.plant, build_world(cfg).plant
+    car.reset(0, world.path.initial_state(cfg.vehicle.wheelbase))
+    for _ in range(7):
+        state = car.step(np.array([0.5, 0.2]))
+    start = other.place(state, car.time)
+    assert other.time == car.time and car.offers("place")
+    np.testing.assert_allclose(start, state, rtol=0, atol=1e-12 if plant == "kinematic" else 2e-2)
+    if plant == "kinematic":
+        u = np.array([-0.3, 0.4])
+        np.testing.assert_allclose([other.step(u) for _ in range(5)], [car.step(u) for _ in range(5)], atol=1e-12)
