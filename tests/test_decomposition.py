@@ -14,18 +14,47 @@ from experiments.analysis.decomposition import decompose
 from experiments.configuration.config import load_config
 from mjx_vehicle.conventions import VehicleParams
 
+PATHS = ("sine", "ellipse", "figure8")
 
-def _sine(*overrides: str):
-    cfg = load_config("quick", overrides=list(overrides), plant="kinematic")
-    return dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, name="sine"))
+
+def _at(path: str, scenario: str):
+    """The kinematic plant's ``scenario`` on ``path`` at the quick preset (the study's own setting)."""
+    cfg = load_config("quick", flags={"scenario": scenario}, plant="kinematic")
+    return dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, name=path, file=""))
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_at_the_study_s_own_setting_the_state_share_is_near_zero_for_the_clock_and_near_one_for_a_steering_gain(path):
+    """At the study's own laps (``study.decomposition``: 3 fit, 1 test) and horizon: δ(t) at random
+    phases and nothing else (``paper``) leaves a state-only regressor (almost) nothing, a steering gain
+    of 0.6 without δ(t) (``steer``) almost all — the branches' start states carry no δ(t) of theirs."""
+    fit, test = load_config("quick").study.decomposition
+    clock_cfg = _at(path, "paper")
+    clock = decompose(clock_cfg, clock_cfg.mppi.horizon, fit, test)
+    assert clock["clock_share"] > 0.999 and clock["state_share"] <= 0.1, clock
+    assert clock["replicas"] == 3 and len(clock["state_share_per_replica"]) == 3 and clock["state_share_std"] >= 0
+    own_cfg = _at(path, "steer")
+    own = decompose(own_cfg, own_cfg.mppi.horizon, fit, test)
+    assert own["clock_share"] == 0.0 and own["state_share"] >= 0.8, own
 
 
 @pytest.mark.slow
-def test_the_state_share_is_near_zero_for_the_clock_and_near_one_for_the_plant_s_own_steering_gain():
-    clock = decompose(_sine(), 20)  # δ(t) at random phases, nothing else
-    assert clock["clock_share"] > 0.999 and abs(clock["state_share"]) <= 0.1, clock
-    own = decompose(_sine("plant.steer_gain=0.6", "disturbance.enabled=false"), 20)
-    assert own["clock_share"] == 0.0 and own["state_share"] >= 0.8, own
+@pytest.mark.parametrize("scenario", ["paper", "steer"])
+def test_mismatch_at_its_defaults_holds_the_known_answers_on_every_path(cli, tmp_path, scenario):
+    """``mjx-vehicle mismatch`` at its defaults (6 fit laps, 2 test laps, every path, H = mppi.horizon)."""
+    import json
+
+    code, _, err = cli("mismatch", "--plant", "kinematic", "--scenario", scenario, "--out", tmp_path / "mm")
+    assert code == 0, err
+    decomposition = json.loads((tmp_path / "mm" / "mismatch.json").read_text())["decomposition"]
+    assert set(PATHS) <= set(decomposition)
+    for path in PATHS:
+        d = decomposition[path]
+        assert (d["fit_laps"], d["test_laps"]) == (6, 2)
+        if scenario == "paper":
+            assert d["clock_share"] > 0.999 and d["state_share"] <= 0.1, (path, d)
+        else:
+            assert d["clock_share"] == 0.0 and d["state_share"] >= 0.8, (path, d)
 
 
 def test_the_regressor_sees_the_pose_only_where_the_plant_depends_on_it_and_rolls_out_batched_windows():

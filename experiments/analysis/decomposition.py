@@ -4,39 +4,49 @@ The nominal bicycle's H-step position error on a plant is split into what knowin
 (``clock_share``), what a strong regressor of the one-step residual on (state, control) removes
 (``state_share``: the ceiling of a learned state-only residual such as ICODE's), and the rest.
 
-The regressor is fitted on some laps and judged on others, and never with controls that depend on
-the realisation it is judged under: a closed-loop control reacts to δ(t), so a regressor fitted on
-it "explains" part of a mismatch that is the clock alone, and rolled out with the same laps'
-controls it is rewarded for it (docs/scenario.md measures that leak). So:
+The regressor is fitted on some laps and judged on others, and never with controls, nor start
+states, that depend on the realisation it is judged under. A closed-loop control reacts to δ(t), so a
+regressor fitted on it "explains" part of a mismatch that is the clock alone, and rolled out with the
+same laps' controls it is rewarded for it (docs/scenario.md measures that leak). The same holds of a
+closed-loop lap's *states*: the controller reacted to the lap's δ(t), so a state (its steering, its
+speed) carries the δ(t) that acts on it next. The clock-only kinematic plant got state shares 0.13 /
+0.17 / −0.13 on sine / ellipse / figure8 at 3 fit laps and 1 test lap when branches were driven in
+the test lap's own realisation and the regressor fitted on the fit laps' own transitions (the truth:
+0). So every transition the regressor sees or is judged on is driven by a world other than the one
+its start state was reached in — its plant placed at that state and time (:meth:`Plant.place`):
 
 - **fit laps**: ``fit_laps`` laps of nominal MPPI whose controls are perturbed by Σ-noise
   (``collection.lap_noise`` × MPPI's Σ, each draw held for ``collection.excitation.hold`` periods),
-  each at its own random phase of δ(t) drawn from a training seed (≥ 10⁶, never an evaluation's);
+  each at its own random phase of δ(t) drawn from a training seed (≥ 10⁶, never an evaluation's).
+  From every ``stride``-th state a branch is driven for H steps by the lap's own next controls, the
+  n-th in fit world n mod :data:`POOL` (20 seeds no lap has): the regressor is fitted on those
+  branches' transitions and on D_rand (open-loop excitation, which reacts to nothing). Cheap (H
+  plant steps a branch, no MPPI), and 20 phases instead of the laps' 3: a regressor fitted on a
+  few phases learns their mean δ(t) along the path (the laps follow the same path on the same clock,
+  so the state says where in time the lap is) and is wrong by it under any other — a state share
+  near −1/(phases) where the truth is 0.
 - **test laps**: ``test_laps`` laps of nominal MPPI at other phases. Every ``stride``-th state
   of them is a branch's start, driven open loop for H steps by a fit lap's controls at the same time
-  step (chosen under another realisation) plus fresh Σ-noise drawn per step (as MPPI's samples are).
-- **branch worlds**: each branch is driven in ``branch_worlds`` other worlds (training seeds no lap
-  saw), the plant of each placed at the start's state and time (:meth:`Plant.place`). Not in the
-  test lap's own: its closed-loop controller reacted to its δ(t), so a start state (its steering, its
-  speed) carries the δ(t) that then acts on the branch, and a regressor fitted on laps that carry
-  their own δ(t) the same way "explains" a mismatch that is the clock alone (the clock-only plant got
-  state shares 0.13 / 0.11 / −0.12 on sine / ellipse / figure8 so, at 3 fit laps and 1 test lap). A
-  branch world's δ(t) is independent of the start, and so are its controls. Re-simulating a branch
-  is cheap (H steps), hence several worlds: their shares' spread is reported beside the pooled ones
-  (``*_per_world``, ``*_std``). The bicycle, the bicycle plus the branch world's δ(t), and the
-  bicycle plus the regressor are rolled out from the state the placed plant reached under the same
-  controls; the error is the position error at step H. A plant that cannot be placed (or
-  ``branch_worlds = 0``) is branched in the test lap's own realisation instead (a copy of it now:
-  :meth:`Plant.simulator`, else a deep copy), leak and all (``branch_worlds`` 0 in the answer).
+  step (chosen under another realisation) plus fresh Σ-noise drawn per step (as MPPI's samples are),
+  ``replicas`` times, the r-th time in test world (n·replicas + r) mod :data:`POOL` (20 more seeds).
+  The bicycle, the bicycle plus the test world's δ(t), and the bicycle plus the regressor are rolled
+  out from the state the placed plant reached under the same controls; the error is the position
+  error at step H. The shares pool every replica's branches; each replica's own and their spread
+  are reported beside them (``*_per_replica``, ``*_std``: how much the answer owes to the phases it
+  was judged under).
+
+A plant that cannot be placed (or ``replicas = 0``) is fitted on the fit laps' own transitions
+and branched in the test lap's own realisation (a copy of it now: :meth:`Plant.simulator`, else a
+deep copy), leak and all (``replicas`` 0 in the answer).
 
 On the MuJoCo car a world's realisation is its δ(t) *and* its terrain (the hills drawn from the
-seed, ``car`` and ``both``): the car is placed on the branch world's ground at the start's pose,
+seed, ``car`` and ``both``): the car is placed on the world's ground at the start's pose,
 speed and steering, rolling without slip at the start's time (:meth:`MujocoCarPlant.place`); what
 the car held beyond the five states (its slip, yaw rate, suspension travel, tyre deflection) is not
 carried over — it is where the test lap's terrain and δ(t) had put it, so it would carry them too,
 and a full physics state cannot be moved onto another terrain. The truth is therefore the car from
-a fresh start at that state, whose first steps settle its tyres and suspension; that transient is
-a function of the start state that the regressor (fitted on laps in motion) does not see.
+a fresh start at that state, whose first steps settle its tyres and suspension; the regressor is
+fitted on branches that start so too.
 
 The shares are ``1 − MSE(model) / MSE(bicycle)``; ``unexplained_share = 1 − clock − state`` (it
 is negative when the two overlap — both explain the same part — and a share is negative when that
@@ -58,8 +68,9 @@ from mjx_vehicle.episode import run_episode
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.plants import PLANTS
 
-FIT, TEST, BRANCH = 900, 950, 980  # training-seed offsets of the fit laps, the test laps and the branch worlds
-WORLDS = 3  # realisations every test-lap branch is driven in: cheap (H steps each), and a spread
+FIT, FIT_WORLD, TEST, BRANCH = 900, 930, 950, 980  # training-seed offsets: fit laps, fit worlds, test laps, test worlds
+POOL = 20  # fit worlds, and test worlds: the realisations (phases, terrains) that branches are driven in
+REPLICAS = 3  # times every test branch is driven, each time in another test world: a spread, for H steps each
 
 
 class _Brancher:
@@ -100,14 +111,19 @@ class _Brancher:
         return np.array([branch.step(u) for u in controls])
 
 
-def _placed(plant, x0: np.ndarray, t0: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each branch driven in ``plant``'s realisation: the plant placed at ``x0 [W, 5]`` at ``t0 [W]``
-    (:meth:`Plant.place`) and stepped by ``controls [W, H, 2]``; the states it reached at the start
+def _pool(cfg: Config, offset: int, count: int) -> list:
+    """``count`` worlds (at most :data:`POOL`) at training seeds ``training_seed(cfg.seed, offset + b)``."""
+    return [world_for(cfg, training_seed(cfg.seed, offset + b)) for b in range(min(count, POOL))]
+
+
+def _placed(worlds: list, x0: np.ndarray, t0: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Branch i driven in ``worlds[i]``'s realisation: its plant placed at ``x0[i] [5]`` at ``t0[i]``
+    (:meth:`Plant.place`) and stepped by ``controls[i] [H, 2]``; the states it reached at the start
     ``[W, 5]`` and after each step ``[W, H, 5]``."""
     starts, truths = [], []
-    for x, t, us in zip(x0, t0, controls, strict=True):
-        starts.append(plant.place(x, t))
-        truths.append([plant.step(u) for u in us])
+    for world, x, t, us in zip(worlds, x0, t0, controls, strict=True):
+        starts.append(world.plant.place(x, t))
+        truths.append([world.plant.step(u) for u in us])
     return np.array(starts), np.array(truths)
 
 
@@ -127,8 +143,26 @@ def _lap(cfg: Config, seed: int, noise: float, wrap=None):
     return log, world, controller
 
 
-def _fit_regressor(cfg: Config, fits: list, pose: bool) -> ResidualRegressor:
-    """The regressor fitted on D_rand (the one ``train`` collects at ``cfg.seed``) and the fit laps."""
+def _fit_branches(cfg: Config, fits: list, horizon: int, stride: int) -> tuple[np.ndarray, ...]:
+    """Transitions ``x [N, 5], u [N, 2], t [N], x_next [N, 5]`` whose states carry no δ(t) of the
+    world that moves them: from every ``stride``-th state of the fit laps, the n-th driven in fit world
+    n mod :data:`POOL` (seeds ``training_seed(cfg.seed, 930 + b)``), placed at its state and time, by
+    the lap's own next ``horizon`` controls (chosen under the lap's realisation)."""
+    starts = [(lap, i) for lap in fits for i in range(0, len(lap.control) - horizon + 1, stride)]
+    if not starts:
+        return np.zeros((0, 5)), np.zeros((0, 2)), np.zeros(0), np.zeros((0, 5))
+    x0, t0 = np.array([lap.state[i] for lap, i in starts]), np.array([lap.t[i] for lap, i in starts])
+    us = np.array([lap.control[i : i + horizon] for lap, i in starts])
+    pool = _pool(cfg, FIT_WORLD, len(starts))
+    start, truth = _placed([pool[n % len(pool)] for n in range(len(starts))], x0, t0, us)
+    x = np.concatenate([start[:, None], truth[:, :-1]], 1)
+    t = t0[:, None] + cfg.vehicle.dt * np.arange(horizon)
+    return x.reshape(-1, 5), us.reshape(-1, 2), t.reshape(-1), truth.reshape(-1, 5)
+
+
+def _fit_regressor(cfg: Config, fits: list, pose: bool, horizon: int, stride: int, placed: bool) -> ResidualRegressor:
+    """The regressor fitted on D_rand (the one ``train`` collects at ``cfg.seed``) and the fit laps'
+    branches in the fit worlds (``placed``: :func:`_fit_branches`; else the fit laps' own transitions)."""
     tr = cfg.collection
     rand = collect_random(
         lambda seed: world_for(cfg, seed),
@@ -140,10 +174,14 @@ def _fit_regressor(cfg: Config, fits: list, pose: bool) -> ResidualRegressor:
         cfg.seed,
         noise_cov=cfg.mppi.noise_cov,
     )  # fmt: skip  (the D_rand that `train` collects at this seed; uniform excitation needs no tracker)
-    x = np.concatenate([rand.x, *(lg.state[:-1] for lg in fits)])
-    u = np.concatenate([rand.u, *(lg.control for lg in fits)])
-    t = np.concatenate([rand.t, *(lg.t[:-1] for lg in fits)])
-    xn = np.concatenate([rand.x_next, *(lg.state[1:] for lg in fits)])
+    if placed:
+        x, u, t, xn = _fit_branches(cfg, fits, horizon, stride)
+    else:
+        x, u, t, xn = (
+            np.concatenate([get(lg) for lg in fits])
+            for get in (lambda lg: lg.state[:-1], lambda lg: lg.control, lambda lg: lg.t[:-1], lambda lg: lg.state[1:])
+        )
+    x, u, t, xn = (np.concatenate(a) for a in ((rand.x, x), (rand.u, u), (rand.t, t), (rand.x_next, xn)))
     return ResidualRegressor(cfg.vehicle, pose, cfg.seed).fit(x, u, t, xn)
 
 
@@ -174,34 +212,40 @@ def _test_branches(cfg, fits, noise, horizon, test_laps, stride, own) -> tuple[l
     return branches, failed
 
 
-def _errors(cfg, regressor, x0, t0, us, truth, disturbance) -> dict[str, list]:
+def _errors(cfg, regressor, x0, t0, us, truth, disturbances: list) -> dict[str, list]:
     """The squared position errors at the branches' last step of the bicycle (``nominal``), the
-    bicycle plus the branches' δ(t) ``disturbance`` (``clock``) and plus the regressor (``state``)."""
-    errors = {}
-    for name, known, learned in (("nominal", None, None), ("clock", disturbance, None), ("state", None, regressor)):
-        end = rollout(x0, us, t0, cfg.vehicle, known, learned)
-        errors[name] = np.sum((truth[:, -1, :2] - end[:, :2]) ** 2, -1).tolist()
-    return errors
+    bicycle plus each branch's δ(t) ``disturbances[i]`` (``clock``) and plus the regressor (``state``)."""
+    ends = {"nominal": rollout(x0, us, t0, cfg.vehicle), "state": rollout(x0, us, t0, cfg.vehicle, None, regressor)}
+    ends["clock"] = np.empty_like(x0)
+    for d in {id(d): d for d in disturbances}.values():  # the branches of one world at once
+        mine = np.array([e is d for e in disturbances])
+        ends["clock"][mine] = rollout(x0[mine], us[mine], t0[mine], cfg.vehicle, d)
+    return {
+        name: np.sum((truth[:, -1, :2] - ends[name][:, :2]) ** 2, -1).tolist() for name in ("nominal", "clock", "state")
+    }
 
 
-def _test_errors(cfg, fits, regressor, noise, horizon, test_laps, stride, worlds) -> tuple[list[dict], int, int]:
-    """The squared position errors (:func:`_errors`) of every test-lap branch, one dict per branch
-    world (a plant that cannot be placed: one, its test laps' own realisations), how many test laps
+def _test_errors(cfg, fits, regressor, noise, horizon, test_laps, stride, replicas) -> tuple[list[dict], int, int]:
+    """The squared position errors (:func:`_errors`) of every test-lap branch, one dict per replica:
+    replica r drives the n-th branch in test world (n·``replicas`` + r) mod :data:`POOL` (seeds
+    ``training_seed(cfg.seed, 980 + b)``, worlds no fit lap saw: the regressor cannot know their
+    terrain by heart); 0 replicas: one, in the test laps' own realisations. Also how many test laps
     failed and how many branches start them."""
-    laps, failed = _test_branches(cfg, fits, noise, horizon, test_laps, stride, own=worlds == 0)
+    laps, failed = _test_branches(cfg, fits, noise, horizon, test_laps, stride, own=replicas == 0)
     if not laps:
         return [], failed, 0
-    if worlds == 0:
-        per_lap = [_errors(cfg, regressor, *lap) for lap in laps]
+    if replicas == 0:
+        per_lap = [_errors(cfg, regressor, *lap[:4], [lap[4]] * len(lap[0])) for lap in laps]
         merged = {k: [v for e in per_lap for v in e[k]] for k in per_lap[0]}
         return [merged], failed, sum(len(lap[0]) for lap in laps)
     x0, t0, us = (np.concatenate([lap[k] for lap in laps]) for k in range(3))
-    by_world = []
-    for b in range(worlds):  # worlds no fit lap saw: the regressor cannot know their terrain by heart
-        world = world_for(cfg, training_seed(cfg.seed, BRANCH + b))
-        start, truth = _placed(world.plant, x0, t0, us)
-        by_world.append(_errors(cfg, regressor, start, t0, us, truth, world.disturbance))
-    return by_world, failed, len(x0)
+    pool = _pool(cfg, BRANCH, len(x0) * replicas)
+    by_replica = []
+    for r in range(replicas):
+        worlds = [pool[(n * replicas + r) % len(pool)] for n in range(len(x0))]
+        start, truth = _placed(worlds, x0, t0, us)
+        by_replica.append(_errors(cfg, regressor, start, t0, us, truth, [w.disturbance for w in worlds]))
+    return by_replica, failed, len(x0)
 
 
 def _shares(errors: dict[str, list]) -> tuple[dict, float | None, float | None]:
@@ -214,34 +258,37 @@ def _shares(errors: dict[str, list]) -> tuple[dict, float | None, float | None]:
 
 
 def _spread(by_world: list[dict]) -> dict:
-    """Each branch world's shares and their standard deviation over the worlds (None with one)."""
+    """Each replica's shares and their standard deviation over the replicas (None with one)."""
     per = [_shares(e) for e in by_world]
     out = {}
     for k, key in ((1, "clock_share"), (2, "state_share")):
         values = [p[k] for p in per if p[k] is not None]
-        out[f"{key}_per_world"] = values
+        out[f"{key}_per_replica"] = values
         out[f"{key}_std"] = float(np.std(values, ddof=1)) if len(values) > 1 else None
     return out
 
 
 def decompose(
-    cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, stride: int = 5, branch_worlds: int = WORLDS
+    cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, stride: int = 5, replicas: int = REPLICAS
 ) -> dict:
     """The decomposition of the bicycle's ``horizon``-step position MSE on ``cfg``'s plant and path
     (module docstring). Laps at training seeds ``training_seed(cfg.seed, 900 + j)`` (fit) and
-    ``950 + j`` (test), each at its own phase of δ(t); their branches driven in ``branch_worlds``
-    worlds at ``training_seed(cfg.seed, 980 + b)`` (0, or a plant that cannot be placed: in the test
-    laps' own, where the start states carry its δ(t))."""
-    if not 0 <= branch_worlds <= 1000 - BRANCH:
-        raise UsageError(f"branch_worlds must be in [0, {1000 - BRANCH}], got {branch_worlds}")
+    ``950 + j`` (test), each at its own phase of δ(t); their branches driven in fit worlds (``930 +
+    b``) and, ``replicas`` times each, in test worlds (``980 + b``); ``replicas`` 0, or a plant that
+    cannot be placed: in the laps' own realisations, whose δ(t) the start states carry."""
+    if not (0 <= replicas <= POOL and fit_laps <= FIT_WORLD - FIT and test_laps <= BRANCH - TEST):
+        raise UsageError(
+            f"decompose takes at most {FIT_WORLD - FIT} fit laps, {BRANCH - TEST} test laps and {POOL} "
+            f"replicas (its seeds' offsets), got {fit_laps}, {test_laps}, {replicas}"
+        )
     cfg = dataclasses.replace(cfg, collection=dataclasses.replace(cfg.collection, protocol="transfer"))
     noise = cfg.collection.lap_noise
     laps = [_lap(cfg, training_seed(cfg.seed, FIT + j), noise) for j in range(fit_laps)]
     fits, pose = [lap[0] for lap in laps], not laps[0][1].plant.pose_invariant
-    regressor = _fit_regressor(cfg, fits, pose)
-    worlds = branch_worlds if PLANTS.get(cfg.plant.name).offers("place") else 0
-    by_world, failed, windows = _test_errors(cfg, fits, regressor, noise, horizon, test_laps, stride, worlds)
-    pooled = {name: [e for w in by_world for e in w[name]] for name in ("nominal", "clock", "state")}
+    replicas = replicas if PLANTS.get(cfg.plant.name).offers("place") else 0
+    regressor = _fit_regressor(cfg, fits, pose, horizon, stride, placed=replicas > 0)
+    by_replica, failed, windows = _test_errors(cfg, fits, regressor, noise, horizon, test_laps, stride, replicas)
+    pooled = {name: [e for w in by_replica for e in w[name]] for name in ("nominal", "clock", "state")}
     mse, clock, state = _shares(pooled)
     return {
         "nominal_mse": mse["nominal"],
@@ -249,15 +296,16 @@ def decompose(
         "state_share": state,
         "unexplained_share": None if clock is None else 1.0 - clock - state,
         "mse": mse,
-        "windows": windows,  # branch starts; each driven in every branch world
+        "windows": windows,  # branch starts; each driven ``replicas`` times
         "horizon": horizon,
         "fit_laps": fit_laps,
         "test_laps": test_laps,
         "test_laps_failed": failed,  # a failed lap is branched until it ends (off the path, at the limit)
         "fit_laps_failed": sum(bool(lg.failed) for lg in fits),
-        "branch_worlds": worlds,  # 0: branched in the test laps' own realisations (start states carry their δ(t))
+        "replicas": replicas,  # 0: branched in the laps' own realisations (start states carry their δ(t))
+        "test_worlds": min(POOL, windows * replicas),
         "branches": len(pooled["nominal"]),
-        **_spread(by_world),
+        **_spread(by_replica),
         "regressor": REGRESSOR,
         "features": "x, y, sin θ, cos θ, v, δ, a, ω" if pose else "v, δ, a, ω (a pose-invariant plant)",
     }

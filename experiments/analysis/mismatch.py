@@ -133,14 +133,15 @@ def table_markdown(report: dict) -> str:
     if "decomposition" in report:
         lines += [
             f"| path | nominal {h}-step position MSE (m²) | clock_share | state_share | unexplained_share | windows "
-            "| laps failed (fit, test) |",
-            "|---|---|---|---|---|---|---|",
+            "| state_share per replica | laps failed (fit, test) |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for path, d in report["decomposition"].items():
             if d["windows"] == 0:
-                cells = ["—", "—", "—", "—", "0"]
+                cells = ["—", "—", "—", "—", "0", "—"]
             else:
                 cells = [f"{d['nominal_mse']:.4f}", *(f"{d[k]:.2f}" for k in SHARES), str(d["windows"])]
+                cells.append(", ".join(f"{v:.2f}" for v in d.get("state_share_per_replica", [])) or "—")
             cells.append(f"{d['fit_laps_failed']} of {d['fit_laps']}, {d['test_laps_failed']} of {d['test_laps']}")
             lines.append(f"| {path} | " + " | ".join(cells) + " |")
         first = next(iter(report["decomposition"].values()))
@@ -148,10 +149,13 @@ def table_markdown(report: dict) -> str:
             "",
             f"The decomposition (δ(t) as configured): of the bicycle's {h}-step position MSE from the branches of "
             f"{first['test_laps']} held-out laps (at phases no fit lap ran under, each branch driven open loop by "
-            "another lap's controls plus Σ-noise), `clock_share` is what knowing δ(t) removes and `state_share` what "
+            f"another lap's controls plus Σ-noise, {first.get('replicas', 0)} times, each in another world placed at "
+            "its start's state and time (0: in the held-out lap's own, whose δ(t) its start state carries)), "
+            "`clock_share` is what knowing δ(t) removes and `state_share` what "
             f"a regressor of the one-step residual on the state and control removes ({first['regressor']}; sees "
-            f"{first['features']}; fitted on D_rand and {first['fit_laps']} Σ-perturbed nominal-MPPI laps at other "
-            "phases): the ceiling of a state-only residual. `unexplained_share` = 1 − the two (negative where both "
+            f"{first['features']}; fitted on D_rand and on {first['fit_laps']} Σ-perturbed nominal-MPPI laps at other "
+            "phases, branched like the held-out ones into other worlds where the plant can be placed): the ceiling "
+            "of a state-only residual. `unexplained_share` = 1 − the two (negative where both "
             "explain the same part).",
             "",
         ]
