@@ -112,3 +112,20 @@ def test_a_plant_placed_at_a_state_and_time_starts_there_and_the_kinematic_one_g
     if plant == "kinematic":
         u = np.array([-0.3, 0.4])
         np.testing.assert_allclose([other.step(u) for _ in range(5)], [car.step(u) for _ in range(5)], atol=1e-12)
+
+
+def test_the_decomposition_is_deterministic_and_judges_every_start_in_each_replica():
+    """Same config and seed, same numbers; each branch start is driven once per replica (a test world
+    each time), and the pooled shares are those of every replica's branches together."""
+    cfg = load_config(
+        "quick",
+        overrides=["collection.rand_episodes=1", "collection.rand_duration=1.0", "mppi.num_samples=64"],
+        flags={"duration": 3.0},
+        plant="kinematic",
+    )
+    first, again = decompose(cfg, 5, 1, 1), decompose(cfg, 5, 1, 1)
+    assert first == again
+    assert first["replicas"] == 3 and first["branches"] == 3 * first["windows"] > 0
+    assert len(first["state_share_per_replica"]) == 3 and first["clock_share"] > 0.999
+    own = decompose(cfg, 5, 1, 1, replicas=0)  # the test laps' own realisations, as before
+    assert own["replicas"] == 0 and own["branches"] == own["windows"] and own["state_share_std"] is None

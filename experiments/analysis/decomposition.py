@@ -12,8 +12,10 @@ closed-loop lap's *states*: the controller reacted to the lap's δ(t), so a stat
 speed) carries the δ(t) that acts on it next. The clock-only kinematic plant got state shares 0.13 /
 0.17 / −0.13 on sine / ellipse / figure8 at 3 fit laps and 1 test lap when branches were driven in
 the test lap's own realisation and the regressor fitted on the fit laps' own transitions (the truth:
-0). So every transition the regressor sees or is judged on is driven by a world other than the one
-its start state was reached in — its plant placed at that state and time (:meth:`Plant.place`):
+0; over seeds 0–2 they ranged −0.25 … 0.30); as below, −0.04 / −0.04 / −0.05 (seeds 0–2: −0.01 …
+−0.05, their std over the seeds 0.01–0.02). So every transition the regressor sees or is judged on
+is driven by a world other than the one its start state was reached in — its plant placed at that
+state and time (:meth:`Plant.place`):
 
 - **fit laps**: ``fit_laps`` laps of nominal MPPI whose controls are perturbed by Σ-noise
   (``collection.lap_noise`` × MPPI's Σ, each draw held for ``collection.excitation.hold`` periods),
