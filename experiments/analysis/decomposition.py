@@ -26,7 +26,7 @@ state and time (:meth:`Plant.place`):
   plant steps a branch, no MPPI), and 20 phases instead of the laps' 3: a regressor fitted on a
   few phases learns their mean δ(t) along the path (the laps follow the same path on the same clock,
   so the state says where in time the lap is) and is wrong by it under any other — a state share
-  near −1/(phases) where the truth is 0.
+  near −1/(phases) where the truth is 0 (3 fit worlds gave −0.27 / −0.11 / −0.27 here).
 - **test laps**: ``test_laps`` laps of nominal MPPI at other phases. Every ``stride``-th state
   of them is a branch's start, driven open loop for H steps by a fit lap's controls at the same time
   step (chosen under another realisation) plus fresh Σ-noise drawn per step (as MPPI's samples are),
