@@ -14,18 +14,47 @@ from experiments.analysis.decomposition import decompose
 from experiments.configuration.config import load_config
 from mjx_vehicle.conventions import VehicleParams
 
+PATHS = ("sine", "ellipse", "figure8")
 
-def _sine(*overrides: str):
-    cfg = load_config("quick", overrides=list(overrides), plant="kinematic")
-    return dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, name="sine"))
+
+def _at(path: str, scenario: str):
+    """The kinematic plant's ``scenario`` on ``path`` at the quick preset (the study's own setting)."""
+    cfg = load_config("quick", flags={"scenario": scenario}, plant="kinematic")
+    return dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, name=path, file=""))
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_at_the_study_s_own_setting_the_state_share_is_near_zero_for_the_clock_and_near_one_for_a_steering_gain(path):
+    """At the study's own laps (``study.decomposition``: 3 fit, 1 test) and horizon: δ(t) at random
+    phases and nothing else (``paper``) leaves a state-only regressor (almost) nothing, a steering gain
+    of 0.6 without δ(t) (``steer``) almost all — the branches' start states carry no δ(t) of theirs."""
+    fit, test = load_config("quick").study.decomposition
+    clock_cfg = _at(path, "paper")
+    clock = decompose(clock_cfg, clock_cfg.mppi.horizon, fit, test)
+    assert clock["clock_share"] > 0.999 and clock["state_share"] <= 0.1, clock
+    assert clock["replicas"] == 3 and len(clock["state_share_per_replica"]) == 3 and clock["state_share_std"] >= 0
+    own_cfg = _at(path, "steer")
+    own = decompose(own_cfg, own_cfg.mppi.horizon, fit, test)
+    assert own["clock_share"] == 0.0 and own["state_share"] >= 0.8, own
 
 
 @pytest.mark.slow
-def test_the_state_share_is_near_zero_for_the_clock_and_near_one_for_the_plant_s_own_steering_gain():
-    clock = decompose(_sine(), 20)  # δ(t) at random phases, nothing else
-    assert clock["clock_share"] > 0.999 and abs(clock["state_share"]) <= 0.1, clock
-    own = decompose(_sine("plant.steer_gain=0.6", "disturbance.enabled=false"), 20)
-    assert own["clock_share"] == 0.0 and own["state_share"] >= 0.8, own
+@pytest.mark.parametrize("scenario", ["paper", "steer"])
+def test_mismatch_at_its_defaults_holds_the_known_answers_on_every_path(cli, tmp_path, scenario):
+    """``mjx-vehicle mismatch`` at its defaults (6 fit laps, 2 test laps, every path, H = mppi.horizon)."""
+    import json
+
+    code, _, err = cli("mismatch", "--plant", "kinematic", "--scenario", scenario, "--out", tmp_path / "mm")
+    assert code == 0, err
+    decomposition = json.loads((tmp_path / "mm" / "mismatch.json").read_text())["decomposition"]
+    assert set(PATHS) <= set(decomposition)
+    for path in PATHS:
+        d = decomposition[path]
+        assert (d["fit_laps"], d["test_laps"]) == (6, 2)
+        if scenario == "paper":
+            assert d["clock_share"] > 0.999 and d["state_share"] <= 0.1, (path, d)
+        else:
+            assert d["clock_share"] == 0.0 and d["state_share"] >= 0.8, (path, d)
 
 
 def test_the_regressor_sees_the_pose_only_where_the_plant_depends_on_it_and_rolls_out_batched_windows():
@@ -57,8 +86,46 @@ def test_a_branch_is_the_plant_itself_driven_by_the_branch_s_controls(plant):
     for _ in range(5):
         car.step(np.array([0.5, 0.2]))
     controls = np.random.default_rng(0).uniform(-1.0, 1.0, size=(8, 2))
-    brancher = _Brancher(None, car, 8, 1, lambda i: controls)
+    brancher = _Brancher(None, car, 8, 1, lambda i: controls, own=True)
     branch = brancher._drive(controls)
     assert (brancher.sim is None) == (plant == "kinematic")
     itself = np.array([car.step(u) for u in controls])
     np.testing.assert_allclose(branch, itself, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("plant", ["kinematic", "mujoco-car"])
+def test_a_plant_placed_at_a_state_and_time_starts_there_and_the_kinematic_one_goes_on_exactly(plant):
+    """What a branch world is driven from: :meth:`Plant.place` at another plant's state and time. The
+    kinematic plant's state is all of it, so the placed one continues exactly as the plant does; the
+    car starts at that state (its hidden state its own) and time."""
+    from experiments.runner import build_world
+
+    cfg = load_config("quick", plant=plant)
+    world = build_world(cfg)
+    car, other = world.plant, build_world(cfg).plant
+    car.reset(0, world.path.initial_state(cfg.vehicle.wheelbase))
+    for _ in range(7):
+        state = car.step(np.array([0.5, 0.2]))
+    start = other.place(state, car.time)
+    assert other.time == car.time and car.offers("place")
+    np.testing.assert_allclose(start, state, rtol=0, atol=1e-12 if plant == "kinematic" else 2e-2)
+    if plant == "kinematic":
+        u = np.array([-0.3, 0.4])
+        np.testing.assert_allclose([other.step(u) for _ in range(5)], [car.step(u) for _ in range(5)], atol=1e-12)
+
+
+def test_the_decomposition_is_deterministic_and_judges_every_start_in_each_replica():
+    """Same config and seed, same numbers; each branch start is driven once per replica (a test world
+    each time), and the pooled shares are those of every replica's branches together."""
+    cfg = load_config(
+        "quick",
+        overrides=["collection.rand_episodes=1", "collection.rand_duration=1.0", "mppi.num_samples=64"],
+        flags={"duration": 3.0},
+        plant="kinematic",
+    )
+    first, again = decompose(cfg, 5, 1, 1), decompose(cfg, 5, 1, 1)
+    assert first == again
+    assert first["replicas"] == 3 and first["branches"] == 3 * first["windows"] > 0
+    assert len(first["state_share_per_replica"]) == 3 and first["clock_share"] > 0.999
+    own = decompose(cfg, 5, 1, 1, replicas=0)  # the test laps' own realisations, as before
+    assert own["replicas"] == 0 and own["branches"] == own["windows"] and own["state_share_std"] is None
