@@ -17,6 +17,8 @@ from pathlib import Path as FilePath
 
 from experiments.configuration.config import loads
 from experiments.study.report.headline import headline
+from experiments.study.report.seconds import SECONDS_HEAD, seconds_body, training_seconds_table
+from experiments.study.report.tables import markdown
 from experiments.study.report.write import study_tables, table_files
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_write_text
@@ -71,6 +73,9 @@ def regenerate(folder: FilePath) -> dict[str, str]:
     files = {f"tables/{k}": v for k, v in table_files(tables, findings, losses).items() if k.endswith(".md")}
     lines = headline(compared["comparisons"], cfg.study.transfer_phases)
     files["findings.md"] = findings_text({**summary, "headline": lines}, files["tables/where_icode_loses.md"])
+    if summary.get("unit_seconds"):  # what the study cost: timings, so beside tables/, not in it
+        files["cost/units.md"] = markdown(SECONDS_HEAD, seconds_body(summary["unit_seconds"]))
+        files["cost/trainings.md"] = markdown(*training_seconds_table(plan_, SummaryStore(summary)))
     return files
 
 
@@ -94,6 +99,7 @@ def publish(study: FilePath, dest: FilePath, command: str = "") -> list[str]:
         shutil.rmtree(dest)
     (dest / "configs").mkdir(parents=True)
     (dest / "tables").mkdir()
+    (dest / "cost").mkdir()
     shutil.copy(study / "summary.json", dest / "summary.json")
     shutil.copy(study / "config.toml", dest / "config.toml")
     for f in sorted((study / "configs").glob("*.toml")):
@@ -120,7 +126,8 @@ def publish(study: FilePath, dest: FilePath, command: str = "") -> list[str]:
         f"Written by `mjx-vehicle summarize STUDY_DIR --publish {dest}` at commit {git_commit()}"
         + (f", from the study of `{command}`" if command else "") + ".",
         "Every table here is recomputed from `summary.json` (a test checks it);",
-        "`findings.md` holds the report's first-screen findings, `map.png` its map.",
+        "`findings.md` holds the report's first-screen findings, `map.png` its map; `cost/` what each unit",
+        "kind and each training took (timings, from `summary.json` `unit_seconds` and `trainings`).",
         cost + ".",
         "",
         *(f"- [{n}]({n})" for n in sorted(files)),

@@ -27,13 +27,15 @@ def unit_seconds(plan_, store) -> dict[str, list[float]]:
     return {k: kinds[k] for k in order if k in kinds}
 
 
+def seconds_body(kinds: dict[str, list[float]]) -> list[list[str]]:
+    """One line per unit kind of ``kinds`` (:func:`unit_seconds`, or ``summary.json``
+    ``unit_seconds``): how many ran, their total, median and longest wall time (s)."""
+    return [[k, str(len(v)), f"{sum(v):.0f}", f"{np.median(v):.1f}", f"{max(v):.1f}"] for k, v in kinds.items() if v]
+
+
 def seconds_table(plan_, store) -> tuple[list[str], list[list[str]]]:
     """One line per unit kind: how many ran, their total, median and longest wall time (s)."""
-    body = [
-        [k, str(len(v)), f"{sum(v):.0f}", f"{np.median(v):.1f}", f"{max(v):.1f}"]
-        for k, v in unit_seconds(plan_, store).items()
-    ]
-    return SECONDS_HEAD, body
+    return SECONDS_HEAD, seconds_body(unit_seconds(plan_, store))
 
 
 def training_seconds(plan_, store) -> dict[str, float]:
