@@ -109,7 +109,7 @@ class DiscreteResidualModel(PredictiveModel):
     (the ``mlp`` baseline, as in Nagabandi et al. 2018)."""
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
-        nominal = rk4_step(self._nominal, x, u, t, self.vehicle.dt)
+        nominal = bicycle_rk4(x, u, self._wheelbase, self.vehicle.dt)
         return clamp_steer(nominal + self.residual_term(x, u, t), self.vehicle.delta_max)
 
 

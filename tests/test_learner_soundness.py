@@ -69,9 +69,11 @@ def test_a_fresh_residual_predicts_exactly_the_bicycle(kind, inputs, members):
     torch.manual_seed(0)
     r.reset_parameters()
     nominal = PredictiveModel(P)
-    for hold in ("stage", "step"):
-        model = inference_model(P, r, hold)
-        torch.testing.assert_close(model.step(x, u, 0.0), nominal.step(x, u, 0.0), atol=0, rtol=0)
+    # held over the step (as trained and rolled out): exactly the bicycle's step, the same RK4
+    torch.testing.assert_close(inference_model(P, r, "step").step(x, u, 0.0), nominal.step(x, u, 0.0), atol=0, rtol=0)
+    # at every stage (the generic RK4 of f_nom + 0): the bicycle's written-out RK4 to rounding
+    stage = inference_model(P, r, "stage").step(x, u, 0.0)
+    torch.testing.assert_close(stage, nominal.step(x, u, 0.0), atol=1e-6, rtol=1e-6)
     assert any(p.abs().sum() > 0 for p in r.parameters())  # the hidden layers are not zero: it can learn
 
 
@@ -88,7 +90,10 @@ def test_beta_zero_gives_the_nominal_rollout_and_beta_scales_the_residual():
     with torch.no_grad():
         r.gate.zero_()
     for a, b in zip(model.rollout(x, v, 0.0), nominal.rollout(x, v, 0.0), strict=True):
-        torch.testing.assert_close(a, b, atol=0, rtol=0)
+        torch.testing.assert_close(a, b, atol=1e-12, rtol=1e-12)  # the generic RK4 per stage, to rounding
+    held = learned_model(P, r, "step")
+    for a, b in zip(held.rollout(x, v, 0.0), nominal.rollout(x, v, 0.0), strict=True):
+        torch.testing.assert_close(a, b, atol=0, rtol=0)  # held over the step: the bicycle's own RK4
     with torch.no_grad():
         r.gate.copy_(torch.tensor([0.5, 0.0, 1.0, 0.0, 0.0]))
     full = r(x, v[0])
@@ -148,7 +153,7 @@ def test_a_residual_that_hurts_on_the_held_out_laps_is_not_kept():
     cfg = TrainingConfig(lr=3e-3, epochs=8, patience=8)
     history = Trainer(P, cfg, seed=0, progress=False, horizon=10).fit(r, train, holdout)
     assert history["kept_bicycle"] and history["best_val_loss"] == 1.0
-    rep = horizon_report(learned_model(P, r), PredictiveModel(P), holdout, 10)
+    rep = horizon_report(learned_model(P, r, TrainingConfig().hold), PredictiveModel(P), holdout, 10)
     assert rep["learned"] == rep["nominal"] and rep["windows"] == 2 * 51
 
 
@@ -213,7 +218,8 @@ def test_training_seeds_and_phases_are_never_an_evaluation_s_and_held_out_laps_a
     measure finds the paper protocol's laps at its one phase (distance 0), so it can fail."""
     cfg = load_config("quick", overrides=["path.name='ellipse'", "collection.val_laps=2", "collection.accept_laps=3"])
     laps = training_laps(cfg)
-    assert [len(laps[k]) for k in ("D_rand", "D_task", "held-out", "acceptance")] == [20, 3, 8, 3]
+    rounds = cfg.collection.rounds
+    assert [len(laps[k]) for k in ("D_rand", "D_task", "held-out", "acceptance")] == [20, rounds, 2 * (rounds + 1), 3]
     configs = [c for part in laps.values() for c in part]
     seeds = [c.seed for c in configs]
     assert len(set(seeds)) == len(seeds) and min(seeds) >= 1_000_000
