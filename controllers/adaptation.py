@@ -151,9 +151,18 @@ class AdaptiveModel(PredictiveModel):
         return self.inner.held_step(x, u, t, self.inner.oriented(x, phi @ self.weights.to(phi.dtype)))
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
+        if self.one_pass:  # the held residual and the head from one product with the basis
+            inner, theta = self.inner, self.head.theta.to(self.weights.dtype)
+            out, norm = inner.residual.basis_product(x, u, torch.cat((self.weights, theta), 1), *self._time(t))
+            nxt = inner.held_step(x, u, t, inner.oriented(x, out[:, :STATE_DIM]))
+            drift = out[:, STATE_DIM:] / norm.clamp_min(1e-12)
+            return clamp_steer(nxt + self.vehicle.dt * drift, self.vehicle.delta_max)
         phi = self.basis(x, u, t)
         nxt = self._inner_step(x, u, t, phi)
         return clamp_steer(nxt + self.vehicle.dt * self.head(phi), self.vehicle.delta_max)
+
+    def _time(self, t: float) -> tuple:
+        return (t,) if self.inner.residual.uses_time else ()
 
     def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float) -> Iterator[torch.Tensor]:
         """A plan-held ``inner`` (``controller.hold = "plan"``) rolls out about its plan, with the

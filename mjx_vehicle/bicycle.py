@@ -38,37 +38,63 @@ def bicycle_derivative(x, u, wheelbase: float):
     )
 
 
+_RK4_CONSTANTS: dict = {}
+
+
+def _rk4_constants(dtype, device, dt: float) -> tuple:
+    """The RK4 step's coefficients as tensors (cached per dtype, device and dt): the times of the
+    stages at which v and δ are needed (1, 2 = 3, 4), the yaw's stage offsets, the phase shift
+    that turns a cosine into a sine, and the weights of the position and yaw sums."""
+    key = (dtype, device, dt)
+    if key not in _RK4_CONSTANTS:
+        half, sixth = 0.5 * dt, dt / 6.0
+
+        def tensor(v):
+            return torch.tensor(v, dtype=dtype, device=device)
+
+        _RK4_CONSTANTS[key] = (
+            tensor([[0.0], [half], [dt]]),
+            tensor([[half], [half], [dt]]),
+            tensor([[[0.0]], [[0.5 * np.pi]]]),
+            tensor([[sixth], [2.0 * sixth], [2.0 * sixth], [sixth]]),
+            tensor([sixth, 4.0 * sixth, sixth]),
+        )
+    return _RK4_CONSTANTS[key]
+
+
 def bicycle_rk4(x: torch.Tensor, u: torch.Tensor, wheelbase: float, dt: float, drift=None, delta_max=None):
     """One classical RK4 step of ``f_nom(x, u) + drift`` for torch tensors (``drift [..., 5]`` or
     ``[5]``, constant over the step; None: 0), then δ clamped to ±``delta_max`` (None: not) —
     :func:`~mjx_vehicle.integrators.rk4_step` of :func:`bicycle_derivative`, written out.
 
     v̇ and δ̇ are constant over the step, so v and δ are exact at every stage, and stages 2 and 3
-    share θ̇ (which does not depend on θ): three tangents and four sines and cosines on columns
-    instead of four evaluations of the whole ``[B, 5]`` derivative — fewer tensor operations in the
-    rollouts' hottest loop, the same numbers as the generic step to rounding (a test).
+    share θ̇ (which does not depend on θ): the speeds, steering angles and yaw rates of the three
+    distinct stages are one ``[3, B]`` tensor each, the four stages' yaws one ``[4, B]``, and their
+    cosines and sines one cosine of ``[2, 4, B]`` (sin θ = cos(θ − π/2)) — about 25 tensor
+    operations instead of the generic step's four evaluations of the ``[B, 5]`` derivative, in
+    the rollouts' hottest loop; the same numbers as the generic step to rounding (a test).
     """
-    pos_x, pos_y, yaw, speed, steer = x.unbind(-1)
-    accel, steer_rate = u[..., 0], u[..., 1]
+    at, yaw_at, shift, weights, yaw_weights = _rk4_constants(x.dtype, x.device, dt)
+    state = x.reshape(-1, x.shape[-1]).T  # [5, B]
+    control = u.reshape(-1, u.shape[-1]).T
+    accel, steer_rate = control[0], control[1]
     if drift is not None:
-        dx, dy, dyaw, dv, dsteer = torch.as_tensor(drift, dtype=x.dtype, device=x.device).unbind(-1)
-        accel, steer_rate = accel + dv, steer_rate + dsteer
-    half, sixth = 0.5 * dt, dt / 6.0
-    v_mid, v_end = speed + half * accel, speed + dt * accel
-    s_mid, s_end = steer + half * steer_rate, steer + dt * steer_rate
-    r1 = speed * torch.tan(steer) / wheelbase
-    r2 = v_mid * torch.tan(s_mid) / wheelbase  # θ̇ at stages 2 and 3
-    r4 = v_end * torch.tan(s_end) / wheelbase
+        d = torch.as_tensor(drift, dtype=x.dtype, device=x.device)
+        d = d.reshape(-1, d.shape[-1]).T  # [5, B] or [5, 1]
+        accel, steer_rate = accel + d[3], steer_rate + d[4]
+    yaw = state[2]
+    speed = torch.addcmul(state[3], at, accel)  # [3, B]: v at stage 1, stages 2 and 3, stage 4
+    steer = torch.addcmul(state[4], at, steer_rate)
+    rate = speed * torch.tan(steer) / wheelbase  # θ̇ at the same stages
     if drift is not None:
-        r1, r2, r4 = r1 + dyaw, r2 + dyaw, r4 + dyaw
-    yaw2, yaw3, yaw4 = yaw + half * r1, yaw + half * r2, yaw + dt * r2
-    new_x = speed * torch.cos(yaw) + 2.0 * v_mid * (torch.cos(yaw2) + torch.cos(yaw3)) + v_end * torch.cos(yaw4)
-    new_y = speed * torch.sin(yaw) + 2.0 * v_mid * (torch.sin(yaw2) + torch.sin(yaw3)) + v_end * torch.sin(yaw4)
+        rate = rate + d[2]
+    yaws = torch.cat((yaw[None], torch.addcmul(yaw, yaw_at, rate[[0, 1, 1]])))  # θ at stages 1-4
+    moved = (torch.cos(yaws - shift) * (speed[[0, 1, 1, 2]] * weights)).sum(1)  # [2, B]: Δx, Δy
     if drift is not None:
-        new_x, new_y = new_x + 6.0 * dx, new_y + 6.0 * dy
-    new_steer = s_end if delta_max is None else s_end.clamp(-delta_max, delta_max)
-    columns = (pos_x + sixth * new_x, pos_y + sixth * new_y, yaw + sixth * (r1 + 4.0 * r2 + r4), v_end, new_steer)
-    return torch.stack(columns, -1)
+        moved = moved + dt * d[:2]
+    new_steer = steer[2] if delta_max is None else steer[2].clamp(-delta_max, delta_max)
+    columns = (state[0] + moved[0], state[1] + moved[1], yaw + yaw_weights @ rate, speed[2], new_steer)
+    return torch.stack(columns, -1).reshape(x.shape)
 
 
 def erred_bicycle_derivative(x, u, wheelbase: float, drift, steer_gain: float = 1.0, drag: float = 0.0):

@@ -249,3 +249,21 @@ def test_the_head_rides_on_the_plan_as_it_does_on_the_step():
     near, exact = (torch.stack(list(m.rollout(x0, spread, 1.0))) for m in (models[1], models[0]))
     effect = float((exact - head_free).detach().abs().max())
     assert float((near - exact).detach().abs().max()) < 0.05 * effect + 1e-3
+
+
+@pytest.mark.parametrize(("kind", "shared"), [("icode", False), ("icode", True), ("icode-time", False), ("mlp", False)])
+def test_the_basis_product_is_the_basis_times_the_weights(kind, shared):
+    """:meth:`Residual.basis_product` (ICODE's without forming φ) is ``(φ @ W, |φ|)``."""
+    torch.manual_seed(3)
+    options = ICODEOptions(hidden=(16, 16), shared=shared) if kind.startswith("icode") else None
+    r = make_residual(kind, options).double()
+    with torch.no_grad():
+        for p in r.parameters():
+            p.normal_(0.0, 0.3)
+    x, u = states(64, 6)
+    t = (torch.linspace(0.0, 20.0, 64, dtype=D),) if r.uses_time else ()
+    w = torch.randn(r.basis_width(), 7, dtype=D)
+    phi = r.basis(x, u, *t)
+    out, norm = r.basis_product(x, u, w, *t)
+    torch.testing.assert_close(out, phi @ w, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(norm, phi.norm(dim=-1, keepdim=True), rtol=1e-12, atol=1e-12)

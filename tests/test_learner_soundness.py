@@ -279,6 +279,39 @@ def test_the_acceptance_test_scales_away_a_residual_that_tracks_worse_than_nomin
     assert accept(cfg, r)["tries"] == [{"scale": 1.0, "rmse_position": report["nominal"]["rmse_position"], "failed": 0}]
 
 
+def test_the_observer_s_acceptance_makes_icode_dob_mppi_the_observer_where_it_tracks_worse(tmp_path):
+    """``collection.accept_observed``: the same halving rule, ICODE + observer against ``dob-mppi``
+    on the acceptance lap, sets the residual's ``observer_scale``; at 0, ``icode-dob-mppi`` drives
+    exactly as ``dob-mppi`` does (while ``icode-mppi`` keeps β), and a checkpoint keeps the scale."""
+    from experiments.learning.collect import _halving, accept, closed_loop_laps
+
+    cfg = load_config(
+        "quick",
+        overrides=["duration=3.0", "mppi.num_samples=64", "mppi.horizon=10", "path.name='sine'",
+                   "guard.enabled=false", "disturbance.enabled=false", "collection.accept_observed=true"],
+    )  # fmt: skip
+    cls = RESIDUALS.get("icode")
+    r = cls(cls.Options(hidden=(8, 8), inputs="pose"))
+    r.reset_parameters()
+    report = accept(cfg, r)  # the zero residual: nominal MPPI itself, so β is kept; then the observer's test
+    assert report["gate"] == [1.0] * 5 and report["observed"]["against"] == "dob-mppi"
+    assert report["observed"]["scale"] in (1.0, 0.5, 0.25, 0.0) and report["observed"]["tries"][0]["scale"] == 1.0
+    r.gate.zero_()  # β = 0: ICODE + observer is dob-mppi already, not tested again
+    assert "observed" not in accept(cfg, r)
+    r.reset_parameters()
+    with torch.no_grad():
+        r.f_net[-1].bias.copy_(torch.tensor([0.0, 2.0, 0.0, 0.0, 0.0]))  # ẏ_res = 2 m/s, everywhere
+    pair = ("icode-dob-mppi", "dob-mppi")
+    halved = _halving(cfg, r, r.observer_scale, pair)
+    assert [t["scale"] for t in halved["tries"]] == [1.0, 0.5, 0.25, 0.0] and float(r.observer_scale) == 0.0
+    assert float(r.gate.min()) == 1.0  # icode-mppi's β untouched
+    observed, observer = (closed_loop_laps(cfg, m, 700, 1, 0, pair)[0]["rmse_position"] for m in (r, None))
+    assert observed == observer == halved["nominal"]["rmse_position"]
+    vehicle = load_config("quick").vehicle
+    save_checkpoint(tmp_path / "model.pt", r, vehicle, "kinematic", {})
+    assert float(load_checkpoint(tmp_path / "model.pt", vehicle)[0].observer_scale) == 0.0
+
+
 def test_the_learner_sweep_tabulates_its_lines_and_refuses_a_nameless_variant(tmp_path, capsys):
     import json
 

@@ -213,6 +213,24 @@ def test_a_study_trains_no_residual_that_no_selected_controller_uses():
     assert trainings("['mppi','icode-dob-mppi']") == ["icode"] * 18
 
 
+def test_video_plants_picks_the_plants_that_get_side_by_side_videos():
+    from experiments.configuration.config import load_config
+    from experiments.study.plan import plan
+    from mjx_vehicle.errors import UsageError
+
+    def videos(*overrides: str) -> list[str]:
+        cfg = load_config("quick", overrides=["study.residuals=['icode']", "study.controllers=['mppi','icode-mppi']",
+                                              *overrides])  # fmt: skip
+        plants = {p: load_config("quick", plant=p) for p in cfg.study.plants}
+        return sorted(v.plant for v in plan(cfg, plants).videos.values())
+
+    assert videos() == ["kinematic"] * 3 + ["mujoco-car"] * 3  # every plant by default, one per path
+    assert videos("study.video_plants=['mujoco-car']") == ["mujoco-car"] * 3
+    assert videos("study.videos=false") == []
+    with pytest.raises(UsageError, match="video_plants"):
+        videos("study.video_plants=['mujoco-carr']")
+
+
 def test_table_ii_seeds_run_the_paper_models_and_other_seeds_every_other_cell_at_the_paper_s_phase():
     from experiments.configuration.config import load_config
     from experiments.study.plan import plan

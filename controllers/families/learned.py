@@ -15,13 +15,14 @@ from a plugin package included — as a :class:`LearnedController` (family, kind
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from controllers.adaptation import AdaptiveModel, constant_basis
 from controllers.guard import GuardedMPPI, ObservedModel
 from controllers.models import HOLDS, PredictiveModel, inference_model
-from controllers.observers import ObserverConfig
+from controllers.observers import DisturbanceObserverMPPI, ObserverConfig
 from controllers.registry import CONTROLLERS
 from controllers.residuals import RESIDUALS, Residual
 from controllers.task import Settings, Task
@@ -127,8 +128,13 @@ def trained_residual(settings: Settings, kind: str) -> Residual:
 
 def _guarded(
     task: Task, settings: Settings, kind: str, observer: ObserverConfig | None, adapt: bool = False
-) -> GuardedMPPI:
+) -> GuardedMPPI | DisturbanceObserverMPPI:
     residual = trained_residual(settings, kind)
+    if observer is not None and float(residual.observer_scale) != 1.0:  # the acceptance against dob-mppi
+        if float(residual.observer_scale) == 0.0:  # scaled away: the observer alone, as it was tested
+            return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, observer)
+        residual = copy.deepcopy(residual)
+        residual.gate.mul_(residual.observer_scale)
     options = settings.options or (AdaptOptions() if adapt else LearnedOptions())  # train passes no options
     vehicle, guard = settings.vehicle, settings.guard
     scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else vehicle.dt)
@@ -174,9 +180,11 @@ def learned_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI:
     return _guarded(task, settings, kind, observer=None)
 
 
-def learned_dob_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI:
+def learned_dob_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI | DisturbanceObserverMPPI:
     """``KIND-dob-mppi``: :func:`learned_mppi` plus a disturbance observer (``[observer]``) that
-    estimates what the residual leaves over; the guard falls back to ``dob-mppi``."""
+    estimates what the residual leaves over; the guard falls back to ``dob-mppi``. β is scaled by
+    the residual's ``observer_scale`` (``collection.accept_observed``'s test against ``dob-mppi`` on
+    the acceptance laps); at 0 this is ``dob-mppi`` itself."""
     return _guarded(task, settings, kind, observer=settings.observer)
 
 

@@ -192,6 +192,7 @@ class Residual(nn.Module):
         self.register_buffer("u_std", torch.ones(CONTROL_DIM))
         self.register_buffer("y_scale", torch.ones(STATE_DIM))  # output units: the residual's spread in the data
         self.register_buffer("gate", torch.ones(STATE_DIM))  # β: 0 scales a component away
+        self.register_buffer("observer_scale", torch.ones(1))  # β's scale under the observer (KIND-dob-mppi)
         self.n_in = n_in + extra_inputs
 
     def normalised_state(self, x: torch.Tensor) -> torch.Tensor:
@@ -235,6 +236,7 @@ class Residual(nn.Module):
             if layer.bias is not None:
                 nn.init.zeros_(layer.bias)
         self.gate.fill_(1.0)
+        self.observer_scale.fill_(1.0)
 
     def flops(self) -> int:
         """Floating-point operations of one forward per sample: 2 × the multiply-adds of its linear
@@ -258,6 +260,12 @@ class Residual(nn.Module):
 
     def basis_width(self) -> int:
         return STATE_DIM + 1
+
+    def basis_product(self, x: torch.Tensor, u: torch.Tensor, weights: torch.Tensor, *t) -> tuple:
+        """``(φ @ weights [B, C], |φ| [B, 1])`` for φ = :meth:`basis` — what a linear head on the
+        basis needs; a kind may compute it without forming φ (ICODE)."""
+        phi = self.basis(x, u, *t)
+        return phi @ weights, phi.norm(dim=-1, keepdim=True)
 
     def header(self) -> dict:
         """What a checkpoint must record to rebuild this residual: its kind and options."""

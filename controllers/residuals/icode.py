@@ -98,6 +98,23 @@ class ICODE(Residual):
     def basis_width(self) -> int:
         return 3 * self.hidden[-1] + CONTROL_DIM + 1
 
+    def basis_product(self, x: torch.Tensor, u: torch.Tensor, weights: torch.Tensor, *t) -> tuple:
+        """:meth:`basis` ``@ weights`` and ``|φ|`` without forming φ: ``h_f W_f + Σ_j ū_j (h_g W_gj)
+        + ū W_u + w_1`` and ``|φ|² = |h_f|² + |h_g|²|ū|² + |ū|² + 1`` (the same numbers to
+        rounding, a test; the online head's hot path)."""
+        z = self._net_input(x, *t)
+        if self.shared:
+            h_f = h_g = self.trunk(z)
+        else:
+            h_f, h_g = self.f_net[:-1](z), self.g_net[:-1](z)
+        width, c = h_f.shape[1], weights.shape[1]
+        w_f, w_g, w_u, w_1 = weights.split((width, width * CONTROL_DIM, CONTROL_DIM, 1))
+        un = (u - self.u_mean) / self.u_std
+        per_u = (h_g @ w_g.reshape(width, CONTROL_DIM * c)).view(-1, CONTROL_DIM, c)  # [B, 2, C]
+        out = torch.addmm(torch.baddbmm(w_1, un[:, None], per_u)[:, 0], h_f, w_f) + un @ w_u
+        squares = h_f.square().sum(-1) + h_g.square().sum(-1) * un.square().sum(-1) + un.square().sum(-1) + 1.0
+        return out, squares.sqrt()[:, None]
+
     def inference(self) -> nn.Module:
         """The fused forward (:class:`FusedICODE`) for two networks; the trunk ICODE as it is."""
         return self if self.shared else FusedICODE(self)

@@ -54,7 +54,8 @@ class StudyConfig:
     plant, ``mujoco-mppi`` on MJCF plants). The expensive ones listed in ``reduced`` run only the
     seeds ``reduced_seeds`` of the unseen realisations (the tables say how many). ``videos``: one
     video per plant and path, nominal MPPI beside the first learned controller (a plant with no
-    scene is drawn with the MuJoCo car posed at its logged states). ``decomposition``: (fit laps,
+    scene is drawn with the MuJoCo car posed at its logged states); ``video_plants`` (plant names
+    or ``PLANT@SCENARIO``; empty: every plant): the plants that get them. ``decomposition``: (fit laps,
     test laps) of the mismatch decomposition (``mjx-vehicle mismatch``'s) of each plant and path a
     learned controller runs on, shown beside its rows — the ceiling of a state-only residual there;
     0 fit laps: none. ``plant_controllers``: ``"PLANT:controller,controller"`` — on that plant (a
@@ -81,6 +82,7 @@ class StudyConfig:
     reduced: tuple[str, ...] = ("mujoco-mppi",)
     reduced_seeds: tuple[int, ...] = (0,)
     videos: bool = True
+    video_plants: tuple[str, ...] = ()
     decomposition: tuple[int, int] = (6, 2)
     plant_controllers: tuple[str, ...] = ()
 
@@ -103,6 +105,7 @@ class StudyConfig:
             "transfer_from",
             "transfer_to",
             "variants",
+            "video_plants",
         ):
             values = getattr(self, key)
             if len(set(values)) != len(values):
@@ -148,6 +151,11 @@ class StudyConfig:
             if plant in (key, plant_of(key)[0]):
                 return controller in [c.strip() for c in names.split(",")]
         return True
+
+    def films(self, key: str) -> bool:
+        """Whether the study's plant ``key`` gets its side-by-side videos (``videos`` and
+        ``video_plants``, which name ``key`` or its plant, or are empty)."""
+        return self.videos and (not self.video_plants or any(p in (key, plant_of(key)[0]) for p in self.video_plants))
 
     def on_paper_protocol(self, key: str) -> bool:
         """Whether the plant of ``key`` (a name or ``PLANT@SCENARIO``) is in ``paper_protocol``."""

@@ -245,15 +245,22 @@ def lap_controllers(cfg: Config) -> tuple[str, str]:
 
 
 def run_lap(
-    cfg: Config, residual: Residual | None, seed: int, episode: int, noise: float | None = None, wrap=None
+    cfg: Config,
+    residual: Residual | None,
+    seed: int,
+    episode: int,
+    noise: float | None = None,
+    wrap=None,
+    controllers: tuple[str, str] | None = None,
 ) -> tuple[EpisodeLog, Transitions]:
     """One task lap of ``cfg.duration`` seconds at ``seed`` in :func:`world_for` its seed, driven by
     the learned-model controller of ``residual`` (its current weights), or by its baseline when
     ``residual`` is None, its controls perturbed (:class:`Perturbed`) by ``noise`` × MPPI's Σ
     (default ``collection.lap_noise``; 0: not perturbed). Returns the log and its transitions
-    (source TASK, id ``episode``). ``wrap(controller, plant)``: what drives the lap instead."""
+    (source TASK, id ``episode``). ``wrap(controller, plant)``: what drives the lap instead;
+    ``controllers``: (learned, baseline) instead of :func:`lap_controllers`'."""
     world = world_for(cfg, seed)
-    learned, baseline = lap_controllers(cfg)
+    learned, baseline = controllers or lap_controllers(cfg)
     name = baseline if residual is None else learned
     controller = build_controller(name, cfg, world, seed=seed, residual=residual)
     noise = cfg.collection.lap_noise if noise is None else noise
@@ -309,13 +316,21 @@ def _other_realisation(cfg: Config, seed: int):
     return dataclasses.replace(cfg.disturbance, random_phase=True).realize(seed)
 
 
-def closed_loop_laps(cfg: Config, residual: Residual | None, offset: int, n: int, first_episode: int) -> list[dict]:
+def closed_loop_laps(
+    cfg: Config, residual: Residual | None, offset: int, n: int, first_episode: int, controllers=None
+) -> list[dict]:
     """The metrics of ``n`` unperturbed laps at seeds ``training_seed(seed, offset + j)``, driven by
-    the learned-model MPPI of ``residual`` (its baseline when None: :func:`lap_controllers`)."""
+    the learned-model MPPI of ``residual`` (its baseline when None: :func:`lap_controllers`, or
+    ``controllers``)."""
     from mjx_vehicle.metrics import episode_metrics
 
     path = build_path(cfg)
-    laps = (run_lap(cfg, residual, training_seed(cfg.seed, offset + j), first_episode + j, noise=0.0) for j in range(n))
+    laps = (
+        run_lap(
+            cfg, residual, training_seed(cfg.seed, offset + j), first_episode + j, noise=0.0, controllers=controllers
+        )
+        for j in range(n)
+    )
     return [episode_metrics(log, path) for log, _ in laps]
 
 
@@ -325,28 +340,39 @@ def accept(cfg: Config, residual: Residual) -> dict:
     ``collection.accept_laps`` laps at seeds ``training_seed(seed, 700 + j)`` (unperturbed; under the
     transfer protocol at phases no other training lap saw); while the learned controller tracks
     them worse than the baseline (mean position RMSE), β is halved — twice at most, then β = 0,
-    the bicycle. Sets ``residual.gate``; returns what it measured."""
+    the bicycle. Sets ``residual.gate``; with ``collection.accept_observed`` then the same test of
+    ``KIND-dob-mppi`` against ``dob-mppi`` on the same laps sets ``residual.observer_scale``.
+    Returns what it measured."""
+    col = cfg.collection
+    report = _halving(cfg, residual, residual.gate, lap_controllers(cfg))
+    report["gate"] = [float(b) for b in residual.gate]
+    if col.accept_observed and not col.under_observer and bool(residual.gate.any()):  # β = 0: it is dob-mppi
+        pair = (observed_name(cfg.residual.kind), OBSERVER)
+        report["observed"] = _halving(cfg, residual, residual.observer_scale, pair) | {"against": OBSERVER}
+        report["observed"]["scale"] = float(residual.observer_scale)
+    return report
+
+
+def _halving(cfg: Config, residual: Residual, knob, controllers: tuple[str, str]) -> dict:
+    """The acceptance's rule on ``knob`` (a buffer of ``residual``): the learned controller of
+    ``controllers`` at knob × 1, ½, ¼ against its baseline on the acceptance laps, the first
+    that tracks no worse (and loses no more laps) kept, else 0."""
     n = cfg.collection.accept_laps
 
     def rmse(model: Residual | None) -> tuple[float, int]:
-        metrics = closed_loop_laps(cfg, model, ACCEPT, n, 40_000)
+        metrics = closed_loop_laps(cfg, model, ACCEPT, n, 40_000, controllers)
         return float(np.mean([m["rmse_position"] for m in metrics])), sum(bool(m["failed"]) for m in metrics)
 
     nominal, nominal_failed = rmse(None)
-    beta = residual.gate.clone()
+    start = knob.clone()
     tries = []
     for scale in (1.0, 0.5, 0.25):
-        residual.gate.copy_(beta * scale)
+        knob.copy_(start * scale)
         learned, failed = rmse(residual)
         tries.append({"scale": scale, "rmse_position": learned, "failed": failed})
         if learned <= nominal and failed <= nominal_failed:
             break
     else:
-        residual.gate.zero_()
+        knob.zero_()
         tries.append({"scale": 0.0, "rmse_position": nominal, "failed": nominal_failed})
-    return {
-        "laps": n,
-        "nominal": {"rmse_position": nominal, "failed": nominal_failed},
-        "tries": tries,
-        "gate": [float(b) for b in residual.gate],
-    }
+    return {"laps": n, "nominal": {"rmse_position": nominal, "failed": nominal_failed}, "tries": tries}

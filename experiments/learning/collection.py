@@ -123,6 +123,10 @@ class CollectionConfig:
         accept_laps: after training, the closed-loop acceptance test on that many more laps (the
             learned controller against nominal MPPI; β halved while it tracks worse, at last 0; 0:
             no test).
+        accept_observed: also test ``KIND-dob-mppi`` against ``dob-mppi`` on the same laps, and
+            halve the scale of β it rides on (the residual's ``observer_scale``) while it tracks them
+            worse, at last 0 — where the learned model does not beat the observer on choice laps,
+            ``KIND-dob-mppi`` is ``dob-mppi`` (not under ``under_observer``, whose test is that one).
         rand_episodes, rand_duration: size of D_rand (random-excitation episodes of that many seconds).
         excitation: how D_rand excites the plant (:class:`Excitation`).
         under_observer: train the residual for ``KIND-dob-mppi``: the observer (``[observer]``)
@@ -145,6 +149,7 @@ class CollectionConfig:
     rand_duration: float = 10.0
     excitation: Excitation = field(default_factory=Excitation)
     under_observer: bool = False
+    accept_observed: bool = False
 
     def __post_init__(self):
         protocol_of(self.protocol)

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from controllers.checkpoint import save_checkpoint
+from controllers.families.learned import observed_name
 from controllers.models import PredictiveModel, learned_model
 from controllers.registry import NOMINAL
 from controllers.residuals import Ensemble, make_residual
@@ -126,6 +127,8 @@ def train(cfg: Config, progress: bool = True):
         learned, baseline = lap_controllers(cfg)
         say(f"acceptance: {learned} against {baseline} on {col.accept_laps} held-out lap(s)")
         acceptance = accept(cfg, residual)
+        if "observed" in acceptance:
+            say(f"acceptance: {observed_name(kind)} against dob-mppi: β × {acceptance['observed']['scale']:g}")
     report = {
         "kind": kind,
         "plant": cfg.plant.name,

@@ -93,14 +93,18 @@ def training_config(base: Config, path_fields: dict, kind: str, seed: int, proto
 
 
 def _check(study: StudyConfig, needs: dict[str, str | None]) -> None:
-    """A UsageError for a learned controller whose kind is not in ``residuals``, or a variant that
-    names no registered plant."""
+    """A UsageError for a learned controller whose kind is not in ``residuals``, a variant that
+    names no registered plant, or a ``video_plants`` entry that names no plant of the study."""
     for c, kind in needs.items():
         if kind is not None and kind not in study.residuals:
             raise UsageError(f"study.controllers has {c}, which needs study.residuals to include {kind!r}")
     for spec in study.variants:
         if spec.partition(":")[0] not in PLANTS:
             raise UsageError(f"study.variants entry {spec!r} names no registered plant ({', '.join(PLANTS)})")
+    names = {*study.keys, *study.plants}
+    for p in study.video_plants:
+        if p not in names:
+            raise UsageError(f"study.video_plants: {p!r} is not a plant of the study ({', '.join(sorted(names))})")
 
 
 def _path_configs(study: StudyConfig) -> dict[str, dict]:
@@ -196,7 +200,7 @@ def _videos(study: StudyConfig, episodes: dict[str, Episode], learned: list[str]
     videos: dict[str, Video] = {}
     if not (study.videos and learned):
         return videos
-    for plant in study.keys:  # no scene: the car posed
+    for plant in (k for k in study.keys if study.films(k)):  # no scene: the car posed
         at_paper = bool(paper_phase_seeds(study, plant))
         seed, evaluation = (paper_phase_seeds(study, plant)[0], PAPER) if at_paper else (study.seeds[0], PHASES)
         model = PAPER_MODEL if at_paper and study.on_paper_protocol(plant) else TRANSFER_MODEL
