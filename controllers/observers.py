@@ -28,18 +28,38 @@ class ObserverConfig:
         extrapolate: also estimate the drift's rate (an α-β filter: the steady-state Kalman filter
             of a drift that changes at a constant rate) and roll the drift forward over the horizon.
         beta: the rate's gain β ∈ (0, 1] (with ``extrapolate``).
+        harmonic: the harmonic observer instead (``hdob-mppi`` sets it): the drift of each channel
+            as a constant plus a sine and a cosine at each of ``harmonics``, fitted by recursive
+            least squares with forgetting ``forgetting`` (a ridge prior worth ``ridge``
+            observations toward 0) and evaluated at each step of the horizon — δ(t)'s sinusoids
+            predicted along it instead of held.
+        harmonics: the angular frequencies (rad/s) of the harmonic observer: the task's δ(t)'s
+            (the paper's 0.5 rad/s), given; their amplitudes and phases are estimated.
+        forgetting: the harmonic fit's λ ∈ (0, 1) (its memory ≈ dt / (1 − λ) s).
+        ridge: the harmonic fit's prior weight r ≥ 0 (r > 0 keeps the fit defined while the
+            sinusoids have not yet been seen over a period).
     """
 
     alpha: float = 0.3
     channels: tuple[str, ...] = ("x", "y", "yaw")
     extrapolate: bool = False
     beta: float = 0.05
+    harmonic: bool = False
+    harmonics: tuple[float, ...] = (0.5,)
+    forgetting: float = 0.99
+    ridge: float = 1.0
 
     def __post_init__(self):
         if not 0 < self.alpha <= 1:
             raise UsageError(f"observer.alpha must be in (0, 1], got {self.alpha}")
         if not 0 < self.beta <= 1:
             raise UsageError(f"observer.beta must be in (0, 1], got {self.beta}")
+        if not 0 < self.forgetting < 1 or not self.ridge >= 0:
+            raise UsageError(
+                f"observer.forgetting must be in (0, 1) and .ridge ≥ 0, got {self.forgetting}, {self.ridge}"
+            )
+        if any(not (w > 0 and np.isfinite(w)) for w in self.harmonics) or (self.harmonic and not self.harmonics):
+            raise UsageError(f"observer.harmonics must be angular frequencies > 0 (rad/s), got {list(self.harmonics)}")
         unknown = [c for c in self.channels if c not in STATE_NAMES]
         if unknown or not self.channels or len(set(self.channels)) != len(self.channels):
             raise UsageError(
@@ -68,15 +88,23 @@ class DriftFilter(torch.nn.Module):
         self.register_buffer("drift", torch.zeros(STATE_DIM, dtype=torch.float64))
         self.register_buffer("rate", torch.zeros(STATE_DIM, dtype=torch.float64))
         self.time = 0.0  # the middle of the last residual's step: where the estimate stands
+        self.harmonic = HarmonicFit(config) if config.harmonic else None
 
     def reset(self) -> None:
         self.drift.zero_()
         self.rate.zero_()
         self.time = 0.0
+        if self.harmonic is not None:
+            self.harmonic.reset()
 
     def update(self, residual: torch.Tensor, t_prev: float) -> None:
         """Take the residual of the step that began at ``t_prev``."""
         residual = residual * self.mask
+        if self.harmonic is not None:  # the fit at the step's middle, where the residual is its mean
+            self.time = t_prev + 0.5 * self.dt
+            self.harmonic.update(self.time, residual)
+            self.drift = self.harmonic.at(self.time).to(self.drift.dtype)
+            return
         if self.extrapolate:
             predicted = self.drift + self.rate * self.dt
             error = residual - predicted
@@ -88,9 +116,45 @@ class DriftFilter(torch.nn.Module):
 
     def at(self, t: float) -> torch.Tensor:
         """The drift ``[5]`` over the step that begins at time t (its middle, extrapolated)."""
+        if self.harmonic is not None:
+            return self.harmonic.at(t + 0.5 * self.dt).to(self.drift.dtype)
         if not self.extrapolate:
             return self.drift
         return self.drift + self.rate * (t + 0.5 * self.dt - self.time)
+
+
+class HarmonicFit:
+    """``d(t) = Θᵀ φ(t)``, ``φ(t) = [1, sin ω₁t, cos ω₁t, …]``, fitted to the residuals by recursive
+    least squares with exponential forgetting λ, in information form with the forgetting
+    stabilised toward a ridge prior Θ = 0 worth r observations (as
+    :class:`~controllers.adaptation.RLSHead`): ``Λ ← λΛ + (1 − λ)·r·I + φφᵀ``, ``ξ ← λξ + φrᵀ``,
+    ``Θ = Λ⁻¹ξ``. Float64 on the CPU (one 3×3 to 7×7 solve per control step)."""
+
+    def __init__(self, config: ObserverConfig):
+        self.omega = torch.tensor(config.harmonics, dtype=torch.float64)
+        self.forgetting, self.ridge = config.forgetting, config.ridge
+        self.reset()
+
+    def reset(self) -> None:
+        n = 1 + 2 * len(self.omega)
+        self.theta = torch.zeros(n, STATE_DIM, dtype=torch.float64)
+        self.xi = torch.zeros(n, STATE_DIM, dtype=torch.float64)
+        self.information = (self.ridge + 1.0 / (1.0 - self.forgetting)) * torch.eye(n, dtype=torch.float64)
+
+    def features(self, t: float) -> torch.Tensor:
+        phase = self.omega * t
+        return torch.cat((torch.ones(1, dtype=torch.float64), torch.stack((phase.sin(), phase.cos()), 1).flatten()))
+
+    def update(self, t: float, residual: torch.Tensor) -> None:
+        """One residual ``[5]``, the mean drift over a step whose middle is ``t``."""
+        lam, phi = self.forgetting, self.features(t)
+        self.information.mul_(lam).add_(torch.outer(phi, phi)).diagonal().add_((1.0 - lam) * self.ridge)
+        self.xi.mul_(lam).add_(torch.outer(phi, residual.detach().double().cpu()))
+        self.theta = torch.linalg.solve(self.information, self.xi)
+
+    def at(self, t: float) -> torch.Tensor:
+        """The fitted drift ``[5]`` at time t."""
+        return self.features(t) @ self.theta
 
 
 class DisturbanceObserverMPPI(MPPIWrapper):

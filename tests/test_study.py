@@ -135,6 +135,11 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     assert "Where ICODE-MPPI loses" in page and "Transfer" in page
     summary = json.loads((out / "summary.json").read_text())
     assert summary["errors"] == {} and len(summary["episodes"]) == len(names)
+    # no training tested icode-dob-mppi (collection.accept_observed is off here): the paper's method
+    assert (
+        summary["recommended"] == {"kinematic": "icode-mppi"}
+        and summary["recommendation"]["kinematic"]["trainings"] == 0
+    )
     from experiments.study.summarize import held_out, summarize
 
     text = summarize(out)  # the one aggregator, from the study directory

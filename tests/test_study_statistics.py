@@ -239,3 +239,33 @@ def test_a_units_seconds_are_logged_apart_from_its_files(tmp_path):
     store.write("decomposition", "kinematic_sine", {**files, SECONDS: b"2.5"})  # run again: the last one counts
     (tmp_path / TIMINGS).open("a").write("not json\n")
     assert store.seconds() == {("decomposition", "kinematic_sine"): 2.5}
+
+
+def test_the_recommended_controller_is_the_lowest_acceptance_rmse_over_trainings_that_measured_both():
+    """``summary.json`` ``recommended``: read from the trainings' acceptance reports alone (choice
+    laps), transfer trainings only, the mean over those that drove both candidates; ties and no
+    such training give the paper's ICODE-MPPI."""
+    from types import SimpleNamespace
+
+    from experiments.configuration.study import StudyConfig
+    from experiments.study.report.recommend import recommendations
+
+    def report(learned, observed=None):
+        acceptance = {"tries": [{"scale": 1.0, "rmse_position": 9.0}, {"scale": 0.5, "rmse_position": learned}]}
+        if observed is not None:
+            acceptance["observed"] = {"tries": [{"scale": 1.0, "rmse_position": observed}]}
+        return {"kind": "icode", "acceptance": acceptance}
+
+    def choose(reports, protocol="transfer", controllers=("mppi", "dob-mppi", "icode-mppi", "icode-dob-mppi")):
+        trainings = {f"t{i}": SimpleNamespace(plant="car", protocol=protocol) for i in range(len(reports))}
+        store = SimpleNamespace(training=lambda key: reports[int(key[1:])])
+        study = StudyConfig(plants=("kinematic",), controllers=controllers, residuals=("icode",))
+        return recommendations(study, SimpleNamespace(trainings=trainings), store)
+
+    chosen, basis = choose([report(0.3, 0.2), report(0.3, 0.5), report(0.1)])  # the last measured one only
+    assert chosen == {"car": "icode-mppi"} and basis["car"]["trainings"] == 2  # 0.3 against 0.35
+    assert basis["car"]["mean_rmse_position"] == {"icode-mppi": 0.3, "icode-dob-mppi": 0.35}
+    assert choose([report(0.3, 0.2), report(0.3, 0.3)])[0] == {"car": "icode-dob-mppi"}
+    assert choose([report(0.3, 0.3)])[0] == {"car": "icode-mppi"}  # a tie: the paper's method
+    assert choose([report(0.3, 0.1)], controllers=("mppi", "icode-mppi"))[0] == {"car": "icode-mppi"}
+    assert choose([report(0.3, 0.1)], protocol="paper") == ({}, {})  # Table II's models choose nothing

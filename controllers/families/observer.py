@@ -25,3 +25,16 @@ def dob_ab_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
     the channels from ``[observer]``), so that one study can hold both observers beside each other."""
     observer = dataclasses.replace(settings.observer, extrapolate=True)
     return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, observer)
+
+
+@CONTROLLERS.register(
+    "hdob-mppi",
+    "dob-mppi with the harmonic observer (observer.harmonic forced on): δ(t)'s sinusoids at the given "
+    "observer.harmonics fitted online and predicted along the horizon",
+)
+def hdob_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
+    """``dob-mppi`` whose observer fits, per channel, a constant plus a sine and a cosine at each of
+    ``observer.harmonics`` (the task's δ(t) frequencies, given) by RLS with forgetting, and
+    predicts the drift at each step of the horizon (:class:`~controllers.observers.HarmonicFit`)."""
+    observer = dataclasses.replace(settings.observer, harmonic=True)
+    return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, observer)
