@@ -1,6 +1,8 @@
 """The disturbance observer's filter: its channels, the low-pass it was, the extrapolating α-β
 filter that recovers a ramp drift exactly, and the model that rolls the estimate out."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -77,6 +79,10 @@ def test_the_observer_model_rolls_the_extrapolated_drift_out():
         ({"channels": ("x", "x")}, "observer.channels"),
         ({"beta": 0.0}, "observer.beta"),
         ({"alpha": 1.5}, "observer.alpha"),
+        ({"forgetting": 1.0}, "observer.forgetting"),
+        ({"ridge": -1.0}, "observer.forgetting"),
+        ({"harmonics": (0.5, 0.0)}, "observer.harmonics"),
+        ({"harmonic": True, "harmonics": ()}, "observer.harmonics"),
     ],
 )
 def test_bad_observer_keys_are_usage_errors(kwargs, key):
@@ -105,3 +111,43 @@ def test_the_observer_on_a_learned_model_uses_the_same_filter():
     t = 6 * P.dt + 0.3
     expected = model.inner.step(x[None], u[None], t) + P.dt * alone.at(t)
     torch.testing.assert_close(model.step(x[None], u[None], t), expected)
+
+
+def test_the_harmonic_observer_fits_a_sinusoid_and_predicts_it_along_the_horizon():
+    """δ(t) of one known frequency, a phase and an offset it does not know: after a few periods the
+    harmonic fit predicts the drift over the coming horizon to the ridge prior's bias, where the
+    low-pass lags it and holds its last value."""
+    omega = 0.5
+    amp, phase, offset = np.array([0.6, -0.4, 0.1, 0.0, 0.0]), np.array([0.3, 1.2, -0.7, 0, 0]), 0.05
+    drift = lambda t: offset + amp * np.sin(omega * t + phase)  # noqa: E731
+    harmonic = DriftFilter(ObserverConfig(harmonic=True, harmonics=(omega,), forgetting=0.995, ridge=0.1), P.dt)
+    held = DriftFilter(ObserverConfig(alpha=0.3), P.dt)
+    for observer in (harmonic, held):
+        now = feed(observer, lambda t: drift(t) * (np.arange(5) < 3), 1200)  # 60 s: five periods
+    ahead = [now + k * P.dt for k in range(20)]  # one horizon, a second
+    truth = np.array([drift(t + 0.5 * P.dt) for t in ahead])[:, :3]
+    fitted = np.array([harmonic.at(t).numpy() for t in ahead])
+    assert np.abs(fitted[:, :3] - truth).max() < 5e-3 and not fitted[:, 3:].any()  # the other channels: 0
+    lagging = np.array([held.at(t).numpy() for t in ahead])[:, :3]
+    assert np.abs(lagging - truth).max() > 20 * np.abs(fitted[:, :3] - truth).max()
+    harmonic.reset()
+    assert not harmonic.at(now).any()  # the prior: no drift
+
+
+def test_where_the_held_observer_is_lost_the_harmonic_observer_holds():
+    """The kinematic ``steer-clock`` scenario (steering gain 0.6 and the paper's δ(t) at a drawn
+    phase), on a choice condition: the low-pass observer, whose held estimate and the steering feed
+    each other, leaves the path; the harmonic observer, told δ(t)'s frequency only, stays on it
+    and tracks closer than nominal MPPI (real closed-loop episodes)."""
+    from experiments.configuration.config import load_config
+    from experiments.runner import run_config
+
+    metrics = {}
+    for controller in ("mppi", "dob-mppi", "hdob-mppi"):
+        cfg = load_config(
+            "quick", overrides=["path.name='sine'", f"controller.name='{controller}'"], plant="kinematic",
+            flags={"scenario": "steer-clock"},
+        )  # fmt: skip
+        metrics[controller] = run_config(dataclasses.replace(cfg, seed=5_000_001))[1]
+    assert metrics["dob-mppi"]["lost"] and not metrics["hdob-mppi"]["lost"] and not metrics["mppi"]["lost"]
+    assert metrics["hdob-mppi"]["rmse_position"] < 0.7 * metrics["mppi"]["rmse_position"]
