@@ -1,5 +1,5 @@
 """The mjx-vehicle command line: list, run, train, render, study, mismatch, bench, and the tools
-(summarize, tune-observer, learner-sweep, scenario-choice, scenario-sweep).
+(summarize, tune-observer, observer-loop, learner-sweep, scenario-choice, scenario-sweep).
 
 Exit codes: 0 done, 1 a failure while running, 2 bad usage or bad input (one line on stderr,
 nothing written).
@@ -114,6 +114,10 @@ def _bench_parser(sub) -> None:
 TOOLS = {
     "summarize": ("experiments.study.summarize", "a study's tables, or what its trained models learned"),
     "tune-observer": ("experiments.analysis.observer_tuning", "tune the disturbance observer on tuning seeds"),
+    "observer-loop": (
+        "experiments.analysis.observer_loop",
+        "why an observer holds or diverges, from its logs",
+    ),
     "learner-sweep": ("experiments.learning.sweep", "compare learner settings on laps no choice saw"),
     "scenario-choice": ("experiments.analysis.scenario_choice", "the sweep that chose a MuJoCo car scenario"),
     "scenario-sweep": ("experiments.analysis.scenario_sweep", "the sweep that chose the car's first scenario"),

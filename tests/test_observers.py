@@ -151,3 +151,22 @@ def test_where_the_held_observer_is_lost_the_harmonic_observer_holds():
         metrics[controller] = run_config(dataclasses.replace(cfg, seed=5_000_001))[1]
     assert metrics["dob-mppi"]["lost"] and not metrics["hdob-mppi"]["lost"] and not metrics["mppi"]["lost"]
     assert metrics["hdob-mppi"]["rmse_position"] < 0.7 * metrics["mppi"]["rmse_position"]
+
+
+def test_observer_loop_reads_the_steering_loop_off_an_observer_s_log(tmp_path, capsys):
+    """``mjx-vehicle observer-loop``: on the steer-clock episode where dob-mppi is lost its yaw
+    estimate follows the bicycle's residual a few steps behind, and the steering swings at its
+    rate bound; a file that is not an observer's log is one line and exit 2."""
+    from experiments.cli import main
+
+    run = ["run", "--plant", "kinematic", "--scenario", "steer-clock", "--path", "sine", "--seed", "5000001"]
+    assert main([*run, "--controller", "dob-mppi", "--out", str(tmp_path / "dob")]) == 0
+    assert main(["observer-loop", str(tmp_path / "dob"), "--out", str(tmp_path / "loop.md")]) == 0
+    row = capsys.readouterr().out.strip().splitlines()[-1].split(" | ")
+    assert row[1:3] == ["dob-mppi", "failed"] and 0.0 < float(row[4]) <= 1.0 and float(row[5]) > 0.9
+    assert float(row[9].rstrip("%")) > 10  # ω at its bound on more than a tenth of the steps
+    assert (tmp_path / "loop.md").read_text().startswith("Written by `mjx-vehicle observer-loop ")
+    (tmp_path / "x.npz").write_bytes(b"not a log")
+    assert main(["observer-loop", str(tmp_path / "x.npz")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot read" in err
