@@ -25,6 +25,18 @@ def test_each_published_table_is_what_the_writer_computes_from_its_summary(folde
         assert (folder / name).read_text() == text, f"{folder.name}/{name} differs from what its summary.json gives"
 
 
+@pytest.mark.parametrize("folder", PUBLISHED, ids=[p.name for p in PUBLISHED])
+def test_each_published_recommendation_is_what_its_trainings_acceptance_gives(folder):
+    import json
+
+    from experiments.study.publish import SummaryStore, _load
+    from experiments.study.report.recommend import recommendations
+
+    summary = json.loads((folder / "summary.json").read_text())
+    cfg, plan_ = _load(folder)
+    assert summary.get("recommended") == recommendations(cfg.study, plan_, SummaryStore(summary))[0]
+
+
 def test_a_bench_run_is_published_and_its_page_is_what_its_bench_json_gives():
     from experiments.bench.publish import regenerate as bench_page
 

@@ -17,6 +17,7 @@ from pathlib import Path as FilePath
 
 from experiments.configuration.config import loads
 from experiments.study.report.headline import headline
+from experiments.study.report.recommend import recommendations
 from experiments.study.report.seconds import SECONDS_HEAD, seconds_body, training_seconds_table
 from experiments.study.report.tables import markdown
 from experiments.study.report.write import study_tables, table_files
@@ -71,7 +72,8 @@ def regenerate(folder: FilePath) -> dict[str, str]:
     cfg, plan_ = _load(folder)
     tables, findings, losses, compared, _, _ = study_tables(cfg, plan_, SummaryStore(summary))
     files = {f"tables/{k}": v for k, v in table_files(tables, findings, losses).items() if k.endswith(".md")}
-    lines = headline(compared["comparisons"], cfg.study.transfer_phases)
+    recommended, _ = recommendations(cfg.study, plan_, SummaryStore(summary))  # recomputed, as the tables are
+    lines = headline(compared["comparisons"], cfg.study.transfer_phases, recommended)
     files["findings.md"] = findings_text({**summary, "headline": lines}, files["tables/where_icode_loses.md"])
     if summary.get("unit_seconds"):  # what the study cost: timings, so beside tables/, not in it
         files["cost/units.md"] = markdown(SECONDS_HEAD, seconds_body(summary["unit_seconds"]))

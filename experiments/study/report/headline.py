@@ -55,8 +55,9 @@ def _groups(comparisons: list[dict], transfer_phases: bool) -> dict[tuple, list[
     return dict(sorted(groups.items(), key=lambda kv: (kv[0][0].startswith("kinematic"), kv[0][0])))
 
 
-def sentence(key: tuple, cells: list[dict]) -> str:
-    """One finding: how a controller fared against a baseline over the paths of one evaluation."""
+def sentence(key: tuple, cells: list[dict], recommended: bool = False) -> str:
+    """One finding: how a controller fared against a baseline over the paths of one evaluation
+    (``recommended``: the controller ``summary.json`` recommends there, chosen on choice laps)."""
     scope, evaluation, controller, model, baseline = key
     said = {"better": [], "worse": [], "undecided": []}
     no_ratio = []
@@ -77,7 +78,9 @@ def sentence(key: tuple, cells: list[dict]) -> str:
     base_lost = sum(e["baseline_lost"] for e in cells)
     base_runs = sum(e["conditions"] for e in cells)
     seeds = sorted({t for e in cells for t in e["training_seeds"]})
-    what = f"{controller}" + (f" ({model} model)" if model else "")
+    what = f"{controller}" + (
+        f" ({model} model{'; recommended on choice laps' if recommended else ''})" if model else ""
+    )
     return (
         f"{scope}, {EVALUATIONS[evaluation]}: {what} against {baseline} is " + ", ".join(parts)
         + f"; lost {lost} of {runs} runs ({baseline} {base_lost} of {base_runs}); {len(seeds)} training seeds."
@@ -89,13 +92,17 @@ MOST = 6
 order (plant, evaluation, controller — never by their numbers), then how many more there are."""
 
 
-def headline(comparisons: list[dict], transfer_phases: bool = False) -> list[str]:
+def headline(comparisons: list[dict], transfer_phases: bool = False, recommended: dict | None = None) -> list[str]:
     """The findings of :mod:`this module <experiments.study.report.headline>`, one per group (the
-    MuJoCo car's first), at most :data:`MOST` lines; ``transfer_phases``: ``study.transfer_phases``."""
+    MuJoCo car's first), at most :data:`MOST` lines; ``transfer_phases``: ``study.transfer_phases``;
+    ``recommended``: ``summary.json``'s, whose controllers' sentences say so."""
     groups = _groups(comparisons, transfer_phases)
     if not groups:
         return ["No learned controller was compared with a baseline in this study."]
-    lines = [sentence(key, cells) for key, cells in groups.items()]
+    recommended = recommended or {}
+    lines = [
+        sentence(key, cells, key[1] == "unseen" and recommended.get(key[0]) == key[2]) for key, cells in groups.items()
+    ]
     if len(lines) <= MOST:
         return lines
     rest = len(lines) - (MOST - 1)

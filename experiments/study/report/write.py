@@ -127,9 +127,9 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
         if (out / "videos" / f"{name}.mp4").is_file()
     }
     summary = _summary(plan_, store, rows, findings, compared)
-    summary["headline"] = headline(compared["comparisons"], cfg.study.transfer_phases)
-    summary["unit_seconds"] = unit_seconds(plan_, store)
     summary["recommended"], summary["recommendation"] = recommendations(cfg.study, plan_, store)
+    summary["headline"] = headline(compared["comparisons"], cfg.study.transfer_phases, summary["recommended"])
+    summary["unit_seconds"] = unit_seconds(plan_, store)
     atomic_write_text(out / "summary.json", json_dumps(summary))
     seconds = {"units": seconds_table(plan_, store), "trainings": training_seconds_table(plan_, store)}
     page = report_html(cfg, tables, findings, figures, videos, summary["headline"], seconds)
