@@ -163,7 +163,7 @@ def test_observer_loop_reads_the_steering_loop_off_an_observer_s_log(tmp_path, c
     assert main([*run, "--controller", "dob-mppi", "--out", str(tmp_path / "dob")]) == 0
     assert main(["observer-loop", str(tmp_path / "dob"), "--out", str(tmp_path / "loop.md")]) == 0
     row = capsys.readouterr().out.strip().splitlines()[-1].split(" | ")
-    assert row[1:3] == ["dob-mppi", "failed"] and 0.0 < float(row[4]) <= 1.0 and float(row[5]) > 0.9
+    assert row[1:3] == ["dob-mppi", "lost"] and 0.0 < float(row[4]) <= 1.0 and float(row[5]) > 0.9
     assert float(row[9].rstrip("%")) > 10  # ω at its bound on more than a tenth of the steps
     assert (tmp_path / "loop.md").read_text().startswith("Written by `mjx-vehicle observer-loop ")
     (tmp_path / "x.npz").write_bytes(b"not a log")

@@ -220,7 +220,7 @@ def test_the_first_screens_findings_say_better_or_worse_only_where_the_interval_
     assert "without a ratio on 1 (lane_change (held out; figure8's models) (baseline lost 2/3))" in first
     assert "lost 1 of 36 runs (mppi 2 of 12); 3 training seeds." in first
     assert "icode-dob-mppi (transfer model) against dob-mppi is better on 1 of 1 paths" in second
-    assert headline([]) == ["No learned controller was compared with a baseline in this study."]
+    assert headline([]) == ["No learned controller or observer was compared with a baseline in this study."]
     many = [_entry("ellipse", 0.8, [0.7, 0.9], controller=f"kind{k}-mppi") for k in range(8)]
     lines = headline(many)  # at most 6 lines, the first 5 groups in their fixed order, then how many more
     assert len(lines) == 6 and lines[-1].startswith("3 more such findings") and "kind4-mppi" in lines[4]

@@ -29,7 +29,7 @@ from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_write_text
 
 HEAD = (
-    "Episode", "Controller", "Failed", "Position RMSE (m)", "Estimate lag behind r_θ (s)", "corr", "gain",
+    "Episode", "Controller", "Lost", "Position RMSE (m)", "Estimate lag behind r_θ (s)", "corr", "gain",
     "δ period (s)", "δ std (rad)", "ω at bound", "ê_θ against δ: gain (rad/s per rad)", "phase (°)",
 )  # fmt: skip
 MAX_LAG = 40  # steps (2 s at 50 ms)
@@ -43,8 +43,9 @@ def _log(file: FilePath) -> dict:
         raise UsageError(f"cannot read {file} as an episode log ({exc})") from None
 
 
-def loop_row(file: FilePath, wheelbase: float, steer_rate: float) -> dict:
-    """The measures of one episode log (see the module's docstring)."""
+def loop_row(file: FilePath, wheelbase: float, steer_rate: float, band: float = 5.0) -> dict:
+    """The measures of one episode log (see the module's docstring); lost by the study's one rule
+    (:func:`mjx_vehicle.metrics.lost` at ``band``)."""
     log = _log(file)
     if "extra_drift_estimate" not in log:
         raise UsageError(f"{file} logs no drift estimate (an observer's episode: dob-mppi, hdob-mppi, KIND-dob-mppi)")
@@ -69,11 +70,14 @@ def loop_row(file: FilePath, wheelbase: float, steer_rate: float) -> dict:
     peak = int(np.argmax(np.abs(spectrum[1:]))) + 1
     cross = np.fft.rfft(est - est.mean())[peak] / spectrum[peak]
     meta = str(log.get("meta", ""))
+    rmse = float(np.sqrt(((x[:, :2] - log["reference"][:, :2]) ** 2).sum(1).mean()))
+    from mjx_vehicle.metrics import lost
+
     return {
         "episode": file.parent.name if file.name == "episode.npz" else file.stem,
         "controller": _meta(meta, "controller"),
-        "failed": bool(log.get("failed", False)),
-        "rmse": float(np.sqrt(((x[:, :2] - log["reference"][:, :2]) ** 2).sum(1).mean())),
+        "lost": lost({"failed": bool(log.get("failed", False)), "rmse_position": rmse}, band),
+        "rmse": rmse,
         "lag": best * dt, "corr": float(corr[best]), "gain": float(gain),
         "period": 1.0 / freqs[peak], "delta_std": float(delta.std()),
         "at_bound": float((np.abs(u[:, 1]) >= 0.99 * steer_rate).mean()),
@@ -94,7 +98,7 @@ def table(rows: list[dict], command: str) -> str:
     lines = [f"Written by `{command}`.", "", "| " + " | ".join(HEAD) + " |", "|" + "---|" * len(HEAD)]
     for r in rows:
         cells = (
-            r["episode"], r["controller"], "failed" if r["failed"] else "no", f"{r['rmse']:.3f}", f"{r['lag']:.2f}",
+            r["episode"], r["controller"], "lost" if r["lost"] else "no", f"{r['rmse']:.3f}", f"{r['lag']:.2f}",
             f"{r['corr']:.2f}", f"{r['gain']:.2f}", f"{r['period']:.2f}", f"{r['delta_std']:.3f}",
             f"{r['at_bound']:.0%}", f"{r['cross_gain']:.2f}", f"{r['cross_phase']:+.0f}",
         )  # fmt: skip
@@ -106,17 +110,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("episodes", nargs="+", type=FilePath, help="episode.npz files, or run directories holding one")
     p.add_argument("--wheelbase", type=float, default=2.5, help="the nominal bicycle's L (m)")
     p.add_argument("--steer-rate", type=float, default=2.0, help="the steering-rate bound ω_max (rad/s)")
+    p.add_argument("--band", type=float, default=5.0, help="episode.max_deviation: the lost rule's band (m)")
     p.add_argument("--out", type=FilePath, help="also write the table to this file")
 
 
 def command(args) -> int:
-    if not (args.wheelbase > 0 and args.steer_rate > 0):
-        raise UsageError(f"--wheelbase and --steer-rate must be > 0, got {args.wheelbase}, {args.steer_rate}")
+    if not (args.wheelbase > 0 and args.steer_rate > 0 and args.band > 0):
+        raise UsageError(
+            f"--wheelbase, --steer-rate and --band must be > 0, got {args.wheelbase}, {args.steer_rate}, {args.band}"
+        )
     files = [e / "episode.npz" if e.is_dir() else e for e in args.episodes]
     missing = [f for f in files if not f.is_file()]
     if missing:
         raise UsageError(f"no episode log at {missing[0]}")
-    rows = [loop_row(f, args.wheelbase, args.steer_rate) for f in files]
+    rows = [loop_row(f, args.wheelbase, args.steer_rate, args.band) for f in files]
     text = table(rows, shlex.join(["mjx-vehicle", *args.argv]))
     if args.out is not None:
         atomic_write_text(args.out, text)

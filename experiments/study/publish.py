@@ -73,7 +73,7 @@ def regenerate(folder: FilePath) -> dict[str, str]:
     tables, findings, losses, compared, _, _ = study_tables(cfg, plan_, SummaryStore(summary))
     files = {f"tables/{k}": v for k, v in table_files(tables, findings, losses).items() if k.endswith(".md")}
     recommended, _ = recommendations(cfg.study, plan_, SummaryStore(summary))  # recomputed, as the tables are
-    lines = headline(compared["comparisons"], cfg.study.transfer_phases, recommended)
+    lines = headline(compared["comparisons"], cfg.study.transfer_phases, recommended, compared["observer_comparisons"])
     files["findings.md"] = findings_text({**summary, "headline": lines}, files["tables/where_icode_loses.md"])
     if summary.get("unit_seconds"):  # what the study cost: timings, so beside tables/, not in it
         files["cost/units.md"] = markdown(SECONDS_HEAD, seconds_body(summary["unit_seconds"]))

@@ -23,8 +23,9 @@ ERROR = "rmse_position"
 
 
 def is_observer(controller: str) -> bool:
-    """An observer baseline: ``dob-mppi`` or another ``dob-*`` controller without a learned model."""
-    return residual_kind(controller) is None and controller.startswith("dob")
+    """An observer baseline: ``dob-mppi``, another ``dob-*`` or the harmonic ``hdob-mppi`` — a
+    controller without a learned model."""
+    return residual_kind(controller) is None and controller.split("-")[0] in ("dob", "hdob")
 
 
 def is_baseline(controller: str) -> bool:

@@ -62,8 +62,10 @@ def sentence(key: tuple, cells: list[dict], recommended: bool = False) -> str:
     said = {"better": [], "worse": [], "undecided": []}
     no_ratio = []
     for e in cells:
-        if e["ratio"] is None:
-            no_ratio.append(f"{_path(e)} (baseline lost {e['baseline_lost']}/{e['conditions']})")
+        if e["ratio"] is None:  # the baseline lost in more than half, or this controller in every pair
+            why = "baseline lost" if 2 * e["baseline_lost"] > e["conditions"] else "lost"
+            count = (e["baseline_lost"], e["conditions"]) if why == "baseline lost" else (e["lost"], e["pairs"])
+            no_ratio.append(f"{_path(e)} ({why} {count[0]}/{count[1]})")
         else:
             said[verdict(e["ci"])].append(_ratio(e))
     n = len(cells)
@@ -78,12 +80,13 @@ def sentence(key: tuple, cells: list[dict], recommended: bool = False) -> str:
     base_lost = sum(e["baseline_lost"] for e in cells)
     base_runs = sum(e["conditions"] for e in cells)
     seeds = sorted({t for e in cells for t in e["training_seeds"]})
+    learned = f" {len(seeds)} training seeds." if seeds else ""
     what = f"{controller}" + (
         f" ({model} model{'; recommended on choice laps' if recommended else ''})" if model else ""
     )
     return (
         f"{scope}, {EVALUATIONS[evaluation]}: {what} against {baseline} is " + ", ".join(parts)
-        + f"; lost {lost} of {runs} runs ({baseline} {base_lost} of {base_runs}); {len(seeds)} training seeds."
+        + f"; lost {lost} of {runs} runs ({baseline} {base_lost} of {base_runs})" + (f";{learned}" if learned else ".")
     )  # fmt: skip
 
 
@@ -92,13 +95,17 @@ MOST = 6
 order (plant, evaluation, controller — never by their numbers), then how many more there are."""
 
 
-def headline(comparisons: list[dict], transfer_phases: bool = False, recommended: dict | None = None) -> list[str]:
+def headline(
+    comparisons: list[dict], transfer_phases: bool = False, recommended: dict | None = None, observers=()
+) -> list[str]:
     """The findings of :mod:`this module <experiments.study.report.headline>`, one per group (the
     MuJoCo car's first), at most :data:`MOST` lines; ``transfer_phases``: ``study.transfer_phases``;
-    ``recommended``: ``summary.json``'s, whose controllers' sentences say so."""
-    groups = _groups(comparisons, transfer_phases)
+    ``recommended``: ``summary.json``'s, whose controllers' sentences say so. A study with no
+    learned controller says the same of its ``observers`` (``observer_comparisons``: each observer
+    against nominal MPPI)."""
+    groups = _groups(comparisons, transfer_phases) or _groups(list(observers), transfer_phases)
     if not groups:
-        return ["No learned controller was compared with a baseline in this study."]
+        return ["No learned controller or observer was compared with a baseline in this study."]
     recommended = recommended or {}
     lines = [
         sentence(key, cells, key[1] == "unseen" and recommended.get(key[0]) == key[2]) for key, cells in groups.items()

@@ -128,7 +128,9 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
     }
     summary = _summary(plan_, store, rows, findings, compared)
     summary["recommended"], summary["recommendation"] = recommendations(cfg.study, plan_, store)
-    summary["headline"] = headline(compared["comparisons"], cfg.study.transfer_phases, summary["recommended"])
+    summary["headline"] = headline(
+        compared["comparisons"], cfg.study.transfer_phases, summary["recommended"], compared["observer_comparisons"]
+    )
     summary["unit_seconds"] = unit_seconds(plan_, store)
     atomic_write_text(out / "summary.json", json_dumps(summary))
     seconds = {"units": seconds_table(plan_, store), "trainings": training_seconds_table(plan_, store)}
