@@ -295,15 +295,15 @@ def test_the_observer_s_acceptance_makes_icode_dob_mppi_the_observer_where_it_tr
     r.reset_parameters()
     report = accept(cfg, r)  # the zero residual: nominal MPPI itself, so β is kept; then the observer's test
     assert report["gate"] == [1.0] * 5 and report["observed"]["against"] == "dob-mppi"
-    assert report["observed"]["scale"] in (1.0, 0.5, 0.25, 0.0) and report["observed"]["tries"][0]["scale"] == 1.0
+    assert report["observed"]["scale"] in (1.0, 0.0) and report["observed"]["tries"][0]["scale"] == 1.0
     r.gate.zero_()  # β = 0: ICODE + observer is dob-mppi already, not tested again
     assert "observed" not in accept(cfg, r)
     r.reset_parameters()
     with torch.no_grad():
         r.f_net[-1].bias.copy_(torch.tensor([0.0, 2.0, 0.0, 0.0, 0.0]))  # ẏ_res = 2 m/s, everywhere
     pair = ("icode-dob-mppi", "dob-mppi")
-    halved = _halving(cfg, r, r.observer_scale, pair)
-    assert [t["scale"] for t in halved["tries"]] == [1.0, 0.5, 0.25, 0.0] and float(r.observer_scale) == 0.0
+    halved = _halving(cfg, r, r.observer_scale, pair, scales=(1.0,))  # as accept() tests the observer: 1 or 0
+    assert [t["scale"] for t in halved["tries"]] == [1.0, 0.0] and float(r.observer_scale) == 0.0
     assert float(r.gate.min()) == 1.0  # icode-mppi's β untouched
     observed, observer = (closed_loop_laps(cfg, m, 700, 1, 0, pair)[0]["rmse_position"] for m in (r, None))
     assert observed == observer == halved["nominal"]["rmse_position"]

@@ -340,23 +340,27 @@ def accept(cfg: Config, residual: Residual) -> dict:
     ``collection.accept_laps`` laps at seeds ``training_seed(seed, 700 + j)`` (unperturbed; under the
     transfer protocol at phases no other training lap saw); while the learned controller tracks
     them worse than the baseline (mean position RMSE), β is halved — twice at most, then β = 0,
-    the bicycle. Sets ``residual.gate``; with ``collection.accept_observed`` then the same test of
-    ``KIND-dob-mppi`` against ``dob-mppi`` on the same laps sets ``residual.observer_scale``.
+    the bicycle. Sets ``residual.gate``; with ``collection.accept_observed`` then ``KIND-dob-mppi``
+    against ``dob-mppi`` on the same laps sets ``residual.observer_scale``: 1 where it tracks no
+    worse, else 0 (no halving: on the car's acceptance laps ICODE + the observer tracked worse the
+    more of ICODE it kept, in 8 of the 9 trainings of the main study at f4d7632, so the halving's
+    laps bought nothing).
     Returns what it measured."""
     col = cfg.collection
     report = _halving(cfg, residual, residual.gate, lap_controllers(cfg))
     report["gate"] = [float(b) for b in residual.gate]
     if col.accept_observed and not col.under_observer and bool(residual.gate.any()):  # β = 0: it is dob-mppi
         pair = (observed_name(cfg.residual.kind), OBSERVER)
-        report["observed"] = _halving(cfg, residual, residual.observer_scale, pair) | {"against": OBSERVER}
+        observed = _halving(cfg, residual, residual.observer_scale, pair, scales=(1.0,))  # kept whole, or 0
+        report["observed"] = observed | {"against": OBSERVER}
         report["observed"]["scale"] = float(residual.observer_scale)
     return report
 
 
-def _halving(cfg: Config, residual: Residual, knob, controllers: tuple[str, str]) -> dict:
+def _halving(cfg: Config, residual: Residual, knob, controllers: tuple[str, str], scales=(1.0, 0.5, 0.25)) -> dict:
     """The acceptance's rule on ``knob`` (a buffer of ``residual``): the learned controller of
-    ``controllers`` at knob × 1, ½, ¼ against its baseline on the acceptance laps, the first
-    that tracks no worse (and loses no more laps) kept, else 0."""
+    ``controllers`` at knob × each of ``scales`` (1, ½, ¼) against its baseline on the acceptance
+    laps, the first that tracks no worse (and loses no more laps) kept, else 0."""
     n = cfg.collection.accept_laps
 
     def rmse(model: Residual | None) -> tuple[float, int]:
@@ -366,7 +370,7 @@ def _halving(cfg: Config, residual: Residual, knob, controllers: tuple[str, str]
     nominal, nominal_failed = rmse(None)
     start = knob.clone()
     tries = []
-    for scale in (1.0, 0.5, 0.25):
+    for scale in scales:
         knob.copy_(start * scale)
         learned, failed = rmse(residual)
         tries.append({"scale": scale, "rmse_position": learned, "failed": failed})

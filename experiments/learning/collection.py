@@ -124,8 +124,8 @@ class CollectionConfig:
             learned controller against nominal MPPI; β halved while it tracks worse, at last 0; 0:
             no test).
         accept_observed: also test ``KIND-dob-mppi`` against ``dob-mppi`` on the same laps, and
-            halve the scale of β it rides on (the residual's ``observer_scale``) while it tracks them
-            worse, at last 0 — where the learned model does not beat the observer on choice laps,
+            set the scale of β it rides on (the residual's ``observer_scale``) to 0 where it tracks
+            them worse — where the learned model does not beat the observer on choice laps,
             ``KIND-dob-mppi`` is ``dob-mppi`` (not under ``under_observer``, whose test is that one).
         rand_episodes, rand_duration: size of D_rand (random-excitation episodes of that many seconds).
         excitation: how D_rand excites the plant (:class:`Excitation`).
