@@ -403,6 +403,7 @@ def test_the_memory_trip_counts_the_dtype_and_names_the_planners_own_key():
 TOOL_BAD_INPUTS = {
     "summarize": (["/nonexistent-study"], "is not a directory"),
     "tune-observer": (["--plant", "boat", "--out", "OUT"], "unknown plant"),
+    "observer-loop": (["OUT"], "no episode log at"),
     "learner-sweep": ([":training.lr=1"], "NAME:section.key=value"),
     "scenario-choice": (["--scenario", "car", "--candidate", ":x", "--out", "OUT"], "a candidate is NAME"),
     "scenario-sweep": (["--seeds", "0", "--out", "OUT"], "--seeds and --workers must be ≥ 1"),

@@ -93,11 +93,13 @@ def study_plan(*overrides: str, files=()):
 
 @pytest.mark.parametrize("study", [None, *STUDIES], ids=lambda p: "make-study" if p is None else p.stem)
 def test_no_evaluation_condition_of_a_named_study_is_a_choice_condition(study):
-    rows = study_conditions(study_plan(files=[str(study)] if study else ()))
+    planned = study_plan(files=[str(study)] if study else ())
+    rows = study_conditions(planned)
     check_roles(rows)  # raises on an overlap
     assert {r["role"] for r in rows} == {"choice", "evaluation"}
     assert all(set(r) == {"unit", "role", "protocol", "condition"} for r in rows)
-    assert {r["unit"].split()[0] for r in rows} >= {"train", "tune-observer", "episode"}
+    trained = {"train"} if planned.trainings else set()  # a study of observers alone trains nothing
+    assert {r["unit"].split()[0] for r in rows} >= {*trained, "tune-observer", "episode"}
     paper = [r for r in rows if r["protocol"] == "paper" and r["role"] == "evaluation"]
     assert all("_paper_" in r["unit"] and r["unit"].startswith("episode kinematic") for r in paper)
 
