@@ -117,4 +117,10 @@ def test_every_tuned_observer_is_its_scenarios_default(tuned):
     }
     assert carried == {k: v for k, v in observer.items() if k in carried}
     cfg = load_config("quick", plant=plant, flags={"scenario": scenario.group(1)} if scenario else {})
-    assert dataclasses.asdict(cfg.observer) == {**observer, "channels": tuple(observer["channels"])}
+    resolved = dataclasses.asdict(
+        cfg.observer
+    )  # the tuned keys; the harmonic observer's, not tuned here, at their defaults
+    assert {k: v for k, v in resolved.items() if k in observer} == {**observer, "channels": tuple(observer["channels"])}
+    assert {k: v for k, v in resolved.items() if k not in observer} == {
+        k: v for k, v in defaults.items() if k not in observer
+    }

@@ -528,4 +528,4 @@ def test_every_named_study_resolves_and_plans(file):
         assert {e.trained_on for e in p.episodes.values() if e.path == "lane_change"} == {"", "figure8"}
     if file.stem == "where-learning-pays-kinematic":
         assert set(cfg.study.keys) == {"kinematic@steer", "kinematic@steer-clock"}
-        assert len(p.trainings) == 18 and len(p.episodes) == 520
+        assert len(p.trainings) == 18 and len(p.episodes) == 560
