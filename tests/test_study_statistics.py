@@ -250,14 +250,16 @@ def test_the_recommended_controller_is_the_lowest_acceptance_rmse_over_trainings
     from experiments.configuration.study import StudyConfig
     from experiments.study.report.recommend import recommendations
 
-    def report(learned, observed=None):
+    def report(learned, observed=None, kind="icode"):
         acceptance = {"tries": [{"scale": 1.0, "rmse_position": 9.0}, {"scale": 0.5, "rmse_position": learned}]}
         if observed is not None:
             acceptance["observed"] = {"tries": [{"scale": 1.0, "rmse_position": observed}]}
-        return {"kind": "icode", "acceptance": acceptance}
+        return {"kind": kind, "acceptance": acceptance}
 
     def choose(reports, protocol="transfer", controllers=("mppi", "dob-mppi", "icode-mppi", "icode-dob-mppi")):
-        trainings = {f"t{i}": SimpleNamespace(plant="car", protocol=protocol) for i in range(len(reports))}
+        trainings = {
+            f"t{i}": SimpleNamespace(plant="car", protocol=protocol, kind=r["kind"]) for i, r in enumerate(reports)
+        }
         store = SimpleNamespace(training=lambda key: reports[int(key[1:])])
         study = StudyConfig(plants=("kinematic",), controllers=controllers, residuals=("icode",))
         return recommendations(study, SimpleNamespace(trainings=trainings), store)
@@ -269,3 +271,9 @@ def test_the_recommended_controller_is_the_lowest_acceptance_rmse_over_trainings
     assert choose([report(0.3, 0.3)])[0] == {"car": "icode-mppi"}  # a tie: the paper's method
     assert choose([report(0.3, 0.1)], controllers=("mppi", "icode-mppi"))[0] == {"car": "icode-mppi"}
     assert choose([report(0.3, 0.1)], protocol="paper") == ({}, {})  # Table II's models choose nothing
+    # two residual kinds, each over its own trainings (the same acceptance laps): the lower mean wins
+    two = [report(0.3, 0.25), report(0.2, kind="node")]
+    assert choose(two, controllers=("mppi", "dob-mppi", "icode-mppi", "icode-dob-mppi", "node-mppi"))[0] == {
+        "car": "node-mppi"
+    }
+    assert choose(two)[0] == {"car": "icode-dob-mppi"}  # node-mppi not studied

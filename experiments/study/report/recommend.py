@@ -3,21 +3,22 @@
 The rule, fixed before any evaluation episode is read: among the learned controllers of the study
 that a training's acceptance test drives (``KIND-mppi`` against nominal MPPI, and with
 ``collection.accept_observed`` ``KIND-dob-mppi`` against ``dob-mppi``), the one whose accepted
-setting has the lowest mean position RMSE on the acceptance laps, over every transfer-protocol
-training of that plant and scenario (each path, each training seed) that measured both; a tie, or
-no training that measured both, goes to ``KIND-mppi``, the paper's method. The acceptance laps
+setting has the lowest mean position RMSE on the acceptance laps, over the transfer-protocol
+trainings of that plant and scenario (each path, each training seed) of its residual kind that
+measured all of that kind's candidates; a tie, or no such training, goes to ``icode-mppi``, the
+paper's method (or the first kind's ``KIND-mppi`` in a study without it). The acceptance laps
 are choice conditions (``summary.json`` ``conditions``); nothing here reads an episode.
 """
 
 from __future__ import annotations
 
-from controllers.families.learned import learned_name, observed_name
+from controllers.families.learned import learned_name, observed_name, residual_kind
 from experiments.study.vocabulary import TRANSFER_MODEL
 
 RULE = (
     "the learned controller with the lowest mean position RMSE on the trainings' acceptance laps (choice "
-    "conditions), over the transfer trainings of the plant and scenario that measured every candidate; "
-    "a tie or no such training: KIND-mppi"
+    "conditions), each residual kind over its transfer trainings of the plant and scenario that measured "
+    "all of its candidates; a tie or no such training: icode-mppi (the paper's method)"
 )
 
 
@@ -36,21 +37,27 @@ def accepted_rmse(report: dict, controller: str) -> float | None:
 def recommendations(study, plan_, store) -> tuple[dict[str, str], dict[str, dict]]:
     """``({plant key: controller}, {plant key: what chose it})`` for every plant of the study (its
     ``[study]``, ``study``) with a transfer training; the candidates are the learned controllers
-    that run on that plant."""
+    that run on that plant, each residual kind's judged over its own trainings (those that drove
+    all of that kind's candidates: the same acceptance laps, which the training seed draws)."""
     chosen, basis = {}, {}
-    by_plant: dict[str, list[dict]] = {}
+    by_plant: dict[str, dict[str, list[dict]]] = {}
     for key, training in plan_.trainings.items():
         report = store.training(key)
         if training.protocol == TRANSFER_MODEL and report is not None:
-            by_plant.setdefault(training.plant, []).append(report)
-    for plant, reports in by_plant.items():
-        kind = reports[0].get("kind", "")
-        own = (learned_name(kind), observed_name(kind))
-        candidates = [c for c in own if c in study.controllers and study.runs(c, plant)] or [learned_name(kind)]
-        rows = [[accepted_rmse(r, c) for c in candidates] for r in reports]
-        both = [row for row in rows if all(v is not None for v in row)]
-        means = {c: sum(row[i] for row in both) / len(both) for i, c in enumerate(candidates)} if both else {}
-        best = min(means, key=lambda c: (means[c], c != learned_name(kind))) if means else learned_name(kind)
+            by_plant.setdefault(training.plant, {}).setdefault(training.kind, []).append(report)
+    for plant, kinds in by_plant.items():
+        means, counted = {}, {}
+        for kind, reports in kinds.items():
+            own = (learned_name(kind), observed_name(kind))
+            candidates = [c for c in own if c in study.controllers and study.runs(c, plant)]
+            rows = [[accepted_rmse(r, c) for c in candidates] for r in reports]
+            full = [row for row in rows if row and all(v is not None for v in row)]
+            counted[kind] = len(full)
+            means |= {c: sum(row[i] for row in full) / len(full) for i, c in enumerate(candidates)} if full else {}
+        first = learned_name(next(iter(kinds)))
+        paper = learned_name("icode") if learned_name("icode") in study.controllers else first
+        best = min(means, key=lambda c: (means[c], c != paper)) if means else paper
         chosen[plant] = best
-        basis[plant] = {"rule": RULE, "trainings": len(both), "mean_rmse_position": means}
+        trainings = counted[residual_kind(best)] if means else 0
+        basis[plant] = {"rule": RULE, "trainings": trainings, "mean_rmse_position": means}
     return chosen, basis
