@@ -25,8 +25,11 @@ from pathlib import Path as FilePath
 
 import numpy as np
 
+from mjx_vehicle.bicycle import bicycle_step
+from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_write_text
+from mjx_vehicle.metrics import lost
 
 HEAD = (
     "Episode", "Controller", "Lost", "Position RMSE (m)", "Estimate lag behind r_θ (s)", "corr", "gain",
@@ -54,9 +57,6 @@ def loop_row(file: FilePath, wheelbase: float, steer_rate: float, band: float = 
     if n < 2 * MAX_LAG:
         raise UsageError(f"{file} is too short ({n} steps) to measure a lag of up to {MAX_LAG} steps")
     dt = float(np.median(np.diff(t)))
-    from mjx_vehicle.bicycle import bicycle_step
-    from mjx_vehicle.conventions import VehicleParams
-
     vehicle = VehicleParams(wheelbase=wheelbase, dt=dt, delta_max=np.pi, steer_rate_max=1e6, a_max=1e6)
     predicted = np.array([bicycle_step(x[k], u[k], vehicle) for k in range(n)])
     r = (x[1 : n + 1, 2] - predicted[:, 2]) / dt
@@ -71,8 +71,6 @@ def loop_row(file: FilePath, wheelbase: float, steer_rate: float, band: float = 
     cross = np.fft.rfft(est - est.mean())[peak] / spectrum[peak]
     meta = str(log.get("meta", ""))
     rmse = float(np.sqrt(((x[:, :2] - log["reference"][:, :2]) ** 2).sum(1).mean()))
-    from mjx_vehicle.metrics import lost
-
     return {
         "episode": file.parent.name if file.name == "episode.npz" else file.stem,
         "controller": _meta(meta, "controller"),

@@ -352,8 +352,7 @@ def accept(cfg: Config, residual: Residual) -> dict:
     if col.accept_observed and not col.under_observer and bool(residual.gate.any()):  # β = 0: it is dob-mppi
         pair = (observed_name(cfg.residual.kind), OBSERVER)
         observed = _halving(cfg, residual, residual.observer_scale, pair, scales=(1.0,))  # kept whole, or 0
-        report["observed"] = observed | {"against": OBSERVER}
-        report["observed"]["scale"] = float(residual.observer_scale)
+        report["observed"] = observed | {"against": OBSERVER, "scale": float(residual.observer_scale)}
     return report
 
 
