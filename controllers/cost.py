@@ -49,3 +49,13 @@ class TrackingCost:
     def terminal(self, x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """φ(x_H) for ``x [K, 5]`` against the last reference ``ref [4]``; returns ``[K]``."""
         return self.weights.terminal * self.running(x, ref)
+
+    def total(self, states: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        """Σ_k q(x_k, r_k) + φ(x_H) for the states ``[H, K, 5]`` of K rollouts against the reference
+        ``ref [H, 4]``; returns ``[K]`` — :meth:`running` and :meth:`terminal` for the whole
+        horizon at once."""
+        wp, wy, wv = self._w
+        d = states[..., : SPEED + 1] - ref[:, None]
+        q = wp * (d[..., X].square() + d[..., Y].square()) + wy * wrap_angle(d[..., YAW]).square()
+        q = q + wv * d[..., SPEED].square()
+        return q.sum(0) + self.weights.terminal * q[-1]

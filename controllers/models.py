@@ -12,7 +12,14 @@ import torch
 
 from controllers.residuals import Residual
 from controllers.residuals.base import body_to_world
-from mjx_vehicle.bicycle import bicycle_derivative, bicycle_rk4, clamp_steer, erred_bicycle_derivative
+from mjx_vehicle.bicycle import (
+    bicycle_columns,
+    bicycle_derivative,
+    bicycle_rk4,
+    bicycle_trajectory,
+    clamp_steer,
+    erred_bicycle_derivative,
+)
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.integrators import rk4_step
@@ -70,7 +77,7 @@ class PredictiveModel(torch.nn.Module):
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         """One control period: ``x [B, 5]``, ``u [B, 2]`` (already within bounds) → ``[B, 5]``."""
-        if self._derivative.__func__ is PredictiveModel._nominal:  # the bare bicycle: its RK4 written out
+        if self._bare():  # the bare bicycle: its RK4 written out
             return bicycle_rk4(x, u, self._wheelbase, self.vehicle.dt, None, self.vehicle.delta_max)
         return clamp_steer(rk4_step(self.derivative, x, u, t, self.vehicle.dt), self.vehicle.delta_max)
 
@@ -81,6 +88,17 @@ class PredictiveModel(torch.nn.Module):
         for k in range(len(v)):
             x = self.step(x, v[k], t + k * self.vehicle.dt)
             yield x
+
+    def trajectory(self, x: torch.Tensor, v: torch.Tensor, t: float) -> torch.Tensor:
+        """:meth:`rollout`'s states as one tensor ``[H, B, 5]`` (what MPPI scores); the bare bicycle's
+        all at once (:func:`~mjx_vehicle.bicycle.bicycle_trajectory`)."""
+        cls = type(self)
+        if cls.step is PredictiveModel.step and cls.rollout is PredictiveModel.rollout and self._bare():
+            return bicycle_trajectory(x, v, self._wheelbase, self.vehicle.dt, None, self.vehicle.delta_max)
+        return torch.stack(list(self.rollout(x, v, t)))
+
+    def _bare(self) -> bool:
+        return self._derivative.__func__ is PredictiveModel._nominal
 
 
 class OracleModel(PredictiveModel):
@@ -125,16 +143,20 @@ class HeldResidualModel(PredictiveModel):
 class PlanHeldModel(HeldResidualModel):
     """``controller.hold = "plan"``: the residual linearised about the plan, not evaluated at every sample.
 
-    The rollout also follows the plan — the samples' mean control ū_k, from the shared start
-    state, as one more row of the batch — and at each of its states x̄_k evaluates the residual
-    at (x̄_k, ū_k), at ū_k plus a unit of each control, and at x̄_k ± :attr:`PROBE` along each
-    state component (13 evaluations in one batch, not K); every sample then gets the first-order
-    expansion ``r(x̄_k, ū_k) + ∂r/∂u (u − ū_k) + ∂r/∂x (x − x̄_k)``, held over the period (the
-    plan's own row gets r(x̄_k, ū_k) exactly). For an input-affine residual (ICODE: f(x) + Σ g_j(x)
-    u_j) the u part is exact; the x part is a central secant over :attr:`PROBE`, about the spread
-    of MPPI's samples over a horizon; only the cross term (x − x̄)(u − ū) of g is left out. For other
-    kinds the u part is a secant as well. ``step`` (one transition, as the guard and the observers
-    use) stays the per-sample held step. H × 13 network evaluations per rollout instead of H × K."""
+    The plan is the samples' mean control ū_k. Its states x̄_k are predicted first, all at once, by
+    the bicycle with the residual at the start, r(x_0, ū_0), held over the horizon as a drift (and
+    the observer's estimate, with one: :func:`~mjx_vehicle.bicycle.bicycle_trajectory`). At every
+    x̄_k the residual is then evaluated at (x̄_k, ū_k), at ū_k plus a unit of each control and at
+    x̄_k ± :attr:`PROBE` along each state component — H × 13 evaluations in one batch, not H × K —
+    and every sample, rolled out step by step (the plan as one more row), gets the first-order
+    expansion ``r(x̄_k, ū_k) + ∂r/∂u (u − ū_k) + ∂r/∂x (x − x̄_k)``, held over the period. For an
+    input-affine residual (ICODE: f(x) + Σ g_j(x) u_j) the u part is exact; the x part is a central
+    secant over :attr:`PROBE`, about the spread of MPPI's samples over a horizon; what is left out
+    is the cross term (x − x̄)(u − ū) of g and the residual's curvature between the predicted x̄_k
+    and the states the samples reach. For other kinds the u part is a secant as well. ``step`` (one
+    transition, as the guard and the observers use) stays the per-sample held step. Before
+    2026-12-21 x̄_k was the plan row's own state, which cost the H network calls one after another
+    that made the step 3× nominal MPPI's (docs/speed.md)."""
 
     PROBE = (0.25, 0.25, 0.05, 0.25, 0.05)
     """The secant's half-widths along x (m), y (m), θ (rad), v (m/s), δ (rad)."""
@@ -160,38 +182,63 @@ class PlanHeldModel(HeldResidualModel):
             slopes[2 + i, 3 + i], slopes[2 + i, 8 + i] = 0.5 / h[i], -0.5 / h[i]
         return dx, du, slopes
 
-    def expand(self, terms, plan_x: torch.Tensor, plan_u: torch.Tensor, x: torch.Tensor, u: torch.Tensor, t):
-        """``terms(x, u, t) [B, C]`` at every sample ``x [B, 5]``, ``u [B, 2]``, expanded to first
-        order about the plan's ``(plan_x [1, 5], plan_u [1, 2])`` from its 13 probes."""
-        dx, du, slopes = self._probes(x.dtype, x.device)
-        r = terms(plan_x + dx, plan_u + du, t)  # [13, C]
-        jacobian = slopes @ r  # [7, C]: ∂r/∂u, then ∂r/∂x
-        per_u, per_x = jacobian[:2], jacobian[2:]
-        return torch.addmm(torch.addmm(r[:1] - plan_u @ per_u - plan_x @ per_x, u, per_u), x, per_x)
-
     def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float, drift_at=None, after=None) -> Iterator[torch.Tensor]:
-        """As :meth:`PredictiveModel.rollout`; ``drift_at(t) [5]``, when given, is added to ẋ after
-        each period as :class:`~controllers.guard.ObservedModel` adds its observer's estimate;
-        ``after(x, u, t) [B, 5]``, when given, is expanded about the plan as the residual is and
-        added to ẋ after each period (the online head of
-        :class:`~controllers.adaptation.AdaptiveModel`)."""
-        n = v.shape[1]
-        x = torch.cat([x.expand(n, -1), x[:1]])  # the samples, then the plan
-        u_all = torch.cat([v, v.mean(1, keepdim=True)], 1)  # the plan's control: the samples' mean
+        """As :meth:`PredictiveModel.rollout` (:meth:`trajectory`'s states, one step at a time)."""
+        yield from self.trajectory(x, v, t, drift_at, after)
+
+    def trajectory(self, x: torch.Tensor, v: torch.Tensor, t: float, drift_at=None, after=None) -> torch.Tensor:
+        """The samples' states ``[H, n, 5]`` under ``v [H, n, 2]`` from ``x [1|n, 5]``, in two passes of
+        :func:`~mjx_vehicle.bicycle.bicycle_trajectory`: the residual's expansion taken at the plan's
+        states x̄_k with each sample's own controls (exact in u for ICODE), then at the states that
+        pass reached, ``x¹``: ``r(x̄_k, ū_k) + ∂r/∂u (u − ū_k) + ∂r/∂x (x¹_k − x̄_k)`` held over each
+        period. ``drift_at(t) [5]``, when given, is added to the drift of each period as
+        :class:`~controllers.guard.ObservedModel` adds its observer's estimate; ``after(x, u, t)
+        [B, 5]``, when given, is expanded about the plan as the residual is and added too (the online
+        head of :class:`~controllers.adaptation.AdaptiveModel`)."""
+        n, horizon, dt = v.shape[1], len(v), self.vehicle.dt
         terms = self.residual_term
         if after is not None:
             terms = lambda a, b, c: torch.cat([self.residual_term(a, b, c), after(a, b, c)], -1)  # noqa: E731
-        dt, delta_max = self.vehicle.dt, self.vehicle.delta_max
-        for k in range(len(v)):
-            tk = t + k * dt
-            u = u_all[k]
-            held = self.expand(terms, x[-1:], u[-1:], x, u, tk)
-            x = self.held_step(x, u, tk, held[:, :5])
-            if after is not None:
-                x = clamp_steer(x + dt * held[:, 5:], delta_max)
-            if drift_at is not None:
-                x = clamp_steer(x + dt * drift_at(tk), delta_max)
-            yield x[:n]
+        drifts = None
+        if drift_at is not None:
+            drifts = torch.stack([torch.as_tensor(drift_at(t + k * dt)) for k in range(horizon)]).to(x.dtype)
+        plan_u = v.mean(1)  # the plan's control: the samples' mean
+        per_u, per_x, const, points = self._expansions(terms, x[:1], plan_u, t, drifts)
+        per_u, per_x = per_u.transpose(1, 2), per_x.transpose(1, 2)  # [H, C, 2], [H, C, 5]: component first
+        held_u = torch.baddbmm(const[:, :, None], per_u, v.transpose(1, 2))  # [H, C, n]: all but the x part
+        x = x.expand(n, -1)
+        start = x.T[:, None]  # [5, 1, n]
+        reached = points.T[:, :, None].expand(-1, -1, n)  # [5, H, n]: the state at each step's start
+        extra = None if drifts is None else drifts.T[:, :, None]  # [5, H, 1]
+        for _ in range(2):
+            held = torch.baddbmm(held_u, per_x, reached.transpose(0, 1)).transpose(0, 1)  # [C, H, n]
+            post = None if after is None else held[5:]  # the head's drift, then the observer's: after each step
+            if extra is not None:
+                post = extra if post is None else post + extra
+            columns = bicycle_columns(x, v, self._wheelbase, dt, held[:5], self.vehicle.delta_max, post)
+            reached = torch.cat([start, columns[:, :-1]], 1)
+        return columns.movedim(0, -1)
+
+    def _expansions(self, terms, x0: torch.Tensor, plan_u: torch.Tensor, t: float, drifts) -> tuple:
+        """The plan's first-order expansions of ``terms`` at each step: ``(∂/∂u [H, 2, C], ∂/∂x
+        [H, 5, C], r(x̄_k, ū_k) − ū_k ∂/∂u − x̄_k ∂/∂x [H, C], x̄ [H, 5])``, about the states ``x̄_k`` the
+        bicycle predicts from ``x0 [1, 5]`` under ``plan_u [H, 2]`` with ``r(x0, ū_0)`` held (and
+        ``drifts [H, 5]``, the observer's, added)."""
+        horizon, dt = len(plan_u), self.vehicle.dt
+        start = terms(x0, plan_u[:1], t).T[:, None]  # [C, 1, 1]: held over the horizon
+        post = None if len(start) == 5 else start[5:]  # the head's drift, then the observer's: after each step
+        if drifts is not None:
+            post = drifts.T[:, :, None] if post is None else post + drifts.T[:, :, None]
+        states = bicycle_columns(x0, plan_u[:, None], self._wheelbase, dt, start[:5], self.vehicle.delta_max, post)
+        points = torch.cat([x0, states[:, :-1, 0].T])  # x̄_k: the state at the start of each step
+        dx, du, slopes = self._probes(x0.dtype, x0.device)
+        probe_t = (t + dt * torch.arange(horizon, dtype=x0.dtype)).repeat_interleave(13) if self._timed else t
+        r = terms((points[:, None] + dx).reshape(-1, 5), (plan_u[:, None] + du).reshape(-1, 2), probe_t)
+        r = r.view(horizon, 13, -1)
+        jacobian = slopes @ r  # [H, 7, C]: ∂r/∂u, then ∂r/∂x
+        per_u, per_x = jacobian[:, :2], jacobian[:, 2:]
+        const = r[:, 0] - (torch.bmm(plan_u[:, None], per_u) + torch.bmm(points[:, None], per_x))[:, 0]
+        return per_u, per_x, const, points
 
 
 class DriftModel(PredictiveModel):
@@ -205,6 +252,12 @@ class DriftModel(PredictiveModel):
 
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         return self.held_step(x, u, t, self.drift_at(t))
+
+    def trajectory(self, x: torch.Tensor, v: torch.Tensor, t: float) -> torch.Tensor:
+        """All H steps at once, the drift of each period taken at its start (as :meth:`step`)."""
+        dt = self.vehicle.dt
+        drift = torch.stack([torch.as_tensor(self.drift_at(t + k * dt)) for k in range(len(v))])[:, None]
+        return bicycle_trajectory(x, v, self._wheelbase, dt, drift.to(x.dtype), self.vehicle.delta_max)
 
 
 HOLDS = ("stage", "step", "plan")

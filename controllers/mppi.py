@@ -230,11 +230,8 @@ class MPPI(Controller):
         if self.config.keep_plan:
             v[:, 0] = U
         eps = v - U[:, None, :]
-        total = torch.zeros(self.K, dtype=self.dtype, device=self.device)
-        # all K samples advance together; the loop is over time only
-        for k, x in enumerate(self.model.rollout(x0.expand(self.K, -1), self._controls(v), t)):
-            total += self.cost.running(x, ref[k])
-        total += self.cost.terminal(x, ref[-1])
+        # all K samples advance together (the bicycle's over the whole horizon at once)
+        total = self.cost.total(self.model.trajectory(x0.expand(self.K, -1), self._controls(v), t), ref)
         U, w = self.update_rule.update(U, v, eps, total)
         if self.smoother is not None:
             U = torch.clamp(self.smoother @ U, self.u_min, self.u_max)

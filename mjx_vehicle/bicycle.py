@@ -97,6 +97,65 @@ def bicycle_rk4(x: torch.Tensor, u: torch.Tensor, wheelbase: float, dt: float, d
     return torch.stack(columns, -1).reshape(x.shape)
 
 
+def bicycle_trajectory(x: torch.Tensor, v: torch.Tensor, wheelbase: float, dt: float, drift=None, delta_max=None):
+    """The states ``[H, B, 5]`` after each of the controls ``v [H, B, 2]`` from ``x [B, 5]``: H steps
+    of :func:`bicycle_rk4` (``drift [H, B|1, 5]``, one per step, or None), computed for all H at once
+    (:func:`bicycle_columns`; a view of its ``[5, H, B]``)."""
+    columns = None if drift is None else torch.as_tensor(drift, dtype=x.dtype, device=x.device).movedim(-1, 0)
+    return bicycle_columns(x, v, wheelbase, dt, columns, delta_max).movedim(0, -1)
+
+
+def bicycle_columns(
+    x: torch.Tensor, v: torch.Tensor, wheelbase: float, dt: float, drift=None, delta_max=None, post=None
+):
+    """:func:`bicycle_trajectory` state component first: ``[5, H, B]``, the drift ``[5, H, B|1]``;
+    ``post [5, H, B|1]``, when given, is added as ``dt·post`` after each step (δ clamped again), as
+    :class:`~controllers.guard.ObservedModel` adds its observer's estimate to a model's step.
+
+    The bicycle is triangular: v and δ integrate the controls, θ̇ = v tan δ / L does not depend on
+    x, y or θ, and the position's increments depend on θ but not on x and y. So the speeds are a
+    cumulative sum, the steering another (clamped at the stop step by step, two ``[B]`` operations a
+    step, where some sample reaches it), the yaw rates of every step's three distinct stages one
+    ``[3, H, B]`` tensor, the yaws a cumulative sum, and the positions another — about 30 tensor
+    operations for the whole horizon instead of 25 per step. The same numbers as stepping
+    :func:`bicycle_rk4` to rounding (a test); MPPI's nominal, observer and plan-held rollouts use it.
+    """
+    at, yaw_at, _, weights, yaw_weights = _rk4_constants(x.dtype, x.device, dt)
+    accel, steer_rate = v[..., 0], v[..., 1]  # [H, B]
+    if drift is not None:
+        accel, steer_rate = accel + drift[3], steer_rate + drift[4]
+    moving = accel if post is None else accel + post[3]
+    turning = steer_rate if post is None else steer_rate + post[4]
+    speeds = x[:, 3] + torch.cumsum(dt * moving, 0)  # v after each step, [H, B]
+    speed0 = torch.cat((x[None, :, 3], speeds[:-1]))  # v at each step's start
+    steers = torch.cat((x[None, :, 4], x[:, 4] + torch.cumsum(dt * turning, 0)))  # δ after each step, [H + 1, B]
+    if delta_max is not None and bool((steers.abs() > delta_max).any()):  # the steering stop: step by step
+        steers = [x[:, 4]]
+        for k in range(len(v)):
+            steer = torch.addcmul(steers[-1], at[2], steer_rate[k]).clamp(-delta_max, delta_max)
+            if post is not None:
+                steer = torch.addcmul(steer, at[2], post[4, k]).clamp(-delta_max, delta_max)
+            steers.append(steer)
+        steers = torch.stack(steers)
+    steer0 = steers[:-1]
+    speed = torch.addcmul(speed0, at[:, :, None], accel)  # [3, H, B]: at stage 1, stages 2 and 3, stage 4
+    rate = speed * torch.tan(torch.addcmul(steer0, at[:, :, None], steer_rate)) / wheelbase
+    if drift is not None:
+        rate = rate + drift[2]
+    turned = torch.tensordot(yaw_weights, rate, 1)  # [H, B]: each step's Δθ
+    yaws = x[:, 2] + torch.cumsum(turned if post is None else turned + dt * post[2], 0)  # θ after each step
+    yaw0 = torch.cat((x[None, :, 2], yaws[:-1]))
+    stages = torch.cat((yaw0[None], torch.addcmul(yaw0, yaw_at[:, :, None], rate[[0, 1, 1]])))  # [4, H, B]
+    ds = speed[[0, 1, 1, 2]] * weights[:, :, None]  # [4, H, B]: each stage's weighted speed
+    moved = torch.stack(((torch.cos(stages) * ds).sum(0), (torch.sin(stages) * ds).sum(0)))  # [2, H, B]
+    if drift is not None:
+        moved = moved + dt * drift[:2]
+    if post is not None:
+        moved = moved + dt * post[:2]
+    position = x[:, :2].T[:, None] + torch.cumsum(moved, 1)
+    return torch.stack((position[0], position[1], yaws, speeds, steers[1:]))
+
+
 def erred_bicycle_derivative(x, u, wheelbase: float, drift, steer_gain: float = 1.0, drag: float = 0.0):
     """The kinematic plant's ẋ: f_nom with its own errors, plus a drift —
     ẋ = f_nom(x with δ → steer_gain·δ, u) + drift, then v̇ −= drag·v·|v|

@@ -28,7 +28,7 @@ from controllers.trainer import (
     window_starts,
 )
 from experiments.configuration.config import load_config
-from experiments.learning.collect import RAND, rand_worlds, training_laps, training_seed, world_for
+from experiments.learning.collect import RAND, ROUNDING, rand_worlds, training_laps, training_seed, world_for
 from experiments.learning.collection import PROTOCOLS, protocol_of
 from experiments.runner import build_world
 from mjx_vehicle.bicycle import bicycle_derivative
@@ -275,8 +275,10 @@ def test_the_acceptance_test_scales_away_a_residual_that_tracks_worse_than_nomin
     assert [t["scale"] for t in report["tries"]] == [1.0, 0.5, 0.25, 0.0]
     assert all(t["rmse_position"] > report["nominal"]["rmse_position"] for t in report["tries"][:3])
     assert report["gate"] == [0.0] * 5 and float(r.gate.abs().sum()) == 0.0
-    r.reset_parameters()  # the zero residual is nominal MPPI itself: accepted as it is
-    assert accept(cfg, r)["tries"] == [{"scale": 1.0, "rmse_position": report["nominal"]["rmse_position"], "failed": 0}]
+    r.reset_parameters()  # the zero residual is nominal MPPI itself (to rounding): accepted as it is
+    (kept,) = accept(cfg, r)["tries"]
+    assert kept["scale"] == 1.0 and kept["failed"] == 0
+    assert kept["rmse_position"] == pytest.approx(report["nominal"]["rmse_position"], rel=ROUNDING)
 
 
 def test_the_observer_s_acceptance_makes_icode_dob_mppi_the_observer_where_it_tracks_worse(tmp_path):

@@ -54,19 +54,30 @@ def test_one_update_agrees_with_pytorch_mppi():
 
 
 def test_rollout_is_batched_one_model_call_per_horizon_step():
-    ctrl = make()
-    calls = []
-    step = ctrl.model.step
+    """A stepping model is called once per horizon step on all K samples; the bare bicycle once for
+    the whole horizon (:func:`~mjx_vehicle.bicycle.bicycle_trajectory`); both once more for the
+    logged one-step prediction."""
+    from controllers.models import HeldResidualModel
+    from tests.problems import fitted_residual
 
-    def counting(x, u, t):
-        calls.append(x.shape[0])
-        return step(x, u, t)
-
-    ctrl.model.step = counting
     path = PATHS.get("ellipse")()
-    ctrl.act(path.initial_state(P.wheelbase), 0.0, path)
-    # H batched calls over all K samples, plus one for the logged one-step prediction
-    assert calls == [256] * 15 + [1]
+    for model, expected in ((HeldResidualModel(P, fitted_residual("icode")), [256] * 15 + [1]), (None, [1])):
+        ctrl = make() if model is None else MPPI(model, TrackingCost(CostWeights()), make().config, P, seed=3)
+        calls, horizons = [], []
+        step, trajectory = ctrl.model.step, ctrl.model.trajectory
+
+        def counting(x, u, t, step=step, calls=calls):
+            calls.append(x.shape[0])
+            return step(x, u, t)
+
+        def whole(x, v, t, trajectory=trajectory, horizons=horizons):
+            horizons.append(tuple(v.shape))
+            return trajectory(x, v, t)
+
+        ctrl.model.step, ctrl.model.trajectory = counting, whole
+        ctrl.act(path.initial_state(P.wheelbase), 0.0, path)
+        assert horizons == [(15, 256, 2)]
+        assert calls == expected
 
 
 def test_controls_stay_within_bounds_and_info_is_reported():

@@ -70,7 +70,7 @@ class ICODE(Residual):
     def _affine(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         f, g = self._drift_and_gain(z)
         un = (u - self.u_mean) / self.u_std  # affine in u: no clamp here
-        return f + torch.einsum("bij,bj->bi", g, un)
+        return torch.baddbmm(f[:, :, None], g, un[:, :, None])[:, :, 0]  # f + Σ_j g_j ū_j
 
     def drift_and_gain(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """f(x) ``[B, 5]`` and g(x) ``[B, 5, 2]`` in physical units (per unit of *normalised* u)."""

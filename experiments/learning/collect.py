@@ -31,6 +31,10 @@ from mjx_vehicle.episode import EpisodeLog, run_episode
 OBSERVER = "dob-mppi"  # the baseline of the laps under collection.under_observer
 RAND, LAP, HELD, ACCEPT = 0, 100, 500, 700  # offsets: D_rand episodes, D_task laps, held-out laps, acceptance laps
 OTHER = 600  # offset of the other realisations the held-out laps' branches also run under
+ROUNDING = 1e-6
+"""The acceptance's "no worse", relative: the bare bicycle rolls its horizon out at once and a learned
+model step by step, so a zero residual's lap is nominal MPPI's to float rounding (2e-7 measured), not
+to the bit."""
 
 
 @dataclasses.dataclass
@@ -359,7 +363,7 @@ def accept(cfg: Config, residual: Residual) -> dict:
 def _halving(cfg: Config, residual: Residual, knob, controllers: tuple[str, str], scales=(1.0, 0.5, 0.25)) -> dict:
     """The acceptance's rule on ``knob`` (a buffer of ``residual``): the learned controller of
     ``controllers`` at knob × each of ``scales`` (1, ½, ¼) against its baseline on the acceptance
-    laps, the first that tracks no worse (and loses no more laps) kept, else 0."""
+    laps, the first that tracks no worse (to :data:`ROUNDING`; and loses no more laps) kept, else 0."""
     n = cfg.collection.accept_laps
 
     def rmse(model: Residual | None) -> tuple[float, int]:
@@ -373,7 +377,7 @@ def _halving(cfg: Config, residual: Residual, knob, controllers: tuple[str, str]
         knob.copy_(start * scale)
         learned, failed = rmse(residual)
         tries.append({"scale": scale, "rmse_position": learned, "failed": failed})
-        if learned <= nominal and failed <= nominal_failed:
+        if learned <= nominal * (1.0 + ROUNDING) and failed <= nominal_failed:
             break
     else:
         knob.zero_()

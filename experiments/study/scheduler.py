@@ -29,6 +29,8 @@ def make_units(plan_: Plan, store: Store, plant_configs: dict[str, Config], epoc
         Unit("train", k, (), lambda t=t: (train_unit, (dumps(t.config), epochs_bar)))
         for k, t in plan_.trainings.items()
     ]
+    for name, d in plan_.decompositions.items():  # the longest units that need nothing: early, not at the end
+        units.append(Unit("decomposition", name, (), lambda d=d: (decomposition_unit, (dumps(d.config), *d.laps))))
     for name, ep in plan_.episodes.items():
         needs = (("train", ep.training),) if ep.training else ()
 
@@ -48,8 +50,6 @@ def make_units(plan_: Plan, store: Store, plant_configs: dict[str, Config], epoc
             return video_unit, (dumps(cfg), logs)
 
         units.append(Unit("video", name, tuple(("episode", e) for e in v.episodes), vtask))
-    for name, d in plan_.decompositions.items():
-        units.append(Unit("decomposition", name, (), lambda d=d: (decomposition_unit, (dumps(d.config), *d.laps))))
     return units
 
 
