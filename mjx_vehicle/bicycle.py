@@ -124,6 +124,8 @@ def bicycle_columns(
     accel, steer_rate = v[..., 0], v[..., 1]  # [H, B]
     if drift is not None:
         accel, steer_rate = accel + drift[3], steer_rate + drift[4]
+    if post is not None:
+        post = post.expand(-1, len(v), -1)  # one per step, as the stop's loop reads it
     moving = accel if post is None else accel + post[3]
     turning = steer_rate if post is None else steer_rate + post[4]
     speeds = x[:, 3] + torch.cumsum(dt * moving, 0)  # v after each step, [H, B]

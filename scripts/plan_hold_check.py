@@ -1,6 +1,7 @@
 """The closed-loop check of ``controller.hold = "plan"`` against the exact per-sample rollout
 (``hold = "step"``) on choice conditions: for each (path, model) given, ``icode-mppi`` drives the
-same conditions (seeds 5 000 001 …, which no study evaluates) once per hold, and the table gives
+same conditions (seeds 5 000 001 …, which no study evaluates) once per hold (``--controller``: another
+learned controller with the key), and the table gives
 each hold's mean position RMSE and their ratio. Prints a Markdown table headed by its command.
 
     python scripts/plan_hold_check.py --plant kinematic --set disturbance.random_phase=true \
@@ -20,15 +21,15 @@ from pathlib import Path
 FIRST_SEED = 5_000_001
 
 
-def episode(plant: str, scenario: str | None, path: str, model: str, seed: int, hold: str, sets: list[str]) -> dict:
+def episode(args, path: str, model: str, seed: int, hold: str) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "experiments.cli", "run", "--plant", plant, "--path", path,
-               "--controller", "icode-mppi", "--model", model, "--seed", str(seed), "--out", str(out),
+        cmd = [sys.executable, "-m", "experiments.cli", "run", "--plant", args.plant, "--path", path,
+               "--controller", args.controller, "--model", model, "--seed", str(seed), "--out", str(out),
                "--set", f"controller.hold='{hold}'"]  # fmt: skip
-        if scenario:
-            cmd += ["--scenario", scenario]
-        for s in sets:
+        if args.scenario:
+            cmd += ["--scenario", args.scenario]
+        for s in args.set:
             cmd += ["--set", s]
         subprocess.run(cmd, check=True, capture_output=True)
         return json.loads((out / "metrics.json").read_text())
@@ -38,6 +39,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--plant", required=True)
     parser.add_argument("--scenario")
+    parser.add_argument("--controller", default="icode-mppi", help="a learned controller with controller.hold")
     parser.add_argument("--model", action="append", required=True, help="PATH=CHECKPOINT")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--set", action="append", default=[])
@@ -50,7 +52,7 @@ def main() -> int:
         for hold in ("plan", "step")
     ]
     with ThreadPoolExecutor(args.workers) as pool:
-        metrics = list(pool.map(lambda j: episode(args.plant, args.scenario, *j, args.set), jobs))
+        metrics = list(pool.map(lambda j: episode(args, *j), jobs))
     print(f"`python {' '.join(sys.argv)}`\n")
     print("| Path | Seeds | hold = plan: RMSE (m) | hold = step: RMSE (m) | plan ÷ step | lost (plan, step) |")
     print("|---|---|---|---|---|---|")

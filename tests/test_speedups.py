@@ -187,6 +187,9 @@ def test_the_bicycles_whole_horizon_at_once_is_its_step_h_times(dtype):
     drift, post = drifts[1].movedim(-1, 0), post.movedim(-1, 0)
     columns = bicycle_columns(x, v, lock.wheelbase, lock.dt, drift, lock.delta_max, post)
     torch.testing.assert_close(columns.movedim(0, -1), torch.stack(stepped), atol=tol * 100, rtol=tol)
+    held = bicycle_columns(x, v, lock.wheelbase, lock.dt, drift, lock.delta_max, post[:, :1, :1])  # one for all
+    spread = bicycle_columns(x, v, lock.wheelbase, lock.dt, drift, lock.delta_max, post[:, :1, :1].expand(-1, H, 200))
+    torch.testing.assert_close(held, spread, atol=0, rtol=0)
 
 
 def test_mppis_horizon_cost_at_once_is_the_sum_of_its_running_costs():
