@@ -76,7 +76,8 @@ def test_on_the_mujoco_car_five_seeds_stay_in_range_and_physics_rollouts_are_thr
     """Issue 'done when': over 5 seeds none fails and nominal MPPI stays in 0.3–0.7 m per axis;
     mujoco-mppi (the planner on the plant's own physics at its defaults, one seed: it is slow) is
     ≥ 3× lower on the ellipse and the sine (4.2–5.4× measured). On the figure-8 it is not
-    (docs/scenario.md, "A fair physics ceiling": 1.44× in X, 2.37× in Y over seeds 0–2), so there
+    (``git show 318c700:docs/scenario.md``, "A fair physics ceiling":
+    1.44× in X, 2.37× in Y over seeds 0–2, on an earlier car), so there
     it is held to what was measured with a margin: ≥ 1.25× in X and ≥ 2× in Y."""
     runs = [run_car(path, "mppi", seed=s) for s in range(5)]
     ceiling = run_car(path, "mujoco-mppi")
@@ -91,7 +92,7 @@ def test_on_the_mujoco_car_five_seeds_stay_in_range_and_physics_rollouts_are_thr
 @pytest.mark.parametrize("scenario", ["car", "both"])
 @pytest.mark.parametrize("path", PATHS.names())
 def test_the_car_and_both_scenarios_are_tracked_without_failure(scenario, path):
-    """The named scenarios' rule, the parts the sweep found met (docs/scenario.md, "The car's own
+    """The named scenarios' rule, the parts the sweep found met (``git show 318c700:docs/scenario.md``, "The car's own
     mismatch"), on seeds the sweep did not use: nominal MPPI does not fail, and in `car` stays below
     the band's 0.7 m per axis. In `both` the figure-8 is above the band (0.80 m in X over the
     sweep's seeds): there it is only held below 1.2 m, a guard against a regression."""

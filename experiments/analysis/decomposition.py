@@ -7,7 +7,8 @@ The nominal bicycle's H-step position error on a plant is split into what knowin
 The regressor is fitted on some laps and judged on others, and never with controls, nor start
 states, that depend on the realisation it is judged under. A closed-loop control reacts to δ(t), so a
 regressor fitted on it "explains" part of a mismatch that is the clock alone, and rolled out with the
-same laps' controls it is rewarded for it (docs/scenario.md measures that leak). The same holds of a
+same laps' controls it is rewarded for it (``git show 318c700:docs/scenario.md`` measured that leak).
+The same holds of a
 closed-loop lap's *states*: the controller reacted to the lap's δ(t), so a state (its steering, its
 speed) carries the δ(t) that acts on it next. The clock-only kinematic plant got state shares 0.13 /
 0.17 / −0.13 on sine / ellipse / figure8 at 3 fit laps and 1 test lap when branches were driven in

@@ -1,5 +1,6 @@
 """``mjx-vehicle scenario-choice --scenario NAME --candidate SPEC ... --out DIR``: the sweep
-that chose a MuJoCo car scenario (docs/scenario.md, "The car's own mismatch"): each candidate is the
+that chose a MuJoCo car scenario (``git show 318c700:docs/scenario.md``, "The car's own mismatch"):
+each candidate is the
 registered scenario with a few settings changed; for each, nominal MPPI on every path over the
 sweep's seeds, and the mismatch decomposition of each path (``mjx-vehicle mismatch``'s), checked
 against the scenario's rule (:data:`RULES`, written down before the sweep ran).

@@ -24,7 +24,8 @@ VARIANTS = {
         "controller.knots=0",
     ],
 }  # fmt: skip
-"""The planner as configured; with 10 linear knots (the best spline of the sweep, docs/scenario.md);
+"""The planner as configured; with 10 linear knots (the best spline of the sweep,
+``git show 318c700:docs/scenario.md``);
 and the planner before the coarse planning copies (K = 128 per-step plans on copies at the
 plant's own 5 ms step, one optimisation per control step)."""
 
