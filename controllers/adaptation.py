@@ -168,8 +168,16 @@ class AdaptiveModel(PredictiveModel):
         """A plan-held ``inner`` (``controller.hold = "plan"``) rolls out about its plan, with the
         head's drift expanded about the plan as its residual is; any other, step by step."""
         if isinstance(self.inner, PlanHeldModel):
-            return self.inner.rollout(x, v, t, after=lambda a, b, c: self.head(self.basis(a, b, c)))
+            return self.inner.rollout(x, v, t, after=self._head_drift)
         return super().rollout(x, v, t)
+
+    def trajectory(self, x: torch.Tensor, v: torch.Tensor, t: float) -> torch.Tensor:
+        if isinstance(self.inner, PlanHeldModel):  # the whole horizon at once, not restacked from its steps
+            return self.inner.trajectory(x, v, t, after=self._head_drift)
+        return super().trajectory(x, v, t)
+
+    def _head_drift(self, x: torch.Tensor, u: torch.Tensor, t) -> torch.Tensor:
+        return self.head(self.basis(x, u, t))
 
     def reset_estimate(self) -> None:
         self.head.reset()

@@ -55,6 +55,11 @@ class ObservedModel(PredictiveModel):
             return self.inner.rollout(x, v, t, drift_at=self.filter.at)
         return super().rollout(x, v, t)
 
+    def trajectory(self, x: torch.Tensor, v: torch.Tensor, t: float) -> torch.Tensor:
+        if isinstance(self.inner, PlanHeldModel):  # the whole horizon at once, not restacked from its steps
+            return self.inner.trajectory(x, v, t, drift_at=self.filter.at)
+        return super().trajectory(x, v, t)
+
     def observe(self, x: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor, t_prev: float) -> None:
         """Update the filter with ``(x − F(x_prev, u_prev)) / dt``: the part of the last step that
         ``inner`` did not predict."""

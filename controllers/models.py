@@ -148,8 +148,9 @@ class PlanHeldModel(HeldResidualModel):
     the observer's estimate, with one: :func:`~mjx_vehicle.bicycle.bicycle_trajectory`). At every
     x̄_k the residual is then evaluated at (x̄_k, ū_k), at ū_k plus a unit of each control and at
     x̄_k ± :attr:`PROBE` along each state component — H × 13 evaluations in one batch, not H × K —
-    and every sample, rolled out step by step (the plan as one more row), gets the first-order
-    expansion ``r(x̄_k, ū_k) + ∂r/∂u (u − ū_k) + ∂r/∂x (x − x̄_k)``, held over the period. For an
+    and every sample gets the first-order expansion ``r(x̄_k, ū_k) + ∂r/∂u (u − ū_k) + ∂r/∂x
+    (x − x̄_k)``, held over the period, in two whole-horizon passes of the bicycle (:meth:`trajectory`:
+    x at the plan's states, then at the states the first pass reached). For an
     input-affine residual (ICODE: f(x) + Σ g_j(x) u_j) the u part is exact; the x part is a central
     secant over :attr:`PROBE`, about the spread of MPPI's samples over a horizon; what is left out
     is the cross term (x − x̄)(u − ū) of g and the residual's curvature between the predicted x̄_k

@@ -195,7 +195,7 @@ def test_the_bicycles_whole_horizon_at_once_is_its_step_h_times(dtype):
 def test_mppis_horizon_cost_at_once_is_the_sum_of_its_running_costs():
     """:meth:`TrackingCost.total` (the whole horizon at once) is Σ running + terminal, and a model's
     ``trajectory`` is its ``rollout`` stacked: the bare bicycle's, an observer's drift model's, and
-    a plan-held learned model's."""
+    a plan-held learned model's, and the observer's on it."""
     from controllers.cost import CostWeights, TrackingCost
     from controllers.models import DriftModel
 
@@ -208,8 +208,13 @@ def test_mppis_horizon_cost_at_once_is_the_sum_of_its_running_costs():
     x = x.double()
     v = torch.stack([batch(40, 200 + k)[1] for k in range(9)]).double()
     drift = torch.tensor([0.2, -0.1, 0.05, 0.3, -0.4], dtype=torch.float64)
+    from controllers.guard import ObservedModel
+    from controllers.observers import ObserverConfig
+
+    observed = ObservedModel(inference_model(P, fitted_residual("icode").double(), "plan"), ObserverConfig(alpha=0.5))
+    observed.double().filter.update(drift, 0.0)
     models = [PredictiveModel(P).double(), DriftModel(P, lambda t: drift * (1.0 + t)).double(),
-              inference_model(P, fitted_residual("icode").double(), "plan")]  # fmt: skip
+              inference_model(P, fitted_residual("icode").double(), "plan"), observed]  # fmt: skip
     for model in models:
         stacked = torch.stack(list(model.rollout(x, v, 0.5)))
         torch.testing.assert_close(model.trajectory(x, v, 0.5), stacked, atol=1e-10, rtol=1e-10)

@@ -31,7 +31,15 @@ def make_units(plan_: Plan, store: Store, plant_configs: dict[str, Config], epoc
     ]
     for name, d in plan_.decompositions.items():  # the longest units that need nothing: early, not at the end
         units.append(Unit("decomposition", name, (), lambda d=d: (decomposition_unit, (dumps(d.config), *d.laps))))
-    for name, v in plan_.videos.items():  # before the episodes: each as soon as its own episodes are done
+    for name, ep in plan_.episodes.items():
+        needs = (("train", ep.training),) if ep.training else ()
+
+        def task(ep=ep):
+            model = (store.model_dir(ep.training) / "model.pt").read_bytes() if ep.training else None
+            return episode_unit, (dumps(ep.config), model, ep.record())
+
+        units.append(Unit("episode", name, needs, task))
+    for name, v in plan_.videos.items():
 
         def vtask(v=v):
             cfg = with_path(plant_configs[v.plant], plan_.path_configs[v.path])
@@ -42,14 +50,6 @@ def make_units(plan_: Plan, store: Store, plant_configs: dict[str, Config], epoc
             return video_unit, (dumps(cfg), logs)
 
         units.append(Unit("video", name, tuple(("episode", e) for e in v.episodes), vtask))
-    for name, ep in plan_.episodes.items():
-        needs = (("train", ep.training),) if ep.training else ()
-
-        def task(ep=ep):
-            model = (store.model_dir(ep.training) / "model.pt").read_bytes() if ep.training else None
-            return episode_unit, (dumps(ep.config), model, ep.record())
-
-        units.append(Unit("episode", name, needs, task))
     return units
 
 
