@@ -41,10 +41,13 @@ class TrackingCost:
 
     def running(self, x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """q(x, r) for ``x [K, 5]`` and one reference ``ref [4] = (x, y, θ, v)``; returns ``[K]``."""
+        return self._q(x[:, : SPEED + 1] - ref)  # the reference (x, y, θ, v) shares the state's first four indices
+
+    def _q(self, d: torch.Tensor) -> torch.Tensor:
+        """q of the errors ``d [..., 4]`` (x, y, θ, v) from the reference."""
         wp, wy, wv = self._w
-        d = x[:, : SPEED + 1] - ref  # the reference (x, y, θ, v) shares the state's first four indices
-        position = d[:, X].square() + d[:, Y].square()
-        return wp * position + wy * wrap_angle(d[:, YAW]).square() + wv * d[:, SPEED].square()
+        position = d[..., X].square() + d[..., Y].square()
+        return wp * position + wy * wrap_angle(d[..., YAW]).square() + wv * d[..., SPEED].square()
 
     def terminal(self, x: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """φ(x_H) for ``x [K, 5]`` against the last reference ``ref [4]``; returns ``[K]``."""
@@ -54,8 +57,5 @@ class TrackingCost:
         """Σ_k q(x_k, r_k) + φ(x_H) for the states ``[H, K, 5]`` of K rollouts against the reference
         ``ref [H, 4]``; returns ``[K]`` — :meth:`running` and :meth:`terminal` for the whole
         horizon at once."""
-        wp, wy, wv = self._w
-        d = states[..., : SPEED + 1] - ref[:, None]
-        q = wp * (d[..., X].square() + d[..., Y].square()) + wy * wrap_angle(d[..., YAW]).square()
-        q = q + wv * d[..., SPEED].square()
+        q = self._q(states[..., : SPEED + 1] - ref[:, None])  # [H, K]
         return q.sum(0) + self.weights.terminal * q[-1]

@@ -200,9 +200,7 @@ class PlanHeldModel(HeldResidualModel):
         terms = self.residual_term
         if after is not None:
             terms = lambda a, b, c: torch.cat([self.residual_term(a, b, c), after(a, b, c)], -1)  # noqa: E731
-        drifts = None
-        if drift_at is not None:
-            drifts = torch.stack([torch.as_tensor(drift_at(t + k * dt)) for k in range(horizon)]).to(x.dtype)
+        drifts = None if drift_at is None else drifts_along(drift_at, t, dt, horizon).to(x.dtype)
         plan_u = v.mean(1)  # the plan's control: the samples' mean
         per_u, per_x, const, points = self._expansions(terms, x[:1], plan_u, t, drifts)
         per_u, per_x = per_u.transpose(1, 2), per_x.transpose(1, 2)  # [H, C, 2], [H, C, 5]: component first
@@ -256,9 +254,13 @@ class DriftModel(PredictiveModel):
 
     def trajectory(self, x: torch.Tensor, v: torch.Tensor, t: float) -> torch.Tensor:
         """All H steps at once, the drift of each period taken at its start (as :meth:`step`)."""
-        dt = self.vehicle.dt
-        drift = torch.stack([torch.as_tensor(self.drift_at(t + k * dt)) for k in range(len(v))])[:, None]
-        return bicycle_trajectory(x, v, self._wheelbase, dt, drift.to(x.dtype), self.vehicle.delta_max)
+        drift = drifts_along(self.drift_at, t, self.vehicle.dt, len(v))[:, None].to(x.dtype)
+        return bicycle_trajectory(x, v, self._wheelbase, self.vehicle.dt, drift, self.vehicle.delta_max)
+
+
+def drifts_along(drift_at, t: float, dt: float, horizon: int) -> torch.Tensor:
+    """``drift_at`` at the start of each of ``horizon`` periods from t: ``[H, 5]``."""
+    return torch.stack([torch.as_tensor(drift_at(t + k * dt)) for k in range(horizon)])
 
 
 HOLDS = ("stage", "step", "plan")
