@@ -4,6 +4,7 @@ or extrapolated along it."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,10 @@ class ObserverConfig:
         forgetting: the harmonic fit's λ ∈ (0, 1) (its memory ≈ dt / (1 − λ) s).
         ridge: the harmonic fit's prior weight r ≥ 0 (r > 0 keeps the fit defined while the
             sinusoids have not yet been seen over a period).
+        paths, path_alpha, path_beta: α and β per path, where a tuning chose them per path
+            (``mjx-vehicle tune-observer``): on a path named in ``paths`` the filter's gains are
+            the matching ``path_alpha`` and ``path_beta``; on any other (a held-out CSV path, a
+            user's own) ``alpha`` and ``beta``. Controllers get them through :meth:`on`.
     """
 
     alpha: float = 0.3
@@ -48,8 +53,32 @@ class ObserverConfig:
     harmonics: tuple[float, ...] = (0.5,)
     forgetting: float = 0.99
     ridge: float = 1.0
+    paths: tuple[str, ...] = ()
+    path_alpha: tuple[float, ...] = ()
+    path_beta: tuple[float, ...] = ()
+
+    def on(self, path: str) -> ObserverConfig:
+        """The observer on ``path``: its own α and β where they were chosen for it, and no per-path
+        table (what a filter is built from)."""
+        if path not in self.paths:
+            return dataclasses.replace(self, paths=(), path_alpha=(), path_beta=())
+        i = self.paths.index(path)
+        return dataclasses.replace(
+            self, alpha=self.path_alpha[i], beta=self.path_beta[i], paths=(), path_alpha=(), path_beta=()
+        )
 
     def __post_init__(self):
+        n = len(self.paths)
+        if len(set(self.paths)) != n or len(self.path_alpha) != n or len(self.path_beta) != n:
+            raise UsageError(
+                f"observer.paths, .path_alpha and .path_beta must be as long (distinct paths), got "
+                f"{list(self.paths)}, {list(self.path_alpha)} and {list(self.path_beta)}"
+            )
+        if not all(0 < a <= 1 for a in (*self.path_alpha, *self.path_beta)):
+            raise UsageError(
+                f"observer.path_alpha and .path_beta must be in (0, 1], got {list(self.path_alpha)}, "
+                f"{list(self.path_beta)}"
+            )
         if not 0 < self.alpha <= 1:
             raise UsageError(f"observer.alpha must be in (0, 1], got {self.alpha}")
         if not 0 < self.beta <= 1:

@@ -67,6 +67,7 @@ class Settings:
         observer: the disturbance observer's settings.
         residual: a trained residual to use as it is (``train`` passes the one it is fitting),
             instead of loading ``options.model``.
+        path: the path's name, on which :attr:`path_observer` reads the observer's gains.
     """
 
     vehicle: VehicleParams = field(default_factory=VehicleParams)
@@ -75,3 +76,10 @@ class Settings:
     guard: GuardConfig = field(default_factory=GuardConfig)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
     residual: Residual | None = None
+    path: str = ""
+
+    @property
+    def path_observer(self) -> ObserverConfig:
+        """The observer's settings on :attr:`path` (its α and β where a tuning chose them per path:
+        :meth:`ObserverConfig.on`): what every filter is built from."""
+        return self.observer.on(self.path)

@@ -69,10 +69,10 @@ def controller_task(cfg: Config, world: World) -> Task:
 
 
 def controller_settings(cfg: Config, seed: int | None = None, residual: Residual | None = None) -> Settings:
-    """The controller's own settings from ``cfg`` (``seed`` in place of ``cfg.seed`` where given) and,
-    for ``train``, a residual in memory."""
+    """The controller's own settings from ``cfg`` (``seed`` in place of ``cfg.seed`` where given, and
+    the path the observer's gains are read for) and, for ``train``, a residual in memory."""
     seed = cfg.seed if seed is None else seed
-    return Settings(cfg.vehicle, seed, cfg.controller.options, cfg.guard, cfg.observer, residual)
+    return Settings(cfg.vehicle, seed, cfg.controller.options, cfg.guard, cfg.observer, residual, cfg.path.name)
 
 
 def build_controller(

@@ -34,6 +34,56 @@ def test_the_rule_prefers_no_failure_then_the_lowest_mean_then_the_simpler():
     assert choose(data, grid, ["a", "b"]) == extra3  # the mean over the paths decides
 
 
+def test_the_rule_per_path_reads_that_path_alone():
+    """Per path: α among the held candidates with the chosen channels, loss-free on that path first,
+    then the lowest mean there; β among the extrapolated ones at that α."""
+    from experiments.analysis.observer_tuning import per_path
+
+    grid = candidates([0.3, 0.6], [0.05, 0.2], ["xyθ"])
+    held3, held6 = grid[0], grid[1]
+    ab = {(c["alpha"], c["beta"]): c for c in grid if c["extrapolate"]}
+
+    def row(c, path, v, lost=False):
+        return {"candidate": c, "path": path, "seed": 0, "rmse_position": v, "failed": lost, "lost": lost}
+
+    data = [row(held3, "a", 0.2), row(held6, "a", 0.1), row(held3, "b", 0.2), row(held6, "b", 0.05, lost=True)]
+    data += [row(ab[(0.6, 0.05)], "a", 0.3), row(ab[(0.6, 0.2)], "a", 0.25), row(ab[(0.3, 0.05)], "b", 0.1)]
+    data += [row(ab[(0.3, 0.2)], "b", 0.4, lost=True)]
+    assert per_path(data, grid, ["a", "b"], held3, 0.05) == {
+        "a": {"alpha": 0.6, "beta": 0.2},  # a: α 0.6 is better there, and β 0.2 at it
+        "b": {"alpha": 0.3, "beta": 0.05},  # b: α 0.6 was lost there (though lower), β 0.2 lost
+    }
+    assert choose(data, [held3, held6], ["a", "b"]) == held3  # over both paths: 0.6 lost once
+
+
+def test_a_per_path_observer_is_what_each_path_s_filters_get():
+    """``observer.paths``: the path's own α and β for dob-mppi, dob-ab-mppi and the observer under
+    ICODE; another path (a CSV path) takes ``alpha``/``beta``; the online head's memory stays the
+    scenario's; a tuning candidate is not overridden by a scenario's table."""
+    from controllers.task import Settings
+    from experiments.analysis.observer_tuning import tuning_config
+    from experiments.runner import build_parts
+    from mjx_vehicle.errors import UsageError
+
+    table = ["observer.alpha=0.3", "observer.beta=0.05", 'observer.paths=["sine", "ellipse"]',
+             "observer.path_alpha=[0.6, 0.15]", "observer.path_beta=[0.2, 0.1]"]  # fmt: skip
+    for path, alpha, beta in (("sine", 0.6, 0.2), ("ellipse", 0.15, 0.1), ("figure8", 0.3, 0.05)):
+        for controller in ("dob-mppi", "dob-ab-mppi"):
+            cfg = load_config("quick", overrides=[*table, f"path.name={path!r}", f"controller.name={controller!r}"])
+            f = build_parts(cfg).controller.filter
+            assert (f.alpha, f.beta, f.extrapolate) == (alpha, beta, controller == "dob-ab-mppi")
+    observer = ObserverConfig(alpha=0.3, paths=("sine",), path_alpha=(0.6,), path_beta=(0.2,))
+    settings = Settings(observer=observer, path="sine")
+    assert settings.path_observer.alpha == 0.6 and settings.path_observer.paths == () and settings.observer.alpha == 0.3
+    assert observer.on("lane_change") == ObserverConfig(alpha=0.3)
+    for bad in (dict(paths=("sine",)), dict(paths=("a", "a"), path_alpha=(0.1, 0.1), path_beta=(0.1, 0.1)),
+                dict(paths=("a",), path_alpha=(1.5,), path_beta=(0.1,))):  # fmt: skip
+        with pytest.raises(UsageError, match="observer.path"):
+            ObserverConfig(**bad)
+    car = tuning_config("mujoco-car", "car", "ellipse", 10, candidates([0.6], [0.05], ["all"])[0])
+    assert car.observer.paths == () and car.observer.on("ellipse").alpha == 0.6
+
+
 def main(argv: list[str]) -> int:
     """``mjx-vehicle tune-observer ARGV``."""
     return cli_main(["tune-observer", *argv])
@@ -120,7 +170,8 @@ def test_every_tuned_observer_is_its_scenarios_default(tuned):
     resolved = dataclasses.asdict(
         cfg.observer
     )  # the tuned keys; the harmonic observer's, not tuned here, at their defaults
-    assert {k: v for k, v in resolved.items() if k in observer} == {**observer, "channels": tuple(observer["channels"])}
+    as_tuples = {k: tuple(v) if isinstance(v, list) else v for k, v in observer.items()}
+    assert {k: v for k, v in resolved.items() if k in observer} == as_tuples
     assert {k: v for k, v in resolved.items() if k not in observer} == {
         k: v for k, v in defaults.items() if k not in observer
     }

@@ -67,7 +67,9 @@ class AdaptOptions(LearnedOptions):
             for ICODE the inputs of its last layers); ``identity`` — a constant, which makes the
             head the disturbance observer's low-pass (the ablation).
         forgetting: RLS's λ ∈ (0, 1); 0 (default) takes 1 − ``observer.alpha``, so that the identity
-            basis is exactly ``KIND-dob-mppi``'s observer. The channels are ``observer.channels``.
+            basis is exactly ``KIND-dob-mppi``'s observer (on a path with no α of its own: the
+            head's memory is the scenario's, never tuned per path). The channels are
+            ``observer.channels``.
         ridge: the weight r > 0 of the prior Θ = 0, in observations, to which the directions of
             the basis the data stop visiting return (:class:`~controllers.adaptation.RLSHead`); the
             identity basis, whose one direction is visited at every step, takes none.
@@ -140,7 +142,8 @@ def _guarded(
     scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else vehicle.dt)
     learned, nominal = inference_model(vehicle, residual, options.hold, options.fused), PredictiveModel(vehicle)
     if adapt:
-        learned, nominal = _adapted(settings, residual, learned, options), ObservedModel(nominal, settings.observer)
+        learned = _adapted(settings, residual, learned, options)
+        nominal = ObservedModel(nominal, settings.path_observer)
     return GuardedMPPI(
         learned,
         nominal,
@@ -185,7 +188,7 @@ def learned_dob_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI |
     estimates what the residual leaves over; the guard falls back to ``dob-mppi``. β is scaled by
     the residual's ``observer_scale`` (``collection.accept_observed``'s test against ``dob-mppi`` on
     the acceptance laps); at 0 this is ``dob-mppi`` itself."""
-    return _guarded(task, settings, kind, observer=settings.observer)
+    return _guarded(task, settings, kind, observer=settings.path_observer)
 
 
 def learned_adapt_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI:

@@ -13,7 +13,7 @@ from controllers.task import Settings, Task
 
 @CONTROLLERS.register("dob-mppi", "MPPI with a disturbance observer: filtered last-step residual held over the horizon")
 def dob_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
-    return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, settings.observer)
+    return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, settings.path_observer)
 
 
 @CONTROLLERS.register(
@@ -23,7 +23,7 @@ def dob_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
 def dob_ab_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
     """``dob-mppi`` whose observer also estimates the drift's rate and extrapolates it (α, β and
     the channels from ``[observer]``), so that one study can hold both observers beside each other."""
-    observer = dataclasses.replace(settings.observer, extrapolate=True)
+    observer = dataclasses.replace(settings.path_observer, extrapolate=True)
     return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, observer)
 
 
@@ -36,5 +36,5 @@ def hdob_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
     """``dob-mppi`` whose observer fits, per channel, a constant plus a sine and a cosine at each of
     ``observer.harmonics`` (the task's δ(t) frequencies, given) by RLS with forgetting, and
     predicts the drift at each step of the horizon (:class:`~controllers.observers.HarmonicFit`)."""
-    observer = dataclasses.replace(settings.observer, harmonic=True)
+    observer = dataclasses.replace(settings.path_observer, harmonic=True)
     return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, observer)

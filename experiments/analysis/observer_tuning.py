@@ -12,7 +12,11 @@ RMSE beyond the band); rows of a sweep written before ``lost`` existed count ``f
 then the lower α. The rule picks the held observer's α and channels
 (``dob-mppi``), then, among the extrapolated candidates with that α and those channels, β
 (``dob-ab-mppi``, which forces ``extrapolate``): the two share ``[observer]``, and each is tuned;
-the best candidate overall is reported beside them (``chosen.json``). Writes ``sweep.jsonl`` (one
+the best candidate overall is reported beside them (``chosen.json``). Then, per path, by the
+same rule on that path alone: α among the held candidates with the chosen channels, and β among
+the extrapolated ones at that α (``observer.paths``, ``.path_alpha``, ``.path_beta``: each path
+drives its own tuned filter; a path not tuned, a held-out CSV path, takes the values chosen over
+all of them). The grid is widened where either choice sits at its edge. Writes ``sweep.jsonl`` (one
 row per episode, appended as each ends: a rerun with the same ``--out`` resumes), ``sweep.md``
 (candidate × path, mean ± std over the seeds, failures) and ``tuned.toml`` — an ``[observer]``
 section to pass with ``--config``, the rule and the command in its comments.
@@ -30,6 +34,7 @@ from pathlib import Path as FilePath
 
 import numpy as np
 
+from controllers.observers import ObserverConfig
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_write_text, json_dumps
 
@@ -74,7 +79,11 @@ def label(c: dict) -> str:
 
 
 def overrides(c: dict) -> list[str]:
+    """The candidate's ``[observer]``, with no per-path table (a scenario's would override it)."""
     out = [  # TOML values: JSON spells lists of strings and booleans the same way
+        "observer.paths=[]",
+        "observer.path_alpha=[]",
+        "observer.path_beta=[]",
         f"observer.alpha={c['alpha']}",
         f"observer.channels={json.dumps(c['channels'])}",
         f"observer.extrapolate={json.dumps(c['extrapolate'])}",
@@ -126,8 +135,8 @@ def _key(row: dict) -> str:
 
 
 def score(rows: list[dict], c: dict, paths: list[str]) -> tuple[int, float]:
-    """(lost episodes, the position RMSE averaged over the paths) of candidate ``c``."""
-    mine = [r for r in rows if r["candidate"] == c]
+    """(lost episodes, the position RMSE averaged over the paths) of candidate ``c`` on ``paths``."""
+    mine = [r for r in rows if r["candidate"] == c and r["path"] in paths]
     per_path = [[r["rmse_position"] for r in mine if r["path"] == p] for p in paths]
     if not all(per_path):
         return len(mine), float("inf")  # not measured on every path: never chosen over one that was
@@ -149,6 +158,19 @@ def choose(rows: list[dict], grid: list[dict], paths: list[str]) -> dict:
     return min(grid, key=key)
 
 
+def per_path(rows: list[dict], grid: list[dict], paths: list[str], held: dict, beta: float) -> dict[str, dict]:
+    """Path → its own ``{"alpha", "beta"}`` by the rule on that path alone: α among the held
+    candidates with ``held``'s channels, then β among the extrapolated ones at that α (``beta``,
+    the one chosen over all the paths, where the grid has none)."""
+    out = {}
+    for path in paths:
+        same = [c for c in grid if not c["extrapolate"] and c["channels"] == held["channels"]]
+        alpha = choose(rows, same, [path])["alpha"]
+        ab = [c for c in grid if c["extrapolate"] and (c["alpha"], c["channels"]) == (alpha, held["channels"])]
+        out[path] = {"alpha": alpha, "beta": choose(rows, ab, [path])["beta"] if ab else beta}
+    return out
+
+
 def table(rows: list[dict], grid: list[dict], paths: list[str], chosen: list[dict]) -> str:
     lines = [
         "| observer | " + " | ".join(paths) + " | mean | lost |",
@@ -166,7 +188,13 @@ def table(rows: list[dict], grid: list[dict], paths: list[str], chosen: list[dic
     return "\n".join(lines) + "\n"
 
 
-def tuned_toml(chosen: dict, argv: list[str], plant: str, scenario: str, seeds: list[int]) -> str:
+def path_lines(paths: dict[str, dict]) -> str:
+    """The per-path choice under the table."""
+    chosen = "; ".join(f"{p}: α {v['alpha']:g}, β {v['beta']:g}" for p, v in paths.items())
+    return f"\nChosen per path (α of the held filter, then β of the extrapolating one at it): {chosen}.\n"
+
+
+def tuned_toml(chosen: dict, argv: list[str], plant: str, scenario: str, seeds: list[int], paths: dict) -> str:
     lines = [
         f"# The observers tuned for {plant}" + (f", scenario {scenario}" if scenario else "") + f", on seeds {seeds}",
         "# at random phases (never a study's): no lost episode and the lowest position RMSE averaged",
@@ -180,6 +208,13 @@ def tuned_toml(chosen: dict, argv: list[str], plant: str, scenario: str, seeds: 
     ]
     if "beta" in chosen:
         lines.append(f"beta = {chosen['beta']}")
+    if any((v["alpha"], v["beta"]) != (chosen["alpha"], chosen.get("beta")) for v in paths.values()):
+        lines += [
+            "# per path, by the same rule on that path alone (any other path: alpha and beta)",
+            "paths = [" + ", ".join(f'"{p}"' for p in paths) + "]",
+            "path_alpha = [" + ", ".join(str(v["alpha"]) for v in paths.values()) + "]",
+            "path_beta = [" + ", ".join(str(v["beta"]) for v in paths.values()) + "]",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -270,10 +305,12 @@ def run(args, argv: list[str]) -> dict:
     for _ in range(args.widen + 1):
         grid = _sweep(args, alphas, rows, log)
         held = choose(rows, [c for c in grid if not c["extrapolate"]] or grid, args.paths)
-        wider = widened(alphas, held["alpha"]) if _ < args.widen else None
-        if wider is None:
+        edges = {held["alpha"], *(v["alpha"] for v in per_path(rows, grid, args.paths, held, 0.05).values())}
+        wider = sorted({a for e in edges for a in (widened(alphas, e) or alphas)}) if _ < args.widen else alphas
+        if wider == alphas:
             break
-        print(f"observer tuning: α {held['alpha']:g} is at the edge of the grid; widening it to "
+        at = ", ".join(f"{a:g}" for a in sorted(e for e in edges if widened(alphas, e)))
+        print(f"observer tuning: α {at} is at the edge of the grid; widening it to "
               f"{', '.join(f'{a:g}' for a in wider)}", file=sys.stderr, flush=True)  # fmt: skip
         alphas = wider
     same = [c for c in grid if c["extrapolate"] and (c["alpha"], c["channels"]) == (held["alpha"], held["channels"])]
@@ -281,19 +318,24 @@ def run(args, argv: list[str]) -> dict:
     if same:
         chosen["beta"] = choose(rows, same, args.paths)["beta"]
     best = choose(rows, grid, args.paths)
+    paths = per_path(rows, grid, args.paths, held, chosen.get("beta", ObserverConfig.beta))
     marked = [held] + ([{**chosen, "extrapolate": True}] if same else [])
-    atomic_write_text(args.out / "sweep.md", table(rows, grid, args.paths, marked))
-    atomic_write_text(args.out / "tuned.toml", tuned_toml(chosen, argv, args.plant, args.scenario, args.seeds))
+    atomic_write_text(args.out / "sweep.md", table(rows, grid, args.paths, marked) + path_lines(paths))
+    toml = tuned_toml(chosen, argv, args.plant, args.scenario, args.seeds, paths)
+    atomic_write_text(args.out / "tuned.toml", toml)
     scores = {"held": score(rows, held, args.paths), "best": score(rows, best, args.paths)}
     if same:
         scores["extrapolated"] = score(rows, {**chosen, "extrapolate": True}, args.paths)
-    atomic_write_text(args.out / "chosen.json", json_dumps({"chosen": chosen, "best": best, "score": scores}))
-    return chosen
+    result = {"chosen": chosen, "best": best, "score": scores, "paths": paths}
+    atomic_write_text(args.out / "chosen.json", json_dumps(result))
+    return {**chosen, "paths": paths}
 
 
 def command(args) -> int:
     """``mjx-vehicle tune-observer``: a bad argument is a UsageError (one line, exit 2)."""
     chosen = run(args, args.argv)
+    paths = chosen.pop("paths")
     beta = f", β {chosen['beta']:g} for dob-ab-mppi" if "beta" in chosen else ""
-    print(f"chosen: {label(chosen)}{beta} → {args.out / 'tuned.toml'}")
+    own = "; ".join(f"{p} α {v['alpha']:g} β {v['beta']:g}" for p, v in paths.items())
+    print(f"chosen: {label(chosen)}{beta}; per path: {own} → {args.out / 'tuned.toml'}")
     return 0

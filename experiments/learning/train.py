@@ -110,7 +110,7 @@ def train(cfg: Config, progress: bool = True):
     )
     kind, horizon = cfg.residual.kind, cfg.training.horizon or cfg.mppi.horizon
     say = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress else (lambda msg: None)
-    observer = cfg.observer if col.under_observer else None
+    observer = cfg.observer.on(cfg.path.name) if col.under_observer else None
     trainer = Trainer(cfg.vehicle, cfg.training, seed=cfg.seed, progress=progress, horizon=horizon, observer=observer)
     check_enough(cfg, trainer)  # before anything runs
     say(
