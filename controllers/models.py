@@ -208,12 +208,9 @@ class PlanHeldModel(HeldResidualModel):
         x = x.expand(n, -1)
         start = x.T[:, None]  # [5, 1, n]
         reached = points.T[:, :, None].expand(-1, -1, n)  # [5, H, n]: the state at each step's start
-        extra = None if drifts is None else drifts.T[:, :, None]  # [5, H, 1]
         for _ in range(2):
             held = torch.baddbmm(held_u, per_x, reached.transpose(0, 1)).transpose(0, 1)  # [C, H, n]
-            post = None if after is None else held[5:]  # the head's drift, then the observer's: after each step
-            if extra is not None:
-                post = extra if post is None else post + extra
+            post = _after_each_step(held, drifts)
             columns = bicycle_columns(x, v, self._wheelbase, dt, held[:5], self.vehicle.delta_max, post)
             reached = torch.cat([start, columns[:, :-1]], 1)
         return columns.movedim(0, -1)
@@ -225,9 +222,7 @@ class PlanHeldModel(HeldResidualModel):
         ``drifts [H, 5]``, the observer's, added)."""
         horizon, dt = len(plan_u), self.vehicle.dt
         start = terms(x0, plan_u[:1], t).T[:, None]  # [C, 1, 1]: held over the horizon
-        post = None if len(start) == 5 else start[5:]  # the head's drift, then the observer's: after each step
-        if drifts is not None:
-            post = drifts.T[:, :, None] if post is None else post + drifts.T[:, :, None]
+        post = _after_each_step(start, drifts)
         states = bicycle_columns(x0, plan_u[:, None], self._wheelbase, dt, start[:5], self.vehicle.delta_max, post)
         points = torch.cat([x0, states[:, :-1, 0].T])  # x̄_k: the state at the start of each step
         dx, du, slopes = self._probes(x0.dtype, x0.device)
@@ -238,6 +233,16 @@ class PlanHeldModel(HeldResidualModel):
         per_u, per_x = jacobian[:, :2], jacobian[:, 2:]
         const = r[:, 0] - (torch.bmm(plan_u[:, None], per_u) + torch.bmm(points[:, None], per_x))[:, 0]
         return per_u, per_x, const, points
+
+
+def _after_each_step(held: torch.Tensor, drifts: torch.Tensor | None) -> torch.Tensor | None:
+    """What is added after each step, ``[5, H|1, n|1]`` or None: the online head's drift (the rows
+    of ``held [C, …]`` beyond the residual's five), then the observer's ``drifts [H, 5]``."""
+    post = held[5:] if len(held) > 5 else None
+    if drifts is None:
+        return post
+    extra = drifts.T[:, :, None]
+    return extra if post is None else post + extra
 
 
 class DriftModel(PredictiveModel):
