@@ -191,6 +191,18 @@ def test_the_adaptation_keys_are_checked():
     assert adapted.learned.head.forgetting == 0.9 and adapted.learned.head.ridge == 0.1
 
 
+def test_on_a_path_of_its_own_the_head_keeps_the_scenario_s_memory():
+    """A per-path observer (``observer.paths``) sets the fallback observer's α on that path; the
+    online head's λ = 1 − α stays the scenario-wide one (its memory is never tuned per path)."""
+    table = ObserverConfig(alpha=0.3, paths=("sine",), path_alpha=(0.6,), path_beta=(0.2,))
+    for path, filter_alpha in (("sine", 0.6), ("ellipse", 0.3)):
+        adapted = learned_adapt_mppi(TASK, settings(residual=zero_icode(), observer=table, path=path), "icode")
+        assert adapted.nominal.filter.alpha == filter_alpha
+        assert adapted.learned.head.forgetting == pytest.approx(0.7)
+        observed = learned_dob_mppi(TASK, settings(residual=zero_icode(), observer=table, path=path), "icode")
+        assert observed.learned.filter.alpha == filter_alpha
+
+
 @pytest.mark.parametrize("shared", [False, True])
 def test_the_one_pass_model_is_the_two_pass_model(shared):
     """The residual computed from the basis it shares with the head gives the held-residual model's
