@@ -134,19 +134,24 @@ def test_the_harmonic_observer_fits_a_sinusoid_and_predicts_it_along_the_horizon
     assert not harmonic.at(now).any()  # the prior: no drift
 
 
+LOW_PASS_LOST = ["observer.alpha=0.15", "observer.paths=[]", "observer.path_alpha=[]", "observer.path_beta=[]"]
+"""The steer-clock low-pass observer as tuned before 2026-12-22 (α 0.15 on every path), which is lost
+on the sine at seed 5000001; the retuning's per-path α 0.075 holds there."""
+
+
 def test_where_the_held_observer_is_lost_the_harmonic_observer_holds():
     """The kinematic ``steer-clock`` scenario (steering gain 0.6 and the paper's δ(t) at a drawn
-    phase), on a choice condition: the low-pass observer, whose held estimate and the steering feed
-    each other, leaves the path; the harmonic observer, told δ(t)'s frequency only, stays on it
-    and tracks closer than nominal MPPI (real closed-loop episodes)."""
+    phase), on a choice condition: the low-pass observer at α 0.15 (:data:`LOW_PASS_LOST`), whose held
+    estimate and the steering feed each other, leaves the path; the harmonic observer, told δ(t)'s
+    frequency only, stays on it and tracks closer than nominal MPPI (real closed-loop episodes)."""
     from experiments.configuration.config import load_config
     from experiments.runner import run_config
 
     metrics = {}
     for controller in ("mppi", "dob-mppi", "hdob-mppi"):
         cfg = load_config(
-            "quick", overrides=["path.name='sine'", f"controller.name='{controller}'"], plant="kinematic",
-            flags={"scenario": "steer-clock"},
+            "quick", overrides=["path.name='sine'", f"controller.name='{controller}'", *LOW_PASS_LOST],
+            plant="kinematic", flags={"scenario": "steer-clock"},
         )  # fmt: skip
         metrics[controller] = run_config(dataclasses.replace(cfg, seed=5_000_001))[1]
     assert metrics["dob-mppi"]["lost"] and not metrics["hdob-mppi"]["lost"] and not metrics["mppi"]["lost"]
@@ -154,12 +159,13 @@ def test_where_the_held_observer_is_lost_the_harmonic_observer_holds():
 
 
 def test_observer_loop_reads_the_steering_loop_off_an_observer_s_log(tmp_path, capsys):
-    """``mjx-vehicle observer-loop``: on the steer-clock episode where dob-mppi is lost its yaw
+    """``mjx-vehicle observer-loop``: on the steer-clock episode where dob-mppi (α 0.15) is lost its yaw
     estimate follows the bicycle's residual a few steps behind, and the steering swings at its
     rate bound; a file that is not an observer's log is one line and exit 2."""
     from experiments.cli import main
 
     run = ["run", "--plant", "kinematic", "--scenario", "steer-clock", "--path", "sine", "--seed", "5000001"]
+    run += [a for setting in LOW_PASS_LOST for a in ("--set", setting)]
     assert main([*run, "--controller", "dob-mppi", "--out", str(tmp_path / "dob")]) == 0
     assert main(["observer-loop", str(tmp_path / "dob"), "--out", str(tmp_path / "loop.md")]) == 0
     row = capsys.readouterr().out.strip().splitlines()[-1].split(" | ")
