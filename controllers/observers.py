@@ -60,12 +60,9 @@ class ObserverConfig:
     def on(self, path: str) -> ObserverConfig:
         """The observer on ``path``: its own α and β where they were chosen for it, and no per-path
         table (what a filter is built from)."""
-        if path not in self.paths:
-            return dataclasses.replace(self, paths=(), path_alpha=(), path_beta=())
-        i = self.paths.index(path)
-        return dataclasses.replace(
-            self, alpha=self.path_alpha[i], beta=self.path_beta[i], paths=(), path_alpha=(), path_beta=()
-        )
+        i = self.paths.index(path) if path in self.paths else None
+        alpha, beta = (self.alpha, self.beta) if i is None else (self.path_alpha[i], self.path_beta[i])
+        return dataclasses.replace(self, alpha=alpha, beta=beta, paths=(), path_alpha=(), path_beta=())
 
     def __post_init__(self):
         n = len(self.paths)

@@ -163,8 +163,8 @@ def per_path(rows: list[dict], grid: list[dict], paths: list[str], held: dict, b
     candidates with ``held``'s channels, then β among the extrapolated ones at that α (``beta``,
     the one chosen over all the paths, where the grid has none)."""
     out = {}
+    same = [c for c in grid if not c["extrapolate"] and c["channels"] == held["channels"]]
     for path in paths:
-        same = [c for c in grid if not c["extrapolate"] and c["channels"] == held["channels"]]
         alpha = choose(rows, same, [path])["alpha"]
         ab = [c for c in grid if c["extrapolate"] and (c["alpha"], c["channels"]) == (alpha, held["channels"])]
         out[path] = {"alpha": alpha, "beta": choose(rows, ab, [path])["beta"] if ab else beta}
@@ -305,7 +305,8 @@ def run(args, argv: list[str]) -> dict:
     for _ in range(args.widen + 1):
         grid = _sweep(args, alphas, rows, log)
         held = choose(rows, [c for c in grid if not c["extrapolate"]] or grid, args.paths)
-        edges = {held["alpha"], *(v["alpha"] for v in per_path(rows, grid, args.paths, held, 0.05).values())}
+        own = per_path(rows, grid, args.paths, held, ObserverConfig.beta)
+        edges = {held["alpha"], *(v["alpha"] for v in own.values())}
         wider = sorted({a for e in edges for a in (widened(alphas, e) or alphas)}) if _ < args.widen else alphas
         if wider == alphas:
             break
