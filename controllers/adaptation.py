@@ -43,6 +43,8 @@ def basis_weights(residual: Residual, samples: int = 2048) -> torch.Tensor | Non
     x = x * torch.tensor([10.0, 10.0, 2.0, 2.0, 0.3], dtype=torch.float64) + torch.tensor([0, 0, 0, 3.0, 0])
     u = torch.randn(samples, 2, generator=gen, dtype=torch.float64)
     t = (torch.rand(samples, generator=gen, dtype=torch.float64) * 30.0,) if r.uses_time else ()
+    if r.grounded:  # grades and banks of a few per cent
+        t = (0.05 * torch.randn(samples, 2, generator=gen, dtype=torch.float64),)
     phi, out = r.basis(x, u, *t), r(x, u, *t)
     if phi.shape[0] <= phi.shape[1]:
         return None
@@ -153,16 +155,13 @@ class AdaptiveModel(PredictiveModel):
     def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
         if self.one_pass:  # the held residual and the head from one product with the basis
             inner, theta = self.inner, self.head.theta.to(self.weights.dtype)
-            out, norm = inner.residual.basis_product(x, u, torch.cat((self.weights, theta), 1), *self._time(t))
+            out, norm = inner.residual.basis_product(x, u, torch.cat((self.weights, theta), 1), *inner.context(x, t))
             nxt = inner.held_step(x, u, t, inner.oriented(x, out[:, :STATE_DIM]))
             drift = out[:, STATE_DIM:] / norm.clamp_min(1e-12)
             return clamp_steer(nxt + self.vehicle.dt * drift, self.vehicle.delta_max)
         phi = self.basis(x, u, t)
         nxt = self._inner_step(x, u, t, phi)
         return clamp_steer(nxt + self.vehicle.dt * self.head(phi), self.vehicle.delta_max)
-
-    def _time(self, t: float) -> tuple:
-        return (t,) if self.inner.residual.uses_time else ()
 
     def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float) -> Iterator[torch.Tensor]:
         """A plan-held ``inner`` (``controller.hold = "plan"``) rolls out about its plan, with the

@@ -11,7 +11,7 @@ from collections.abc import Iterator
 import torch
 
 from controllers.residuals import Residual
-from controllers.residuals.base import body_to_world
+from controllers.residuals.inputs import body_to_world
 from mjx_vehicle.bicycle import (
     bicycle_columns,
     bicycle_derivative,
@@ -34,6 +34,9 @@ class PredictiveModel(torch.nn.Module):
             (and a time argument when its kind ``uses_time``).
         network: what computes the residual, when not the residual itself (its fast
             :meth:`~controllers.residuals.Residual.inference` module, for rollouts).
+
+    Attribute ``ground``: where a residual with ``car`` inputs reads the grade and bank under the
+    states it is evaluated at (:mod:`controllers.ground`; set by whoever drives the model).
     """
 
     def __init__(
@@ -48,10 +51,30 @@ class PredictiveModel(torch.nn.Module):
         self._derivative = self._nominal if residual is None else self._with_residual
         self._timed = residual is not None and residual.uses_time
         self._body = residual is not None and residual.body
+        self._grounded = residual is not None and residual.grounded
+        self.ground = None
+
+    def context(self, x: torch.Tensor, t) -> tuple:
+        """What the residual takes beyond ``(x, u)`` at the states ``x [B, 5]`` and time t: ``(t,)``
+        for a kind that ``uses_time``, ``(ground [B, 2],)`` for ``car`` inputs, else ``()``."""
+        if self._timed:
+            return (t,)
+        if self._grounded:
+            if self.ground is None:
+                raise RuntimeError("a residual with car inputs needs its model's ground source (controllers.ground)")
+            return (self.ground(x),)
+        return ()
+
+    def locate(self, starts: torch.Tensor, step: int = 0) -> None:
+        """Point a logged ground (:class:`~controllers.ground.LoggedGround`) at the data rows being
+        stepped: windows ``starts`` at their ``step``-th step; nothing for any other model."""
+        at = getattr(self.ground, "at", None)
+        if at is not None:
+            at(starts, step)
 
     def residual_term(self, x: torch.Tensor, u: torch.Tensor, t) -> torch.Tensor:
         """The residual's contribution ``[B, 5]`` in the world frame, scaled by its gate β."""
-        return self.oriented(x, self.network(x, u, t) if self._timed else self.network(x, u))
+        return self.oriented(x, self.network(x, u, *self.context(x, t)))
 
     def oriented(self, x: torch.Tensor, r: torch.Tensor) -> torch.Tensor:
         """The residual's raw output ``r [B, 5]`` in the world frame (rotated by θ for a body-frame

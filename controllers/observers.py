@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from controllers.cost import TrackingCost
+from controllers.ground import logged
 from controllers.models import DriftModel, PredictiveModel
 from controllers.mppi import MPPI, MPPIConfig, MPPIWrapper
 from mjx_vehicle.conventions import STATE_DIM, STATE_NAMES, VehicleParams
@@ -237,7 +238,9 @@ def replay_drift(
     dt = vehicle.dt
     model = copy.deepcopy(model).double() if model is not None else PredictiveModel(vehicle).double()
     x, u, xn, t = (torch.as_tensor(np.asarray(a), dtype=torch.float64) for a in (data.x, data.u, data.x_next, data.t))
-    residuals = ((xn - model.step(x, u, t)) / dt).numpy()
+    with logged(model, data.ground):
+        model.locate(torch.arange(len(data)))
+        residuals = ((xn - model.step(x, u, t)) / dt).numpy()
     n = len(data)
     drift, rate, anchor = np.zeros((n, STATE_DIM)), np.zeros((n, STATE_DIM)), np.zeros(n)
     keys = np.stack([data.source, data.episode], 1)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from controllers.residuals.base import body_to_world, world_to_body
+from controllers.residuals.inputs import body_to_world, world_to_body
 from mjx_vehicle.bicycle import clamp_steer
 from mjx_vehicle.conventions import SPEED, STEER, YAW, X, Y, wrap_angle
 from mjx_vehicle.mismatch import predict
@@ -30,7 +30,7 @@ def features(x: np.ndarray, u: np.ndarray, pose: bool) -> np.ndarray:
 
 def _rotate(x: np.ndarray, vec: np.ndarray, into_body: bool) -> np.ndarray:
     """``vec``'s x, y turned into the car's frame (``into_body``) or back into the world's: the
-    residuals' own rotations (:func:`~controllers.residuals.base.world_to_body`), on numpy arrays."""
+    residuals' own rotations (:func:`~controllers.residuals.inputs.world_to_body`), on numpy arrays."""
     turn = world_to_body if into_body else body_to_world
     return turn(torch.as_tensor(x), torch.as_tensor(vec)).numpy()
 

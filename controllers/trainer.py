@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from controllers.ground import read_logged
 from controllers.models import PredictiveModel, learned_model
 from controllers.observers import ObserverConfig, replay_drift
 from controllers.progress import Progress
@@ -229,6 +230,7 @@ class Trainer:
         model = learned_model(self.vehicle, residual, cfg.hold)
         # an ensemble's members learn each on its own loss (their mean is the model validated)
         loss.members = [learned_model(self.vehicle, m, cfg.hold) for m in getattr(residual, "members", [])] or [model]
+        read_logged([model, *loss.members], loss.ground)  # car inputs read the training rows' ground
         train_starts, val_starts = window_starts(data, train_idx, loss.k), window_starts(data, val_idx, loss.k)
         opt = torch.optim.Adam(residual.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         gen = torch.Generator().manual_seed(self.seed)
@@ -277,13 +279,12 @@ class Trainer:
         target = errors[train_idx] if residual.discrete else errors[train_idx] / self.vehicle.dt
         residual.fit_normalisation(x[train_idx], u[train_idx], target)
         residual.fit_times(tt[train_idx])
+        residual.fit_ground(_tensor(data.ground)[train_idx])
         residual.reset_parameters()  # zero output: the fit starts from the bicycle
         scale = error_scales(errors, data, train_idx, self.config)
-        weight = torch.as_tensor(
-            source_weights(data, train_idx, self.config) + source_weights(data, val_idx, self.config),
-            dtype=torch.float32,
-        )
-        return StepLoss(x, u, xn, tt, drift, weight, scale, max(1, self.config.rollout_steps))
+        weight = _tensor(source_weights(data, train_idx, self.config) + source_weights(data, val_idx, self.config))
+        k = max(1, self.config.rollout_steps)
+        return StepLoss(x, u, xn, tt, drift, weight, scale, k, ground=_tensor(data.ground))
 
     def _validation(self, model, nominal, held: tuple, loss: StepLoss, val_starts) -> tuple:
         """(validate, criterion, the bicycle's value): with windows on the held-out task laps
@@ -361,7 +362,8 @@ class StepLoss:
     Attributes:
         x, u, x_next, t: the data's tensors ``[N, 5]``, ``[N, 2]``, ``[N, 5]``, ``[N]``; drift: the
             replayed observer (None without one); weight ``[N]``, scale ``[N, 5]``: each row's
-            loss weight and units; k: steps per window.
+            loss weight and units; k: steps per window; ground: the rows' logged ground ``[N, 4]``
+            (what a member with ``car`` inputs reads, :class:`~controllers.ground.LoggedGround`).
     """
 
     x: torch.Tensor
@@ -373,6 +375,7 @@ class StepLoss:
     scale: torch.Tensor
     k: int
     members: list = field(default_factory=list)
+    ground: torch.Tensor | None = None
 
     def __call__(self, starts: np.ndarray, models: list | None = None) -> torch.Tensor:
         models = self.members if models is None else models

@@ -19,7 +19,10 @@ class Transitions:
 
     Attributes:
         x, x_next: ``[N, 5]``; u: ``[N, 2]``; t: ``[N]`` time of x (s);
-        source: ``[N]`` RANDOM or TASK; episode: ``[N]`` episode index; step: ``[N]`` step in it.
+        source: ``[N]`` RANDOM or TASK; episode: ``[N]`` episode index; step: ``[N]`` step in it;
+        ground: ``[N, 4]`` the grade and bank the plant measured at x and those of its map there
+            (:mod:`controllers.ground`; zeros where it has none, and in a dataset saved before they
+            were logged).
     """
 
     x: np.ndarray
@@ -29,12 +32,19 @@ class Transitions:
     source: np.ndarray
     episode: np.ndarray
     step: np.ndarray
+    ground: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.ground is None:
+            self.ground = np.zeros((len(self.x), 4))
 
     def __len__(self) -> int:
         return len(self.x)
 
     @classmethod
-    def from_trajectory(cls, states, controls, times, source: int, episode: int) -> Transitions:
+    def from_trajectory(cls, states, controls, times, source: int, episode: int, ground=None) -> Transitions:
+        """The transitions of one episode: ``states [N+1, 5]``, ``controls [N, 2]``, ``times [N+1]``
+        (and ``ground [N+1, 4]``, the plant's logged ground at the states, when it logs it)."""
         n = len(controls)
         return cls(
             np.asarray(states[:n], float),
@@ -44,6 +54,7 @@ class Transitions:
             np.full(n, source),
             np.full(n, episode),
             np.arange(n),
+            None if ground is None else np.asarray(ground[:n], float).reshape(n, 4),
         )
 
     @classmethod
@@ -59,7 +70,7 @@ class Transitions:
     @classmethod
     def load(cls, file: str | FilePath) -> tuple[Transitions, dict]:
         with np.load(file, allow_pickle=False) as d:
-            return cls(*(d[k] for k in cls.__dataclass_fields__)), json.loads(str(d["meta"]))
+            return cls(*(d[k] for k in cls.__dataclass_fields__ if k in d.files)), json.loads(str(d["meta"]))
 
 
 @dataclass

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import torch
 
+from controllers.ground import logged
 from controllers.models import PredictiveModel
 from controllers.transitions import Branches, Transitions
 from mjx_vehicle.bicycle import clamp_steer
@@ -22,7 +23,8 @@ def _tensor(a, dtype=torch.float32) -> torch.Tensor:
 
 def one_step_errors(model: PredictiveModel, data: Transitions, dt: float) -> np.ndarray:
     """``[N, 5]`` errors x_{t+1} − model(x_t, u_t) (yaw continuous, as in the logs)."""
-    with torch.no_grad():
+    with torch.no_grad(), logged(model, data.ground):
+        model.locate(torch.arange(len(data)))
         pred = model.step(_tensor(data.x), _tensor(data.u), _tensor(data.t)).double().cpu().numpy()
     return data.x_next - pred
 
@@ -65,7 +67,9 @@ anchor (tensors of the model's dtype are used as they are: convert once outside 
 def observed_step(model: PredictiveModel, drift: Drift | None, state, u, t, s, j) -> torch.Tensor:
     """``model``'s step from ``state`` at window step j of the windows starting at rows ``s``, plus
     the replayed observer's drift over that step, held (or extrapolated) from the window's start
-    as MPPI does over its horizon — the prediction ``KIND-dob-mppi`` rolls out."""
+    as MPPI does over its horizon — the prediction ``KIND-dob-mppi`` rolls out. A model whose
+    residual has ``car`` inputs reads the ground logged at those rows (:func:`controllers.ground.logged`)."""
+    model.locate(s, j)
     nxt = model.step(state, u[s + j], t[s + j])
     if drift is None:
         return nxt
@@ -84,7 +88,7 @@ def horizon_errors(
     s = torch.as_tensor(starts)
     x, u, xn, tt = _tensor(data.x), _tensor(data.u), _tensor(data.x_next), _tensor(data.t)
     state, errors = x[s], []
-    with torch.no_grad():
+    with torch.no_grad(), logged(model, data.ground):
         for j in range(horizon):
             state = observed_step(model, drift, state, u, tt, s, j)
             errors.append(xn[s + j] - state)
@@ -118,15 +122,17 @@ def branch_errors(
 ) -> torch.Tensor:
     """``[B, H, 5]`` errors of ``model``'s H-step predictions on the plant's open-loop branches off
     the laps ``data``: from each branch's start row, the branch's own controls (not the lap's), with
-    the replayed observer's ``drift`` held from that row as in :func:`observed_step`."""
+    the replayed observer's ``drift`` held from that row as in :func:`observed_step` (and the ground
+    of that row held: the branches' own ground is not logged)."""
     s = torch.as_tensor(branches.row)
     u, truth = _tensor(branches.u), _tensor(branches.truth)
     state, t0, dt = _tensor(data.x)[s], _tensor(data.t)[s], model.vehicle.dt
     d = None if drift is None else tuple(torch.as_tensor(v, dtype=state.dtype)[s] for v in drift)
     errors = []
-    with torch.no_grad():
+    with torch.no_grad(), logged(model, data.ground):
         for j in range(u.shape[1]):
             t = t0 + j * dt
+            model.locate(s)
             state = model.step(state, u[:, j], t)
             if d is not None:
                 over = d[0] + d[1] * (t + 0.5 * dt - d[2])[:, None]

@@ -5,6 +5,7 @@ controller never sees the plant itself."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from mjx_vehicle.disturbance import Disturbance
@@ -21,9 +22,16 @@ class PlantFacts:
         drag: quadratic drag, v̇ = a − drag·v·|v| (1/m; 0: the bicycle's).
         disturbance: the δ(t) realisation the plant applies, which only the oracle may read; None
             where the plant does not tell it.
+        sensors: ``sensors() -> dict``, the plant's measurements now (``Plant.measure()``: what a
+            car's own sensors read, e.g. the IMU's ``grade`` and ``bank``); None: it measures nothing.
+        ground_map: ``ground_map(x, y, θ) -> [B, 2]``, the grade and bank that the car would have at
+            those poses on the plant's known ground (its map: what ``residual.terrain = "map"``
+            reads); None where the plant has no map to tell.
     """
 
     bicycle: bool = False
     steer_gain: float = 1.0
     drag: float = 0.0
     disturbance: Disturbance | None = None
+    sensors: Callable[[], dict] | None = None
+    ground_map: Callable | None = None

@@ -93,7 +93,8 @@ def test_the_controller_contract(controller, plant):
 def test_a_plugin_factory_gets_a_task_with_the_plants_facts(monkeypatch):
     """A factory registered from outside gets ``(task, settings)``: the task carries the plant's own
     facts (``Plant.facts()``: the kinematic plant's steering gain, drag and δ(t); the MuJoCo car's
-    default, not the bicycle), the cost and ``[mppi]``; the settings the seed and vehicle."""
+    default, not the bicycle, with its sensors and ground map), the cost and ``[mppi]``; the settings
+    the seed and vehicle."""
     from controllers.cost import TrackingCost
     from controllers.task import Settings, Task
     from experiments.runner import build_controller
@@ -114,4 +115,5 @@ def test_a_plugin_factory_gets_a_task_with_the_plants_facts(monkeypatch):
         assert (settings.seed, settings.vehicle) == (7, cfg.vehicle)
     kinematic, car = (t.plant for t, _ in seen)
     assert kinematic == PlantFacts(True, 0.6, 0.05, kinematic.disturbance) and kinematic.disturbance is not None
-    assert car == PlantFacts()
+    assert dataclasses.replace(car, sensors=None, ground_map=None) == PlantFacts()  # not the bicycle
+    assert set(car.sensors()) == {"grade", "bank", "yaw_rate", "lateral_velocity"} and callable(car.ground_map)

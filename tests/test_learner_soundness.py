@@ -15,7 +15,7 @@ import torch
 from controllers.checkpoint import load_checkpoint, save_checkpoint
 from controllers.models import PredictiveModel, inference_model, learned_model
 from controllers.residuals import RESIDUALS, Ensemble, make_residual
-from controllers.residuals.base import resolve_inputs
+from controllers.residuals.inputs import resolve_inputs
 from controllers.trainer import (
     RANDOM,
     TASK,

@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from controllers.adaptation import AdaptiveModel, constant_basis
+from controllers.ground import control_ground
 from controllers.guard import GuardedMPPI, ObservedModel
 from controllers.models import HOLDS, PredictiveModel, inference_model
 from controllers.observers import DisturbanceObserverMPPI, ObserverConfig
@@ -141,6 +142,7 @@ def _guarded(
     vehicle, guard = settings.vehicle, settings.guard
     scale = residual.y_scale.double().cpu().numpy() * (1.0 if residual.discrete else vehicle.dt)
     learned, nominal = inference_model(vehicle, residual, options.hold, options.fused), PredictiveModel(vehicle)
+    learned.ground = control_ground(residual, task.plant)  # car inputs: the grade and bank (residual.terrain)
     if adapt:
         learned = _adapted(settings, residual, learned, options)
         nominal = ObservedModel(nominal, settings.path_observer)
@@ -162,10 +164,8 @@ def _guarded(
 def _adapted(settings: Settings, residual: Residual, learned: PredictiveModel, options) -> AdaptiveModel:
     if options.basis == "identity":
         basis, width = constant_basis, 1
-    elif residual.uses_time:
-        basis, width = residual.basis, residual.basis_width()
     else:
-        basis, width = (lambda x, u, t: residual.basis(x, u)), residual.basis_width()
+        basis, width = (lambda x, u, t: residual.basis(x, u, *learned.context(x, t))), residual.basis_width()
     forgetting = options.forgetting or 1.0 - settings.observer.alpha
     if not 0 < forgetting < 1:
         raise UsageError(

@@ -1,6 +1,7 @@
 """Learned residuals and their registry (:data:`RESIDUALS`).
 
-All are ``torch.nn.Module`` with ``forward(x [B, 5], u [B, 2])`` (and ``t`` when ``uses_time``):
+All are ``torch.nn.Module`` with ``forward(x [B, 5], u [B, 2])`` (and ``t`` when ``uses_time``, the
+ground's grade and bank ``[B, 2]`` with ``car`` inputs: :mod:`controllers.residuals.inputs`):
 
 - ``icode``: ẋ_res = f_θ(φ(x)) + Σ_j g_θ,j(φ(x)) u_j — input-affine by construction (paper Eq. 10).
 - ``node``: ẋ_res = h_θ(φ(x), u) — a black-box continuous-time residual.

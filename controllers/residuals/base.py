@@ -4,7 +4,10 @@ the options every kind reads, and the registry of kinds.
 φ(x) are the features the config names (``residual.features``): ``xy`` (position), ``heading``
 (sin θ, cos θ — never the raw, unbounded yaw), ``speed``, ``steer``. With ``residual.inputs =
 "body"`` the networks see only (v, δ) and u, and their x, y outputs are the residual in the car's
-frame, rotated by θ into the world frame by the predictive model. Normalisation statistics come
+frame, rotated by θ into the world frame by the predictive model; ``"car"`` adds the ground's grade
+and bank under the car (what its IMU reads, ``Plant.measure()``), which the predictive model
+supplies (:mod:`controllers.ground`): held from the measurement or read from the known map along
+the prediction (``residual.terrain``). Normalisation statistics come
 from the training data and live in the module's buffers (saved with its weights). Normalised
 inputs are clamped to ±``clip`` standard deviations, so a network queried far outside its data (as
 MPPI will do) sees the edge of its data, not an extrapolation.
@@ -20,6 +23,7 @@ from typing import ClassVar
 import torch
 from torch import nn
 
+from controllers.residuals.inputs import BODY_FEATURES, GROUND_INPUTS, INPUTS, TERRAINS, world_to_body
 from mjx_vehicle.conventions import CONTROL_DIM, SPEED, STATE_DIM, STEER, YAW, X
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.registry import Choice, Registry
@@ -40,11 +44,19 @@ class ResidualOptions:
         inputs: ``pose`` — the networks see ``features`` and answer in the world frame (the paper's
             f(x)); ``body`` — they see (v, δ) only and answer in the car's frame (x forward, y left),
             which the model rotates by θ: a residual of a road that is the same everywhere;
-            ``auto`` — ``train`` picks one by the rule in :func:`resolve_inputs` and the checkpoint
-            records the choice (a residual built directly with ``auto`` is ``pose``).
+            ``car`` — as ``body``, and the ground's grade and bank under the car as two more inputs
+            (a residual of the car's own physics on any terrain: the slope, not the place);
+            ``auto`` — ``train`` picks one by the rule in
+            :func:`~controllers.residuals.inputs.resolve_inputs` and the checkpoint records the choice
+            (a residual built directly with ``auto`` is ``pose``).
         members: an ensemble of that many residuals of the kind (:class:`Ensemble`), each from its
             own initialisation and trained on its own loss; the predictive model uses their mean
             and ``train`` reports their disagreement (1: a single residual).
+        terrain: how a ``car``-input residual knows the ground over a prediction — ``hold``: the
+            grade and bank measured now, held over the horizon (the car's own sensors only: what
+            the observers know too; the default, by the rule of docs/learning.md written before
+            it was measured); ``map``: read from the plant's known map at each predicted pose
+            (``PlantFacts.ground_map``).
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -53,6 +65,7 @@ class ResidualOptions:
     clip: float = 4.0
     inputs: str = "auto"
     members: int = 1
+    terrain: str = "hold"
 
     def __post_init__(self):
         f = self.features
@@ -66,43 +79,10 @@ class ResidualOptions:
             raise UsageError(f"residual.activation must be one of {', '.join(ACTIVATIONS)}, got {self.activation!r}")
         if self.inputs not in INPUTS:
             raise UsageError(f"residual.inputs must be one of {', '.join(INPUTS)}, got {self.inputs!r}")
+        if self.terrain not in TERRAINS:
+            raise UsageError(f"residual.terrain must be one of {', '.join(TERRAINS)}, got {self.terrain!r}")
         if self.members < 1:
             raise UsageError(f"residual.members must be ≥ 1, got {self.members}")
-
-
-INPUTS = ("auto", "pose", "body")
-BODY_FEATURES = ("speed", "steer")
-
-
-def resolve_inputs(options: ResidualOptions, draws_phases: bool, pose_invariant: bool) -> ResidualOptions:
-    """``inputs = "auto"`` made concrete by the rule written down before any measurement
-    (docs/learning.md, "What the networks see"): trained under one realisation of δ(t) on one path (the
-    paper's protocol: ``draws_phases`` False) a state-only residual can only learn δ where the lap
-    meets it, so it sees the pose alone (x, y, sin θ, cos θ: the place on the lap; speed and
-    steering, which MPPI's samples vary, would only let it mistake them for the place); trained
-    under realisations drawn per episode (the transfer protocol) it can only learn the car's own
-    physics, and on a plant whose dynamics do not depend on where the car is or which way it
-    points (``pose_invariant``: a uniform road) that physics is a function of (v, δ, u) in the
-    car's frame; otherwise it sees ``features`` in the world frame."""
-    if options.inputs != "auto":
-        return options
-    if not draws_phases:
-        return dataclasses.replace(options, inputs="pose", features=("xy", "heading"))
-    return dataclasses.replace(options, inputs="body" if pose_invariant else "pose")
-
-
-def world_to_body(x: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
-    """``vec [B, 5]`` with its x, y components rotated by −θ (world → the car's frame)."""
-    c, s = torch.cos(x[:, YAW]), torch.sin(x[:, YAW])
-    bx, by = c * vec[:, X] + s * vec[:, X + 1], -s * vec[:, X] + c * vec[:, X + 1]
-    return torch.cat((bx[:, None], by[:, None], vec[:, X + 2 :]), -1)
-
-
-def body_to_world(x: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
-    """``vec [B, 5]`` with its x, y components rotated by θ (the car's frame → world)."""
-    c, s = torch.cos(x[:, YAW]), torch.sin(x[:, YAW])
-    wx, wy = c * vec[:, X] - s * vec[:, X + 1], s * vec[:, X] + c * vec[:, X + 1]
-    return torch.cat((wx[:, None], wy[:, None], vec[:, X + 2 :]), -1)
 
 
 RESIDUALS: Registry[type[Residual]] = Registry(
@@ -160,7 +140,8 @@ class Residual(nn.Module):
     Class attributes a kind sets:
         kind: its registered name; summary: one line for ``mjx-vehicle list``.
         discrete: True when it predicts the next-state correction Δx instead of ẋ_res.
-        uses_time: True when ``forward`` takes the time t as a third argument.
+        uses_time: True when ``forward`` takes the time t as a third argument (a residual with
+            ``car`` inputs takes the ground ``[B, 2]`` there instead: :attr:`context`).
         Options: the options dataclass it is built from.
 
     Buffers every kind has: the normalisation statistics, ``y_scale`` and ``gate`` — β ∈ [0, 1]
@@ -182,10 +163,17 @@ class Residual(nn.Module):
         super().__init__()
         self.options = options
         self.hidden, self.activation = tuple(options.hidden), options.activation
-        self.body = options.inputs == "body"
+        self.body = options.inputs in ("body", "car")
+        self.grounded = options.inputs == "car"
+        if self.grounded and (self.uses_time or extra_inputs):
+            raise UsageError(f"residual kind {self.kind} has its own extra input: it takes no residual.inputs = 'car'")
         self.features = BODY_FEATURES if self.body else tuple(options.features)
         self.clip = float(options.clip)
         n_in = sum(FEATURES[f] for f in self.features)
+        if self.grounded:
+            extra_inputs = GROUND_INPUTS
+            self.register_buffer("g_mean", torch.zeros(GROUND_INPUTS))
+            self.register_buffer("g_std", torch.ones(GROUND_INPUTS))
         self.register_buffer("x_mean", torch.zeros(n_in))
         self.register_buffer("x_std", torch.ones(n_in))
         self.register_buffer("u_mean", torch.zeros(CONTROL_DIM))
@@ -195,8 +183,18 @@ class Residual(nn.Module):
         self.register_buffer("observer_scale", torch.ones(1))  # β's scale under the observer (KIND-dob-mppi)
         self.n_in = n_in + extra_inputs
 
-    def normalised_state(self, x: torch.Tensor) -> torch.Tensor:
+    @property
+    def context(self) -> str:
+        """What ``forward`` takes beyond (x, u): ``"time"`` (t), ``"ground"`` (the grade and bank
+        ``[B, 2]`` under each state) or ``""`` (nothing)."""
+        return "time" if self.uses_time else "ground" if self.grounded else ""
+
+    def normalised_state(self, x: torch.Tensor, *ground) -> torch.Tensor:
+        """The networks' normalised, clamped inputs of ``x [B, 5]``: φ(x), and with ``car`` inputs
+        the ground ``[B, 2]`` after them."""
         z = (state_features(x, self.features) - self.x_mean) / self.x_std
+        if self.grounded:
+            z = torch.cat((z, (ground[0].to(z.dtype).expand(len(z), -1) - self.g_mean) / self.g_std), -1)
         return z.clamp(-self.clip, self.clip)
 
     def normalised_control(self, u: torch.Tensor) -> torch.Tensor:
@@ -250,6 +248,15 @@ class Residual(nn.Module):
 
     def fit_times(self, t: torch.Tensor) -> None:
         """Normalise the time input from the training times ``t [N]`` (kinds with ``uses_time``)."""
+
+    @torch.no_grad()
+    def fit_ground(self, ground: torch.Tensor) -> None:
+        """Normalise the ground input from the training rows' logged ground ``[N, 4]`` (``car``
+        inputs: the columns its ``terrain`` reads, :func:`controllers.ground.logged_columns`)."""
+        if self.grounded:
+            ground = ground[:, slice(0, 2) if self.options.terrain == "hold" else slice(2, 4)]
+            self.g_mean.copy_(ground.mean(0))
+            self.g_std.copy_(ground.std(0).clamp_min(1e-3))  # a flat road's zero spread is not a unit
 
     def basis(self, x: torch.Tensor, u: torch.Tensor, *t) -> torch.Tensor:
         """φ(x, u) ``[B, basis_width()]``: features the residual is linear in, for an online head
@@ -311,6 +318,10 @@ class Ensemble(Residual):
     def fit_times(self, t: torch.Tensor) -> None:
         for m in self.members:
             m.fit_times(t)
+
+    def fit_ground(self, ground: torch.Tensor) -> None:
+        for m in self.members:
+            m.fit_ground(ground)
 
     def output_layers(self) -> list[nn.Linear]:
         return [layer for m in self.members for layer in m.output_layers()]

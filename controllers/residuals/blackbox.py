@@ -15,8 +15,8 @@ class BlackBox(Residual):
         super().__init__(options or ResidualOptions())
         self.net = mlp([self.n_in + CONTROL_DIM, *self.hidden, STATE_DIM], self.activation)
 
-    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        z = torch.cat((self.normalised_state(x), self.normalised_control(u)), -1)
+    def forward(self, x: torch.Tensor, u: torch.Tensor, *ground) -> torch.Tensor:
+        z = torch.cat((self.normalised_state(x, *ground), self.normalised_control(u)), -1)
         return self.net(z) * self.y_scale
 
 

@@ -72,15 +72,16 @@ class ICODE(Residual):
         un = (u - self.u_mean) / self.u_std  # affine in u: no clamp here
         return torch.baddbmm(f[:, :, None], g, un[:, :, None])[:, :, 0]  # f + Σ_j g_j ū_j
 
-    def drift_and_gain(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def drift_and_gain(self, x: torch.Tensor, *ground) -> tuple[torch.Tensor, torch.Tensor]:
         """f(x) ``[B, 5]`` and g(x) ``[B, 5, 2]`` in physical units (per unit of *normalised* u)."""
-        return self._drift_and_gain(self.normalised_state(x))
+        return self._drift_and_gain(self.normalised_state(x, *ground))
 
-    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        return self._affine(self.normalised_state(x), u)
+    def forward(self, x: torch.Tensor, u: torch.Tensor, *ground) -> torch.Tensor:
+        """ẋ_res ``[B, 5]`` at ``x [B, 5]``, ``u [B, 2]`` (and the ground ``[B, 2]`` with ``car`` inputs)."""
+        return self._affine(self.normalised_state(x, *ground), u)
 
-    def _net_input(self, x: torch.Tensor, *t) -> torch.Tensor:
-        return self.normalised_state(x)
+    def _net_input(self, x: torch.Tensor, *ground) -> torch.Tensor:
+        return self.normalised_state(x, *ground)
 
     def basis(self, x: torch.Tensor, u: torch.Tensor, *t) -> torch.Tensor:
         """The inputs of ICODE's last layers: ``[h_f, h_g ⊗ ū, ū, 1]`` (h the last hidden features
@@ -185,9 +186,9 @@ class FusedICODE(nn.Module):
             self.register_buffer("w_head", torch.cat((w_f, w_g.reshape(width * CONTROL_DIM, STATE_DIM), b_g)))
             self.register_buffer("b_head", f[-1].bias * y)
 
-    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, u: torch.Tensor, *ground) -> torch.Tensor:
         icode = self.icode
-        z = icode.normalised_state(x)
+        z = icode.normalised_state(x, *ground)
         h = self.act(torch.baddbmm(self.b_in, z.expand(2, -1, -1), self.w_in))  # [2, B, h]
         for i in range(self.hidden_layers):
             h = self.act(torch.baddbmm(getattr(self, f"b_hidden{i}"), h, getattr(self, f"w_hidden{i}")))

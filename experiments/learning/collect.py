@@ -18,6 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from controllers.families.learned import learned_name, observed_name
+from controllers.ground import logged_ground
 from controllers.registry import NOMINAL
 from controllers.residuals import Residual
 from controllers.transitions import HELD_OUT, RANDOM, TASK, TRAINING_SEEDS, Branches, Transitions
@@ -161,11 +162,12 @@ def collect_random(
         rng = np.random.default_rng([seed, 7, e])
         ep_seed = training_seed(seed, RAND + e)
         world = worlds(ep_seed)
-        states, controls, times = _random_episode(
+        states, controls, times, grounds = _random_episode(
             world, vehicle, excitation, duration, span, rng, ep_seed, tracker, noise_cov
         )
         if controls:
-            parts.append(Transitions.from_trajectory(np.array(states), np.array(controls), np.array(times), RANDOM, e))
+            steps = (np.array(states), np.array(controls), np.array(times))
+            parts.append(Transitions.from_trajectory(*steps, RANDOM, e, np.array(grounds)))
     return Transitions.concat(parts)
 
 
@@ -185,7 +187,7 @@ def _random_episode(world: World, vehicle, ex: Excitation, duration, span, rng, 
             return controller.act(state, plant.time, shifted)
     else:
         propose = _uniform_controls(vehicle, ex.hold, rng)
-    states, controls, times = [state], [], [0.0]
+    states, controls, times, grounds = [state], [], [0.0], [logged_ground(plant, state)]
     for _ in range(round(duration / vehicle.dt)):
         a, w = propose(state)
         u_applied = _in_band(a, w, state, ex, ref_speed)
@@ -195,9 +197,10 @@ def _random_episode(world: World, vehicle, ex: Excitation, duration, span, rng, 
         states.append(state)
         controls.append(u_applied)
         times.append(plant.time)
+        grounds.append(logged_ground(plant, state))
         if distance(state[POSITION])[0] > ex.max_distance:
             break
-    return states, controls, times
+    return states, controls, times, grounds
 
 
 def _start_state(ref: np.ndarray, ex: Excitation, ref_speed: float, rng) -> np.ndarray:
@@ -275,7 +278,7 @@ def run_lap(
         controller = wrap(controller, world.plant)
     meta = {"plant": cfg.plant.name, "controller": name}
     log = run_episode(world.plant, controller, world.path, cfg.duration, seed, cfg.episode, meta, world.start)
-    return log, Transitions.from_trajectory(log.state, log.control, log.t, TASK, episode)
+    return log, Transitions.from_trajectory(log.state, log.control, log.t, TASK, episode, log.extras.get("ground"))
 
 
 def collect_task(cfg: Config, residual: Residual, round_: int) -> tuple[EpisodeLog, Transitions]:

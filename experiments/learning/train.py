@@ -18,7 +18,7 @@ from controllers.families.learned import observed_name
 from controllers.models import PredictiveModel, learned_model
 from controllers.registry import NOMINAL
 from controllers.residuals import Ensemble, make_residual
-from controllers.residuals.base import resolve_inputs
+from controllers.residuals.inputs import data_context, resolve_inputs
 from controllers.trainer import RANDOM, TASK, Trainer, Transitions, error_report, horizon_report
 from controllers.transitions import Branches
 from controllers.validation import leak_report
@@ -89,8 +89,7 @@ def disagreement(ensemble: Ensemble, part: Transitions) -> dict:
     residual's own units (ẋ_res, or Δx; the car's frame for a body-frame residual): the RMS of their
     standard deviation (``spread_rms``) beside the RMS of their mean (``mean_rms``)."""
     x, u = torch.as_tensor(part.x, dtype=torch.float32), torch.as_tensor(part.u, dtype=torch.float32)
-    t = (torch.as_tensor(part.t, dtype=torch.float32),) if ensemble.uses_time else ()
-    outs = ensemble.member_outputs(x, u, *t)
+    outs = ensemble.member_outputs(x, u, *data_context(ensemble, part))
     return {
         "members": len(ensemble.members),
         "spread_rms": outs.std(0).pow(2).mean(0).sqrt().tolist(),
@@ -105,8 +104,9 @@ def train(cfg: Config, progress: bool = True):
     start = time.perf_counter()
     world = build_world(cfg)
     path, col = world.path, cfg.collection
+    plant = world.plant
     options = resolve_inputs(
-        cfg.residual.options, protocol_of(col.protocol).draws_conditions, world.plant.pose_invariant
+        cfg.residual.options, protocol_of(col.protocol).draws_conditions, plant.pose_invariant, plant.offers("measure")
     )
     kind, horizon = cfg.residual.kind, cfg.training.horizon or cfg.mppi.horizon
     say = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress else (lambda msg: None)

@@ -110,12 +110,14 @@ def input_sensitivity(residual, data, noise_cov) -> dict[str, float]:
     steering or the control moves by a typical MPPI-sample excursion (:data:`EXCURSIONS`, and
     ±√``noise_cov`` for the control), in units of the residual's own RMS there (mean over x, y, θ
     and over + and −)."""
+    from controllers.residuals.inputs import data_context
+
     x, u = torch.as_tensor(data.x, dtype=torch.float32), torch.as_tensor(data.u, dtype=torch.float32)
-    t = torch.as_tensor(data.t, dtype=torch.float32)
+    context = data_context(residual, data)
 
     def pose(xx, uu):
         with torch.no_grad():
-            out = residual(xx, uu, t) if residual.uses_time else residual(xx, uu)
+            out = residual(xx, uu, *context)
         return out[:, POSE].double().cpu().numpy()
 
     base = pose(x, u)

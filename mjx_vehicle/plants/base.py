@@ -46,6 +46,13 @@ class Plant(abc.ABC):
         facts(): what a controller may know of the plant (:class:`~mjx_vehicle.facts.PlantFacts`);
             by default only ``bicycle``. A plant with ``bicycle = True`` gives its δ(t) there (and its
             steering gain and drag, where it has those errors), which ``oracle-mppi`` reads.
+        measure(): what the car's own sensors read now, ``{name: float}`` (``{}`` by default):
+            ``grade`` and ``bank`` (the sines of its body's pitch, nose up > 0, and roll, left side up
+            > 0: gravity along its x and y as an IMU reads it; what a ``car``-input residual sees,
+            :mod:`controllers.ground`), and any others it documents. A plant that measures them
+            also gives ``facts().sensors`` (and ``facts().ground_map``, where it has a known ground) and
+            logs ``ground [4]`` in ``record()``: the measured grade and bank, then the map's at its
+            pose (zeros without a map), which training reads.
         pose_invariant: True when its own dynamics do not depend on where the car is or which way it
             points (a uniform, flat road; δ(t) aside); ``train`` then gives a transfer-protocol
             residual body-frame inputs (``residual.inputs = "auto"``). False, the safe default.
@@ -67,6 +74,10 @@ class Plant(abc.ABC):
         state it reached: :meth:`reset` at ``time`` (what the plant holds beyond the five states, its
         choice for them as ``reset``'s). Not every plant can (the default raises NotImplementedError)."""
         raise NotImplementedError(f"plant {type(self).__name__} cannot be placed at a state and time")
+
+    def measure(self) -> dict[str, float]:
+        """What its sensors read now (nothing by default: see the class's optional surface)."""
+        return {}
 
     def facts(self) -> PlantFacts:
         """What a controller may know of this plant: by default only whether it is the bicycle
@@ -91,7 +102,8 @@ class Plant(abc.ABC):
     @classmethod
     def offers(cls, requirement: str) -> bool:
         """Whether this plant class offers what a controller ``requires`` (``bicycle``, ``simulator``)
-        or a scene to draw (``render``), or to be placed at a state and time (``place``)."""
+        or a scene to draw (``render``), to be placed at a state and time (``place``), or sensors
+        (``measure``)."""
         if requirement == "bicycle":
             return cls.bicycle
         if requirement == "render":
@@ -100,6 +112,8 @@ class Plant(abc.ABC):
             return cls.simulator is not Plant.simulator
         if requirement == "place":
             return cls.place is not Plant.place
+        if requirement == "measure":
+            return cls.measure is not Plant.measure
         raise ValueError(f"unknown plant requirement {requirement!r}")
 
 

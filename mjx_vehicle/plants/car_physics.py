@@ -359,19 +359,23 @@ class CarPhysics(TyreContact):
 
     # ------------------------------------------------------------------------------ reading
 
-    def forward_velocity(self, relative: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """The rear axle's forward direction ``[nsim, 3]`` and its speed along it ``[nsim]`` —
+    def axle_velocity(self, relative: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """The rear axle's frame ``[nsim, 3, 3]`` and its velocity ``[nsim, 3]`` (world axes) —
         relative to the road in road mode when ``relative``, else over the ground."""
         g = self.geometry
         pos = self.bound("site_xpos")[:, g.rear_axle]
-        heading = self.bound("site_xmat")[:, g.rear_axle].reshape(-1, 3, 3)[:, :, 0]
+        R = self.bound("site_xmat")[:, g.rear_axle].reshape(-1, 3, 3)
         cvel = self.bound("cvel")[:, self.site_body]
-        com = self.bound("subtree_com")[:, self.root]
-        velocity = cvel[:, 3:] + _cross(cvel[:, :3], pos - com)
+        velocity = cvel[:, 3:] + _cross(cvel[:, :3], pos - self.bound("subtree_com")[:, self.root])
         if self.road and relative:
             d = self._drift_now(self.time)
             velocity = velocity - np.array([d[0], d[1], 0.0])
-        return heading, (heading * velocity).sum(-1)
+        return R, velocity
+
+    def forward_velocity(self, relative: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """The rear axle's forward direction ``[nsim, 3]`` and its speed along it ``[nsim]`` (:meth:`axle_velocity`)."""
+        R, velocity = self.axle_velocity(relative)
+        return R[:, :, 0], (R[:, :, 0] * velocity).sum(-1)
 
     def observe(self) -> np.ndarray:
         """The state ``[nsim, 5]``: rear-axle position, continuous yaw, forward speed of the rear

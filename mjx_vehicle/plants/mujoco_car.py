@@ -28,6 +28,7 @@ import numpy as np
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.disturbance import Disturbance
 from mjx_vehicle.errors import UsageError
+from mjx_vehicle.facts import PlantFacts
 from mjx_vehicle.plants.base import PLANTS, SCENARIO_DIR, Plant
 from mjx_vehicle.plants.car_contact import TyreModel
 from mjx_vehicle.plants.car_drive import DRIVETRAINS, Drivetrain, SteeringActuator, torque_drive
@@ -36,6 +37,9 @@ from mjx_vehicle.plants.car_physics import CarPhysics
 from mjx_vehicle.plants.mjcf import build_spec, exclude_tyres, mujoco_warnings, resolve_xml
 from mjx_vehicle.plants.terrain import Terrain, TerrainSpec, floor_is_terrain, grip_map
 from mjx_vehicle.tyres import TyreParams
+
+MEASUREMENTS = ("grade", "bank", "yaw_rate", "lateral_velocity")
+"""The keys of :meth:`MujocoCarPlant.measure`."""
 
 TYRES = ("contact", "magic-formula")
 DRIVES = ("differential", "locked")
@@ -290,13 +294,48 @@ class MujocoCarPlant(Plant):
         self.physics.step(np.asarray(u, dtype=float)[None])
         return self.physics.observe()[0]
 
+    def measure(self) -> dict[str, float]:
+        """The car's sensors now: ``grade``, ``bank`` (its IMU: the sines of the body's pitch, nose
+        up > 0, and roll, left side up > 0), ``yaw_rate`` (rad/s) and ``lateral_velocity`` (m/s at
+        the rear axle, left > 0)."""
+        return dict(zip(MEASUREMENTS, (float(v) for v in self._sensors()), strict=True))
+
+    def _sensors(self) -> np.ndarray:
+        """:meth:`measure`'s values ``[4]``: the z components of the body's x and y axes (gravity
+        along them, as an IMU reads it), the body's yaw rate, the rear axle's left velocity."""
+        R, velocity = self.physics.axle_velocity()
+        yaw_rate = self.physics.bound("cvel")[0, self.physics.site_body, 2]
+        return np.array([R[0, 2, 0], R[0, 2, 1], yaw_rate, float(R[0, :, 1] @ velocity[0])])
+
+    def facts(self) -> PlantFacts:
+        """Not the bicycle; its sensors (:meth:`measure`) and the slope of its known ground (the
+        terrain it was built on; level without one) for ``residual.terrain = "map"``."""
+        return PlantFacts(sensors=self.measure, ground_map=self.ground_map)
+
+    def ground_map(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        """``[B, 2]``: the grade and bank of a car whose body lies on this plant's ground at the rear
+        axle's poses (x, y, θ): with s the ground's slope along the heading (and across it, to the
+        left), s/√(1 + s²) — the z component of the body axis laid on the surface."""
+        x, y, yaw = (np.atleast_1d(np.asarray(a, float)) for a in (x, y, yaw))
+        if self.terrain is None:
+            return np.zeros((len(x), 2))
+        gx, gy = np.moveaxis(self.terrain.gradient(x, y), -1, 0)
+        c, s = np.cos(yaw), np.sin(yaw)
+        along, across = gx * c + gy * s, -gx * s + gy * c
+        return np.column_stack((along / np.sqrt(1 + along**2), across / np.sqrt(1 + across**2)))
+
+    def _logged_ground(self) -> np.ndarray:
+        """``[4]``: the measured grade and bank, then the map's at the car's pose (what training logs)."""
+        state = self.physics.observe()[0]
+        return np.concatenate([self._sensors()[:2], self.ground_map(*state[:3, None])[0]])
+
     def record(self) -> dict[str, np.ndarray]:
         """What a video needs to redraw this instant: the full ``qpos``; the tyre forces (N, world
         frame), their contact points and slips (κ, α) of the last substep (Magic Formula tyres); the
         disturbance: the road's velocity at the rear axle and its turn rate (road mode, m/s, m/s,
         rad/s) or the chassis force (gusts, N)."""
         physics = self.physics
-        out = {"qpos": np.array(physics.bound("qpos")[0])}
+        out = {"qpos": np.array(physics.bound("qpos")[0]), "ground": self._logged_ground()}
         if self.tyres is not None:
             out["tyre_force"] = np.array(physics.tyre_force[0])
             out["tyre_contact"] = np.array(physics.tyre_contact[0])
