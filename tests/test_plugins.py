@@ -237,5 +237,5 @@ def test_a_study_records_units_that_raise_marks_what_needs_them_and_finishes_the
     assert rows[("faulty", "phases")]["errors"] == 2 and rows[("faulty-mppi", "phases")]["errors"] == 2
     assert rows[("mppi", "phases")]["errors"] == 0 and rows[("mppi", "phases")]["rmse_x"]["mean"] is not None
     full = (out / "tables" / "full.md").read_text()
-    assert "| kinematic | sine | 2 unseen phases | faulty | — |" in full and full.count("| 0/2 | 2 |") == 2
+    assert "| kinematic | sine | 2 unseen conditions | faulty | — |" in full and full.count("| 0/2 | 2 |") == 2
     assert "ERROR RuntimeError: the faulty residual cannot be evaluated" in (out / "tables" / "training.md").read_text()

@@ -34,9 +34,9 @@ def test_every_cell_of_the_full_table_is_the_mean_and_std_of_its_episode_logs(cl
     assert code == 0, err
     with open(out / "tables" / "full.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 2 * 3 * 2  # paths × controllers × (unseen phases, paper's phase)
+    assert len(rows) == 2 * 3 * 2  # paths × controllers × (unseen conditions, paper's realisation)
     for row in rows:
-        paper = row["Evaluation"] == "paper's phase"
+        paper = row["Evaluation"] == "paper's realisation"
         seeds = (0, 1) if paper else (0, 1, 2)
         names = [f"kinematic_{row['Trajectory']}_{row['Method']}_{'paper_' if paper else ''}s{s}" for s in seeds]
         per_seed = []
@@ -93,8 +93,8 @@ def test_where_icode_loses_on_constructed_cases():
     both = [_compared("icode-mppi", "mppi", 0.42, [0.38, 0.47]), _compared("icode-mppi", "dob-mppi", 0.8, [0.7, 0.9])]
     lines, losses = where_icode_loses(cfg, [*baselines, icode], both)
     assert losses == []
-    assert lines == ["(b) unseen δ(t), icode-mppi: better than nominal MPPI in 1 of 1, worse in 0; better than the "
-                     "observer in 1 of 1, worse in 0 (the paired position ratio's 95% interval below or above 1; "
+    assert lines == ["(b) unseen conditions, icode-mppi: better than nominal MPPI in 1 of 1, worse in 0; better than "
+                     "the observer in 1 of 1, worse in 0 (the paired position ratio's 95% interval below or above 1; "
                      "the rest undecided)."]  # fmt: skip
     # a lower mean than the observer's, but its interval contains 1: not better, and said so
     open_ = [both[0], _compared("icode-mppi", "dob-mppi", 0.97, [0.85, 1.1])]

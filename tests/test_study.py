@@ -84,9 +84,10 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     for name in TABLES:
         assert f"{name}.md" in t and f"{name}.csv" in t
     assert "| kinematic | Ellipse | ICODE-MPPI (paper) | 0.448 | 0.171 | 0.244 | published |" in t["table2.md"]
-    assert "ICODE-MPPI, unseen phases" in t["table2.md"] and "MPPI, paper's phase" in t["table2.md"]
+    assert "ICODE-MPPI, unseen conditions" in t["table2.md"] and "MPPI, paper's realisation" in t["table2.md"]
     transfer = t["transfer.md"]
-    for evaluation in ("(a) trained δ(t)", "(b) unseen δ(t)", "(b′) the paper's model", "(c) path not trained on"):
+    kinds = ("(a) trained and tested at the paper's realisation", "(b) unseen conditions", "(b′) the paper's model")
+    for evaluation in (*kinds, "(c) path not trained on"):
         assert evaluation in transfer
     assert "÷ dob-mppi" in transfer and "lane_change" in transfer
     # the decomposition of each plant and path, beside every learned row (none on the CSV path)

@@ -89,12 +89,12 @@ def _row(group: tuple, names: list[str], plan_, store) -> dict:
 def evaluation_label(row: dict) -> str:
     """How a row's evaluation reads in the tables."""
     if row["evaluation"] == PHASES:
-        label = f"{row['seeds']} unseen phase{'s' if row['seeds'] > 1 else ''}"
+        label = f"{row['seeds']} unseen condition{'s' if row['seeds'] > 1 else ''}"
         return label + (", the paper's model" if row.get("model") == PAPER_MODEL else "")
     if row["evaluation"] == PAPER and row["trained_on"] and row["trained_on"] != row["path"]:
         return f"model from {row['trained_on']}"
     if row["evaluation"] == PAPER:
-        return "paper's phase"
+        return "paper's realisation"
     return row["evaluation"].partition(":")[2]
 
 
@@ -125,13 +125,13 @@ def transfer_rows(cfg: Config, rows: list[dict]) -> list[dict]:
         if r["trained_on"] != r["path"]:  # at the paper's phase, or (transfer_phases) at unseen ones
             kind = "(c) path not trained on"
         elif evaluation == PAPER and r["model"] == PAPER_MODEL:
-            kind = "(a) trained δ(t)"
+            kind = "(a) trained and tested at the paper's realisation"
         elif evaluation == PAPER:
-            kind = "(a′) the paper's phase, transfer model"
+            kind = "(a′) the paper's realisation, transfer model"
         elif evaluation == PHASES and r["model"] == PAPER_MODEL:
-            kind = "(b′) the paper's model, unseen δ(t)"
+            kind = "(b′) the paper's model, unseen conditions"
         elif evaluation == PHASES:
-            kind = "(b) unseen δ(t)"
+            kind = "(b) unseen conditions"
         else:
             kind = "(d) plant variant"
         out.append(
@@ -147,10 +147,10 @@ def transfer_rows(cfg: Config, rows: list[dict]) -> list[dict]:
             }
         )
     order = {
-        "(a) trained δ(t)": 0,
-        "(a′) the paper's phase, transfer model": 1,
-        "(b) unseen δ(t)": 1,
-        "(b′) the paper's model, unseen δ(t)": 2,
+        "(a) trained and tested at the paper's realisation": 0,
+        "(a′) the paper's realisation, transfer model": 1,
+        "(b) unseen conditions": 1,
+        "(b′) the paper's model, unseen conditions": 2,
         "(c) path not trained on": 3,
         "(d) plant variant": 4,
     }

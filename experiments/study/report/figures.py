@@ -82,11 +82,11 @@ def _write_plant_figures(figures: FilePath, plant: str, boxes: dict, rates: dict
     if boxes:
         file = figures / f"boxplot_{plant}.png"
         with atomic_path(file) as tmp:
-            plot_error_boxes(boxes, tmp, title=f"absolute errors on {plant}, unseen phases (all seeds)")
+            plot_error_boxes(boxes, tmp, title=f"absolute errors on {plant}, unseen conditions (all seeds)")
         written.append(file)
     for stem, got, label in (
-        (f"kde_{plant}", rates, "unseen phases"),
-        (f"kde_{plant}_paper", paper_rates, "paper's phase"),
+        (f"kde_{plant}", rates, "unseen conditions"),
+        (f"kde_{plant}_paper", paper_rates, "paper's realisation"),
     ):
         if got:
             pooled = {c: (np.concatenate([a for a, _ in v]), np.concatenate([s for _, s in v])) for c, v in got.items()}

@@ -113,7 +113,7 @@ def report_html(
         "<h2>Where ICODE-MPPI loses</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in findings) + "</ul>",
         _html_table(*tables["losses"]),
         "<h2>The map: who wins where</h2>",
-        "<p>Per plant (and scenario) and path, over the unseen phases: every learned controller and every "
+        "<p>Per plant (and scenario) and path, over the unseen conditions: every learned controller and every "
         "observer — no best-of on these runs — with its lost runs and its paired ratio (95% bootstrap "
         "interval) against nominal MPPI and against each observer, beside the oracle (it knows δ(t)) and the "
         "physics planner (the plant's own physics; called a ceiling only where it is the best of its cell) "

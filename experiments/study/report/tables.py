@@ -66,7 +66,7 @@ def table2(cfg: Config, rows: list[dict]) -> tuple[list[str], list[list[str]]]:
                     body.append(
                         [plant, title, f"{_method(c)} (paper)", f"{x:.3f}", f"{y:.3f}", f"{yaw:.3f}", "published"]
                     )
-            for evaluation, label in ((PAPER, "paper's phase"), (PHASES, "unseen phases")):
+            for evaluation, label in ((PAPER, "paper's realisation"), (PHASES, "unseen conditions")):
                 for c in methods:
                     learned = residual_kind(c) is not None
                     paper_model = evaluation == PAPER and study.on_paper_protocol(plant)

@@ -52,7 +52,7 @@ def _write_map(cfg: Config, out, rows: list[dict], decompositions: dict, compare
 
     file = out / "figures" / "map.png"
     with atomic_path(file) as tmp:
-        plot_map(points, tmp, title="where learning pays: unseen phases, the transfer model on its own path")
+        plot_map(points, tmp, title="where learning pays: unseen conditions, the transfer model on its own path")
     return file
 
 
