@@ -198,3 +198,29 @@ def test_a_dataset_saved_before_the_ground_was_logged_loads_flat(tmp_path):
     assert old.ground.shape == (5, 4) and not old.ground.any()
     data.save(tmp_path / "new.npz", {})
     assert np.array_equal(Transitions.load(tmp_path / "new.npz")[0].ground, data.ground)
+
+
+def test_the_ground_agreement_script_reads_the_logged_columns_of_each_path(tmp_path, capsys):
+    """scripts/ground_agreement.py: per path, the correlation and RMS difference of the measured
+    and mapped grade (columns 0, 2) and bank (1, 3) over one controller's episodes; a study with
+    none of them is a one-line error and exit 2."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("ground_agreement", Path("scripts/ground_agreement.py"))
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    (tmp_path / "episodes").mkdir()
+    rng = np.random.default_rng(0)
+    measured = rng.normal(size=(200, 2))
+    ground = np.concatenate((measured, measured * [1.0, 0.5] + [0.1, 0.0]), 1)  # grade offset, bank halved
+    for seed in (0, 1):
+        np.savez(tmp_path / "episodes" / f"mujoco-car@car_lane_change_mppi_s{seed}.npz", extra_ground=ground)
+    np.savez(tmp_path / "episodes" / "mujoco-car@car_lane_change_dob-mppi_s0.npz", extra_ground=-ground)
+    found = script.agreement(tmp_path, "mppi")
+    (gr, gd, n), (br, bd, _) = found["lane_change"]["grade"], found["lane_change"]["bank"]
+    assert list(found) == ["lane_change"] and n == 400
+    assert gr == pytest.approx(1.0) and gd == pytest.approx(0.1)
+    assert br == pytest.approx(1.0) and bd == pytest.approx(np.sqrt(np.mean((0.5 * measured[:, 1]) ** 2)))
+    assert script.main([str(tmp_path / "none")]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
