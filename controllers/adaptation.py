@@ -42,10 +42,13 @@ def basis_weights(residual: Residual, samples: int = 2048) -> torch.Tensor | Non
     x = torch.randn(samples, STATE_DIM, generator=gen, dtype=torch.float64)
     x = x * torch.tensor([10.0, 10.0, 2.0, 2.0, 0.3], dtype=torch.float64) + torch.tensor([0, 0, 0, 3.0, 0])
     u = torch.randn(samples, 2, generator=gen, dtype=torch.float64)
-    t = (torch.rand(samples, generator=gen, dtype=torch.float64) * 30.0,) if r.uses_time else ()
-    if r.grounded:  # grades and banks of a few per cent
-        t = (0.05 * torch.randn(samples, 2, generator=gen, dtype=torch.float64),)
-    phi, out = r.basis(x, u, *t), r(x, u, *t)
+    if r.uses_time:
+        context = (torch.rand(samples, generator=gen, dtype=torch.float64) * 30.0,)
+    elif r.grounded:  # grades and banks of a few per cent
+        context = (0.05 * torch.randn(samples, 2, generator=gen, dtype=torch.float64),)
+    else:
+        context = ()
+    phi, out = r.basis(x, u, *context), r(x, u, *context)
     if phi.shape[0] <= phi.shape[1]:
         return None
     weights = torch.linalg.lstsq(phi, out).solution

@@ -13,13 +13,14 @@ source for them at the states it predicts, ``ground(x [B, 5]) -> [B, 2]``:
   each predicted pose: the grade and bank the car would have there if its body lay on the ground;
 - :class:`LoggedGround`: a dataset's logged ground row by row, for training and validation on
   logged transitions. A plant logs four numbers per state (``record()["ground"]``): the grade and
-  bank it measures, and those its map gives at the state's pose (:data:`LOGGED`). ``hold`` reads
+  bank it measures, and those its map gives at the state's pose (:data:`LOGGED`,
+  :meth:`~mjx_vehicle.plants.base.Plant.logged_ground`). ``hold`` reads
   the measured ones of the window's first row at every step, as the controller holds them;
   ``map`` the map's of each step's own row (the trainer's windows step rows ``s + j``: the ground
   along the lap driven, which the prediction leaves by little over the loss's few steps). Each is
   trained on what it is rolled out with: the body's measured roll also holds the suspension's
-  roll in a turn (measured against map on the car's hills: grade r = 0.97, bank r = 0.82), which
-  no map has.
+  roll in a turn, which no map has (how far the two are apart along a study's laps:
+  ``scripts/ground_agreement.py``).
 """
 
 from __future__ import annotations
@@ -30,29 +31,11 @@ from contextlib import contextmanager
 import numpy as np
 import torch
 
+from controllers.residuals.inputs import logged_columns
 from mjx_vehicle.errors import UsageError
+from mjx_vehicle.facts import measured_ground
 
-GROUND_KEYS = ("grade", "bank")
 LOGGED = 4  # logged per state: the measured grade and bank, then the map's at the state's pose
-
-
-def logged_columns(terrain: str) -> slice:
-    """The columns of a dataset's logged ground ``[N, 4]`` that ``residual.terrain`` reads."""
-    return slice(0, 2) if terrain == "hold" else slice(2, 4)
-
-
-def logged_ground(plant, state) -> np.ndarray:
-    """``[4]``: what a plant logs of the ground at ``state`` — its measured grade and bank
-    (``measure()``) and its map's at the state's pose (zeros without a map)."""
-    facts = plant.facts()
-    pose = np.asarray(state, float)[:3]
-    mapped = np.zeros(2) if facts.ground_map is None else np.asarray(facts.ground_map(*pose[:, None]))[0]
-    return np.concatenate([measured_ground(plant.measure()), mapped])
-
-
-def measured_ground(measurements: dict) -> np.ndarray:
-    """``[2]``: the grade and bank of a plant's ``measure()`` (0 where it has none: flat)."""
-    return np.array([float(measurements.get(k, 0.0)) for k in GROUND_KEYS])
 
 
 class HeldGround:
@@ -132,8 +115,7 @@ def logged(model, values) -> Iterator[None]:
         yield
         return
     before = model.ground
-    values = torch.as_tensor(np.asarray(values), dtype=torch.float32)
-    model.ground = LoggedGround(values, model.residual.options.terrain)
+    read_logged([model], torch.as_tensor(np.asarray(values), dtype=torch.float32))
     try:
         yield
     finally:

@@ -8,7 +8,17 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from mjx_vehicle.disturbance import Disturbance
+
+GROUND_KEYS = ("grade", "bank")
+"""The keys of ``Plant.measure()`` that a ``car``-input residual reads."""
+
+
+def measured_ground(measurements: dict) -> np.ndarray:
+    """``[2]``: the grade and bank of a plant's ``measure()`` (0 where it has none: flat)."""
+    return np.array([float(measurements.get(k, 0.0)) for k in GROUND_KEYS])
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """How far the ground a car measures is from the ground its known map gives, along a study's laps.
 
 Every MuJoCo-car episode logs four numbers per state (``extra_ground``: the measured grade and
-bank, then the map's at the state's pose; :func:`controllers.ground.logged_ground`). For each
+bank, then the map's at the state's pose; :meth:`mjx_vehicle.plants.base.Plant.logged_ground`). For each
 path this prints, over the episodes of one controller, the correlation and the RMS difference
 of the two grades and of the two banks — what ``residual.terrain = hold`` and ``map`` differ by.
 

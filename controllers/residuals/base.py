@@ -23,7 +23,7 @@ from typing import ClassVar
 import torch
 from torch import nn
 
-from controllers.residuals.inputs import BODY_FEATURES, GROUND_INPUTS, INPUTS, TERRAINS, world_to_body
+from controllers.residuals.inputs import BODY_FEATURES, GROUND_INPUTS, INPUTS, TERRAINS, logged_columns, world_to_body
 from mjx_vehicle.conventions import CONTROL_DIM, SPEED, STATE_DIM, STEER, YAW, X
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.registry import Choice, Registry
@@ -252,9 +252,9 @@ class Residual(nn.Module):
     @torch.no_grad()
     def fit_ground(self, ground: torch.Tensor) -> None:
         """Normalise the ground input from the training rows' logged ground ``[N, 4]`` (``car``
-        inputs: the columns its ``terrain`` reads, :func:`controllers.ground.logged_columns`)."""
+        inputs: the columns its ``terrain`` reads, :func:`~controllers.residuals.inputs.logged_columns`)."""
         if self.grounded:
-            ground = ground[:, slice(0, 2) if self.options.terrain == "hold" else slice(2, 4)]
+            ground = ground[:, logged_columns(self.options.terrain)]
             self.g_mean.copy_(ground.mean(0))
             self.g_std.copy_(ground.std(0).clamp_min(1e-3))  # a flat road's zero spread is not a unit
 

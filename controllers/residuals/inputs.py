@@ -17,6 +17,12 @@ BODY_FEATURES = ("speed", "steer")
 GROUND_INPUTS = 2  # the grade and the bank under the car (controllers.ground)
 
 
+def logged_columns(terrain: str) -> slice:
+    """The columns of a dataset's logged ground ``[N, 4]`` (the measured grade and bank, then the
+    map's) that ``residual.terrain`` reads."""
+    return slice(0, 2) if terrain == "hold" else slice(2, 4)
+
+
 def resolve_inputs(options: Any, draws_phases: bool, pose_invariant: bool, measures_ground: bool = False) -> Any:
     """``inputs = "auto"`` made concrete by the rule written down before any measurement
     (docs/learning.md, "What the networks see"): trained under one realisation of δ(t) on one path (the
@@ -45,8 +51,7 @@ def data_context(residual: torch.nn.Module, data) -> tuple:
     if residual.uses_time:
         return (torch.as_tensor(data.t, dtype=torch.float32),)
     if residual.grounded:
-        columns = slice(0, 2) if residual.options.terrain == "hold" else slice(2, 4)
-        return (torch.as_tensor(data.ground[:, columns], dtype=torch.float32),)
+        return (torch.as_tensor(data.ground[:, logged_columns(residual.options.terrain)], dtype=torch.float32),)
     return ()
 
 

@@ -18,7 +18,6 @@ from collections.abc import Callable
 import numpy as np
 
 from controllers.families.learned import learned_name, observed_name
-from controllers.ground import logged_ground
 from controllers.registry import NOMINAL
 from controllers.residuals import Residual
 from controllers.transitions import HELD_OUT, RANDOM, TASK, TRAINING_SEEDS, Branches, Transitions
@@ -187,7 +186,7 @@ def _random_episode(world: World, vehicle, ex: Excitation, duration, span, rng, 
             return controller.act(state, plant.time, shifted)
     else:
         propose = _uniform_controls(vehicle, ex.hold, rng)
-    states, controls, times, grounds = [state], [], [0.0], [logged_ground(plant, state)]
+    states, controls, times, grounds = [state], [], [0.0], [plant.logged_ground(state)]
     for _ in range(round(duration / vehicle.dt)):
         a, w = propose(state)
         u_applied = _in_band(a, w, state, ex, ref_speed)
@@ -197,7 +196,7 @@ def _random_episode(world: World, vehicle, ex: Excitation, duration, span, rng, 
         states.append(state)
         controls.append(u_applied)
         times.append(plant.time)
-        grounds.append(logged_ground(plant, state))
+        grounds.append(plant.logged_ground(state))
         if distance(state[POSITION])[0] > ex.max_distance:
             break
     return states, controls, times, grounds

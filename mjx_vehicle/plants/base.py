@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from mjx_vehicle.conventions import VehicleParams
-from mjx_vehicle.facts import PlantFacts
+from mjx_vehicle.facts import PlantFacts, measured_ground
 from mjx_vehicle.registry import Choice, Registry
 
 
@@ -51,8 +51,8 @@ class Plant(abc.ABC):
             > 0: gravity along its x and y as an IMU reads it; what a ``car``-input residual sees,
             :mod:`controllers.ground`), and any others it documents. A plant that measures them
             also gives ``facts().sensors`` (and ``facts().ground_map``, where it has a known ground) and
-            logs ``ground [4]`` in ``record()``: the measured grade and bank, then the map's at its
-            pose (zeros without a map), which training reads.
+            logs ``ground [4]`` in ``record()`` (:meth:`logged_ground`: the measured grade and bank,
+            then the map's at its pose, zeros without a map), which training reads.
         pose_invariant: True when its own dynamics do not depend on where the car is or which way it
             points (a uniform, flat road; δ(t) aside); ``train`` then gives a transfer-protocol
             residual body-frame inputs (``residual.inputs = "auto"``). False, the safe default.
@@ -78,6 +78,15 @@ class Plant(abc.ABC):
     def measure(self) -> dict[str, float]:
         """What its sensors read now (nothing by default: see the class's optional surface)."""
         return {}
+
+    def logged_ground(self, state) -> np.ndarray:
+        """``[4]``: what training logs of the ground at ``state`` (the plant's current one) — the
+        grade and bank it measures (:meth:`measure`; 0 where it has none) and those of its map at the
+        state's pose (``facts().ground_map``; zeros without one)."""
+        facts = self.facts()
+        pose = np.asarray(state, float)[:3]
+        mapped = np.zeros(2) if facts.ground_map is None else np.asarray(facts.ground_map(*pose[:, None]))[0]
+        return np.concatenate([measured_ground(self.measure()), mapped])
 
     def facts(self) -> PlantFacts:
         """What a controller may know of this plant: by default only whether it is the bicycle

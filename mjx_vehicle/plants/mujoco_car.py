@@ -324,18 +324,13 @@ class MujocoCarPlant(Plant):
         along, across = gx * c + gy * s, -gx * s + gy * c
         return np.column_stack((along / np.sqrt(1 + along**2), across / np.sqrt(1 + across**2)))
 
-    def _logged_ground(self) -> np.ndarray:
-        """``[4]``: the measured grade and bank, then the map's at the car's pose (what training logs)."""
-        state = self.physics.observe()[0]
-        return np.concatenate([self._sensors()[:2], self.ground_map(*state[:3, None])[0]])
-
     def record(self) -> dict[str, np.ndarray]:
         """What a video needs to redraw this instant: the full ``qpos``; the tyre forces (N, world
         frame), their contact points and slips (κ, α) of the last substep (Magic Formula tyres); the
         disturbance: the road's velocity at the rear axle and its turn rate (road mode, m/s, m/s,
         rad/s) or the chassis force (gusts, N)."""
         physics = self.physics
-        out = {"qpos": np.array(physics.bound("qpos")[0]), "ground": self._logged_ground()}
+        out = {"qpos": np.array(physics.bound("qpos")[0]), "ground": self.logged_ground(physics.observe()[0])}
         if self.tyres is not None:
             out["tyre_force"] = np.array(physics.tyre_force[0])
             out["tyre_contact"] = np.array(physics.tyre_contact[0])
