@@ -223,10 +223,13 @@ def load_csv_path(file: str | FilePath) -> Path:
     if not (np.diff(t) > 0).all():
         raise UsageError(f"path file {file}: column t must increase strictly")
     try:
-        if len(t) >= 5:
-            splines = [make_smoothing_spline(t, xy[:, i]) for i in range(2)]
-        else:
-            splines = [CubicSpline(t, xy[:, i]) for i in range(2)]
+        with np.errstate(all="ignore"):  # a degenerate fit overflows inside scipy: refused here, not warned of
+            if len(t) >= 5:
+                splines = [make_smoothing_spline(t, xy[:, i]) for i in range(2)]
+            else:
+                splines = [CubicSpline(t, xy[:, i]) for i in range(2)]
+            if not all(np.isfinite(s(t)).all() for s in splines):
+                raise ValueError("the fit is not finite")
     except ValueError as exc:  # scipy's "ill-posed" (times 1e-9 s apart), a singular system (LinAlgError)
         raise UsageError(f"path file {file}: no smoothing spline fits these points ({exc})") from None
     d1 = [s.derivative() for s in splines]
