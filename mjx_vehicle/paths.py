@@ -115,25 +115,52 @@ class Path:
 
     def projector(self, t0: float, t1: float) -> Callable[[np.ndarray], np.ndarray]:
         """A function ``points [N, 2] -> distance [N]`` (m) to the nearest point of the path
-        between t0 and t1: exact point-to-segment distance against a 0.01 s polyline."""
-        line = self.polyline(t0, t1)
-        a, ab = line[:-1], np.diff(line, axis=0)
-        ab2 = np.maximum((ab**2).sum(-1), 1e-18)
-
-        def distance(points: np.ndarray) -> np.ndarray:
-            points = np.asarray(points, dtype=float).reshape(-1, 2)
-            out = np.empty(len(points))
-            for start in range(0, len(points), 256):  # chunks bound the [chunk, M, 2] temporaries
-                p = points[start : start + 256, None, :]
-                s = np.clip(((p - a) * ab).sum(-1) / ab2, 0.0, 1.0)
-                out[start : start + 256] = np.sqrt(((p - a - s[..., None] * ab) ** 2).sum(-1)).min(-1)
-            return out
-
-        return distance
+        between t0 and t1: exact point-to-segment distance against a 0.01 s polyline
+        (:func:`segment_distance`)."""
+        return segment_distance(self.polyline(t0, t1))
 
     def cross_track(self, points: np.ndarray, t0: float, t1: float) -> np.ndarray:
         """Distance [N] (m) from each of ``points [N, 2]`` to the path between t0 and t1."""
         return self.projector(t0, t1)(points)
+
+
+def segment_distance(line: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """``points [N, 2] -> [N]``: each point's distance to the nearest of the segments of the
+    polyline ``line [M, 2]``. Exact, and the same numbers as taking every segment: a k-d tree
+    (scipy's) gives each point's nearest vertex at d₀, an upper bound; the nearest segment's
+    closest point lies within half a segment (≤ L/2) of one of its ends, so that end is within
+    d₀ + L/2 of the point, and only the segments at the vertices that near are measured (one
+    lookup per step of an episode; every segment of a 3 000-segment lap, 0.6 ms a point, was a
+    tenth of an episode's time)."""
+    from scipy.spatial import cKDTree
+
+    a, ab = line[:-1], np.diff(line, axis=0)
+    ab2 = np.maximum((ab**2).sum(-1), 1e-18)
+    reach = 0.5 * float(np.sqrt(ab2.max())) * (1.0 + 1e-9) + 1e-12
+    tree, last = cKDTree(line), len(a) - 1
+
+    def to_segments(p: np.ndarray, seg: np.ndarray) -> np.ndarray:
+        s = np.clip(((p - a[seg]) * ab[seg]).sum(-1) / ab2[seg], 0.0, 1.0)
+        return np.sqrt(((p - a[seg] - s[..., None] * ab[seg]) ** 2).sum(-1))
+
+    def distance(points: np.ndarray) -> np.ndarray:
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        if not len(points):
+            return np.empty(0)
+        if not np.isfinite(points).all():  # no tree query for a point that is not one
+            return np.array([to_segments(p, np.arange(len(a))).min() for p in points])
+        bound, _ = tree.query(points)
+        near = tree.query_ball_point(points, bound + reach)
+        counts = np.fromiter(map(len, near), int, len(points))
+        vertex = np.concatenate(near).astype(int)
+        owner = np.repeat(np.arange(len(points)), counts)  # the segments on either side of each such vertex
+        before, after = np.clip(vertex - 1, 0, last), np.minimum(vertex, last)
+        d = np.minimum(to_segments(points[owner], before), to_segments(points[owner], after))
+        out = np.full(len(points), np.inf)
+        np.minimum.at(out, owner, d)
+        return out
+
+    return distance
 
 
 PATHS: Registry[Callable[[], Path]] = Registry("path", group="mjx_vehicle.paths")

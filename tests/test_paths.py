@@ -64,6 +64,29 @@ def test_cross_track_of_a_far_point_on_the_sine():
     assert path.cross_track(np.array([[15.0, 0.0]]), 0.0, 20.0)[0] == pytest.approx(0.0, abs=1e-6)
 
 
+def every_segment(line, points):
+    """The distance to the nearest segment of ``line``, taking every segment (the tree's cross-check)."""
+    a, ab = line[:-1], np.diff(line, axis=0)
+    ab2 = np.maximum((ab**2).sum(-1), 1e-18)
+    p = points[:, None, :]
+    s = np.clip(((p - a) * ab).sum(-1) / ab2, 0.0, 1.0)
+    return np.sqrt(((p - a - s[..., None] * ab) ** 2).sum(-1)).min(-1)
+
+
+@pytest.mark.parametrize("name", PATHS.names())
+def test_the_tree_projection_is_every_segments_to_the_bit(name):
+    path = PATHS.get(name)()
+    line = path.polyline(0.0, 31.0)
+    rng = np.random.default_rng(3)
+    near = line[rng.integers(0, len(line), 400)]
+    points = near + rng.normal(0.0, 1.0, (400, 2)) * rng.choice([0.0, 1e-3, 0.1, 1.0, 10.0, 100.0], (400, 1))
+    points = np.vstack((points, line[:3], line[-3:], [[1e4, -1e4]]))  # on the ends, and far off
+    distance = path.projector(0.0, 31.0)
+    np.testing.assert_array_equal(distance(points), every_segment(line, points))
+    np.testing.assert_array_equal(np.concatenate([distance(p) for p in points[:20]]), every_segment(line, points[:20]))
+    assert np.isnan(distance(np.array([[np.nan, 0.0]])))[0] and distance(np.empty((0, 2))).shape == (0,)
+
+
 def write_csv(tmp_path, text, name="p.csv"):
     f = tmp_path / name
     f.write_text(text)
