@@ -40,11 +40,10 @@ SPLITS = ("episode", "transition")
 NORMALISATIONS = ("source", "pooled")
 TRAINING_HOLDS = ("step", "stage")
 VALIDATIONS = ("closed-loop", "branched")
+VALIDATION_STRIDE = 4  # early stopping and the gate judge every 4th H-step window of the held-out laps
 
-__all__ = [
-    "RANDOM", "TASK", "Trainer", "TrainingConfig", "Transitions", "error_report", "fit_gate",
-    "horizon_errors", "horizon_report", "one_step_errors", "position_mse_h", "source_weights", "window_starts",
-]  # fmt: skip
+__all__ = ["RANDOM", "TASK", "Trainer", "TrainingConfig", "Transitions", "error_report", "fit_gate", "horizon_errors",
+           "horizon_report", "one_step_errors", "position_mse_h", "source_weights", "window_starts"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -247,7 +246,8 @@ class Trainer:
             int(torch.count_nonzero(p)) == 0 for ly in residual.output_layers() for p in ly.parameters()
         )
         if cfg.gate and len(val_windows):
-            history["gate"] = fit_gate(model, holdout, val_windows, horizon, drift=held_drift, branches=held[3])
+            spaced = val_windows[::VALIDATION_STRIDE]  # neighbours share H − 1 steps (every 2nd until 2026-12-22)
+            history["gate"] = fit_gate(model, holdout, spaced, horizon, drift=held_drift, branches=held[3])
         history["wall_s"] = time.perf_counter() - start
         history["val_errors"] = (
             error_report(model, nominal, data.select(val_idx), self.vehicle.dt) if len(val_idx) else {}
@@ -310,11 +310,11 @@ class Trainer:
 
             criterion = f"H-step position MSE on branches off held-out task laps ÷ the bicycle's (H = {horizon})"
             return validate, criterion, 1.0
-        every_other = val_windows[::2]  # neighbouring windows overlap in H − 1 steps: half of them suffice
-        nominal_mse = max(position_mse_h(nominal, holdout, every_other, horizon, held_drift), 1e-12)
+        spaced = val_windows[::VALIDATION_STRIDE]
+        nominal_mse = max(position_mse_h(nominal, holdout, spaced, horizon, held_drift), 1e-12)
 
         def validate() -> float:  # H-step position MSE on the held-out laps, ÷ the bicycle's
-            return position_mse_h(model, holdout, every_other, horizon, held_drift) / nominal_mse
+            return position_mse_h(model, holdout, spaced, horizon, held_drift) / nominal_mse
 
         return validate, f"H-step position MSE on held-out task laps ÷ the bicycle's (H = {horizon})", 1.0
 
