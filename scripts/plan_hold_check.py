@@ -56,9 +56,9 @@ def main() -> int:
     print(f"`python {' '.join(sys.argv)}`\n")
     print("| Path | Seeds | hold = plan: RMSE (m) | hold = step: RMSE (m) | plan ÷ step | lost (plan, step) |")
     print("|---|---|---|---|---|---|")
-    for path, _ in (m.split("=", 1) for m in args.model):
-        pairs = list(zip(jobs, metrics, strict=True))
-        rows = {h: [m for j, m in pairs if j[0] == path and j[3] == h] for h in ("plan", "step")}
+    pairs = list(zip(jobs, metrics, strict=True))
+    for path, model in (m.split("=", 1) for m in args.model):  # a row per model: a path may have several
+        rows = {h: [m for j, m in pairs if j[:2] == (path, model) and j[3] == h] for h in ("plan", "step")}
         mean = {h: sum(m["rmse_position"] for m in r) / len(r) for h, r in rows.items()}
         lost = {h: sum(bool(m["lost"]) for m in r) for h, r in rows.items()}
         print(f"| {path} | {args.seeds} | {mean['plan']:.4f} | {mean['step']:.4f} | {mean['plan'] / mean['step']:.3f} "

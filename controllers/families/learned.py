@@ -74,14 +74,15 @@ class AdaptOptions(LearnedOptions):
         ridge: the weight r > 0 of the prior Θ = 0, in observations, to which the directions of
             the basis the data stop visiting return (:class:`~controllers.adaptation.RLSHead`); the
             identity basis, whose one direction is visited at every step, takes none.
-        hold: as for the learned-model controllers, but ``step`` by default: the head's basis is
-            evaluated at every sample, and the held residual comes from it in the same pass. With
-            ``plan`` the head's drift is expanded about the plan as the residual is (13 basis
-            evaluations per period, not K): 3× cheaper, but the head (normalised features, fitted
-            online) is far from linear over the samples' spread, and it tracked worse (docs/speed.md).
+        hold: as for the learned-model controllers: ``plan`` (the default since 2026-12-22)
+            expands the head's drift about the plan as the residual is (13 basis evaluations per
+            period, not K); ``step`` evaluates the head's basis at every sample, and the held
+            residual comes from it in the same pass (a car episode 6× longer). On choice
+            conditions, with the car-input models, the two tracked within 3% and lost nothing
+            (docs/speed-plan-hold.md); with the pose-input models before them ``plan`` lost a
+            figure-8 run, which kept ``step`` the default until then.
     """
 
-    hold: str = "step"
     basis: str = "features"
     forgetting: float = 0.0
     ridge: float = 0.1

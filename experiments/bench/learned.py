@@ -34,6 +34,7 @@ VARIANTS = (
     ("icode, hold = step, torch.inference_mode", "icode", False, "step", "inference_mode"),
     ("icode, hold = step, torch.compile", "icode", False, "step", "compile"),
     ("icode-adapt, hold = step (one pass + head)", "icode", False, "step", "adapt"),
+    ("icode-adapt, hold = plan (default: the head about the plan)", "icode", False, "plan", "adapt"),
     ("node, per RK4 stage", "node", False, "stage", ""),
     ("node, hold = step", "node", False, "step", ""),
     ("mlp (discrete: once per step)", "mlp", False, "stage", ""),
@@ -115,7 +116,7 @@ def learned_rows(
                     residual.basis_width(),
                     cfg.observer,
                     ridge=0.1,
-                    one_pass=True,
+                    one_pass=hold == "step",
                 )
             compile_s = None
             if how == "compile":
