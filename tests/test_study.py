@@ -219,6 +219,21 @@ def test_a_study_trains_no_residual_that_no_selected_controller_uses():
     assert trainings("['mppi','icode-dob-mppi']") == ["icode"] * 18
 
 
+def test_a_training_s_key_changes_with_the_training_code_s_revision(monkeypatch):
+    """A resumed study or a shared model cache must not reuse a model that today's training code
+    would not make: the key hashes TRAINING_REVISION with the config."""
+    from experiments.configuration.config import load_config
+    from experiments.study import plan as plan_module
+
+    cfg = load_config("quick", overrides=["study.controllers=['icode-mppi']", "study.plants=['kinematic']"])
+    keys = sorted(plan_module.plan(cfg, {"kinematic": cfg}).trainings)
+    assert keys == sorted(plan_module.plan(cfg, {"kinematic": cfg}).trainings)  # stable
+    monkeypatch.setattr(plan_module, "TRAINING_REVISION", plan_module.TRAINING_REVISION + 1)
+    moved = sorted(plan_module.plan(cfg, {"kinematic": cfg}).trainings)
+    assert len(moved) == len(keys) == 18 and not set(moved) & set(keys)
+    assert [k.rsplit("-", 1)[0] for k in moved] == [k.rsplit("-", 1)[0] for k in keys]  # names kept, digests moved
+
+
 def test_video_plants_picks_the_plants_that_get_side_by_side_videos():
     from experiments.configuration.config import load_config
     from experiments.study.plan import plan

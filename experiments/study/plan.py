@@ -72,8 +72,17 @@ def csv_file(file: str) -> FilePath:
     return shipped if not here.is_file() and shipped.is_file() else here
 
 
+TRAINING_REVISION = 2
+"""What ``train`` does with a config, numbered: raise it with every change to the training code
+that changes its models (2, 2026-12-22: the validation's window stride), so that a resumed study
+or a shared model cache (``--models``) retrains instead of reusing a model the code would no
+longer make. The key of revision 1 hashed the config alone."""
+
+
 def training_key(cfg: Config, plant: str, path: str, kind: str) -> str:
-    digest = hashlib.sha256(dumps(cfg).encode()).hexdigest()[:12]
+    """The cache key of one training: the plant, path and kind, then a digest of its config and
+    :data:`TRAINING_REVISION`."""
+    digest = hashlib.sha256(f"training revision {TRAINING_REVISION}\n{dumps(cfg)}".encode()).hexdigest()[:12]
     return f"{plant}_{path}_{kind}-{digest}"
 
 
