@@ -219,19 +219,28 @@ def test_a_study_trains_no_residual_that_no_selected_controller_uses():
     assert trainings("['mppi','icode-dob-mppi']") == ["icode"] * 18
 
 
-def test_a_training_s_key_changes_with_the_training_code_s_revision(monkeypatch):
+def test_a_training_s_key_changes_with_the_training_code_s_revision(tmp_path):
     """A resumed study or a shared model cache must not reuse a model that today's training code
-    would not make: the key hashes TRAINING_REVISION with the config."""
+    would not make: the key hashes the training code's revision with the config; a study records
+    its revision, and one that records none (written before) is read at revision 1."""
+    import json
+
     from experiments.configuration.config import load_config
-    from experiments.study import plan as plan_module
+    from experiments.study.plan import TRAINING_REVISION, plan, written_revision
 
     cfg = load_config("quick", overrides=["study.controllers=['icode-mppi']", "study.plants=['kinematic']"])
-    keys = sorted(plan_module.plan(cfg, {"kinematic": cfg}).trainings)
-    assert keys == sorted(plan_module.plan(cfg, {"kinematic": cfg}).trainings)  # stable
-    monkeypatch.setattr(plan_module, "TRAINING_REVISION", plan_module.TRAINING_REVISION + 1)
-    moved = sorted(plan_module.plan(cfg, {"kinematic": cfg}).trainings)
-    assert len(moved) == len(keys) == 18 and not set(moved) & set(keys)
-    assert [k.rsplit("-", 1)[0] for k in moved] == [k.rsplit("-", 1)[0] for k in keys]  # names kept, digests moved
+    now = plan(cfg, {"kinematic": cfg})
+    keys = sorted(now.trainings)
+    assert now.training_revision == TRAINING_REVISION and keys == sorted(plan(cfg, {"kinematic": cfg}).trainings)
+    for revision in (1, TRAINING_REVISION + 1):
+        moved = sorted(plan(cfg, {"kinematic": cfg}, revision).trainings)
+        assert len(moved) == len(keys) == 18 and not set(moved) & set(keys)
+        assert [k.rsplit("-", 1)[0] for k in moved] == [k.rsplit("-", 1)[0] for k in keys]  # names kept
+    assert written_revision(tmp_path) == TRAINING_REVISION  # no summary yet: today's
+    (tmp_path / "summary.json").write_text(json.dumps({"episodes": {}}))
+    assert written_revision(tmp_path) == 1
+    (tmp_path / "summary.json").write_text(json.dumps({"training_revision": 7}))
+    assert written_revision(tmp_path) == 7
 
 
 def test_video_plants_picks_the_plants_that_get_side_by_side_videos():

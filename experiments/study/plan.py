@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import itertools
+import json
 from pathlib import Path as FilePath
 
 from controllers.families.learned import residual_kind
@@ -76,14 +77,28 @@ TRAINING_REVISION = 2
 """What ``train`` does with a config, numbered: raise it with every change to the training code
 that changes its models (2, 2026-12-22: the validation's window stride), so that a resumed study
 or a shared model cache (``--models``) retrains instead of reusing a model the code would no
-longer make. The key of revision 1 hashed the config alone."""
+longer make. A study records the revision of its keys (``summary.json`` ``training_revision``;
+none: 1, whose keys hashed the config alone), so its published tables find their trainings."""
 
 
-def training_key(cfg: Config, plant: str, path: str, kind: str) -> str:
+def written_revision(folder: FilePath) -> int:
+    """The training revision that the study in ``folder`` keyed its trainings at: its
+    ``summary.json``'s (1 where that names none: written before revisions were recorded); today's
+    where it has no ``summary.json`` yet."""
+    file = FilePath(folder) / "summary.json"
+    if not file.is_file():
+        return TRAINING_REVISION
+    try:
+        return int(json.loads(file.read_text()).get("training_revision", 1))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return TRAINING_REVISION  # a damaged summary is rewritten, at today's keys
+
+
+def training_key(cfg: Config, plant: str, path: str, kind: str, revision: int = TRAINING_REVISION) -> str:
     """The cache key of one training: the plant, path and kind, then a digest of its config and
-    :data:`TRAINING_REVISION`."""
-    digest = hashlib.sha256(f"training revision {TRAINING_REVISION}\n{dumps(cfg)}".encode()).hexdigest()[:12]
-    return f"{plant}_{path}_{kind}-{digest}"
+    the training code's ``revision``."""
+    text = dumps(cfg) if revision == 1 else f"training revision {revision}\n{dumps(cfg)}"
+    return f"{plant}_{path}_{kind}-{hashlib.sha256(text.encode()).hexdigest()[:12]}"
 
 
 def training_config(base: Config, path_fields: dict, kind: str, seed: int, protocol: str = TRANSFER_MODEL) -> Config:
@@ -131,7 +146,7 @@ def _path_configs(study: StudyConfig) -> dict[str, dict]:
     return path_configs
 
 
-def _trainings(study, plant_configs, path_configs, needs) -> dict[tuple[str, str, str, str, int], Training]:
+def _trainings(study, plant_configs, path_configs, needs, revision: int) -> dict[tuple, Training]:
     """(plant, path, kind, protocol, training seed) → its training: each residual kind a controller
     uses, under the transfer protocol and, where the plant is on it, the paper's, once per
     training seed."""
@@ -142,7 +157,7 @@ def _trainings(study, plant_configs, path_configs, needs) -> dict[tuple[str, str
             for kind in (k for k in study.residuals if k in needs.values()):  # only what a controller uses
                 for protocol, seed in itertools.product(protocols, study.training_seeds):
                     tc = training_config(plant_configs[plant], path_configs[path], kind, seed, protocol)
-                    key = training_key(tc, plant, path, f"{kind}-{protocol}")
+                    key = training_key(tc, plant, path, f"{kind}-{protocol}", revision)
                     training = Training(plant, path, kind, protocol, key, tc, seed)
                     trainings[(plant, path, kind, protocol, seed)] = training
     return trainings
@@ -238,16 +253,17 @@ def _decompositions(study, plant_configs, path_configs, learned) -> dict[str, De
     return decompositions
 
 
-def plan(cfg: Config, plant_configs: dict[str, Config]) -> Plan:
+def plan(cfg: Config, plant_configs: dict[str, Config], revision: int = TRAINING_REVISION) -> Plan:
     """Expand ``[study]`` into its units (validating it: a learned controller needs its kind in
-    ``residuals``, a variant a plant of the study)."""
+    ``residuals``, a variant a plant of the study); the trainings keyed at the training code's
+    ``revision`` (today's, or that of a study written before it)."""
     study = cfg.study
     needs = {c: residual_kind(c) for c in study.controllers}  # the residual kind a learned controller needs
     _check(study, needs)
     path_configs = _path_configs(study)
     learned = [c for c in study.controllers if needs[c]]
-    trainings = _trainings(study, plant_configs, path_configs, needs)
+    trainings = _trainings(study, plant_configs, path_configs, needs, revision)
     episodes = _episodes(study, plant_configs, path_configs, needs, trainings)
     videos = _videos(study, episodes, learned)
     decompositions = _decompositions(study, plant_configs, path_configs, learned)
-    return Plan({t.key: t for t in trainings.values()}, episodes, videos, path_configs, decompositions)
+    return Plan({t.key: t for t in trainings.values()}, episodes, videos, path_configs, decompositions, revision)

@@ -58,11 +58,11 @@ def findings_text(summary: dict, losses_md: str) -> str:
 
 
 def _load(folder: FilePath):
-    from experiments.study.plan import plan
+    from experiments.study.plan import plan, written_revision
 
     cfg = loads((folder / "config.toml").read_text())
     plant_configs = {p: loads((folder / "configs" / f"{p}.toml").read_text()) for p in cfg.study.keys}
-    return cfg, plan(cfg, plant_configs)
+    return cfg, plan(cfg, plant_configs, written_revision(folder))
 
 
 def regenerate(folder: FilePath) -> dict[str, str]:

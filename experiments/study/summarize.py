@@ -17,7 +17,7 @@ from mjx_vehicle.conventions import POSE, SPEED, STEER
 
 def load_study(root: Path):
     """``(cfg, plan, store, plant_configs)`` of the study directory ``root`` (as ``study`` wrote it)."""
-    from experiments.study.plan import plan
+    from experiments.study.plan import plan, written_revision
     from experiments.study.store import Store
     from mjx_vehicle.errors import UsageError
 
@@ -33,7 +33,7 @@ def load_study(root: Path):
 
     cfg = loads(text(cfg_file))
     plant_configs = {p: loads(text(root / "configs" / f"{p}.toml")) for p in cfg.study.keys}
-    return cfg, plan(cfg, plant_configs), Store(root, root / "models"), plant_configs
+    return cfg, plan(cfg, plant_configs, written_revision(root)), Store(root, root / "models"), plant_configs
 
 
 def summarize(root: Path) -> str:

@@ -183,6 +183,7 @@ class Plan:
     videos: dict[str, Video]
     path_configs: dict[str, dict]  # path name → [path] fields (built-in names and CSV stems)
     decompositions: dict[str, Decomposition] = field(default_factory=dict)
+    training_revision: int = 1  # the training code's revision its training keys hash (plan.TRAINING_REVISION)
 
 
 def with_path(cfg: Config, fields: dict) -> Config:

@@ -81,6 +81,7 @@ def _summary(plan_, store, rows: list[dict], findings: list[str], compared: dict
         "conditions": study_conditions(plan_),
         "trainings": {k: trimmed(r) for k, r in reports.items() if r is not None},
         "train_wall_s": training_seconds(plan_, store),
+        "training_revision": plan_.training_revision,
     }
 
 
