@@ -261,6 +261,31 @@ def test_video_plants_picks_the_plants_that_get_side_by_side_videos():
         videos("study.video_plants=['mujoco-carr']")
 
 
+def test_each_video_is_queued_right_after_the_episodes_it_needs():
+    """Units start in list order: a video listed after every episode ran alone at the end of a
+    study while the other worker idled."""
+    from experiments.configuration.config import load_config
+    from experiments.study.plan import plan
+    from experiments.study.scheduler import make_units
+
+    cfg = load_config("quick", overrides=["study.residuals=['icode']", "study.controllers=['mppi','icode-mppi']"])
+    plants = {p: load_config("quick", plant=p) for p in cfg.study.plants}
+    plan_ = plan(cfg, plants)
+    units = make_units(plan_, None, plants)
+    assert sorted((u.kind, u.name) for u in units) == sorted(
+        [("train", k) for k in plan_.trainings] + [("episode", k) for k in plan_.episodes]
+        + [("video", k) for k in plan_.videos] + [("decomposition", k) for k in plan_.decompositions]
+    )  # fmt: skip
+    index = {(u.kind, u.name): i for i, u in enumerate(units)}
+    videos = [u for u in units if u.kind == "video"]
+    assert len(videos) == 6
+    for video in videos:
+        last_need = max(index[n] for n in video.needs)
+        between = units[last_need + 1 : index[video.kind, video.name]]
+        assert all(u.kind == "video" for u in between)  # nothing but other videos queued before it
+    assert units[-1].kind == "episode"
+
+
 def test_table_ii_seeds_run_the_paper_models_and_other_seeds_every_other_cell_at_the_paper_s_phase():
     from experiments.configuration.config import load_config
     from experiments.study.plan import plan

@@ -50,7 +50,19 @@ def make_units(plan_: Plan, store: Store, plant_configs: dict[str, Config], epoc
             return video_unit, (dumps(cfg), logs)
 
         units.append(Unit("video", name, tuple(("episode", e) for e in v.episodes), vtask))
-    return units
+    return _videos_early(units)
+
+
+def _videos_early(units: list[Unit]) -> list[Unit]:
+    """Each video moved to just after the last unit it needs: units start in list order, so a
+    video listed last ran after every episode, alone on one worker while the other idled (a minute
+    at the end of `make study`)."""
+    videos = [u for u in units if u.kind == "video"]
+    out = [u for u in units if u.kind != "video"]
+    for video in videos:
+        at = max((i for i, u in enumerate(out) if (u.kind, u.name) in video.needs), default=len(out) - 1)
+        out.insert(at + 1, video)
+    return out
 
 
 class Progress:
