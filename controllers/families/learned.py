@@ -77,10 +77,10 @@ class AdaptOptions(LearnedOptions):
         hold: as for the learned-model controllers: ``plan`` (the default since 2026-12-22)
             expands the head's drift about the plan as the residual is (13 basis evaluations per
             period, not K); ``step`` evaluates the head's basis at every sample, and the held
-            residual comes from it in the same pass (a car episode 6× longer). On choice
-            conditions, with the car-input models, the two tracked within 3% and lost nothing
-            (docs/speed-plan-hold.md); with the pose-input models before them ``plan`` lost a
-            figure-8 run, which kept ``step`` the default until then.
+            residual comes from it in the same pass (a car episode 3.4× longer). On choice
+            conditions, with the car-input models, the plan-held head tracked at 0.95–1.03× the
+            per-sample one and lost nothing (docs/speed-plan-hold.md); with the pose-input models
+            before them ``plan`` lost a figure-8 run, which kept ``step`` the default until then.
     """
 
     basis: str = "features"
