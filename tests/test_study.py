@@ -460,7 +460,8 @@ def test_a_study_runs_a_plant_in_each_of_its_scenarios(cli, tmp_path):
 def test_kill_9_after_finished_units_then_resume_reuses_them_and_gives_the_same_tables(tmp_path):
     """Killed three times, each after a number of finished units read from the folder: while a
     training runs (one worker: the second training is the unit running when the first is done),
-    while episodes run, and while a video renders. Each resume starts from the units on disk, never
+    while episodes run, and between the two videos (each is queued right after the episodes it
+    needs, so the second is waiting or rendering). Each resume starts from the units on disk, never
     computes a finished unit again (its marker file keeps its inode and mtime), and the tables come
     out byte-identical to an uninterrupted run."""
     env = {**os.environ, "PYTHONHASHSEED": "0"}
@@ -479,7 +480,7 @@ def test_kill_9_after_finished_units_then_resume_reuses_them_and_gives_the_same_
     stages = (
         (("--workers", "1"), lambda u: count(u, "models/") == 1),  # the other training is running
         (("--workers", "2"), lambda u: count(u, "models/") == 2 and 3 <= count(u, "episodes/") < episodes),
-        (("--workers", "2"), lambda u: count(u, "episodes/") == episodes and count(u, "videos/") == 0),
+        (("--workers", "2"), lambda u: count(u, "videos/") == 1),
     )
     kept: dict[str, tuple[int, int]] = {}
     for workers, ready in stages:
@@ -487,7 +488,7 @@ def test_kill_9_after_finished_units_then_resume_reuses_them_and_gives_the_same_
         after = _kill_when(_study_cmd(out, *videos, *workers), out, env, ready)
         assert all(after[k] == v for k, v in before.items()), "a finished unit was computed again"
         kept = after
-    assert count(kept, "models/") == 2 and count(kept, "episodes/") == episodes and count(kept, "videos/") == 0
+    assert count(kept, "models/") == 2 and count(kept, "episodes/") <= episodes and count(kept, "videos/") == 1
     done = subprocess.run(
         _study_cmd(out, *videos, "--workers", "2"), cwd=REPO, env=env, capture_output=True, text=True, timeout=600
     )
