@@ -7,7 +7,7 @@ export TORCH VENV
 
 .PHONY: setup test test-slow study bench lint clean
 
-$(STAMP): pyproject.toml scripts/setup.sh
+$(STAMP): pyproject.toml setup.py mjx_vehicle/plants/_tyre_kernel.c scripts/setup.sh
 	bash scripts/setup.sh
 
 setup: $(STAMP)

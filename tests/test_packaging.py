@@ -53,6 +53,8 @@ def test_a_wheel_installs_into_a_fresh_venv_and_finds_its_car(tmp_path, wheel):
     (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     where = run(python, "-c", "import mjx_vehicle.plants.mjcf as m; print(m.__file__, m.DEFAULT_XML)", cwd=tmp_path)
     assert str(ROOT) not in where and str(site) in where
+    kernel = run(python, "-c", "from mjx_vehicle.plants import tyre_kernel as k; print(k.AVAILABLE)", cwd=tmp_path)
+    assert kernel.strip() == "True"  # the wheel carries the compiled tyre substep (setup.py)
     mjx = tmp_path / "venv" / "bin" / "mjx-vehicle"
     run(mjx, "run", "--plant", "mujoco-car", "--duration", "2", "--set=mppi.num_samples=64", "--out", "r", cwd=tmp_path)
     metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())

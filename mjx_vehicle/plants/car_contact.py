@@ -10,6 +10,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from mjx_vehicle.plants.tyre_kernel import AVAILABLE as KERNEL
+from mjx_vehicle.plants.tyre_kernel import CompiledTyres
 from mjx_vehicle.tyres import TyreParams
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -168,7 +170,16 @@ class TyreContact:
         return np.where(depth > 0, np.maximum(load, 0.0), 0.0)
 
     def _tyre_wrench(self, t: float) -> np.ndarray:
-        """The tyre forces as wheel-body wrenches ``[nsim, W, 6]``; advances the tyre deflections by h."""
+        """The tyre forces as wheel-body wrenches ``[nsim, W, 6]``; advances the tyre deflections by h:
+        by the compiled kernel (:mod:`~mjx_vehicle.plants.tyre_kernel`) where it is built, else by
+        :meth:`_tyre_wrench_numpy` (also when ``_compiled`` is set to None before the first step)."""
+        compiled = self.__dict__.get("_compiled", False)
+        if compiled is False:  # the first substep
+            compiled = self._compiled = CompiledTyres(self) if KERNEL else None
+        return compiled(t) if compiled is not None else self._tyre_wrench_numpy(t)
+
+    def _tyre_wrench_numpy(self, t: float) -> np.ndarray:
+        """:meth:`_tyre_wrench` in numpy: the reference the kernel is checked against."""
         tm, h, k = self.tyres, self.h, self.slip_kinematics(t)
         if self.radial:
             self.load[:] = self._radial_load(k)
