@@ -63,3 +63,68 @@ def test_bench_publish_writes_a_page_that_its_bench_json_regenerates(tmp_path):
     page = (folder / "README.md").read_text()
     assert page == bench_page(folder)["README.md"]
     assert "mjx-vehicle bench --preset quick" in page and "quick MPPI / pytorch-mppi" in page
+
+
+def _summary(folder: Path) -> dict:
+    import json
+
+    return json.loads((folder / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("folder", PUBLISHED, ids=[p.name for p in PUBLISHED])
+def test_no_published_evaluation_condition_was_a_choice_condition(folder):
+    """Read from the published conditions alone, outside the paper's protocol (issue "Evidence")."""
+    rows = _summary(folder)["conditions"]
+    chosen = {r["condition"] for r in rows if r["role"] == "choice"}
+    evaluated = [r for r in rows if r["role"] == "evaluation"]
+    assert evaluated and chosen
+    assert not [r["unit"] for r in evaluated if r["protocol"] != "paper" and r["condition"] in chosen]
+
+
+def _observer(controller: str) -> bool:
+    return controller.split("-")[0] in ("dob", "hdob")
+
+
+@pytest.mark.parametrize("folder", PUBLISHED, ids=[p.name for p in PUBLISHED])
+def test_every_published_comparison_recomputes_from_its_episodes(folder):
+    """Each entry of summary.json's ``comparisons`` (every learned cell against nominal MPPI and
+    each observer) and ``observer_comparisons`` (each observer against nominal MPPI), recomputed
+    here from its episodes by the rule (not the project's code), and none missing: the cell's runs,
+    each paired with the baseline's run at its condition; pairs with a lost run dropped; the mean
+    position RMSE over the rest against the baseline's over the same pairs; no ratio where the
+    baseline lost more than half its conditions."""
+    summary = _summary(folder)
+    episodes = list(summary["episodes"].values())
+    cell = ("plant", "scenario", "path", "evaluation", "controller", "trained_on", "model")
+    expected = set()
+    for e in episodes:
+        learned = e["training_seed"] is not None
+        if not (learned or _observer(e["controller"])):
+            continue
+        for b in episodes:
+            fits = b["controller"] == "mppi" or (learned and _observer(b["controller"]))
+            if (
+                fits
+                and all(b[k] == e[k] for k in cell[:3])
+                and (b["condition"], b["seed"]) == (e["condition"], e["seed"])
+            ):
+                expected.add((*(e[k] for k in cell), b["controller"]))
+    entries = summary["comparisons"] + summary.get("observer_comparisons", [])
+    assert {(*(c[k] for k in cell), c["baseline"]) for c in entries} == expected
+    for c in entries:
+        runs = [e for e in episodes if all(e[k] == c[k] for k in cell)]
+        base = {(e["condition"], e["seed"]): e for e in episodes
+                if e["controller"] == c["baseline"] and all(e[k] == c[k] for k in cell[:3])}  # fmt: skip
+        pairs = [(r, base[r["condition"], r["seed"]]) for r in runs if (r["condition"], r["seed"]) in base]
+        conditions = {(r["condition"], r["seed"]) for r, _ in pairs}
+        kept = [(r, b) for r, b in pairs if not r["lost"] and not b["lost"]]
+        assert (c["pairs"], c["n"], c["conditions"]) == (len(pairs), len(kept), len(conditions)), c
+        assert c["lost"] == sum(r["lost"] for r, _ in pairs)
+        assert c["baseline_lost"] == sum(base[k]["lost"] for k in conditions)
+        assert sorted(c["training_seeds"]) == sorted({r["training_seed"] for r, _ in pairs} - {None})
+        if 2 * c["baseline_lost"] > c["conditions"] or not kept:
+            assert c["ratio"] is None
+            continue
+        ratio = sum(r["rmse_position"] for r, _ in kept) / sum(b["rmse_position"] for _, b in kept)
+        assert c["ratio"] == pytest.approx(ratio, rel=1e-6, abs=1e-9), c
+        assert c["ci"][0] <= c["ratio"] <= c["ci"][1]

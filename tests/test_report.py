@@ -93,9 +93,9 @@ def test_where_icode_loses_on_constructed_cases():
     both = [_compared("icode-mppi", "mppi", 0.42, [0.38, 0.47]), _compared("icode-mppi", "dob-mppi", 0.8, [0.7, 0.9])]
     lines, losses = where_icode_loses(cfg, [*baselines, icode], both)
     assert losses == []
-    assert lines == ["(b) unseen conditions, icode-mppi: better than nominal MPPI in 1 of 1, worse in 0; better than "
-                     "the observer in 1 of 1, worse in 0 (the paired position ratio's 95% interval below or above 1; "
-                     "the rest undecided)."]  # fmt: skip
+    assert lines == ["kinematic, (b) unseen conditions, icode-mppi: better than nominal MPPI in 1 of 1, worse in 0; "
+                     "better than dob-mppi in 1 of 1, worse in 0 (the paired position ratio's 95% interval below or "
+                     "above 1; the rest undecided)."]  # fmt: skip
     # a lower mean than the observer's, but its interval contains 1: not better, and said so
     open_ = [both[0], _compared("icode-mppi", "dob-mppi", 0.97, [0.85, 1.1])]
     lines, losses = where_icode_loses(cfg, [*baselines, icode], open_)
@@ -103,7 +103,7 @@ def test_where_icode_loses_on_constructed_cases():
         "not distinguishable from dob-mppi (the observer learns nothing): position 0.97× [0.85, 1.10], "
         "the interval contains 1"
     )
-    assert "better than the observer in 0 of 1, worse in 0" in lines[0]
+    assert "better than dob-mppi in 0 of 1, worse in 0" in lines[0]
     # every other reason at once, each with its number
     rough = _row("icode-mppi", 1.2, 0.9, failed=2, fallback=0.75, steer=1.5)
     worse = [_compared("icode-mppi", "mppi", 1.2, [1.1, 1.3], lost=2),
@@ -120,6 +120,14 @@ def test_where_icode_loses_on_constructed_cases():
     # the observer lost most conditions: no ratio, and no reason against it
     gone = [both[0], _compared("icode-mppi", "dob-mppi", None, None, baseline_lost=3)]
     assert where_icode_loses(cfg, [*baselines, icode], gone)[1] == []
+    # no observer beside it: said so, not "better than the observer in 0 of 1"
+    lines, _ = where_icode_loses(cfg, [baselines[0], icode], both[:1])
+    assert "no observer ran beside it" in lines[0] and "dob-mppi" not in lines[0]
+    # every observer that ran is a baseline of its own, counted over the cells it ran in
+    two = [*both, _compared("icode-mppi", "dob-ab-mppi", 1.3, [1.1, 1.5])]
+    lines, losses = where_icode_loses(cfg, [*baselines, _row("dob-ab-mppi", 0.3, 0.3), icode], two)
+    assert "better than dob-mppi in 1 of 1, worse in 0; better than dob-ab-mppi in 0 of 1, worse in 1" in lines[0]
+    assert losses[0][4] == "worse than dob-ab-mppi (the observer learns nothing): position 1.30× [1.10, 1.50]"
     # at the limits nothing is reported: a fallback of one half, a steering rate of exactly the limit
     edge = _row("icode-mppi", 0.4, 0.4, fallback=0.5, steer=SMOOTHNESS_LIMIT)
     assert where_icode_loses(cfg, [*baselines, edge], both)[1] == []

@@ -16,28 +16,33 @@ SMOOTHNESS_LIMIT = 1.1  # a learned controller's steer-rate std above this × no
 
 
 def where_icode_loses(cfg: Config, rows: list[dict], comparisons: list[dict] | None = None):
-    """Findings computed from the numbers: per evaluation, in how many cells the ICODE controllers
-    are better or worse than nominal MPPI and than the observer — the paired position ratio's 95%
-    interval (``comparisons``) below or above 1; nothing else is called better or worse — then one
-    row per cell in which an ICODE controller is not shown better than nominal MPPI or than the
-    observer, loses runs, falls back to the nominal model on most steps, or steers more roughly
-    than nominal MPPI. Returns (lines, rows of :data:`LOSS_HEAD`)."""
+    """Findings computed from the numbers: per plant and evaluation, in how many cells the ICODE
+    controllers are better or worse than nominal MPPI and than each observer — the paired position
+    ratio's 95% interval (``comparisons``) below or above 1; nothing else is called better or worse;
+    a baseline's count is over the cells it ran in — then one row per cell in which an ICODE
+    controller is not shown better than nominal MPPI or than an observer, loses runs, falls back to
+    the nominal model on most steps, or steers more roughly than nominal MPPI. Returns (lines, rows
+    of :data:`LOSS_HEAD`)."""
     comparisons = comparisons or []
     icode = [t for t in transfer_rows(cfg, rows) if residual_kind(t["row"]["controller"]) == "icode"]
     if not icode:
         return ["No ICODE controller ran in this study."], []
+    observers = sorted({c["baseline"] for c in comparisons} - {NOMINAL}, key=lambda b: (b != OBSERVER, b))
     summary: dict[tuple, dict] = defaultdict(lambda: defaultdict(int))
     losses = []
     for t in icode:
         r = t["row"]
-        count = summary[(t["kind"], r["controller"])]
-        count["cells"] += 1
+        count = summary[(r["plant"], t["kind"], r["controller"])]
         reasons = []
-        for baseline, name in ((NOMINAL, "nominal MPPI"), (OBSERVER, "the observer")):
+        for baseline in (NOMINAL, *observers):
             c = paired_with(comparisons, r, baseline)
             said = verdict(c["ci"] if c else None)
-            count[(baseline, said)] += 1
-            reason = _reason(c, said, name if baseline == NOMINAL else f"{OBSERVER} (the observer learns nothing)")
+            if c is not None:
+                count[baseline, "cells"] += 1
+                count[baseline, said] += 1
+            reason = _reason(
+                c, said, "nominal MPPI" if baseline == NOMINAL else f"{baseline} (the observer learns nothing)"
+            )
             reasons += [reason] if reason else []
         if r["lost"] or r["errors"]:
             reasons.append(f"{r['lost']} of {r['runs']} runs lost" + (f", {r['errors']} raised" if r["errors"] else ""))
@@ -49,13 +54,22 @@ def where_icode_loses(cfg: Config, rows: list[dict], comparisons: list[dict] | N
             reasons.append(f"steering-rate std {steer:.2f} × nominal MPPI's")
         if reasons:
             losses.append([r["controller"], r["plant"], r["path"], f"{t['kind']}: {t['label']}", "; ".join(reasons)])
-    lines = [
-        f"{kind}, {controller}: better than nominal MPPI in {n[(NOMINAL, 'better')]} of {n['cells']}, worse in "
-        f"{n[(NOMINAL, 'worse')]}; better than the observer in {n[(OBSERVER, 'better')]} of {n['cells']}, worse in "
-        f"{n[(OBSERVER, 'worse')]} (the paired position ratio's 95% interval below or above 1; the rest undecided)."
-        for (kind, controller), n in summary.items()
-    ]
-    return lines, losses
+    return [_count_line(key, n, observers) for key, n in summary.items()], losses
+
+
+def _count_line(key: tuple, n: dict, observers: list[str]) -> str:
+    """One plant's, evaluation's and controller's cells better and worse than each baseline it ran beside."""
+    plant, kind, controller = key
+    parts = []
+    for baseline in (NOMINAL, *observers):
+        if n[baseline, "cells"]:
+            name = "nominal MPPI" if baseline == NOMINAL else baseline
+            parts.append(f"better than {name} in {n[baseline, 'better']} of {n[baseline, 'cells']}, "
+                         f"worse in {n[baseline, 'worse']}")  # fmt: skip
+    if not any(n[b, "cells"] for b in observers):
+        parts.append("no observer ran beside it")
+    return (f"{plant}, {kind}, {controller}: " + "; ".join(parts)
+            + " (the paired position ratio's 95% interval below or above 1; the rest undecided).")  # fmt: skip
 
 
 def _reason(c: dict | None, said: str, name: str) -> str:

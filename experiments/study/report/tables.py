@@ -176,18 +176,22 @@ def _number(rep: dict, key: str, digits: int) -> str:
 def decomposition_table(plan_, store) -> tuple[list[str], list[list[str]]]:
     """Per plant and path: the bicycle's H-step position MSE on held-out laps and its shares —
     what knowing δ(t) removes, what a state-only regressor removes (the ceiling of a learned
-    state-only residual), the rest (``experiments.analysis.decomposition``)."""
+    state-only residual), the rest (``experiments.analysis.decomposition``); the shares ± their
+    standard deviation over the replicas (each its own draw of test worlds)."""
     head = ["Plant", "Trajectory", "Nominal H-step MSE (m²)", "Clock share", "State share", "Unexplained",
-            "Windows", "Failed laps: fit / test"]  # fmt: skip
+            "Replicas", "Windows", "Failed laps: fit / test"]  # fmt: skip
     body = []
     for name, d in plan_.decompositions.items():
         err, rep = store.error("decomposition", name), store.decomposition(name)
         if rep is None:
-            body.append([d.plant, d.path, f"ERROR {err}" if err else "not run", *["—"] * 5])
+            body.append([d.plant, d.path, f"ERROR {err}" if err else "not run", *["—"] * 6])
             continue
         shares = [_number(rep, k, 2) for k in ("clock_share", "state_share", "unexplained_share")]
-        body.append([d.plant, d.path, _number(rep, "nominal_mse", 4), *shares, str(rep["windows"]),
-                     f"{rep['fit_laps_failed']} / {rep['test_laps_failed']}"])  # fmt: skip
+        for i, k in enumerate(("clock_share", "state_share")):
+            if shares[i] != "—" and isinstance(rep.get(f"{k}_std"), (int, float)):
+                shares[i] += f" ± {rep[f'{k}_std']:.2f}"
+        body.append([d.plant, d.path, _number(rep, "nominal_mse", 4), *shares, str(rep.get("replicas", 1)),
+                     str(rep["windows"]), f"{rep['fit_laps_failed']} / {rep['test_laps_failed']}"])  # fmt: skip
     return head, body
 
 
@@ -198,23 +202,38 @@ def _horizon(rep: dict, source: str) -> str:
     return f"{h['learned']:.3f} / {h['nominal']:.3f} ({h['learned'] / max(h['nominal'], 1e-12):.2f}×)"
 
 
+def _branched(rep: dict) -> str:
+    """The held-out task laps' H-step position RMSE on branches whose controls do not depend on the
+    lap's realisation (learned ÷ bicycle; ``other``: the branches under another realisation), with
+    the leak: the closed-loop ratio over the branched one (< 1: the laps' own controls flatter the model)."""
+    h, parts = rep["held_out"].get("D_task", {}), []
+    for suffix, name in (("", "own"), ("_other", "other")):
+        b, leak = h.get(f"position_rmse_h_branched{suffix}"), h.get(f"control_leak{suffix}")
+        if b and leak:
+            parts.append(f"{name} {b['ratio']:.2f}× (leak {leak['ratio_of_ratios']:.2f})")
+    return "; ".join(parts) or "—"
+
+
 def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
     """Per trained model: its protocol and inputs, the task episode of each aggregation round
     (X / Y RMSE, fallback share), the held-out one-step error against the nominal model, the H-step
-    position RMSE (learned / bicycle, m) on the held-out task laps and D_rand episodes, and the
-    gate β. (Wall times are timings, not results: they are in ``summary.json``, so that the tables
-    are functions of config and seeds.)"""
+    position RMSE (learned / bicycle, m) on the held-out task laps and D_rand episodes and, free of
+    the laps' own controls, on the task laps' branches (:func:`_branched`), the gate β,
+    and what the acceptance against ``dob-mppi`` kept of ICODE under the observer and of the online
+    head (1: kept; 0: that controller is ``dob-mppi``; —: not tested). (Wall times are timings, not
+    results: they are in ``summary.json``, so that the tables are functions of config and seeds.)"""
     head = [
         "Plant", "Trajectory", "Residual", "Protocol", "Training seed", "Inputs", "Rounds: task X / Y (fallback)",
         "One-step, held-out D_rand", "One-step, held-out task laps", "H-step position RMSE, held-out task laps",
-        "H-step position RMSE, held-out D_rand", "Gate β (x, y, θ, v, δ)",
+        "H-step, held-out task-lap branches (leak-free)", "H-step position RMSE, held-out D_rand",
+        "Gate β (x, y, θ, v, δ)", "Kept against dob-mppi (ICODE + observer / head)",
     ]  # fmt: skip
     body = []
     for key, t in plan_.trainings.items():
         err = store.error("train", key)
         if err is not None or not store.done("train", key):
             body.append([t.plant, t.path, t.kind, t.protocol, str(t.seed), f"ERROR {err}" if err else "not run",
-                         *["—"] * 6])  # fmt: skip
+                         *["—"] * 8])  # fmt: skip
             continue
         rep = store.training(key)
         try:
@@ -229,9 +248,14 @@ def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
                 f"{-rep['held_out'][s]['normalised_reduction']:+.0%}" if s in rep["held_out"] else "—"
                 for s in ("D_rand", "D_task")
             ]
-            cells = [rep["inputs"], "; ".join(rounds) or "—", *held, _horizon(rep, "D_task"), _horizon(rep, "D_rand")]
+            cells = [rep["inputs"], "; ".join(rounds) or "—", *held, _horizon(rep, "D_task"), _branched(rep)]
+            cells.append(_horizon(rep, "D_rand"))
             cells.append(", ".join(f"{b:g}" for b in rep["gate"]))
+            accepted = rep.get("acceptance") or {}
+            cells.append(
+                " / ".join(f"{accepted[k]['scale']:g}" if k in accepted else "—" for k in ("observed", "adapted"))
+            )
         except (KeyError, TypeError, ValueError, IndexError, AttributeError):  # edited by hand, not by `train`
-            cells = ["—", "damaged training.json", *["—"] * 5]
+            cells = ["—", "damaged training.json", *["—"] * 7]
         body.append([t.plant, t.path, t.kind, t.protocol, str(t.seed), *cells])
     return head, body
