@@ -173,7 +173,7 @@ def test_the_mujoco_car_gets_its_default_scenario_and_the_user_overrides_it(cli,
     assert code == 0, err
     cfg = loads((tmp_path / "a" / "config.toml").read_text())
     assert (cfg.disturbance.mode, cfg.path.speed_scale, cfg.plant.options.tyres) == ("road", 1.6, "magic-formula")
-    assert cfg.plant.options.friction == 0.5 and cfg.vehicle.delta_max == 0.55
+    assert cfg.plant.options.friction == 0.5 and round(cfg.vehicle.delta_max, 4) == 0.5488  # the lock, inside 0.55
     code, _, err = cli("run", "--plant", "mujoco-car", *FAST, "--set", "path.speed_scale=1.0", "--out", tmp_path / "b")
     assert code == 0, err
     assert loads((tmp_path / "b" / "config.toml").read_text()).path.speed_scale == 1.0

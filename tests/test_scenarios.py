@@ -52,7 +52,8 @@ def test_a_users_scenario_file_runs_changes_what_it_says_and_is_recorded(cli, tm
     assert cfg.scenario == "mine/car.toml"  # as given
     assert (cfg.plant.options.friction, cfg.path.speed_scale, cfg.disturbance.enabled) == (0.9, 1.2, False)
     default = load_config("quick", plant="mujoco-car")
-    assert default.plant.options.friction == 0.5 and cfg.vehicle.delta_max != default.vehicle.delta_max  # not clock's
+    assert default.plant.options.friction == 0.5
+    assert cfg.observer.alpha != default.observer.alpha  # nothing of clock's beneath the user's file
     absolute = load_config("quick", plant="mujoco-car", flags={"scenario": str(tmp_path / "mine" / "car.toml")})
     assert absolute.scenario == str(tmp_path / "mine" / "car.toml") and absolute.plant == cfg.plant
 
@@ -125,3 +126,22 @@ def test_every_controllers_bicycle_is_given_the_cars_steering_rate():
     assert unlimited.vehicle.steer_rate_max == 2.0
     controller = build_controller("dob-mppi", car, build_world(car))
     assert float(controller.mppi.u_max[1]) == pytest.approx(1.2)
+
+
+def test_every_controllers_bicycle_is_given_the_cars_steering_lock():
+    """The car's knuckles turn at most their joint range (±0.65 rad on the default car): [vehicle]
+    δ_max is tightened to the bicycle-equivalent lock, the plant's own clip, on any car file."""
+    import math
+
+    from experiments.configuration.config import load_config
+    from experiments.runner import build_world
+
+    for flags in ({"scenario": "car"}, {}):
+        cfg = load_config("quick", [], [], flags=flags, plant="mujoco-car")
+        plant = build_world(cfg).plant
+        assert cfg.vehicle.delta_max == plant.physics.delta_limit < 0.65  # the inner wheel's 0.65 rad
+        assert plant.physics.geometry.steer_limit(math.inf) == cfg.vehicle.delta_max
+    longer = load_config("quick", [], ["plant.wheelbase=4.0"], plant="mujoco-car")  # a lock of its own
+    assert longer.vehicle.delta_max == build_world(longer).plant.physics.delta_limit != cfg.vehicle.delta_max
+    kinematic = load_config("quick", [], [], plant="kinematic")
+    assert kinematic.vehicle.delta_max == load_config("quick").vehicle.delta_max  # a bicycle has no knuckles

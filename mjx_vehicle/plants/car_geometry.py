@@ -4,6 +4,7 @@ pose (steer-joint offsets and limits, Ackermann, the driven wheels, every wheel 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -11,7 +12,7 @@ import mujoco
 import numpy as np
 
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.plants.mjcf import CONTRACT_DOC, LOAD_SENSOR
+from mjx_vehicle.plants.mjcf import CONTRACT_DOC, LOAD_SENSOR, CarSpecOptions, build_spec, mujoco_warnings
 
 
 @dataclass(frozen=True)
@@ -304,3 +305,16 @@ def measure(model: mujoco.MjModel, contract: Contract) -> CarGeometry:
 def inspect_car(model: mujoco.MjModel, dt: float, file: str) -> CarGeometry:
     """Check the naming contract (:func:`check_contract`) and measure the car (:func:`measure`)."""
     return measure(model, check_contract(model, dt, file))
+
+
+@functools.cache
+def steering_lock(options: CarSpecOptions) -> float:
+    """The car's steering lock (rad): the largest bicycle-equivalent δ at which no steered wheel
+    passes its joint or servo range, read off the compiled file (∞ where no knuckle is limited, or
+    where the file does not compile: building the plant then says why, and shows MuJoCo's warnings)."""
+    try:
+        with mujoco_warnings():
+            model = build_spec(options).compile()
+        return inspect_car(model, float(model.opt.timestep), options.xml or "the default car").steer_limit(math.inf)
+    except (ValueError, UsageError):
+        return math.inf

@@ -32,7 +32,7 @@ from mjx_vehicle.facts import PlantFacts
 from mjx_vehicle.plants.base import PLANTS, SCENARIO_DIR, Plant
 from mjx_vehicle.plants.car_contact import TyreModel
 from mjx_vehicle.plants.car_drive import DRIVETRAINS, Drivetrain, SteeringActuator, torque_drive
-from mjx_vehicle.plants.car_geometry import inspect_car
+from mjx_vehicle.plants.car_geometry import inspect_car, steering_lock
 from mjx_vehicle.plants.car_physics import CarPhysics
 from mjx_vehicle.plants.mjcf import build_spec, exclude_tyres, mujoco_warnings, resolve_xml
 from mjx_vehicle.plants.terrain import Terrain, TerrainSpec, floor_is_terrain, grip_map
@@ -144,8 +144,12 @@ class MujocoCarOptions:
 
     def limits(self) -> dict[str, float]:
         """The bounds of the car's own spec that every controller's bicycle is given (``[vehicle]``
-        keys): the power steering's rate, where it has one."""
-        return {"steer_rate_max": self.steer_rate} if self.steer_rate > 0 else {}
+        keys): its steering lock (:func:`~mjx_vehicle.plants.car_geometry.steering_lock`) and the
+        power steering's rate, where it has one. (Its power bounds a = P / (M v) only above the
+        speed P / (M a_max): 23 m/s for the `car` scenarios' 60 kW, past every path's speed.)"""
+        lock = steering_lock(self)
+        rate = {"steer_rate_max": self.steer_rate} if self.steer_rate > 0 else {}
+        return ({"delta_max": lock} if math.isfinite(lock) else {}) | rate
 
     def condition(self) -> dict:
         """The random elements these (realised) options fix: the hills' realisation seed ("fixed": −1)."""
