@@ -88,8 +88,8 @@ def load_checkpoint(file: str | FilePath, vehicle: VehicleParams | None = None, 
         known = {f.name for f in dataclasses.fields(cls.Options)}
         options = cls.Options(**{k: tuple(v) if isinstance(v, list) else v for k, v in header.items() if k in known})
         residual = make_residual(header["kind"], options)
-        for key, value in residual.state_dict().items():  # written before the observer's acceptance: 1
-            if key.endswith("observer_scale"):
+        for key, value in residual.state_dict().items():  # written before the acceptances against dob-mppi: 1
+            if key.endswith(("observer_scale", "adapt_scale")):
                 state.setdefault(key, value)
         residual.load_state_dict(state)
     except UsageError:  # the options' own checks name the key

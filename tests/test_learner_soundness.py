@@ -30,7 +30,7 @@ from controllers.trainer import (
 from experiments.configuration.config import load_config
 from experiments.learning.collect import RAND, ROUNDING, rand_worlds, training_laps, training_seed, world_for
 from experiments.learning.collection import PROTOCOLS, protocol_of
-from experiments.runner import build_world
+from experiments.runner import build_controller, build_world
 from mjx_vehicle.bicycle import bicycle_derivative
 from mjx_vehicle.conventions import VehicleParams
 from mjx_vehicle.errors import UsageError
@@ -312,6 +312,41 @@ def test_the_observer_s_acceptance_makes_icode_dob_mppi_the_observer_where_it_tr
     vehicle = load_config("quick").vehicle
     save_checkpoint(tmp_path / "model.pt", r, vehicle, "kinematic", {})
     assert float(load_checkpoint(tmp_path / "model.pt", vehicle)[0].observer_scale) == 0.0
+
+
+def test_the_head_s_acceptance_makes_icode_adapt_mppi_the_observer_where_it_tracks_worse(tmp_path):
+    """``collection.accept_observed`` tests the online head too: ``icode-adapt-mppi`` against
+    ``dob-mppi`` on the acceptance lap sets the residual's ``adapt_scale`` (1 or 0, β untouched);
+    at 0, ``icode-adapt-mppi`` drives exactly as ``dob-mppi`` does, and a checkpoint keeps it."""
+    from controllers.observers import DisturbanceObserverMPPI
+    from experiments.learning.collect import _halving, accept, closed_loop_laps
+
+    cfg = load_config(
+        "quick",
+        overrides=["duration=3.0", "mppi.num_samples=64", "mppi.horizon=10", "path.name='sine'",
+                   "guard.enabled=false", "disturbance.enabled=false", "collection.accept_observed=true"],
+    )  # fmt: skip
+    cls = RESIDUALS.get("icode")
+    r = cls(cls.Options(hidden=(8, 8), inputs="pose"))
+    r.reset_parameters()
+    r.gate.zero_()  # β = 0: the observer's test is skipped (it is dob-mppi); the head's is not
+    report = accept(cfg, r)
+    assert "observed" not in report and report["adapted"]["against"] == "dob-mppi"
+    assert report["adapted"]["tries"][0]["scale"] == 1.0 and report["adapted"]["scale"] in (1.0, 0.0)
+    r.reset_parameters()
+    with torch.no_grad():
+        r.f_net[-1].bias.copy_(torch.tensor([0.0, 2.0, 0.0, 0.0, 0.0]))  # ẏ_res = 2 m/s, everywhere
+    pair = ("icode-adapt-mppi", "dob-mppi")
+    halved = _halving(cfg, r, r.adapt_scale, pair, scales=(1.0,))
+    assert [t["scale"] for t in halved["tries"]] == [1.0, 0.0] and float(r.adapt_scale) == 0.0
+    assert float(r.gate.min()) == 1.0 and float(r.observer_scale) == 1.0  # the other controllers' settings kept
+    world = build_world(cfg)
+    assert isinstance(build_controller("icode-adapt-mppi", cfg, world, seed=0, residual=r), DisturbanceObserverMPPI)
+    adapted, observer = (closed_loop_laps(cfg, m, 700, 1, 0, pair)[0]["rmse_position"] for m in (r, None))
+    assert adapted == observer == halved["nominal"]["rmse_position"]
+    vehicle = load_config("quick").vehicle
+    save_checkpoint(tmp_path / "model.pt", r, vehicle, "kinematic", {})
+    assert float(load_checkpoint(tmp_path / "model.pt", vehicle)[0].adapt_scale) == 0.0
 
 
 def test_the_learner_sweep_tabulates_its_lines_and_refuses_a_nameless_variant(tmp_path, capsys):

@@ -97,7 +97,7 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     for d in decompositions.values():
         assert d["windows"] > 0 and abs(d["clock_share"] - 1.0) < 0.05  # the kinematic plant: δ(t) is all of it
         assert f"{d['state_share']:.2f} / {d['clock_share']:.2f}" in transfer
-    assert "better than the observer in" in t["where_icode_loses.md"]
+    assert "better than nominal MPPI in" in t["where_icode_loses.md"]
     with open(out / "tables" / "map.csv") as f:  # the map: every learned method and observer, no best-of
         lines = list(csv.DictReader(f))
     assert [(m["Plant"], m["Trajectory"], m["Method"]) for m in lines] == [
@@ -136,11 +136,10 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     assert "Where ICODE-MPPI loses" in page and "Transfer" in page
     summary = json.loads((out / "summary.json").read_text())
     assert summary["errors"] == {} and len(summary["episodes"]) == len(names)
-    # no training tested icode-dob-mppi (collection.accept_observed is off here): the paper's method
-    assert (
-        summary["recommended"] == {"kinematic": "icode-mppi"}
-        and summary["recommendation"]["kinematic"]["trainings"] == 0
-    )
+    # no training tested icode-dob-mppi (collection.accept_observed is off here): no candidate but the paper's method
+    basis = summary["recommendation"]["kinematic"]
+    assert summary["recommended"] == {"kinematic": "icode-mppi"} and set(basis["mean_rmse_position"]) == {"icode-mppi"}
+    assert basis["trainings"] > 0
     from experiments.study.summarize import held_out, summarize
 
     text = summarize(out)  # the one aggregator, from the study directory

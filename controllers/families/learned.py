@@ -134,6 +134,8 @@ def _guarded(
     task: Task, settings: Settings, kind: str, observer: ObserverConfig | None, adapt: bool = False
 ) -> GuardedMPPI | DisturbanceObserverMPPI:
     residual = trained_residual(settings, kind)
+    if adapt and float(residual.adapt_scale) == 0.0:  # the head's acceptance against dob-mppi: what it falls back to
+        return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, settings.path_observer)
     if observer is not None and float(residual.observer_scale) != 1.0:  # the acceptance against dob-mppi
         if float(residual.observer_scale) == 0.0:  # scaled away: the observer alone, as it was tested
             return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, observer)
@@ -192,10 +194,12 @@ def learned_dob_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI |
     return _guarded(task, settings, kind, observer=settings.path_observer)
 
 
-def learned_adapt_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI:
+def learned_adapt_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI | DisturbanceObserverMPPI:
     """``KIND-adapt-mppi``: :func:`learned_mppi` plus a linear head on the residual's basis, fitted
     online by RLS with forgetting on what the residual misses (``controller.basis``,
-    ``controller.forgetting``; channels ``observer.channels``); the guard falls back to ``dob-mppi``."""
+    ``controller.forgetting``; channels ``observer.channels``); the guard falls back to ``dob-mppi``.
+    Where the residual's ``adapt_scale`` is 0 (``collection.accept_observed``'s test of the head
+    against ``dob-mppi`` on the acceptance laps) this is ``dob-mppi`` itself."""
     return _guarded(task, settings, kind, observer=None, adapt=True)
 
 

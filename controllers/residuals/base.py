@@ -181,6 +181,7 @@ class Residual(nn.Module):
         self.register_buffer("y_scale", torch.ones(STATE_DIM))  # output units: the residual's spread in the data
         self.register_buffer("gate", torch.ones(STATE_DIM))  # β: 0 scales a component away
         self.register_buffer("observer_scale", torch.ones(1))  # β's scale under the observer (KIND-dob-mppi)
+        self.register_buffer("adapt_scale", torch.ones(1))  # the online head kept (1) or dob-mppi (0): KIND-adapt-mppi
         self.n_in = n_in + extra_inputs
 
     @property
@@ -235,6 +236,7 @@ class Residual(nn.Module):
                 nn.init.zeros_(layer.bias)
         self.gate.fill_(1.0)
         self.observer_scale.fill_(1.0)
+        self.adapt_scale.fill_(1.0)
 
     def flops(self) -> int:
         """Floating-point operations of one forward per sample: 2 × the multiply-adds of its linear

@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from controllers.families.learned import learned_name, observed_name
+from controllers.families.learned import adapted_name, learned_name, observed_name
 from controllers.registry import NOMINAL
 from controllers.residuals import Residual
 from controllers.transitions import HELD_OUT, RANDOM, TASK, TRAINING_SEEDS, Branches, Transitions
@@ -33,8 +33,7 @@ RAND, LAP, HELD, ACCEPT = 0, 100, 500, 700  # offsets: D_rand episodes, D_task l
 OTHER = 600  # offset of the other realisations the held-out laps' branches also run under
 ROUNDING = 1e-6
 """The acceptance's "no worse", relative: the bare bicycle rolls its horizon out at once and a learned
-model step by step, so a zero residual's lap is nominal MPPI's to float rounding (2e-7 measured), not
-to the bit."""
+model step by step, so a zero residual's lap is nominal MPPI's to float rounding (2e-7), not to the bit."""
 
 
 @dataclasses.dataclass
@@ -347,32 +346,36 @@ def accept(cfg: Config, residual: Residual) -> dict:
     transfer protocol at phases no other training lap saw); while the learned controller tracks
     them worse than the baseline (mean position RMSE), β is halved — twice at most, then β = 0,
     the bicycle. Sets ``residual.gate``; with ``collection.accept_observed`` then ``KIND-dob-mppi``
-    against ``dob-mppi`` on the same laps sets ``residual.observer_scale``: 1 where it tracks no
-    worse, else 0 (no halving: on the car's acceptance laps ICODE + the observer tracked worse the
-    more of ICODE it kept, in 8 of the 9 trainings of the main study at f4d7632, so the halving's
-    laps bought nothing).
-    Returns what it measured."""
-    col = cfg.collection
+    and ``KIND-adapt-mppi`` against ``dob-mppi`` on the same laps set ``residual.observer_scale``
+    and ``adapt_scale``: 1 where each tracks no worse, else 0 (no halving: on the car ICODE + the
+    observer tracked worse the more of ICODE it kept, 8 of 9 trainings at f4d7632). Returns what it measured."""
+    col, kind = cfg.collection, cfg.residual.kind
     report = _halving(cfg, residual, residual.gate, lap_controllers(cfg))
     report["gate"] = [float(b) for b in residual.gate]
-    if col.accept_observed and not col.under_observer and bool(residual.gate.any()):  # β = 0: it is dob-mppi
-        pair = (observed_name(cfg.residual.kind), OBSERVER)
-        observed = _halving(cfg, residual, residual.observer_scale, pair, scales=(1.0,))  # kept whole, or 0
-        report["observed"] = observed | {"against": OBSERVER, "scale": float(residual.observer_scale)}
+    if not col.accept_observed or col.under_observer:
+        return report
+    observer = None  # dob-mppi's laps, driven once for both tests (the same seeds: the same laps)
+    for name, knob, key in ((observed_name(kind), residual.observer_scale, "observed"),
+                            (adapted_name(kind), residual.adapt_scale, "adapted")):  # fmt: skip
+        if key == "observed" and not residual.gate.any():  # β = 0: it is dob-mppi already
+            continue
+        test = _halving(cfg, residual, knob, (name, OBSERVER), (1.0,), observer)  # kept whole, or 0
+        report[key], observer = test | {"against": OBSERVER, "scale": float(knob)}, test["nominal"]
     return report
 
 
-def _halving(cfg: Config, residual: Residual, knob, controllers: tuple[str, str], scales=(1.0, 0.5, 0.25)) -> dict:
+def _halving(cfg: Config, residual: Residual, knob, controllers, scales=(1.0, 0.5, 0.25), baseline=None) -> dict:
     """The acceptance's rule on ``knob`` (a buffer of ``residual``): the learned controller of
     ``controllers`` at knob × each of ``scales`` (1, ½, ¼) against its baseline on the acceptance
-    laps, the first that tracks no worse (to :data:`ROUNDING`; and loses no more laps) kept, else 0."""
+    laps (``baseline``: its ``nominal`` entry, measured already), the first that tracks no worse (to
+    :data:`ROUNDING`; and loses no more laps) kept, else 0."""
     n = cfg.collection.accept_laps
 
     def rmse(model: Residual | None) -> tuple[float, int]:
         metrics = closed_loop_laps(cfg, model, ACCEPT, n, 40_000, controllers)
         return float(np.mean([m["rmse_position"] for m in metrics])), sum(bool(m["failed"]) for m in metrics)
 
-    nominal, nominal_failed = rmse(None)
+    nominal, nominal_failed = (baseline["rmse_position"], baseline["failed"]) if baseline else rmse(None)
     start = knob.clone()
     tries = []
     for scale in scales:

@@ -126,7 +126,9 @@ class CollectionConfig:
         accept_observed: also test ``KIND-dob-mppi`` against ``dob-mppi`` on the same laps, and
             set the scale of β it rides on (the residual's ``observer_scale``) to 0 where it tracks
             them worse — where the learned model does not beat the observer on choice laps,
-            ``KIND-dob-mppi`` is ``dob-mppi`` (not under ``under_observer``, whose test is that one).
+            ``KIND-dob-mppi`` is ``dob-mppi`` (not under ``under_observer``, whose test is that one);
+            and ``KIND-adapt-mppi`` against ``dob-mppi`` alike (the residual's ``adapt_scale``:
+            where the online head does not beat the observer it falls back to, it is ``dob-mppi``).
         rand_episodes, rand_duration: size of D_rand (random-excitation episodes of that many seconds).
         excitation: how D_rand excites the plant (:class:`Excitation`).
         under_observer: train the residual for ``KIND-dob-mppi``: the observer (``[observer]``)

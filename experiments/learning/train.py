@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from controllers.checkpoint import save_checkpoint
-from controllers.families.learned import observed_name
+from controllers.families.learned import adapted_name, observed_name
 from controllers.models import PredictiveModel, learned_model
 from controllers.registry import NOMINAL
 from controllers.residuals import Ensemble, make_residual
@@ -129,6 +129,8 @@ def train(cfg: Config, progress: bool = True):
         acceptance = accept(cfg, residual)
         if "observed" in acceptance:
             say(f"acceptance: {observed_name(kind)} against dob-mppi: β × {acceptance['observed']['scale']:g}")
+        if "adapted" in acceptance:
+            say(f"acceptance: {adapted_name(kind)} against dob-mppi: the head × {acceptance['adapted']['scale']:g}")
     report = {
         "kind": kind,
         "plant": cfg.plant.name,

@@ -73,9 +73,10 @@ def csv_file(file: str) -> FilePath:
     return shipped if not here.is_file() and shipped.is_file() else here
 
 
-TRAINING_REVISION = 2
+TRAINING_REVISION = 3
 """What ``train`` does with a config, numbered: raise it with every change to the training code
-that changes its models (2, 2026-12-22: the validation's window stride), so that a resumed study
+that changes its models (2, 2026-12-22: the validation's window stride; 3, 2026-12-24: the online
+head's acceptance against ``dob-mppi``, ``collection.accept_observed``), so that a resumed study
 or a shared model cache (``--models``) retrains instead of reusing a model the code would no
 longer make. A study records the revision of its keys (``summary.json`` ``training_revision``;
 none: 1, whose keys hashed the config alone), so its published tables find their trainings."""

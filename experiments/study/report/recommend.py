@@ -2,7 +2,8 @@
 
 The rule, fixed before any evaluation episode is read: among the learned controllers of the study
 that a training's acceptance test drives (``KIND-mppi`` against nominal MPPI, and with
-``collection.accept_observed`` ``KIND-dob-mppi`` against ``dob-mppi``), the one whose accepted
+``collection.accept_observed`` ``KIND-dob-mppi`` and ``KIND-adapt-mppi`` against ``dob-mppi``; a
+controller that no training's test drove is no candidate), the one whose accepted
 setting has the lowest mean position RMSE on the acceptance laps, over the transfer-protocol
 trainings of that plant and scenario (each path, each training seed) of its residual kind that
 measured all of that kind's candidates; a tie, or no such training, goes to ``icode-mppi``, the
@@ -12,7 +13,7 @@ are choice conditions (``summary.json`` ``conditions``); nothing here reads an e
 
 from __future__ import annotations
 
-from controllers.families.learned import learned_name, observed_name, residual_kind
+from controllers.families.learned import adapted_name, learned_name, observed_name, residual_kind
 from experiments.study.vocabulary import TRANSFER_MODEL
 
 RULE = (
@@ -27,7 +28,11 @@ def accepted_rmse(report: dict, controller: str) -> float | None:
     a ``training.json`` (None where the test did not drive it)."""
     acceptance = report.get("acceptance") or {}
     kind = report.get("kind", "")
-    tests = {learned_name(kind): acceptance, observed_name(kind): acceptance.get("observed")}
+    tests = {
+        learned_name(kind): acceptance,
+        observed_name(kind): acceptance.get("observed"),
+        adapted_name(kind): acceptance.get("adapted"),
+    }
     test = tests.get(controller)
     if not test or not test.get("tries"):
         return None
@@ -48,8 +53,9 @@ def recommendations(study, plan_, store) -> tuple[dict[str, str], dict[str, dict
     for plant, kinds in by_plant.items():
         means, counted = {}, {}
         for kind, reports in kinds.items():
-            own = (learned_name(kind), observed_name(kind))
-            candidates = [c for c in own if c in study.controllers and study.runs(c, plant)]
+            own = (learned_name(kind), observed_name(kind), adapted_name(kind))
+            measured = [c for c in own if any(accepted_rmse(r, c) is not None for r in reports)]
+            candidates = [c for c in measured if c in study.controllers and study.runs(c, plant)]
             rows = [[accepted_rmse(r, c) for c in candidates] for r in reports]
             full = [row for row in rows if row and all(v is not None for v in row)]
             counted[kind] = len(full)
