@@ -1,5 +1,6 @@
 """``mujoco-mppi``: MPPI whose rollouts run the plant's own physics — the MJPC / hydrax idea of
-sampling MPC on the simulator itself, and the ceiling on a physics plant.
+sampling MPC on the simulator itself: a right model at a sampling budget, not a ceiling by name
+(the report calls it one only where it is the best of its cell).
 
 The controller never sees MuJoCo: the world hands it a simulator (``Task.simulator``,
 from ``Plant.simulator``) whose ``rollout(controls [H, K, 2]) -> states [H, K, 5]`` starts K copies

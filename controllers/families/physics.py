@@ -1,5 +1,5 @@
-"""MPPI whose rollouts run the plant's own physics (MJCF plants, MJPC-style): the ceiling there,
-what a right model is worth."""
+"""MPPI whose rollouts run the plant's own physics (MJCF plants, MJPC-style): a right model at a
+sampling budget, one more controller (a ceiling only where it is the best of its cell, as the map says)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from mjx_vehicle.errors import UsageError
 
 @CONTROLLERS.register(
     "mujoco-mppi",
-    "MPPI whose rollouts run the plant's own physics (MJCF plants): the ceiling there; K = controller.samples",
+    "MPPI whose rollouts run the plant's own physics (MJCF plants): a right model at K = controller.samples",
     options=PhysicsMPPIOptions,
     requires=("simulator",),
 )
