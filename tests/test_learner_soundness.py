@@ -298,6 +298,7 @@ def test_the_observer_s_acceptance_makes_icode_dob_mppi_the_observer_where_it_tr
     report = accept(cfg, r)  # the zero residual: nominal MPPI itself, so β is kept; then the observer's test
     assert report["gate"] == [1.0] * 5 and report["observed"]["against"] == "dob-mppi"
     assert report["observed"]["scale"] in (1.0, 0.0) and report["observed"]["tries"][0]["scale"] == 1.0
+    assert report["adapted"]["nominal"] == report["observed"]["nominal"]  # dob-mppi's laps, driven once for both
     r.gate.zero_()  # β = 0: ICODE + observer is dob-mppi already, not tested again
     assert "observed" not in accept(cfg, r)
     r.reset_parameters()
