@@ -99,7 +99,12 @@ def test_no_evaluation_condition_of_a_named_study_is_a_choice_condition(study):
     assert {r["role"] for r in rows} == {"choice", "evaluation"}
     assert all(set(r) == {"unit", "role", "protocol", "condition"} for r in rows)
     trained = {"train"} if planned.trainings else set()  # a study of observers alone trains nothing
-    assert {r["unit"].split()[0] for r in rows} >= {*trained, "tune-observer", "episode"}
+    decomposed = {"decomposition"} if planned.decompositions else set()
+    assert {r["unit"].split()[0] for r in rows} >= {*trained, *decomposed, "tune-observer", "episode"}
+    parts = {r["unit"].split(" ", 2)[2]: r["role"] for r in rows if r["unit"].startswith("decomposition")}
+    fits, tests = {"D_rand", "fit laps", "fit worlds"}, {"test laps", "test worlds"}
+    assert not decomposed or {"D_rand", "fit laps", "test laps"} <= set(parts) <= fits | tests
+    assert all(role == ("evaluation" if part in tests else "choice") for part, role in parts.items())
     paper = [r for r in rows if r["protocol"] == "paper" and r["role"] == "evaluation"]
     assert all("_paper_" in r["unit"] and r["unit"].startswith("episode kinematic") for r in paper)
 

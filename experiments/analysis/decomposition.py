@@ -65,7 +65,7 @@ import numpy as np
 
 from controllers.regression import REGRESSOR, ResidualRegressor, rollout
 from experiments.configuration.config import Config
-from experiments.learning.collect import Perturbed, collect_random, training_seed, world_for
+from experiments.learning.collect import Perturbed, collect_random, lap_config, training_laps, training_seed, world_for
 from experiments.runner import build_controller
 from mjx_vehicle.episode import run_episode
 from mjx_vehicle.errors import UsageError
@@ -271,6 +271,29 @@ def _spread(by_world: list[dict]) -> dict:
     return out
 
 
+def _transfer(cfg: Config) -> Config:
+    """``cfg`` under the transfer protocol: every lap and world at its own drawn condition."""
+    return dataclasses.replace(cfg, collection=dataclasses.replace(cfg.collection, protocol="transfer"))
+
+
+def decomposition_laps(cfg: Config, fit_laps: int, test_laps: int, replicas: int = REPLICAS) -> dict[str, list[Config]]:
+    """The config of every episode and world :func:`decompose` drives (each one's condition:
+    :func:`~experiments.configuration.conditions.condition_of`), by part: what fits the regressor
+    (``D_rand``, ``fit laps``, ``fit worlds``) and what judges it (``test laps``, ``test worlds``).
+    The worlds are driven only where branches are placed (``replicas`` > 0 on a plant that offers
+    ``place``); the test worlds a study can use are every one of the pool."""
+    cfg = _transfer(cfg)
+    placed = replicas > 0 and PLANTS.get(cfg.plant.name).offers("place")
+    worlds = POOL if placed else 0
+    return {
+        "D_rand": training_laps(cfg)["D_rand"],
+        "fit laps": [lap_config(cfg, training_seed(cfg.seed, FIT + j)) for j in range(fit_laps)],
+        "fit worlds": [lap_config(cfg, training_seed(cfg.seed, FIT_WORLD + b)) for b in range(worlds)],
+        "test laps": [lap_config(cfg, training_seed(cfg.seed, TEST + j)) for j in range(test_laps)],
+        "test worlds": [lap_config(cfg, training_seed(cfg.seed, BRANCH + b)) for b in range(worlds)],
+    }
+
+
 def decompose(
     cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, stride: int = 5, replicas: int = REPLICAS
 ) -> dict:
@@ -284,7 +307,7 @@ def decompose(
             f"decompose takes at most {FIT_WORLD - FIT} fit laps, {BRANCH - TEST} test laps and {POOL} "
             f"replicas (its seeds' offsets), got {fit_laps}, {test_laps}, {replicas}"
         )
-    cfg = dataclasses.replace(cfg, collection=dataclasses.replace(cfg.collection, protocol="transfer"))
+    cfg = _transfer(cfg)
     noise = cfg.collection.lap_noise
     laps = [_lap(cfg, training_seed(cfg.seed, FIT + j), noise) for j in range(fit_laps)]
     fits, pose = [lap[0] for lap in laps], not laps[0][1].plant.pose_invariant
