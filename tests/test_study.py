@@ -140,6 +140,9 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     basis = summary["recommendation"]["kinematic"]
     assert summary["recommended"] == {"kinematic": "icode-mppi"} and set(basis["mean_rmse_position"]) == {"icode-mppi"}
     assert basis["trainings"] > 0
+    # written once the trainings were done, before any evaluation episode ran, and what the summary recomputes
+    record = summary["recommendation_record"]
+    assert record == {"written": True, "before_evaluation": True, "episodes_done": 0, "same": True}
     from experiments.study.summarize import held_out, summarize
 
     text = summarize(out)  # the one aggregator, from the study directory
@@ -189,6 +192,29 @@ def test_a_failed_unit_is_recorded_and_what_needs_it_fails_without_running(tmp_p
     assert store.error("episode", "needs_it") == "needs train broken, which failed"
     assert "unknown config key nope" in store.error("episode", "bad_config")
     assert all(store.done(u.kind, u.name) for u in units)  # recorded: a resumed study does not retry them
+
+
+def test_episodes_wait_until_the_trainings_are_done_and_the_recommendation_is_written(tmp_path):
+    """The scheduler calls ``before_episodes`` once, when no training is left, and starts no episode
+    before it: an episode that needs nothing and is listed first still runs after the training."""
+    from experiments.study.executors import InlineExecutor
+    from experiments.study.scheduler import Unit, execute
+    from experiments.study.store import Store
+    from experiments.study.units import episode_unit, train_unit
+
+    store = Store(tmp_path, tmp_path / "models")
+    for sub in ("episodes", "videos", "models"):
+        (tmp_path / sub).mkdir()
+    units = [
+        Unit("episode", "first", (), lambda: (episode_unit, ("[nope]\nx = 1\n",))),
+        Unit("train", "t", (), lambda: (train_unit, ("duration = -1\n",))),
+    ]
+    seen = []
+    state = ("train", "t"), ("episode", "first")
+    execute(units, store, InlineExecutor(), lambda: seen.append(tuple(store.done(*k) for k in state)))
+    assert seen == [(True, False)] and store.done("episode", "first")
+    execute(units, store, InlineExecutor(), lambda: seen.append("again"))  # resumed, all done: called at once
+    assert seen == [(True, False), "again"]
 
 
 def test_a_study_refuses_another_config_and_force_starts_over(cli, tmp_path):

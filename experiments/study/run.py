@@ -11,6 +11,7 @@ from experiments.configuration.config import Config, plant_of
 from experiments.runner import build_parts, build_path
 from experiments.study.executors import make_executor
 from experiments.study.plan import plan
+from experiments.study.report.recommend import write_recommendation
 from experiments.study.report.write import write_outputs
 from experiments.study.roles import check
 from experiments.study.scheduler import execute, make_units
@@ -58,7 +59,7 @@ def run_study(
     if done:
         print(f"resuming: {done}/{len(units)} units already done", file=sys.stderr)
     start = time.perf_counter()
-    execute(units, store, pool)
+    execute(units, store, pool, lambda: write_recommendation(cfg.study, plan_, store))  # before any episode
     summary = write_outputs(cfg, plan_, store, plant_configs)
     ran = len(units) - done
     print(f"study: {ran} units in {(time.perf_counter() - start) / 60:.1f} min"

@@ -109,19 +109,26 @@ def _note(store: Store, unit: Unit) -> str:
     return "done"
 
 
-def execute(units: list[Unit], store: Store, executor) -> None:
+def execute(units: list[Unit], store: Store, executor, before_episodes: Callable[[], None] | None = None) -> None:
     """Run every unit not yet done, each once the units it needs are done; a unit whose need failed
-    is recorded as failed without running."""
+    is recorded as failed without running. ``before_episodes``: called once, when no training is
+    left to run and before any episode starts (the recommendation is written then); episodes wait
+    for it, trainings and decompositions do not."""
     by_key = {(u.kind, u.name): u for u in units}
     pending = {key: u for key, u in by_key.items() if not store.done(*key)}
     progress = Progress(len(units), len(units) - len(pending))
     running: dict = {}
     try:
         while pending or running:
+            if before_episodes is not None and not any(k == "train" for k, _ in (*pending, *running.values())):
+                before_episodes()  # a failed training counts as done: its acceptance is simply absent
+                before_episodes = None
             for key, unit in list(pending.items()):
                 if len(running) >= executor.slots:
                     break
                 if any(n in pending or n in running.values() for n in unit.needs):
+                    continue
+                if before_episodes is not None and unit.kind == "episode":
                     continue
                 del pending[key]
                 broken = [f"{k} {n}" for k, n in unit.needs if store.error(k, n) is not None]
@@ -142,6 +149,8 @@ def execute(units: list[Unit], store: Store, executor) -> None:
                 files = unit_error(exc)
             store.write(unit.kind, unit.name, files)
             progress.finished(unit, _note(store, unit))
+        if before_episodes is not None:  # nothing was left to run (a resumed study)
+            before_episodes()
     finally:
         progress.close()
         executor.shutdown()

@@ -13,8 +13,11 @@ are choice conditions (``summary.json`` ``conditions``); nothing here reads an e
 
 from __future__ import annotations
 
+import json
+
 from controllers.families.learned import adapted_name, learned_name, observed_name, residual_kind
 from experiments.study.vocabulary import TRANSFER_MODEL
+from mjx_vehicle.io import atomic_write_text, json_dumps
 
 RULE = (
     "the learned controller with the lowest mean position RMSE on the trainings' acceptance laps (choice "
@@ -67,3 +70,37 @@ def recommendations(study, plan_, store) -> tuple[dict[str, str], dict[str, dict
         trainings = counted[residual_kind(best)] if means else 0
         basis[plant] = {"rule": RULE, "trainings": trainings, "mean_rmse_position": means}
     return chosen, basis
+
+
+FILE = "recommendation.json"
+
+
+def write_recommendation(study, plan_, store) -> None:
+    """Write ``recommendation.json`` in the study folder: the recommendation as it stands once the
+    trainings are done, and how many evaluation episodes had run by then (0 in a fresh study: the
+    scheduler starts none before this is written). A file that a resumed study finds is kept where
+    it still says the same; otherwise it is rewritten, and says how many episodes it came after."""
+    chosen, basis = recommendations(study, plan_, store)
+    fresh = json.loads(json_dumps({"recommended": chosen, "recommendation": basis}))  # as the file holds it
+    path = store.out / FILE
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    if {k: old.get(k) for k in fresh} == fresh:
+        return
+    episodes_done = sum(store.done("episode", name) for name in plan_.episodes)
+    atomic_write_text(path, json_dumps(fresh | {"episodes_done": episodes_done, "episodes": len(plan_.episodes)}))
+
+
+def written_before(study, plan_, store, chosen: dict) -> dict:
+    """What ``summary.json`` says of the recommendation's record: whether it was written before any
+    evaluation episode ran, and whether it equals ``chosen``, the recommendation recomputed now."""
+    path = store.out / FILE
+    if not path.is_file():
+        return {"written": False, "before_evaluation": False, "same": False}
+    record = json.loads(path.read_text())
+    episodes_done = int(record.get("episodes_done", -1))
+    return {
+        "written": True,
+        "before_evaluation": episodes_done == 0,
+        "episodes_done": episodes_done,
+        "same": record.get("recommended") == chosen,
+    }

@@ -10,7 +10,7 @@ from experiments.study.report.findings import LOSS_HEAD, where_icode_loses
 from experiments.study.report.headline import headline
 from experiments.study.report.html import report_html
 from experiments.study.report.map import map_points, map_rows, map_table
-from experiments.study.report.recommend import recommendations
+from experiments.study.report.recommend import recommendations, written_before
 from experiments.study.report.seconds import seconds_table, training_seconds, training_seconds_table, unit_seconds
 from experiments.study.report.tables import (
     csv_text,
@@ -129,6 +129,7 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
     }
     summary = _summary(plan_, store, rows, findings, compared)
     summary["recommended"], summary["recommendation"] = recommendations(cfg.study, plan_, store)
+    summary["recommendation_record"] = written_before(cfg.study, plan_, store, summary["recommended"])
     summary["headline"] = headline(
         compared["comparisons"], cfg.study.transfer_phases, summary["recommended"], compared["observer_comparisons"]
     )
