@@ -5,6 +5,7 @@ or a tuning command that would evaluate on a choice condition."""
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -141,3 +142,35 @@ def test_every_tuning_command_refuses_the_evaluation_seeds_of_every_named_study(
     err = capsys.readouterr().err.strip()
     assert "are evaluation seeds of a preset or a named study" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_the_plan_hold_check_records_its_choice_conditions_and_refuses_evaluation_seeds(tmp_path, capsys):
+    """scripts/plan_hold_check.py drives each seed once per hold and writes the conditions it drove,
+    each a choice (one per seed: both holds drive the same condition); seeds a study evaluates, and a
+    checkpoint that cannot be read, are one line and exit 2."""
+    import importlib.util
+
+    from controllers.checkpoint import save_checkpoint
+    from controllers.residuals import RESIDUALS, make_residual
+    from mjx_vehicle.conventions import VehicleParams
+
+    spec = importlib.util.spec_from_file_location("plan_hold_check", Path("scripts/plan_hold_check.py"))
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    model = tmp_path / "icode.pt"
+    save_checkpoint(model, make_residual("icode", RESIDUALS.get("icode").Options(hidden=(4,))), VehicleParams(),
+                    "kinematic", {})  # fmt: skip
+    argv = ["--plant", "kinematic", "--model", f"sine={model}", "--seeds", "2", "--set", "duration=1.0",
+            "--set", "disturbance.random_phase=true", "--out", str(tmp_path / "out")]  # fmt: skip
+    assert script.main(argv) == 0
+    rows = json.loads((tmp_path / "out" / "conditions.json").read_text())["conditions"]
+    assert [r["unit"] for r in rows] == [f"plan-hold-check sine {h} {s}" for s in (5_000_001, 5_000_002)
+                                         for h in ("plan", "step")]  # fmt: skip
+    assert {r["role"] for r in rows} == {"choice"}
+    assert rows[0]["condition"] == rows[1]["condition"] != rows[2]["condition"] == rows[3]["condition"]
+    assert "| sine | 2 |" in (tmp_path / "out" / "plan-hold.md").read_text()
+    capsys.readouterr()
+    assert script.main([*argv[:4], "--first-seed", "0", "--seeds", "1"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+    assert script.main(["--plant", "kinematic", "--model", f"sine={tmp_path / 'none.pt'}", "--seeds", "1"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
