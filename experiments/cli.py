@@ -93,6 +93,10 @@ def _mismatch_parser(sub) -> None:
         help="laps the decomposition's regressor is fitted on, beside D_rand (default 6; 0: no decomposition)",
     )  # fmt: skip
     mismatch.add_argument("--test-laps", type=int, default=2, help="laps the decomposition is judged on (default 2)")
+    mismatch.add_argument(
+        "--decomposition-seeds", type=int, default=1,
+        help="draw the decomposition anew at this many seeds (pooled; their spread reported; default 1)",
+    )  # fmt: skip
     mismatch.add_argument("--out", required=True, type=FilePath, help="a new directory for the results")
 
 
@@ -280,6 +284,8 @@ def cmd_mismatch(args) -> int:
         raise UsageError(f"--horizon must be ≥ 1, got {args.horizon}")
     if args.fit_laps < 0 or args.test_laps < 1:
         raise UsageError(f"--fit-laps must be ≥ 0 and --test-laps ≥ 1, got {args.fit_laps}, {args.test_laps}")
+    if not 1 <= args.decomposition_seeds <= 20:
+        raise UsageError(f"--decomposition-seeds must be 1 … 20, got {args.decomposition_seeds}")
     cfg = _resolve(args)
     horizon, steps = args.horizon or cfg.mppi.horizon, round(cfg.duration / cfg.vehicle.dt)
     if horizon >= steps:
@@ -287,7 +293,7 @@ def cmd_mismatch(args) -> int:
     check_out_dir(args.out)
     build_world(cfg)  # bad input fails here, before anything runs or is written
     paths = [cfg.path.name] if args.path else PATHS.names()
-    report = write_mismatch(cfg, args.out, paths, args.horizon, args.fit_laps, args.test_laps)
+    report = write_mismatch(cfg, args.out, paths, args.horizon, args.fit_laps, args.test_laps, args.decomposition_seeds)
     print(f"mismatch of the nominal model on {report['plant']} ({len(report['results'])} episodes) → {args.out}")
     return 0
 

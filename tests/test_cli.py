@@ -274,6 +274,7 @@ OTHER_BAD_INPUTS = {
     "mismatch: a path file": (["mismatch", "--path-file", "x.csv"], "not --path-file"),
     "mismatch: horizon < 1": (["mismatch", "--horizon", "0"], "--horizon must be ≥ 1"),
     "mismatch: no test lap": (["mismatch", "--test-laps", "0"], "--test-laps ≥ 1"),
+    "mismatch: no decomposition seed": (["mismatch", "--decomposition-seeds", "0"], "--decomposition-seeds must be 1"),
     "mismatch: horizon past the episode": (["mismatch", "--duration", "0.5"], "needs episodes longer than 10 steps"),
     "mismatch: unknown path": (["mismatch", "--path", "loop"], "unknown path 'loop'"),
     "mismatch: unknown controller": (["mismatch", "--controller", "pid"], "unknown controller 'pid'"),

@@ -129,3 +129,48 @@ def test_the_decomposition_is_deterministic_and_judges_every_start_in_each_repli
     assert len(first["state_share_per_replica"]) == 3 and first["clock_share"] > 0.999
     own = decompose(cfg, 5, 1, 1, replicas=0)  # the test laps' own realisations, as before
     assert own["replicas"] == 0 and own["branches"] == own["windows"] and own["state_share_std"] is None
+
+
+def test_at_several_seeds_each_is_its_own_decomposition_and_the_answer_pools_them():
+    """``seeds`` = 2: seed k's shares are those of the decomposition at ``cfg.seed + k`` alone (its
+    own D_rand, laps, regressor and worlds), the pooled answer judges both seeds' branches, and the
+    conditions it drives are both seeds' (each seed's laps at conditions the other's never ran)."""
+    from experiments.analysis.decomposition import decomposition_laps
+    from experiments.configuration.conditions import condition_of
+
+    cfg = load_config(
+        "quick",
+        overrides=["collection.rand_episodes=1", "collection.rand_duration=1.0", "mppi.num_samples=64"],
+        flags={"duration": 3.0},
+        plant="kinematic",
+    )
+    both = decompose(cfg, 5, 1, 1, seeds=2)
+    alone = [decompose(dataclasses.replace(cfg, seed=cfg.seed + k), 5, 1, 1) for k in (0, 1)]
+    assert both["seeds"] == 2 and both["branches"] == sum(a["branches"] for a in alone)
+    assert both["state_share_per_seed"] == pytest.approx([a["state_share"] for a in alone], abs=1e-12)
+    assert both["clock_share_per_seed"] == pytest.approx([a["clock_share"] for a in alone], abs=1e-12)
+    assert both["state_share_seed_std"] == pytest.approx(np.std(both["state_share_per_seed"], ddof=1))
+    assert len(both["state_share_per_replica"]) == 6 and (both["fit_laps"], both["test_laps"]) == (2, 2)
+    assert "seeds" not in alone[0]  # one seed: the answer as before
+    laps = decomposition_laps(cfg, 1, 1, seeds=2)
+    one = [decomposition_laps(dataclasses.replace(cfg, seed=cfg.seed + k), 1, 1) for k in (0, 1)]
+    for part, configs in laps.items():
+        assert [condition_of(c).id for c in configs] == [condition_of(c).id for o in one for c in o[part]]
+    fit = {condition_of(c).id for c in one[0]["fit laps"]} | {condition_of(c).id for c in one[1]["fit laps"]}
+    assert len(fit) == 2
+
+
+def test_mismatch_draws_the_decomposition_at_several_seeds_and_tabulates_each(cli, tmp_path):
+    """``mjx-vehicle mismatch --decomposition-seeds 2``: the answer pools both seeds, and its table
+    gives each seed's state share beside the replicas'."""
+    import json
+
+    code, _, err = cli("mismatch", "--plant", "kinematic", "--path", "sine", "--duration", "3", "--fit-laps", "1",
+                       "--test-laps", "1", "--decomposition-seeds", "2", "--set", "mppi.num_samples=64",
+                       "--set", "collection.rand_episodes=1", "--set", "collection.rand_duration=1.0",
+                       "--out", tmp_path / "mm")  # fmt: skip
+    assert code == 0, err
+    d = json.loads((tmp_path / "mm" / "mismatch.json").read_text())["decomposition"]["sine"]
+    assert d["seeds"] == 2 and (d["fit_laps"], d["test_laps"]) == (2, 2)
+    per_seed = ", ".join(f"{v:.2f}" for v in d["state_share_per_seed"])
+    assert f"per seed (2): {per_seed}" in (tmp_path / "mm" / "mismatch.md").read_text()

@@ -36,7 +36,7 @@ TINY = (
     "--set", "study.training_seeds=[0]",  # one training seed here; several: test_study_statistics.py
     "--set", "study.csv_paths=['paths/lane_change.csv']", "--set", "study.variants=[]",
     "--set", "study.videos=false",  # videos: tests/test_video.py and the slow browser test
-    "--set", "study.decomposition=[2,1]",
+    "--set", "study.decomposition=[2,1,2]",
 )  # fmt: skip
 NO_LEARNING = (
     "--duration", "1.0", "--set", "mppi.num_samples=64", "--set", "mppi.horizon=10",
@@ -97,6 +97,8 @@ def test_a_study_trains_evaluates_transfers_and_reports(cli, tmp_path):
     for d in decompositions.values():
         assert d["windows"] > 0 and abs(d["clock_share"] - 1.0) < 0.05  # the kinematic plant: δ(t) is all of it
         assert f"{d['state_share']:.2f} / {d['clock_share']:.2f}" in transfer
+        assert d["seeds"] == 2 and len(d["state_share_per_seed"]) == 2 and d["state_share_seed_std"] >= 0
+    assert t["decomposition.md"].count("× 2 seeds") == 2 and t["decomposition.md"].count("(seeds ± ") == 4
     assert "better than nominal MPPI in" in t["where_icode_loses.md"]
     with open(out / "tables" / "map.csv") as f:  # the map: every learned method and observer, no best-of
         lines = list(csv.DictReader(f))
@@ -372,6 +374,8 @@ def test_a_study_validates_before_writing(cli, tmp_path):
         ("study.variants=['nope:plant.friction=1']", "names no registered plant"),
         ("study.variants=['mujoco-car:plant.drag=1']", "unknown config key plant.drag"),
         ("study.csv_paths=['missing.csv']", "path file not found"),
+        ("study.decomposition=[2,1,0]", "or [fit laps, test laps, seeds 1 … 20], got [2, 1, 0]"),
+        ("study.decomposition=[2]", "study.decomposition is [fit laps ≥ 0, test laps ≥ 1]"),
     ):
         code, _, err = cli("study", "--set", setting, "--out", tmp_path / "s")
         assert code == 2 and message in err, (setting, err)

@@ -38,6 +38,11 @@ state and time (:meth:`Plant.place`):
   are reported beside them (``*_per_replica``, ``*_std``: how much the answer owes to the phases it
   was judged under).
 
+All of it can be drawn again at other decomposition seeds (``seeds``: ``cfg.seed + k``, each its
+own D_rand, fit laps, regressor, test laps and worlds): the shares then pool every seed's branches,
+and each seed's own and their spread are reported (``*_per_seed``, ``*_seed_std``: how much the
+answer owes to the draw of fit laps and regressor, beside the replicas' spread over test worlds).
+
 A plant that cannot be placed (or ``replicas = 0``) is fitted on the fit laps' own transitions
 and branched in the test lap's own realisation (a copy of it now: :meth:`Plant.simulator`, else a
 deep copy), leak and all (``replicas`` 0 in the answer).
@@ -260,14 +265,16 @@ def _shares(errors: dict[str, list]) -> tuple[dict, float | None, float | None]:
     return mse, 1.0 - mse["clock"] / nominal, 1.0 - mse["state"] / nominal
 
 
-def _spread(by_world: list[dict]) -> dict:
-    """Each replica's shares and their standard deviation over the replicas (None with one)."""
-    per = [_shares(e) for e in by_world]
+def _spread(groups: list[dict], over: str = "replica") -> dict:
+    """Each group's shares (a replica's, or a seed's) and their standard deviation over the groups
+    (None with one): ``*_per_replica`` and ``*_std``, or ``*_per_seed`` and ``*_seed_std``."""
+    per = [_shares(e) for e in groups]
+    std = "std" if over == "replica" else f"{over}_std"
     out = {}
     for k, key in ((1, "clock_share"), (2, "state_share")):
         values = [p[k] for p in per if p[k] is not None]
-        out[f"{key}_per_replica"] = values
-        out[f"{key}_std"] = float(np.std(values, ddof=1)) if len(values) > 1 else None
+        out[f"{key}_per_{over}"] = values
+        out[f"{key}_{std}"] = float(np.std(values, ddof=1)) if len(values) > 1 else None
     return out
 
 
@@ -276,47 +283,63 @@ def _transfer(cfg: Config) -> Config:
     return dataclasses.replace(cfg, collection=dataclasses.replace(cfg.collection, protocol="transfer"))
 
 
-def decomposition_laps(cfg: Config, fit_laps: int, test_laps: int, replicas: int = REPLICAS) -> dict[str, list[Config]]:
+def decomposition_laps(
+    cfg: Config, fit_laps: int, test_laps: int, replicas: int = REPLICAS, seeds: int = 1
+) -> dict[str, list[Config]]:
     """The config of every episode and world :func:`decompose` drives (each one's condition:
     :func:`~experiments.configuration.conditions.condition_of`), by part: what fits the regressor
-    (``D_rand``, ``fit laps``, ``fit worlds``) and what judges it (``test laps``, ``test worlds``).
+    (``D_rand``, ``fit laps``, ``fit worlds``) and what judges it (``test laps``, ``test worlds``),
+    at each of its ``seeds`` decomposition seeds (``cfg.seed + k``).
     The worlds are driven only where branches are placed (``replicas`` > 0 on a plant that offers
     ``place``); the test worlds a study can use are every one of the pool."""
-    cfg = _transfer(cfg)
     placed = replicas > 0 and PLANTS.get(cfg.plant.name).offers("place")
     worlds = POOL if placed else 0
-    return {
-        "D_rand": training_laps(cfg)["D_rand"],
-        "fit laps": [lap_config(cfg, training_seed(cfg.seed, FIT + j)) for j in range(fit_laps)],
-        "fit worlds": [lap_config(cfg, training_seed(cfg.seed, FIT_WORLD + b)) for b in range(worlds)],
-        "test laps": [lap_config(cfg, training_seed(cfg.seed, TEST + j)) for j in range(test_laps)],
-        "test worlds": [lap_config(cfg, training_seed(cfg.seed, BRANCH + b)) for b in range(worlds)],
-    }
+    parts: dict[str, list[Config]] = {k: [] for k in ("D_rand", "fit laps", "fit worlds", "test laps", "test worlds")}
+    for one in _seeded(_transfer(cfg), seeds):
+        parts["D_rand"] += training_laps(one)["D_rand"]
+        for part, offset, n in (("fit laps", FIT, fit_laps), ("fit worlds", FIT_WORLD, worlds),
+                                ("test laps", TEST, test_laps), ("test worlds", BRANCH, worlds)):  # fmt: skip
+            parts[part] += [lap_config(one, training_seed(one.seed, offset + j)) for j in range(n)]
+    return parts
+
+
+def _seeded(cfg: Config, seeds: int) -> list[Config]:
+    """``cfg`` at each decomposition seed ``cfg.seed + k``, k < ``seeds``: its own D_rand, fit laps,
+    test laps and worlds (training seeds ``training_seed(cfg.seed + k, …)``)."""
+    return [dataclasses.replace(cfg, seed=cfg.seed + k) for k in range(seeds)]
 
 
 def decompose(
-    cfg: Config, horizon: int, fit_laps: int = 6, test_laps: int = 2, stride: int = 5, replicas: int = REPLICAS
+    cfg: Config,
+    horizon: int,
+    fit_laps: int = 6,
+    test_laps: int = 2,
+    stride: int = 5,
+    replicas: int = REPLICAS,
+    seeds: int = 1,
 ) -> dict:
     """The decomposition of the bicycle's ``horizon``-step position MSE on ``cfg``'s plant and path
     (module docstring). Laps at training seeds ``training_seed(cfg.seed, 900 + j)`` (fit) and
     ``950 + j`` (test), each at its own phase of δ(t); their branches driven in fit worlds (``930 +
     b``) and, ``replicas`` times each, in test worlds (``980 + b``); ``replicas`` 0, or a plant that
-    cannot be placed: in the laps' own realisations, whose δ(t) the start states carry."""
-    if not (0 <= replicas <= POOL and fit_laps <= FIT_WORLD - FIT and test_laps <= BRANCH - TEST):
+    cannot be placed: in the laps' own realisations, whose δ(t) the start states carry. With
+    ``seeds`` > 1 all of it again at ``cfg.seed + 1`` … (its own D_rand, laps, regressor and
+    worlds): the shares pool every seed's branches, and each seed's own and their spread are
+    reported beside them (``*_per_seed``, ``*_seed_std``: how much the answer owes to the draw)."""
+    if not (0 <= replicas <= POOL and fit_laps <= FIT_WORLD - FIT and test_laps <= BRANCH - TEST and seeds >= 1):
         raise UsageError(
             f"decompose takes at most {FIT_WORLD - FIT} fit laps, {BRANCH - TEST} test laps and {POOL} "
-            f"replicas (its seeds' offsets), got {fit_laps}, {test_laps}, {replicas}"
+            f"replicas (its seeds' offsets), and ≥ 1 seed, got {fit_laps}, {test_laps}, {replicas}, {seeds}"
         )
-    cfg = _transfer(cfg)
-    noise = cfg.collection.lap_noise
-    laps = [_lap(cfg, training_seed(cfg.seed, FIT + j), noise) for j in range(fit_laps)]
-    fits, pose = [lap[0] for lap in laps], not laps[0][1].plant.pose_invariant
     replicas = replicas if PLANTS.get(cfg.plant.name).offers("place") else 0
-    regressor = _fit_regressor(cfg, fits, pose, horizon, stride, placed=replicas > 0)
-    by_replica, failed, windows = _test_errors(cfg, fits, regressor, noise, horizon, test_laps, stride, replicas)
+    runs = [
+        _decompose_one(one, horizon, fit_laps, test_laps, stride, replicas) for one in _seeded(_transfer(cfg), seeds)
+    ]
+    by_replica = [w for run in runs for w in run["by_replica"]]
     pooled = {name: [e for w in by_replica for e in w[name]] for name in ("nominal", "clock", "state")}
     mse, clock, state = _shares(pooled)
-    return {
+    windows = sum(run["windows"] for run in runs)
+    out = {
         "nominal_mse": mse["nominal"],
         "clock_share": clock,
         "state_share": state,
@@ -324,14 +347,34 @@ def decompose(
         "mse": mse,
         "windows": windows,  # branch starts; each driven ``replicas`` times
         "horizon": horizon,
-        "fit_laps": fit_laps,
-        "test_laps": test_laps,
-        "test_laps_failed": failed,  # a failed lap is branched until it ends (off the path, at the limit)
-        "fit_laps_failed": sum(bool(lg.failed) for lg in fits),
+        "fit_laps": fit_laps * seeds,
+        "test_laps": test_laps * seeds,
+        "test_laps_failed": sum(run["test_failed"] for run in runs),  # a failed lap is branched until it ends
+        "fit_laps_failed": sum(run["fit_failed"] for run in runs),
         "replicas": replicas,  # 0: branched in the laps' own realisations (start states carry their δ(t))
         "test_worlds": min(POOL, windows * replicas),
         "branches": len(pooled["nominal"]),
         **_spread(by_replica),
         "regressor": REGRESSOR,
+        "features": runs[0]["features"],
+    }
+    if seeds > 1:
+        out |= {"seeds": seeds, **_spread([run["pooled"] for run in runs], "seed")}
+    return out
+
+
+def _decompose_one(cfg: Config, horizon: int, fit_laps: int, test_laps: int, stride: int, replicas: int) -> dict:
+    """One decomposition seed's fit laps, regressor and test branches (errors per replica)."""
+    noise = cfg.collection.lap_noise
+    laps = [_lap(cfg, training_seed(cfg.seed, FIT + j), noise) for j in range(fit_laps)]
+    fits, pose = [lap[0] for lap in laps], not laps[0][1].plant.pose_invariant
+    regressor = _fit_regressor(cfg, fits, pose, horizon, stride, placed=replicas > 0)
+    by_replica, failed, windows = _test_errors(cfg, fits, regressor, noise, horizon, test_laps, stride, replicas)
+    return {
+        "by_replica": by_replica,
+        "pooled": {name: [e for w in by_replica for e in w[name]] for name in ("nominal", "clock", "state")},
+        "windows": windows,
+        "test_failed": failed,
+        "fit_failed": sum(bool(lg.failed) for lg in fits),
         "features": "x, y, sin θ, cos θ, v, δ, a, ω" if pose else "v, δ, a, ω (a pose-invariant plant)",
     }

@@ -33,10 +33,12 @@ def _position(errors: np.ndarray) -> np.ndarray:
     return np.hypot(errors[:, X], errors[:, Y])
 
 
-def _decomposition(cfg: Config, path: str, horizon: int, fit_laps: int, test_laps: int, progress: bool) -> dict:
+def _decomposition(
+    cfg: Config, path: str, horizon: int, fit_laps: int, test_laps: int, progress: bool, seeds: int = 1
+) -> dict:
     """The decomposition of the bicycle's ``horizon``-step error on ``path`` (printed with ``progress``)."""
     path_cfg = dataclasses.replace(cfg, path=dataclasses.replace(cfg.path, name=path, file=""))
-    d = decompose(path_cfg, horizon, fit_laps, test_laps)
+    d = decompose(path_cfg, horizon, fit_laps, test_laps, seeds=seeds)
     if progress and d["windows"]:
         print(
             f"{path}: of the bicycle's {horizon}-step position MSE ({d['nominal_mse']:.4f} m²) knowing δ(t) "
@@ -100,15 +102,21 @@ def _episode_entry(cfg: Config, path: str, on: bool, horizon: int, progress: boo
 
 
 def measure(
-    cfg: Config, paths: list[str], horizon: int, progress: bool = True, fit_laps: int = 6, test_laps: int = 2
+    cfg: Config,
+    paths: list[str],
+    horizon: int,
+    progress: bool = True,
+    fit_laps: int = 6,
+    test_laps: int = 2,
+    seeds: int = 1,
 ) -> dict:
     """Drive each path with the disturbance on and off and measure the nominal model's errors;
     with ``fit_laps`` > 0 also the decomposition of its H-step error on each path
-    (:mod:`experiments.analysis.decomposition`)."""
+    (:mod:`experiments.analysis.decomposition`), drawn at ``seeds`` decomposition seeds."""
     results, decomposition = [], {}
     for path in paths:
         if fit_laps > 0:
-            decomposition[path] = _decomposition(cfg, path, horizon, fit_laps, test_laps, progress)
+            decomposition[path] = _decomposition(cfg, path, horizon, fit_laps, test_laps, progress, seeds)
         for on in (True, False):
             results.append(_episode_entry(cfg, path, on, horizon, progress))
     report = {"plant": cfg.plant.name, "horizon": horizon, "dt": cfg.vehicle.dt, "results": results}
@@ -142,6 +150,9 @@ def table_markdown(report: dict) -> str:
             else:
                 cells = [f"{d['nominal_mse']:.4f}", *(f"{d[k]:.2f}" for k in SHARES), str(d["windows"])]
                 cells.append(", ".join(f"{v:.2f}" for v in d.get("state_share_per_replica", [])) or "—")
+                if d.get("seeds", 1) > 1:  # the spread over decomposition seeds, beside the replicas'
+                    per_seed = ", ".join(f"{v:.2f}" for v in d["state_share_per_seed"])
+                    cells[-1] += f"; per seed ({d['seeds']}): {per_seed}"
             cells.append(f"{d['fit_laps_failed']} of {d['fit_laps']}, {d['test_laps_failed']} of {d['test_laps']}")
             lines.append(f"| {path} | " + " | ".join(cells) + " |")
         first = next(iter(report["decomposition"].values()))
@@ -220,14 +231,20 @@ def plot(report: dict, file: FilePath) -> None:
 
 
 def write_mismatch(
-    cfg: Config, out: FilePath, paths: list[str], horizon: int | None = None, fit_laps: int = 6, test_laps: int = 2
+    cfg: Config,
+    out: FilePath,
+    paths: list[str],
+    horizon: int | None = None,
+    fit_laps: int = 6,
+    test_laps: int = 2,
+    seeds: int = 1,
 ) -> dict:
     """``mismatch`` into a new directory: mismatch.md, mismatch.csv, mismatch.json, mismatch.png, config.toml."""
     import torch
 
     check_out_dir(out)
     torch.set_num_threads(cfg.threads)
-    report = measure(cfg, paths, horizon or cfg.mppi.horizon, fit_laps=fit_laps, test_laps=test_laps)
+    report = measure(cfg, paths, horizon or cfg.mppi.horizon, fit_laps=fit_laps, test_laps=test_laps, seeds=seeds)
     with atomic_dir(out) as tmp:
         (tmp / "config.toml").write_text(dumps(cfg))
         (tmp / "mismatch.md").write_text(table_markdown(report))

@@ -58,9 +58,12 @@ class StudyConfig:
     or ``PLANT@SCENARIO``; empty: every plant): the plants that get them. ``decomposition``: (fit laps,
     test laps) of the mismatch decomposition (``mjx-vehicle mismatch``'s) of each plant and path a
     learned controller runs on, shown beside its rows — the ceiling of a state-only residual there;
-    0 fit laps: none. ``plant_controllers``: ``"PLANT:controller,controller"`` — on that plant (a
-    name, or ``PLANT@SCENARIO``) only these of ``controllers`` run (the default study runs Table
-    II's controllers on the kinematic plant and the map's on the car).
+    0 fit laps: none; a third number: how many times each is drawn anew (its D_rand, laps,
+    regressor and worlds at seeds ``seed + k``; 1 when omitted): the shares pool them, and the
+    table gives their spread over these decomposition seeds. ``plant_controllers``:
+    ``"PLANT:controller,controller"`` — on that plant (a name, or ``PLANT@SCENARIO``) only these of
+    ``controllers`` run (the default study runs Table II's controllers on the kinematic plant and the
+    map's on the car).
     """
 
     plants: tuple[str, ...] = ("kinematic", "mujoco-car")
@@ -83,7 +86,7 @@ class StudyConfig:
     reduced_seeds: tuple[int, ...] = (0,)
     videos: bool = True
     video_plants: tuple[str, ...] = ()
-    decomposition: tuple[int, int] = (6, 2)
+    decomposition: tuple[int, ...] = (6, 2)
     plant_controllers: tuple[str, ...] = ()
 
     def __post_init__(self):
@@ -110,9 +113,12 @@ class StudyConfig:
             values = getattr(self, key)
             if len(set(values)) != len(values):
                 raise UsageError(f"study.{key} has duplicates: {list(values)}")
-        fit, test = self.decomposition
-        if fit < 0 or (fit > 0 and test < 1):
-            raise UsageError(f"study.decomposition is [fit laps ≥ 0, test laps ≥ 1], got {list(self.decomposition)}")
+        fit, test, seeds = (*self.decomposition, 1)[:3] if len(self.decomposition) in (2, 3) else (-1, 0, 1)
+        if fit < 0 or (fit > 0 and test < 1) or not 1 <= seeds <= 20:
+            raise UsageError(
+                "study.decomposition is [fit laps ≥ 0, test laps ≥ 1] or [fit laps, test laps, seeds 1 … 20], "
+                f"got {list(self.decomposition)}"
+            )
         evaluation_seeds = (*self.seeds, *self.reduced_seeds, *self.paper_seeds, *self.other_seeds)
         if any(s < 0 for s in (*evaluation_seeds, *self.training_seeds)):
             raise UsageError("study seeds must be ≥ 0")

@@ -249,7 +249,8 @@ def _decompositions(study, plant_configs, path_configs, learned) -> dict[str, De
         for plant in study.keys:
             for path in study.paths:
                 cfg_ = with_condition(with_path(plant_configs[plant], path_configs[path]), False)
-                d = Decomposition(plant, path, tuple(study.decomposition), cfg_)
+                fit, test, *seeds = study.decomposition
+                d = Decomposition(plant, path, (fit, test), cfg_, seeds[0] if seeds else 1)
                 decompositions[d.name] = d
     return decompositions
 

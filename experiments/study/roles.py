@@ -34,7 +34,7 @@ def study_conditions(plan_: Plan) -> list[dict]:
     for plant, scenario in scenarios.values():
         rows += tuning_rows(plant, scenario)
     for d in plan_.decompositions.values():
-        for part, configs in decomposition_laps(d.config, *d.laps).items():
+        for part, configs in decomposition_laps(d.config, *d.laps, seeds=d.seeds).items():
             role = EVALUATION if part.startswith("test") else CHOICE
             rows += role_rows(f"decomposition {d.name} {part}", role, TRANSFER_MODEL, configs)
     for ep in plan_.episodes.values():

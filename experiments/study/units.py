@@ -61,14 +61,15 @@ def episode_unit(cfg_text: str, model: bytes | None = None, record: dict | None 
         return unit_error(exc)
 
 
-def decomposition_unit(cfg_text: str, fit_laps: int, test_laps: int) -> dict[str, bytes]:
-    """The mismatch decomposition of one plant and path (``experiments.analysis.decomposition``):
-    ``decomposition.json`` (or ``error.json``)."""
+def decomposition_unit(cfg_text: str, fit_laps: int, test_laps: int, seeds: int = 1) -> dict[str, bytes]:
+    """The mismatch decomposition of one plant and path (``experiments.analysis.decomposition``) at
+    ``seeds`` decomposition seeds: ``decomposition.json`` (or ``error.json``)."""
     try:
         from experiments.analysis.decomposition import decompose
 
         cfg = loads(cfg_text)
-        return {"decomposition.json": json_dumps(decompose(cfg, cfg.mppi.horizon, fit_laps, test_laps)).encode()}
+        answer = decompose(cfg, cfg.mppi.horizon, fit_laps, test_laps, seeds=seeds)
+        return {"decomposition.json": json_dumps(answer).encode()}
     except Exception as exc:
         return unit_error(exc)
 

@@ -168,6 +168,7 @@ class Decomposition:
     path: str
     laps: tuple[int, int]  # fit laps, test laps
     config: Config = field(compare=False)
+    seeds: int = 1  # decomposition seeds (``study.decomposition``'s third number)
 
     @property
     def name(self) -> str:

@@ -127,8 +127,9 @@ def report_html(
                 "<h2>What a state-only model could learn (the mismatch decomposition)</h2>",
                 "<p>Of the bicycle's H-step position MSE on held-out laps: what knowing δ(t) removes (clock "
                 "share) and what a gradient-boosting regressor on the state and the control removes (state "
-                "share: the ceiling of a learned state-only residual). The transfer table shows it beside "
-                "every learned row.</p>",
+                "share: the ceiling of a learned state-only residual), ± the standard deviation over its replicas "
+                "(draws of test worlds) and, where it was drawn at several seeds, over those (draws of fit laps, "
+                "regressor and worlds). The transfer table shows it beside every learned row.</p>",
                 _html_table(*tables["decomposition"]),
             ]
             if "decomposition" in tables

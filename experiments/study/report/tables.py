@@ -177,7 +177,8 @@ def decomposition_table(plan_, store) -> tuple[list[str], list[list[str]]]:
     """Per plant and path: the bicycle's H-step position MSE on held-out laps and its shares —
     what knowing δ(t) removes, what a state-only regressor removes (the ceiling of a learned
     state-only residual), the rest (``experiments.analysis.decomposition``); the shares ± their
-    standard deviation over the replicas (each its own draw of test worlds)."""
+    standard deviation over the replicas (each its own draw of test worlds) and, at several
+    decomposition seeds, over the seeds (each its own draw of fit laps, regressor and worlds)."""
     head = ["Plant", "Trajectory", "Nominal H-step MSE (m²)", "Clock share", "State share", "Unexplained",
             "Replicas", "Windows", "Failed laps: fit / test"]  # fmt: skip
     body = []
@@ -190,7 +191,10 @@ def decomposition_table(plan_, store) -> tuple[list[str], list[list[str]]]:
         for i, k in enumerate(("clock_share", "state_share")):
             if shares[i] != "—" and isinstance(rep.get(f"{k}_std"), (int, float)):
                 shares[i] += f" ± {rep[f'{k}_std']:.2f}"
-        body.append([d.plant, d.path, _number(rep, "nominal_mse", 4), *shares, str(rep.get("replicas", 1)),
+            if shares[i] != "—" and isinstance(rep.get(f"{k}_seed_std"), (int, float)):
+                shares[i] += f" (seeds ± {rep[f'{k}_seed_std']:.2f})"
+        replicas = str(rep.get("replicas", 1)) + (f" × {rep['seeds']} seeds" if rep.get("seeds", 1) > 1 else "")
+        body.append([d.plant, d.path, _number(rep, "nominal_mse", 4), *shares, replicas,
                      str(rep["windows"]), f"{rep['fit_laps_failed']} / {rep['test_laps_failed']}"])  # fmt: skip
     return head, body
 
