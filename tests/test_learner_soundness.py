@@ -281,12 +281,9 @@ def test_the_acceptance_test_scales_away_a_residual_that_tracks_worse_than_nomin
     assert kept["rmse_position"] == pytest.approx(report["nominal"]["rmse_position"], rel=ROUNDING)
 
 
-def test_the_observer_s_acceptance_makes_icode_dob_mppi_the_observer_where_it_tracks_worse(tmp_path):
-    """``collection.accept_observed``: the same halving rule, ICODE + observer against ``dob-mppi``
-    on the acceptance lap, sets the residual's ``observer_scale``; at 0, ``icode-dob-mppi`` drives
-    exactly as ``dob-mppi`` does (while ``icode-mppi`` keeps β), and a checkpoint keeps the scale."""
-    from experiments.learning.collect import _halving, accept, closed_loop_laps
-
+def _observed_acceptance():
+    """A short, δ-free sine lap with ``collection.accept_observed`` and a zero ICODE residual (the
+    guard off): the acceptance tests' set-up."""
     cfg = load_config(
         "quick",
         overrides=["duration=3.0", "mppi.num_samples=64", "mppi.horizon=10", "path.name='sine'",
@@ -295,6 +292,16 @@ def test_the_observer_s_acceptance_makes_icode_dob_mppi_the_observer_where_it_tr
     cls = RESIDUALS.get("icode")
     r = cls(cls.Options(hidden=(8, 8), inputs="pose"))
     r.reset_parameters()
+    return cfg, r
+
+
+def test_the_observer_s_acceptance_makes_icode_dob_mppi_the_observer_where_it_tracks_worse(tmp_path):
+    """``collection.accept_observed``: the same halving rule, ICODE + observer against ``dob-mppi``
+    on the acceptance lap, sets the residual's ``observer_scale``; at 0, ``icode-dob-mppi`` drives
+    exactly as ``dob-mppi`` does (while ``icode-mppi`` keeps β), and a checkpoint keeps the scale."""
+    from experiments.learning.collect import _halving, accept, closed_loop_laps
+
+    cfg, r = _observed_acceptance()
     report = accept(cfg, r)  # the zero residual: nominal MPPI itself, so β is kept; then the observer's test
     assert report["gate"] == [1.0] * 5 and report["observed"]["against"] == "dob-mppi"
     assert report["observed"]["scale"] in (1.0, 0.0) and report["observed"]["tries"][0]["scale"] == 1.0
@@ -322,14 +329,7 @@ def test_the_head_s_acceptance_makes_icode_adapt_mppi_the_observer_where_it_trac
     from controllers.observers import DisturbanceObserverMPPI
     from experiments.learning.collect import _halving, accept, closed_loop_laps
 
-    cfg = load_config(
-        "quick",
-        overrides=["duration=3.0", "mppi.num_samples=64", "mppi.horizon=10", "path.name='sine'",
-                   "guard.enabled=false", "disturbance.enabled=false", "collection.accept_observed=true"],
-    )  # fmt: skip
-    cls = RESIDUALS.get("icode")
-    r = cls(cls.Options(hidden=(8, 8), inputs="pose"))
-    r.reset_parameters()
+    cfg, r = _observed_acceptance()
     r.gate.zero_()  # β = 0: the observer's test is skipped (it is dob-mppi); the head's is not
     report = accept(cfg, r)
     assert "observed" not in report and report["adapted"]["against"] == "dob-mppi"
