@@ -172,6 +172,14 @@ def test_observer_loop_reads_the_steering_loop_off_an_observer_s_log(tmp_path, c
     assert row[1:3] == ["dob-mppi", "lost"] and 0.0 < float(row[4]) <= 1.0 and float(row[5]) > 0.9
     assert float(row[9].rstrip("%")) > 10  # ω at its bound on more than a tenth of the steps
     assert (tmp_path / "loop.md").read_text().startswith("Written by `mjx-vehicle observer-loop ")
+    # a lap lost early (its log cut to 31 steps here) keeps its row, without the measures it is too short for
+    log = np.load(tmp_path / "dob" / "episode.npz")
+    np.savez(tmp_path / "short.npz", **{k: log[k][:31] if log[k].ndim else log[k] for k in log.files})
+    assert main(["observer-loop", str(tmp_path / "short.npz"), str(tmp_path / "dob")]) == 0
+    out = capsys.readouterr().out
+    short = next(line for line in out.splitlines() if line.startswith("| short |")).split(" | ")
+    assert short[1] == "dob-mppi" and short[4:] == ["—"] * 7 + ["— |"]
+    assert "too short to measure a lag of up to 40 (lost early): short (31 steps)." in out
     (tmp_path / "x.npz").write_bytes(b"not a log")
     assert main(["observer-loop", str(tmp_path / "x.npz")]) == 2
     err = capsys.readouterr().err.strip()

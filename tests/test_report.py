@@ -117,6 +117,11 @@ def test_where_icode_loses_on_constructed_cases():
         "steering-rate std 1.50 × nominal MPPI's",
     ]
     assert "better than nominal MPPI in 0 of 1, worse in 1" in lines[0]
+    # lost in more than half its runs: no verdict, whatever the ratio of the runs that survived
+    most = [_compared("icode-mppi", "mppi", 0.3, [0.2, 0.4], lost=7), both[1]]
+    lines, losses = where_icode_loses(cfg, [*baselines, _row("icode-mppi", 0.4, 0.45, failed=7)], most)
+    assert losses[0][4].split("; ") == ["no verdict against nominal MPPI: lost in 7 of 12 runs", "7 of 12 runs lost"]
+    assert "better than nominal MPPI in 0 of 1, worse in 0" in lines[0]
     # the observer lost most conditions: no ratio, and no reason against it
     gone = [both[0], _compared("icode-mppi", "dob-mppi", None, None, baseline_lost=3)]
     assert where_icode_loses(cfg, [*baselines, icode], gone)[1] == []

@@ -215,11 +215,15 @@ def test_the_first_screens_findings_say_better_or_worse_only_where_the_interval_
     first, second = lines
     assert first.startswith("mujoco-car@car, at unseen conditions: icode-mppi (transfer model) against mppi is ")
     assert "better on 1 of 4 paths (ellipse 0.80× [0.70, 0.90])" in first
-    assert "worse on 1 (sine 1.20× [1.10, 1.30])" in first
+    assert "worse on 1 (sine 1.20× [1.10, 1.30], lost 1/9)" in first  # its lost runs beside its ratio
     assert "not distinguishable on 1 (figure8 0.95× [0.85, 1.05])" in first
     assert "without a ratio on 1 (lane_change (held out; figure8's models) (baseline lost 2/3))" in first
     assert "lost 1 of 36 runs (mppi 2 of 12); 3 training seeds." in first
     assert "icode-dob-mppi (transfer model) against dob-mppi is better on 1 of 1 paths" in second
+    # lost in more than half its runs: no verdict, whatever the ratio of the runs that survived
+    (line,) = headline([_entry("figure8", 0.3, [0.2, 0.4], lost=5), _entry("sine", 0.3, [0.2, 0.4], lost=4)])
+    said = "better on 1 of 2 paths (sine 0.30× [0.20, 0.40], lost 4/9), without a ratio on 1 (figure8 (lost 5/9))"
+    assert said in line
     assert headline([]) == ["No learned controller or observer was compared with a baseline in this study."]
     many = [_entry("ellipse", 0.8, [0.7, 0.9], controller=f"kind{k}-mppi") for k in range(8)]
     lines = headline(many)  # at most 6 lines, the first 5 groups in their fixed order, then how many more

@@ -14,7 +14,8 @@ measures, on the yaw channel:
   cross-spectrum's): an estimate that moves with the steering, behind it, is one MPPI steers
   against on the next swing.
 
-Writes the table to stdout (and ``--out``), its command in its first line.
+Writes the table to stdout (and ``--out``), its command in its first line. A lap lost within its
+first ``2 × MAX_LAG`` steps keeps its row (lost, its RMSE) without the measures, which need more.
 """
 
 from __future__ import annotations
@@ -36,6 +37,9 @@ HEAD = (
     "δ period (s)", "δ std (rad)", "ω at bound", "ê_θ against δ: gain (rad/s per rad)", "phase (°)",
 )  # fmt: skip
 MAX_LAG = 40  # steps (2 s at 50 ms)
+MEASURES = ("lag", "corr", "gain", "period", "delta_std", "at_bound", "cross_gain", "cross_phase")
+"""The per-step measures: None in the row of a log shorter than ``2 × MAX_LAG`` steps (a lap lost
+early), which the table shows as "—" and names below it."""
 
 
 def _log(file: FilePath) -> dict:
@@ -54,8 +58,17 @@ def loop_row(file: FilePath, wheelbase: float, steer_rate: float, band: float = 
         raise UsageError(f"{file} logs no drift estimate (an observer's episode: dob-mppi, hdob-mppi, KIND-dob-mppi)")
     t, x, u, est = log["t"], log["state"], log["control"], log["extra_drift_estimate"][:, 2]
     n = len(u)
-    if n < 2 * MAX_LAG:
-        raise UsageError(f"{file} is too short ({n} steps) to measure a lag of up to {MAX_LAG} steps")
+    meta = str(log.get("meta", ""))
+    rmse = float(np.sqrt(((x[:, :2] - log["reference"][:, :2]) ** 2).sum(1).mean()))
+    row = {
+        "episode": file.parent.name if file.name == "episode.npz" else file.stem,
+        "controller": _meta(meta, "controller"),
+        "lost": lost({"failed": bool(log.get("failed", False)), "rmse_position": rmse}, band),
+        "rmse": rmse,
+        "steps": n,
+    }
+    if n < 2 * MAX_LAG:  # a lap lost within its first seconds: too short to measure a lag; its row says so
+        return row | dict.fromkeys(MEASURES)
     dt = float(np.median(np.diff(t)))
     vehicle = VehicleParams(wheelbase=wheelbase, dt=dt, delta_max=np.pi, steer_rate_max=1e6, a_max=1e6)
     predicted = np.array([bicycle_step(x[k], u[k], vehicle) for k in range(n)])
@@ -69,13 +82,7 @@ def loop_row(file: FilePath, wheelbase: float, steer_rate: float, band: float = 
     freqs = np.fft.rfftfreq(n, dt)
     peak = int(np.argmax(np.abs(spectrum[1:]))) + 1
     cross = np.fft.rfft(est - est.mean())[peak] / spectrum[peak]
-    meta = str(log.get("meta", ""))
-    rmse = float(np.sqrt(((x[:, :2] - log["reference"][:, :2]) ** 2).sum(1).mean()))
-    return {
-        "episode": file.parent.name if file.name == "episode.npz" else file.stem,
-        "controller": _meta(meta, "controller"),
-        "lost": lost({"failed": bool(log.get("failed", False)), "rmse_position": rmse}, band),
-        "rmse": rmse,
+    return row | {
         "lag": best * dt, "corr": float(corr[best]), "gain": float(gain),
         "period": 1.0 / freqs[peak], "delta_std": float(delta.std()),
         "at_bound": float((np.abs(u[:, 1]) >= 0.99 * steer_rate).mean()),
@@ -94,13 +101,20 @@ def _meta(meta: str, key: str) -> str:
 
 def table(rows: list[dict], command: str) -> str:
     lines = [f"Written by `{command}`.", "", "| " + " | ".join(HEAD) + " |", "|" + "---|" * len(HEAD)]
+    short = []
     for r in rows:
-        cells = (
-            r["episode"], r["controller"], "lost" if r["lost"] else "no", f"{r['rmse']:.3f}", f"{r['lag']:.2f}",
-            f"{r['corr']:.2f}", f"{r['gain']:.2f}", f"{r['period']:.2f}", f"{r['delta_std']:.3f}",
-            f"{r['at_bound']:.0%}", f"{r['cross_gain']:.2f}", f"{r['cross_phase']:+.0f}",
-        )  # fmt: skip
+        if r["lag"] is None:
+            short.append(f"{r['episode']} ({r['steps']} steps)")
+            measures = ["—"] * len(MEASURES)
+        else:
+            measures = [f"{r['lag']:.2f}", f"{r['corr']:.2f}", f"{r['gain']:.2f}", f"{r['period']:.2f}",
+                        f"{r['delta_std']:.3f}", f"{r['at_bound']:.0%}", f"{r['cross_gain']:.2f}",
+                        f"{r['cross_phase']:+.0f}"]  # fmt: skip
+        cells = (r["episode"], r["controller"], "lost" if r["lost"] else "no", f"{r['rmse']:.3f}", *measures)
         lines.append("| " + " | ".join(cells) + " |")
+    if short:
+        lines += ["", f"—: the log ended before {2 * MAX_LAG} steps, too short to measure a lag of up to {MAX_LAG} "
+                  f"(lost early): {', '.join(short)}."]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

@@ -36,7 +36,8 @@ def where_icode_loses(cfg: Config, rows: list[dict], comparisons: list[dict] | N
         reasons = []
         for baseline in (NOMINAL, *observers):
             c = paired_with(comparisons, r, baseline)
-            said = verdict(c["ci"] if c else None)
+            most_lost = c is not None and 2 * c["lost"] > c["pairs"]  # lost in more than half: no verdict
+            said = verdict(c["ci"] if c and not most_lost else None)
             if c is not None:
                 count[baseline, "cells"] += 1
                 count[baseline, said] += 1
@@ -80,6 +81,8 @@ def _reason(c: dict | None, said: str, name: str) -> str:
         return ""  # the baseline lost most conditions: no ratio, and not a loss of the learned controller
     if c["ratio"] is None:
         return f"no ratio against {name}: every pair had a lost run"
+    if 2 * c["lost"] > c["pairs"]:
+        return f"no verdict against {name}: lost in {c['lost']} of {c['pairs']} runs"
     interval = f"position {c['ratio']:.2f}× [{c['ci'][0]:.2f}, {c['ci'][1]:.2f}]"
     if said == "worse":
         return f"worse than {name}: {interval}"

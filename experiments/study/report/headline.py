@@ -5,7 +5,9 @@ One sentence per plant (and scenario), evaluation and learned controller against
 and, for a learned model that rides on an observer (``KIND-dob-mppi``), against that observer —
 over every path it ran on with a model of its own path or of another (a held-out path). A path is
 "better" or "worse" only where the paired ratio's 95% interval excludes 1; each is quoted with its
-interval, and the lost runs of both sides are counted.
+interval (and its lost runs, where some were), and the lost runs of both sides are counted. A path
+where either side was lost in more than half its runs has no verdict: "without a ratio (lost k/n)"
+— a ratio over the few runs that survived says nothing of the controller that lost the rest.
 """
 
 from __future__ import annotations
@@ -62,12 +64,12 @@ def sentence(key: tuple, cells: list[dict], recommended: bool = False) -> str:
     said = {"better": [], "worse": [], "undecided": []}
     no_ratio = []
     for e in cells:
-        if e["ratio"] is None:  # the baseline lost in more than half, or this controller in every pair
+        if e["ratio"] is None or 2 * e["lost"] > e["pairs"]:  # either side lost in more than half
             why = "baseline lost" if 2 * e["baseline_lost"] > e["conditions"] else "lost"
             count = (e["baseline_lost"], e["conditions"]) if why == "baseline lost" else (e["lost"], e["pairs"])
             no_ratio.append(f"{_path(e)} ({why} {count[0]}/{count[1]})")
         else:
-            said[verdict(e["ci"])].append(_ratio(e))
+            said[verdict(e["ci"])].append(_ratio(e) + (f", lost {e['lost']}/{e['pairs']}" if e["lost"] else ""))
     n = len(cells)
     parts = []
     for word, items in (("better", said["better"]), ("worse", said["worse"]),
