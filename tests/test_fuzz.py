@@ -892,6 +892,8 @@ STUDY_DAMAGE = {  # one damage of each kind that broke `study` or `summarize` be
     "config-not-utf8": ([("random", "config.toml", b"\xff")], 2),  # was UnicodeDecodeError
     "folder-is-a-file": ([("empty", "figures", None)], 2),  # was FileExistsError
     "plant-config-deleted": ([("delete", "configs/kinematic.toml", None)], 2),  # summarize: was FileNotFoundError
+    "recommendation-json-empty": ([("empty", "recommendation.json", None)], 0),  # was JSONDecodeError
+    "recommendation-json-other": ([("json", "recommendation.json", '["x"]')], 0),  # was AttributeError
 }
 
 

@@ -75,6 +75,16 @@ def recommendations(study, plan_, store) -> tuple[dict[str, str], dict[str, dict
 FILE = "recommendation.json"
 
 
+def _read(path) -> dict:
+    """``recommendation.json``'s record; {} where it is missing or damaged (not a JSON object): a
+    resumed study then writes it anew, with the episodes done by then."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return record if isinstance(record, dict) else {}
+
+
 def write_recommendation(study, plan_, store) -> None:
     """Write ``recommendation.json`` in the study folder: the recommendation as it stands once the
     trainings are done, and how many evaluation episodes had run by then (0 in a fresh study: the
@@ -83,7 +93,7 @@ def write_recommendation(study, plan_, store) -> None:
     chosen, basis = recommendations(study, plan_, store)
     fresh = json.loads(json_dumps({"recommended": chosen, "recommendation": basis}))  # as the file holds it
     path = store.out / FILE
-    old = json.loads(path.read_text()) if path.is_file() else {}
+    old = _read(path)
     if {k: old.get(k) for k in fresh} == fresh:
         return
     episodes_done = sum(store.done("episode", name) for name in plan_.episodes)
@@ -93,11 +103,11 @@ def write_recommendation(study, plan_, store) -> None:
 def written_before(study, plan_, store, chosen: dict) -> dict:
     """What ``summary.json`` says of the recommendation's record: whether it was written before any
     evaluation episode ran, and whether it equals ``chosen``, the recommendation recomputed now."""
-    path = store.out / FILE
-    if not path.is_file():
+    record = _read(store.out / FILE)
+    if not record:
         return {"written": False, "before_evaluation": False, "same": False}
-    record = json.loads(path.read_text())
-    episodes_done = int(record.get("episodes_done", -1))
+    done = record.get("episodes_done")
+    episodes_done = done if isinstance(done, int) and not isinstance(done, bool) else -1
     return {
         "written": True,
         "before_evaluation": episodes_done == 0,
