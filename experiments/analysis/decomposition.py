@@ -265,6 +265,11 @@ def _shares(errors: dict[str, list]) -> tuple[dict, float | None, float | None]:
     return mse, 1.0 - mse["clock"] / nominal, 1.0 - mse["state"] / nominal
 
 
+def _joined(groups: list[dict]) -> dict[str, list]:
+    """The branch errors of several groups (replicas, or seeds) as one group's."""
+    return {name: [e for g in groups for e in g[name]] for name in ("nominal", "clock", "state")}
+
+
 def _spread(groups: list[dict], over: str = "replica") -> dict:
     """Each group's shares (a replica's, or a seed's) and their standard deviation over the groups
     (None with one): ``*_per_replica`` and ``*_std``, or ``*_per_seed`` and ``*_seed_std``."""
@@ -336,7 +341,7 @@ def decompose(
         _decompose_one(one, horizon, fit_laps, test_laps, stride, replicas) for one in _seeded(_transfer(cfg), seeds)
     ]
     by_replica = [w for run in runs for w in run["by_replica"]]
-    pooled = {name: [e for w in by_replica for e in w[name]] for name in ("nominal", "clock", "state")}
+    pooled = _joined(by_replica)
     mse, clock, state = _shares(pooled)
     windows = sum(run["windows"] for run in runs)
     out = {
@@ -372,7 +377,7 @@ def _decompose_one(cfg: Config, horizon: int, fit_laps: int, test_laps: int, str
     by_replica, failed, windows = _test_errors(cfg, fits, regressor, noise, horizon, test_laps, stride, replicas)
     return {
         "by_replica": by_replica,
-        "pooled": {name: [e for w in by_replica for e in w[name]] for name in ("nominal", "clock", "state")},
+        "pooled": _joined(by_replica),
         "windows": windows,
         "test_failed": failed,
         "fit_failed": sum(bool(lg.failed) for lg in fits),

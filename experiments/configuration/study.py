@@ -89,6 +89,11 @@ class StudyConfig:
     decomposition: tuple[int, ...] = (6, 2)
     plant_controllers: tuple[str, ...] = ()
 
+    @property
+    def decomposition_laps(self) -> tuple[int, int, int]:
+        """``decomposition`` as (fit laps, test laps, seeds), the seeds 1 when omitted."""
+        return (*self.decomposition, 1)[:3]
+
     def __post_init__(self):
         for key in ("plants", "paths", "controllers", "seeds", "reduced_seeds", "training_seeds"):
             values = getattr(self, key)
@@ -113,7 +118,7 @@ class StudyConfig:
             values = getattr(self, key)
             if len(set(values)) != len(values):
                 raise UsageError(f"study.{key} has duplicates: {list(values)}")
-        fit, test, seeds = (*self.decomposition, 1)[:3] if len(self.decomposition) in (2, 3) else (-1, 0, 1)
+        fit, test, seeds = self.decomposition_laps if len(self.decomposition) in (2, 3) else (-1, 0, 1)
         if fit < 0 or (fit > 0 and test < 1) or not 1 <= seeds <= 20:
             raise UsageError(
                 "study.decomposition is [fit laps ≥ 0, test laps ≥ 1] or [fit laps, test laps, seeds 1 … 20], "

@@ -249,8 +249,8 @@ def _decompositions(study, plant_configs, path_configs, learned) -> dict[str, De
         for plant in study.keys:
             for path in study.paths:
                 cfg_ = with_condition(with_path(plant_configs[plant], path_configs[path]), False)
-                fit, test, *seeds = study.decomposition
-                d = Decomposition(plant, path, (fit, test), cfg_, seeds[0] if seeds else 1)
+                fit, test, seeds = study.decomposition_laps
+                d = Decomposition(plant, path, (fit, test), cfg_, seeds)
                 decompositions[d.name] = d
     return decompositions
 

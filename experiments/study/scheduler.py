@@ -30,8 +30,9 @@ def make_units(plan_: Plan, store: Store, plant_configs: dict[str, Config], epoc
         for k, t in plan_.trainings.items()
     ]
     for name, d in plan_.decompositions.items():  # the longest units that need nothing: early, not at the end
-        job = lambda d=d: (decomposition_unit, (dumps(d.config), *d.laps, d.seeds))  # noqa: E731
-        units.append(Unit("decomposition", name, (), job))
+        units.append(
+            Unit("decomposition", name, (), lambda d=d: (decomposition_unit, (dumps(d.config), *d.laps, d.seeds)))
+        )
     for name, ep in plan_.episodes.items():
         needs = (("train", ep.training),) if ep.training else ()
 

@@ -121,13 +121,23 @@ def paired_with(comparisons: list[dict], row: dict, baseline: str) -> dict | Non
     return find(comparisons, row["plant"], evaluation=evaluation, baseline=baseline, **match)
 
 
+def lost_most(c: dict) -> bool:
+    """The compared controller was lost in more than half its runs: no verdict on it."""
+    return 2 * c["lost"] > c["pairs"]
+
+
+def baseline_lost_most(c: dict) -> bool:
+    """The baseline was lost in more than half the conditions: no ratio (item 4's rule)."""
+    return 2 * c["baseline_lost"] > c["conditions"]
+
+
 def ratio_text(c: dict | None) -> str:
     """A comparison as a table cell: ``0.85 [0.80, 0.91]`` (and ``, lost k/n`` of the learned runs),
     ``baseline lost k/n`` where it has no ratio for that, ``—`` where there is none."""
     if c is None:
         return "—"
     lost = f", lost {c['lost']}/{c['pairs']}" if c["lost"] else ""
-    if 2 * c["baseline_lost"] > c["conditions"]:
+    if baseline_lost_most(c):
         return f"baseline lost {c['baseline_lost']}/{c['conditions']}"
     if c["ratio"] is None:
         return f"—{lost}"

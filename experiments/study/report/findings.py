@@ -8,7 +8,7 @@ from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
 from experiments.configuration.config import Config
 from experiments.study.report.aggregate import transfer_rows
-from experiments.study.report.comparisons import paired_with
+from experiments.study.report.comparisons import baseline_lost_most, lost_most, paired_with
 from experiments.study.vocabulary import OBSERVER
 from mjx_vehicle.statistics import verdict
 
@@ -36,8 +36,7 @@ def where_icode_loses(cfg: Config, rows: list[dict], comparisons: list[dict] | N
         reasons = []
         for baseline in (NOMINAL, *observers):
             c = paired_with(comparisons, r, baseline)
-            most_lost = c is not None and 2 * c["lost"] > c["pairs"]  # lost in more than half: no verdict
-            said = verdict(c["ci"] if c and not most_lost else None)
+            said = verdict(c["ci"] if c and not lost_most(c) else None)  # lost in more than half: no verdict
             if c is not None:
                 count[baseline, "cells"] += 1
                 count[baseline, said] += 1
@@ -77,11 +76,11 @@ def _reason(c: dict | None, said: str, name: str) -> str:
     """Why a cell is not shown better than a baseline (``""`` where it is, or where nothing can be said)."""
     if c is None or said == "better":
         return ""
-    if c["ratio"] is None and 2 * c["baseline_lost"] > c["conditions"]:
+    if c["ratio"] is None and baseline_lost_most(c):
         return ""  # the baseline lost most conditions: no ratio, and not a loss of the learned controller
     if c["ratio"] is None:
         return f"no ratio against {name}: every pair had a lost run"
-    if 2 * c["lost"] > c["pairs"]:
+    if lost_most(c):
         return f"no verdict against {name}: lost in {c['lost']} of {c['pairs']} runs"
     interval = f"position {c['ratio']:.2f}× [{c['ci'][0]:.2f}, {c['ci'][1]:.2f}]"
     if said == "worse":

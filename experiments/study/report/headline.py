@@ -13,6 +13,7 @@ where either side was lost in more than half its runs has no verdict: "without a
 from __future__ import annotations
 
 from controllers.registry import NOMINAL
+from experiments.study.report.comparisons import baseline_lost_most, lost_most
 from experiments.study.vocabulary import OBSERVER
 from mjx_vehicle.statistics import verdict
 
@@ -64,8 +65,8 @@ def sentence(key: tuple, cells: list[dict], recommended: bool = False) -> str:
     said = {"better": [], "worse": [], "undecided": []}
     no_ratio = []
     for e in cells:
-        if e["ratio"] is None or 2 * e["lost"] > e["pairs"]:  # either side lost in more than half
-            why = "baseline lost" if 2 * e["baseline_lost"] > e["conditions"] else "lost"
+        if e["ratio"] is None or lost_most(e):  # either side lost in more than half
+            why = "baseline lost" if baseline_lost_most(e) else "lost"
             count = (e["baseline_lost"], e["conditions"]) if why == "baseline lost" else (e["lost"], e["pairs"])
             no_ratio.append(f"{_path(e)} ({why} {count[0]}/{count[1]})")
         else:
