@@ -295,7 +295,9 @@ def test_the_terrain_costs_the_car_little_speed():
     25, 23, 20× median here for clock, car, both). A wall-clock threshold flakes on a shared
     machine, so this compares two things timed in the same run: a step in `both` (terrain,
     suspension, torque drive, steering actuator, moving road) costs at most 2× a step in `clock`
-    (measured 1.21–1.29×; one run on a noisy day exceeded 1.6×, the bound before), best of five each."""
+    (measured 1.11–1.13× since the tyre kernel, 1.21–1.29× before), best of five each. The five runs
+    are interleaved across scenarios: run one after another, CI once timed clock's five at 75× and
+    both's at 34× (2.19×) in a spell of load, where this machine gives 43× and 39× back to back."""
     from experiments.bench.plant import plant_rows
 
     rows = {r["scenario"]: r for r in plant_rows(seconds=5.0, repeats=5)}

@@ -17,30 +17,34 @@ PLANT = "mujoco-car"
 
 def plant_rows(seconds: float = 5.0, repeats: int = 5) -> list[dict]:
     """Per scenario of the MuJoCo car: the median and the best real-time factor over ``repeats``
-    runs of ``seconds`` simulated seconds (the best is the one least slowed by other load)."""
-    rows = []
+    runs of ``seconds`` simulated seconds (the best is the one least slowed by other load). The
+    repeats are interleaved (every scenario once, then again), so that a spell of load on a shared
+    machine slows one round of every scenario rather than all the runs of one."""
+    worlds = {}
     for scenario in PLANTS.entry(PLANT).scenarios:
         cfg = load_config("quick", plant=PLANT, flags={"scenario": scenario, "path": {"name": "sine"}})
         world = build_world(cfg)
-        start, steps = world.path.initial_state(cfg.vehicle.wheelbase), round(seconds / cfg.vehicle.dt)
-        factors = []
-        for _ in range(repeats):
+        worlds[scenario] = (cfg, world, world.path.initial_state(cfg.vehicle.wheelbase))
+    steps = {s: round(seconds / cfg.vehicle.dt) for s, (cfg, _, _) in worlds.items()}
+    factors = {scenario: [] for scenario in worlds}
+    for _ in range(repeats):
+        for scenario, (cfg, world, start) in worlds.items():
             world.plant.reset(cfg.seed, start)
             began = time.perf_counter()
-            for _ in range(steps):
+            for _ in range(steps[scenario]):
                 world.plant.step(np.array([0.1, 0.05]))
-            factors.append(seconds / (time.perf_counter() - began))
-        rows.append(
-            {
-                "plant": PLANT,
-                "scenario": scenario,
-                "seconds": seconds,
-                "repeats": repeats,
-                "median_x_real_time": float(np.median(factors)),
-                "best_x_real_time": float(max(factors)),
-            }
-        )
-    return rows
+            factors[scenario].append(seconds / (time.perf_counter() - began))
+    return [
+        {
+            "plant": PLANT,
+            "scenario": scenario,
+            "seconds": seconds,
+            "repeats": repeats,
+            "median_x_real_time": float(np.median(f)),
+            "best_x_real_time": float(max(f)),
+        }
+        for scenario, f in factors.items()
+    ]
 
 
 def print_rows(rows: list[dict]) -> None:
