@@ -32,8 +32,10 @@ plant's own 5 ms step, one optimisation per control step)."""
 
 def planner_rows(steps: int = 20) -> list[dict]:
     """Per variant: the median and p95 of the wall time per control step over ``steps`` closed-loop
-    steps after a warm-up, and the rollouts (and physics steps) per second at the median."""
-    rows = []
+    steps after a warm-up, and the rollouts (and physics steps) per second at the median. The
+    variants' loops are interleaved step by step, so that a spell of load on a shared machine falls
+    on every variant alike (timed one after the other, CI's ratio fell from 4.6× to 2.8×)."""
+    loops = {}
     for name, overrides in VARIANTS.items():
         cfg = load_config(
             "quick",
@@ -42,37 +44,39 @@ def planner_rows(steps: int = 20) -> list[dict]:
             flags={"controller": {"name": CONTROLLER}, "path": {"name": PATH}},
         )
         parts = build_parts(cfg)
-        plant, controller, path = parts.plant, parts.controller, parts.path
-        state = plant.reset(cfg.seed, path.initial_state(cfg.vehicle.wheelbase))
-        controller.reset()
-        ms = []
-        for i in range(WARMUP + steps):
+        state = parts.plant.reset(cfg.seed, parts.path.initial_state(cfg.vehicle.wheelbase))
+        parts.controller.reset()
+        loops[name] = {"cfg": cfg, "parts": parts, "state": state, "ms": []}
+    for i in range(WARMUP + steps):
+        for loop in loops.values():
+            plant, controller = loop["parts"].plant, loop["parts"].controller
             began = time.perf_counter()
-            u = controller.act(state, plant.time, path)
+            u = controller.act(loop["state"], plant.time, loop["parts"].path)
             if i >= WARMUP:
-                ms.append(1e3 * (time.perf_counter() - began))
-            state = plant.step(u)
-        o, mppi = cfg.controller.options, controller.config
-        rollouts = mppi.num_samples * mppi.iterations
-        step = o.timestep or float(plant.model.opt.timestep)  # the planning copies' physics step
-        median = float(np.median(ms))
-        rows.append(
-            {
-                "plant": PLANT,
-                "variant": name,
-                "samples": mppi.num_samples,
-                "iterations": mppi.iterations,
-                "knots": mppi.knots,
-                "timestep": step,
-                "threads": o.threads,
-                "steps": steps,
-                "median_ms": median,
-                "p95_ms": float(np.percentile(ms, 95)),
-                "rollouts_per_s": rollouts / (median / 1e3),
-                "physics_steps_per_s": rollouts * mppi.horizon * round(cfg.vehicle.dt / step) / (median / 1e3),
-            }
-        )
-    return rows
+                loop["ms"].append(1e3 * (time.perf_counter() - began))
+            loop["state"] = plant.step(u)
+    return [_row(name, loop["cfg"], loop["parts"], loop["ms"], steps) for name, loop in loops.items()]
+
+
+def _row(name: str, cfg, parts, ms: list[float], steps: int) -> dict:
+    o, mppi = cfg.controller.options, parts.controller.config
+    rollouts = mppi.num_samples * mppi.iterations
+    step = o.timestep or float(parts.plant.model.opt.timestep)  # the planning copies' physics step
+    median = float(np.median(ms))
+    return {
+        "plant": PLANT,
+        "variant": name,
+        "samples": mppi.num_samples,
+        "iterations": mppi.iterations,
+        "knots": mppi.knots,
+        "timestep": step,
+        "threads": o.threads,
+        "steps": steps,
+        "median_ms": median,
+        "p95_ms": float(np.percentile(ms, 95)),
+        "rollouts_per_s": rollouts / (median / 1e3),
+        "physics_steps_per_s": rollouts * mppi.horizon * round(cfg.vehicle.dt / step) / (median / 1e3),
+    }
 
 
 def print_rows(rows: list[dict]) -> None:
