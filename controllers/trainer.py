@@ -39,7 +39,7 @@ from mjx_vehicle.errors import UsageError
 SPLITS = ("episode", "transition")
 NORMALISATIONS = ("source", "pooled")
 TRAINING_HOLDS = ("step", "stage")
-VALIDATIONS = ("closed-loop", "branched")
+VALIDATIONS = ("closed-loop", "branched", "branched-other")
 VALIDATION_STRIDE = 4  # early stopping and the gate judge every 4th H-step window of the held-out laps
 
 __all__ = ["RANDOM", "TASK", "Trainer", "TrainingConfig", "Transitions", "error_report", "fit_gate", "horizon_errors",
@@ -73,8 +73,8 @@ class TrainingConfig:
             laps — ``closed-loop``: H-step windows rolled out with the laps' own logged controls;
             ``branched``: the plant's open-loop branches off them, under controls that do not
             depend on the lap's δ(t) (:func:`~controllers.validation.branch_errors`; the
-            closed-loop one where a fit is given no branches).
-    """
+            closed-loop one where a fit is given no branches); ``branched-other``: from the same
+            states under another realisation where there is one (``judged_branches``)."""
 
     lr: float = 5e-4
     batch_size: int = 256
@@ -89,7 +89,7 @@ class TrainingConfig:
     rollout_steps: int = 1
     weight_decay: float = 0.0
     hold: str = "step"
-    validate: str = "closed-loop"
+    validate: str = "branched-other"
 
     def __post_init__(self):
         if not self.lr > 0:
@@ -217,7 +217,7 @@ class Trainer:
     ) -> dict:
         """Train ``residual`` in place from fresh normalisation and zero output. ``holdout``: the
         held-out task laps (never trained on); ``branches``: the plant's open-loop branches off them
-        (judged on with ``validate = "branched"``). Returns the loss history."""
+        (judged on unless ``validate = "closed-loop"``). Returns the loss history."""
         torch.manual_seed(self.seed)
         cfg, horizon = self.config, self.horizon
         val_windows = window_starts(holdout, np.arange(len(holdout)), horizon) if holdout is not None else []
@@ -233,7 +233,7 @@ class Trainer:
         train_starts, val_starts = window_starts(data, train_idx, loss.k), window_starts(data, val_idx, loss.k)
         opt = torch.optim.Adam(residual.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         gen = torch.Generator().manual_seed(self.seed)
-        use = cfg.validate == "branched" and branches is not None and len(branches) > 0 and len(val_windows) > 0
+        use = cfg.validate != "closed-loop" and branches is not None and len(branches) > 0 and len(val_windows) > 0
         held = (holdout, val_windows, held_drift, branches if use else None)
         validate, criterion, nominal_val = self._validation(model, nominal, held, loss, val_starts)
         history = {"train_loss": [], "val_loss": [], "epochs": 0, "criterion": criterion}

@@ -5,6 +5,8 @@ looks better than the bicycle with the laps' controls and is no better on the br
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -83,3 +85,27 @@ def test_branches_are_the_lap_s_plant_under_the_reference_s_controls(laps):
             u = np.clip(b.u[k, j], vehicle.u_min, vehicle.u_max)
             x = clamp_steer(rk4_step(plant.derivative, x, u, t + j * vehicle.dt, vehicle.dt), vehicle.delta_max)
             np.testing.assert_allclose(b.truth[k, j], x, atol=1e-9)
+
+
+TINY = ["--duration", "3.0", "--set", "collection.rand_episodes=2", "--set", "collection.rand_duration=2.0",
+        "--set", "training.epochs=3", "--set", "collection.rounds=1", "--set", "mppi.num_samples=64",
+        "--set", "residual.hidden=[16,16]", "--set", "training.gate=false"]  # fmt: skip
+
+
+@pytest.mark.parametrize(("validate", "suffix"), [("branched", ""), ("branched-other", "_other")])
+def test_early_stopping_judges_the_branches_it_names(cli, tmp_path, validate, suffix):
+    """Known answer, without the gate: the weights kept are the best epoch's on the branches that
+    ``training.validate`` names (the kinematic plant under the transfer protocol has both), so the
+    best validation loss is the final model's H-step MSE ratio on those branches, which
+    ``training.json`` reports as an RMSE ratio."""
+    out = tmp_path / "train"
+    code, _, err = cli("train", "--plant", "kinematic", "--path", "sine", "--residual", "icode", *TINY,
+                       "--set", f"training.validate='{validate}'", "--out", out)  # fmt: skip
+    assert code == 0, err
+    report = json.loads((out / "training.json").read_text())
+    last = report["rounds"][-1]
+    assert ("under another realisation" in last["criterion"]) == (suffix == "_other"), last["criterion"]
+    assert "branches off held-out task laps" in last["criterion"]
+    judged = report["held_out"]["D_task"][f"position_rmse_h_branched{suffix}"]
+    assert last["best_val_loss"] == pytest.approx(judged["ratio"] ** 2, rel=1e-6), (last, judged)
+    assert last["nominal_val_loss"] == 1.0

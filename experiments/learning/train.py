@@ -211,7 +211,10 @@ def aggregate(cfg: Config, residual, trainer: Trainer, data: Transitions, path, 
             f"fit {r}: {cfg.residual.kind} on {len(data)} transitions"
             + (f", {len(holdout)} held out on task laps" if holdout else "")
         )
-        history = trainer.fit(residual, data, holdout, branches[0])
+        judged = judged_branches(cfg, branches)
+        history = trainer.fit(residual, data, holdout, judged)
+        if judged is not None and judged is branches[1]:
+            history["criterion"] += ", under another realisation"
         entry |= {
             "transitions": len(data),
             "task_transitions": int((data.source == TASK).sum()),
@@ -221,6 +224,15 @@ def aggregate(cfg: Config, residual, trainer: Trainer, data: Transitions, path, 
             entry["gate"] = history["gate"]
         rounds.append(entry)
     return rounds, held_parts, branches, data
+
+
+def judged_branches(cfg: Config, branches: tuple) -> Branches | None:
+    """The branches that ``training.validate`` judges on, of (own realisation, another): another's
+    under ``branched-other`` where the laps have them (the kinematic plant under the transfer
+    protocol: the lap's states carry its δ(t), which a state-dependent model can read only under
+    its own), else the own realisation's (the car's stay in the lap's world; in ``car`` δ(t) is off)."""
+    own, other = branches
+    return other if cfg.training.validate == "branched-other" and other is not None else own
 
 
 def _joined(parts: list[tuple], k: int) -> Branches | None:
