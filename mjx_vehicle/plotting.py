@@ -123,32 +123,41 @@ def plot_rate_densities(rates: dict[str, tuple[np.ndarray, np.ndarray]], file: s
 
 
 def map_figure(points: list[dict], title: str = ""):
-    """The map of where learning pays: for each ``{label, observer, state_share, ratio, ci, lost}``,
-    a learned controller's position RMSE ÷ an observer's (the paired ratio, its 95% interval as a
-    bar) against the scenario's state share (what a state-only residual could remove of the
-    bicycle's H-step error); below the dashed line at 1 learning wins. One colour per observer; a
-    point where either side lost a run is drawn hollow."""
+    """The map of where learning pays, as a forest plot: for each ``{label, observer, state_share,
+    ratio, ci, lost}``, a learned controller's position RMSE ÷ an observer's (the paired ratio, its
+    95% interval as a bar) in the row of its cell, which names the scenario's state share (what a
+    state-only residual could remove of the bicycle's H-step error); left of the dashed line at 1
+    learning wins. One colour per observer, side by side in a row; a point where either side lost
+    a run is drawn hollow. (Drawn against the state share, cells of one scenario sat on top of each
+    other and their labels with them.)"""
+    rows = list(dict.fromkeys(p["label"] for p in points))
+    observers = list(dict.fromkeys(p.get("observer", "") for p in points))
+    colours = {b: f"C{i}" for i, b in enumerate(observers)}
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    colours = {b: f"C{i}" for i, b in enumerate(dict.fromkeys(p.get("observer", "") for p in points))}
+    shares = {}
     for p in points:
-        style = {"mfc": "none"} if p.get("lost") else {}
-        colour = colours[p.get("observer", "")]
+        k, colour = observers.index(p.get("observer", "")), colours[p.get("observer", "")]
+        y = rows.index(p["label"]) + 0.3 * (k - (len(observers) - 1) / 2) / max(1, len(observers) - 1)
         if p.get("ci") is not None:
-            low, high = p["ci"]
-            ax.plot([p["state_share"]] * 2, [low, high], "-", lw=1, color=colour)
-        ax.plot(p["state_share"], p["ratio"], "o", ms=6, color=colour, **style)
-        ax.annotate(p["label"], (p["state_share"], p["ratio"]), fontsize=6, xytext=(4, 3), textcoords="offset points")
-    for b, colour in colours.items():
+            ax.plot(p["ci"], [y, y], "-", lw=1, color=colour)
+        ax.plot(p["ratio"], y, "o", ms=5, color=colour, **({"mfc": "none"} if p.get("lost") else {}))
+        shares[p["label"]] = p.get("state_share")
+    heads = {r.split(" ", 1)[0] for r in rows}
+    common = heads.pop() if len(heads) == 1 and all(" " in r for r in rows) else ""  # one plant: said once
+    shown = [r.split(" ", 1)[1] if common else r for r in rows]
+    labels = [t if shares[r] is None else f"{t} ({shares[r]:.2f})" for r, t in zip(rows, shown, strict=True)]
+    ax.set_yticks(range(len(rows)), labels, fontsize=max(5, min(8, 160 // max(1, len(rows)))))
+    ax.set_ylim(len(rows) - 0.5, -0.5)
+    for b in observers:
         if b:
-            ax.plot([], [], "o", color=colour, label=f"÷ {b}")
-    if any(colours):
-        ax.legend(fontsize=7)
-    ax.axhline(1.0, color="k", ls="--", lw=1)
-    ax.set_yscale("log")
-    ax.set_xlim(-0.05, 1.05)
-    ax.set_xlabel("state share of the bicycle's H-step error")
-    ax.set_ylabel("learned ÷ observer (position RMSE, paired, 95% CI)")
-    ax.set_title(title or "where learning pays", fontsize=10)
+            ax.plot([], [], "o", color=colours[b], label=f"÷ {b}")
+    if any(observers):
+        ax.legend(fontsize=7, loc="best")
+    ax.axvline(1.0, color="k", ls="--", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("learned ÷ observer (position RMSE, paired, 95% CI)")
+    ax.set_ylabel(f"{common + ': ' if common else ''}cell (state share)", fontsize=8)
+    fig.suptitle(title or "where learning pays", fontsize=9)
     fig.tight_layout()
     return fig
 

@@ -118,7 +118,8 @@ def report_html(
         "interval) against nominal MPPI and against each observer, beside the oracle (it knows δ(t)) and the "
         "physics planner (the plant's own physics; called a ceiling only where it is the best of its cell) "
         "and the decomposition's state / clock shares. The figure "
-        "<code>map.png</code> draws each learned ÷ observer ratio against the state share.</p>",
+        "<code>map.png</code> draws each learned ÷ observer ratio with its interval, one row per cell, "
+        "its state share in the label.</p>",
         _html_table(*tables["map"]),
         "<h2>Transfer: every learned controller, against nominal MPPI and the observer</h2>",
         _html_table(*tables["transfer"]),
