@@ -12,6 +12,13 @@ from mjx_vehicle.conventions import SPEED, STEER, YAW, VehicleParams, X, Y
 
 P = VehicleParams()
 
+TINY_TRAINING = (
+    "--duration", "3.0", "--set", "collection.rand_episodes=2", "--set", "collection.rand_duration=2.0",
+    "--set", "training.epochs=3", "--set", "collection.rounds=1", "--set", "mppi.num_samples=64",
+    "--set", "residual.hidden=[16,16]",
+)  # fmt: skip
+"""``mjx-vehicle train`` flags for a training of a few seconds: 2 D_rand episodes, one round, 3 epochs."""
+
 
 def affine_truth(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """A known input-affine residual ẋ_res(x, u) ``[N, 5]``: a drift along the heading that grows

@@ -20,6 +20,7 @@ from experiments.learning.collect import HELD, collect_held_out, training_seed, 
 from experiments.runner import build_path
 from mjx_vehicle.bicycle import clamp_steer
 from mjx_vehicle.integrators import rk4_step
+from tests.problems import TINY_TRAINING
 
 H = 10
 
@@ -87,9 +88,7 @@ def test_branches_are_the_lap_s_plant_under_the_reference_s_controls(laps):
             np.testing.assert_allclose(b.truth[k, j], x, atol=1e-9)
 
 
-TINY = ["--duration", "3.0", "--set", "collection.rand_episodes=2", "--set", "collection.rand_duration=2.0",
-        "--set", "training.epochs=3", "--set", "collection.rounds=1", "--set", "mppi.num_samples=64",
-        "--set", "residual.hidden=[16,16]", "--set", "training.gate=false"]  # fmt: skip
+TINY = (*TINY_TRAINING, "--set", "training.gate=false")
 
 
 @pytest.mark.parametrize(("validate", "suffix"), [("branched", ""), ("branched-other", "_other")])

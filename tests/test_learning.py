@@ -29,6 +29,7 @@ from mjx_vehicle.errors import UsageError
 from mjx_vehicle.integrators import rk4_step
 from mjx_vehicle.paths import PATHS
 from mjx_vehicle.plants.kinematic import KinematicOptions, KinematicPlant
+from tests.problems import TINY_TRAINING as TINY
 from tests.problems import affine_truth, random_states, synthetic_transitions
 from tests.problems import fitted_residual as fitted
 
@@ -293,24 +294,6 @@ def test_disturbance_observer_beats_nominal_mppi_on_the_kinematic_plant():
     dob = run_config(load_config("quick", overrides=[*base, "controller.name='dob-mppi'"]))[1]
     for axis in ("rmse_x", "rmse_y"):
         assert dob[axis] < 0.5 * nominal[axis]
-
-
-TINY = (
-    "--duration",
-    "3.0",
-    "--set",
-    "collection.rand_episodes=2",
-    "--set",
-    "collection.rand_duration=2.0",
-    "--set",
-    "training.epochs=3",
-    "--set",
-    "collection.rounds=1",
-    "--set",
-    "mppi.num_samples=64",
-    "--set",
-    "residual.hidden=[16,16]",
-)
 
 
 @pytest.mark.parametrize("plant", ["kinematic", "mujoco-car"])

@@ -24,14 +24,14 @@ def plant_rows(seconds: float = 5.0, repeats: int = 5) -> list[dict]:
     for scenario in PLANTS.entry(PLANT).scenarios:
         cfg = load_config("quick", plant=PLANT, flags={"scenario": scenario, "path": {"name": "sine"}})
         world = build_world(cfg)
-        worlds[scenario] = (cfg, world, world.path.initial_state(cfg.vehicle.wheelbase))
-    steps = {s: round(seconds / cfg.vehicle.dt) for s, (cfg, _, _) in worlds.items()}
+        start, steps = world.path.initial_state(cfg.vehicle.wheelbase), round(seconds / cfg.vehicle.dt)
+        worlds[scenario] = (cfg, world, start, steps)
     factors = {scenario: [] for scenario in worlds}
     for _ in range(repeats):
-        for scenario, (cfg, world, start) in worlds.items():
+        for scenario, (cfg, world, start, steps) in worlds.items():
             world.plant.reset(cfg.seed, start)
             began = time.perf_counter()
-            for _ in range(steps[scenario]):
+            for _ in range(steps):
                 world.plant.step(np.array([0.1, 0.05]))
             factors[scenario].append(seconds / (time.perf_counter() - began))
     return [
