@@ -286,6 +286,35 @@ class DriftModel(PredictiveModel):
         return bicycle_trajectory(x, v, self._wheelbase, self.vehicle.dt, drift, self.vehicle.delta_max)
 
 
+class CoupledDriftModel(DriftModel):
+    """The coupled observer's model (``kdob-mppi``): ``x' = clamp_δ(F + dt·h(t) + κ ⊙ (F − x))`` with
+    ``F = F(x, u)`` the bicycle's RK4 step, ``h(t)`` the fitted sinusoids and κ ``gain()`` the
+    gains on the bicycle's own change (:class:`~controllers.observers.CoupledFit`) — the regression
+    the observer fits, predicted at each sample's state and control."""
+
+    def __init__(self, vehicle: VehicleParams, drift_at, gain):
+        super().__init__(vehicle, drift_at)
+        self.gain = gain
+
+    def step(self, x: torch.Tensor, u: torch.Tensor, t: float) -> torch.Tensor:
+        return self._coupled(x, u, torch.as_tensor(self.drift_at(t)).to(x), self.gain().to(x))
+
+    def _coupled(self, x, u, drift, gain):
+        bare = bicycle_rk4(x, u, self._wheelbase, self.vehicle.dt, None, self.vehicle.delta_max)
+        return clamp_steer(bare + self.vehicle.dt * drift + gain * (bare - x), self.vehicle.delta_max)
+
+    def trajectory(self, x: torch.Tensor, v: torch.Tensor, t: float) -> torch.Tensor:
+        drifts, gain = drifts_along(self.drift_at, t, self.vehicle.dt, len(v)).to(x), self.gain().to(x)
+        out = []
+        for k in range(len(v)):
+            x = self._coupled(x, v[k], drifts[k], gain)
+            out.append(x)
+        return torch.stack(out)
+
+    def rollout(self, x: torch.Tensor, v: torch.Tensor, t: float) -> Iterator[torch.Tensor]:
+        yield from self.trajectory(x, v, t)
+
+
 def drifts_along(drift_at, t: float, dt: float, horizon: int) -> torch.Tensor:
     """``drift_at`` at the start of each of ``horizon`` periods from t: ``[H, 5]``."""
     return torch.stack([torch.as_tensor(drift_at(t + k * dt)) for k in range(horizon)])

@@ -12,7 +12,7 @@ import torch
 
 from controllers.cost import TrackingCost
 from controllers.ground import logged
-from controllers.models import DriftModel, PredictiveModel
+from controllers.models import CoupledDriftModel, DriftModel, PredictiveModel
 from controllers.mppi import MPPI, MPPIConfig, MPPIWrapper
 from mjx_vehicle.conventions import STATE_DIM, STATE_NAMES, VehicleParams
 from mjx_vehicle.episode import StepInfo
@@ -35,6 +35,11 @@ class ObserverConfig:
             least squares with forgetting ``forgetting`` (a ridge prior worth ``ridge``
             observations toward 0) and evaluated at each step of the horizon — δ(t)'s sinusoids
             predicted along it instead of held.
+        coupled: with ``harmonic``, the control-coupled harmonic observer (``kdob-mppi`` sets it):
+            each channel's drift also holds a gain κ on the bicycle's own change of that channel
+            over the step, fitted with the sinusoids (:class:`CoupledFit`) — a mismatch that scales
+            with the state and the control (a steering gain, an actuator's) is predicted along
+            the horizon at each sample's own state and control instead of held.
         harmonics: the angular frequencies (rad/s) of the harmonic observer: the task's δ(t)'s
             (the paper's 0.5 rad/s), given; their amplitudes and phases are estimated.
         forgetting: the harmonic fit's λ ∈ (0, 1) (its memory ≈ dt / (1 − λ) s).
@@ -51,6 +56,7 @@ class ObserverConfig:
     extrapolate: bool = False
     beta: float = 0.05
     harmonic: bool = False
+    coupled: bool = False
     harmonics: tuple[float, ...] = (0.5,)
     forgetting: float = 0.99
     ridge: float = 1.0
@@ -85,7 +91,8 @@ class ObserverConfig:
             raise UsageError(
                 f"observer.forgetting must be in (0, 1) and .ridge ≥ 0, got {self.forgetting}, {self.ridge}"
             )
-        if any(not (w > 0 and np.isfinite(w)) for w in self.harmonics) or (self.harmonic and not self.harmonics):
+        bare = self.harmonic and not self.coupled and not self.harmonics  # the coupled fit has its gains
+        if any(not (w > 0 and np.isfinite(w)) for w in self.harmonics) or bare:
             raise UsageError(f"observer.harmonics must be angular frequencies > 0 (rad/s), got {list(self.harmonics)}")
         unknown = [c for c in self.channels if c not in STATE_NAMES]
         if unknown or not self.channels or len(set(self.channels)) != len(self.channels):
@@ -115,7 +122,7 @@ class DriftFilter(torch.nn.Module):
         self.register_buffer("drift", torch.zeros(STATE_DIM, dtype=torch.float64))
         self.register_buffer("rate", torch.zeros(STATE_DIM, dtype=torch.float64))
         self.time = 0.0  # the middle of the last residual's step: where the estimate stands
-        self.harmonic = HarmonicFit(config) if config.harmonic else None
+        self.harmonic = CoupledFit(config) if config.coupled else HarmonicFit(config) if config.harmonic else None
 
     def reset(self) -> None:
         self.drift.zero_()
@@ -124,13 +131,17 @@ class DriftFilter(torch.nn.Module):
         if self.harmonic is not None:
             self.harmonic.reset()
 
-    def update(self, residual: torch.Tensor, t_prev: float) -> None:
-        """Take the residual of the step that began at ``t_prev``."""
+    def update(self, residual: torch.Tensor, t_prev: float, change: torch.Tensor | None = None) -> None:
+        """Take the residual of the step that began at ``t_prev`` (and, for the coupled fit, the
+        bicycle's own rate of change over that step, ``change [5]``: its regressor)."""
         residual = residual * self.mask
         if self.harmonic is not None:  # the fit at the step's middle, where the residual is its mean
             self.time = t_prev + 0.5 * self.dt
-            self.harmonic.update(self.time, residual)
-            self.drift = self.harmonic.at(self.time).to(self.drift.dtype)
+            self.harmonic.update(self.time, residual, change)
+            drift = self.harmonic.at(self.time)
+            if isinstance(self.harmonic, CoupledFit):  # the last step's whole fitted drift, its gains' part too
+                drift = drift + self.harmonic.gain * change.double().cpu()
+            self.drift = drift.to(self.drift.dtype)
             return
         if self.extrapolate:
             predicted = self.drift + self.rate * self.dt
@@ -140,6 +151,13 @@ class DriftFilter(torch.nn.Module):
         else:
             self.drift = (1.0 - self.alpha) * self.drift + self.alpha * residual
         self.time = t_prev + 0.5 * self.dt
+
+    def gain(self) -> torch.Tensor:
+        """κ ``[5]``: the coupled fit's gain on the bicycle's own change of each channel (0 for any
+        other filter)."""
+        if isinstance(self.harmonic, CoupledFit):
+            return self.harmonic.gain.to(self.drift.dtype)
+        return torch.zeros_like(self.drift)
 
     def at(self, t: float) -> torch.Tensor:
         """The drift ``[5]`` over the step that begins at time t (its middle, extrapolated)."""
@@ -172,8 +190,8 @@ class HarmonicFit:
         phase = self.omega * t
         return torch.cat((torch.ones(1, dtype=torch.float64), torch.stack((phase.sin(), phase.cos()), 1).flatten()))
 
-    def update(self, t: float, residual: torch.Tensor) -> None:
-        """One residual ``[5]``, the mean drift over a step whose middle is ``t``."""
+    def update(self, t: float, residual: torch.Tensor, change: torch.Tensor | None = None) -> None:
+        """One residual ``[5]``, the mean drift over a step whose middle is ``t`` (``change``: unused)."""
         lam, phi = self.forgetting, self.features(t)
         self.information.mul_(lam).add_(torch.outer(phi, phi)).diagonal().add_((1.0 - lam) * self.ridge)
         self.xi.mul_(lam).add_(torch.outer(phi, residual.detach().double().cpu()))
@@ -182,6 +200,45 @@ class HarmonicFit:
     def at(self, t: float) -> torch.Tensor:
         """The fitted drift ``[5]`` at time t."""
         return self.features(t) @ self.theta
+
+
+GAIN_BOUNDS = (-0.75, 3.0)
+"""Where the coupled fit's κ is clipped: the coupled change ``(1 + κ)·g`` stays between a quarter and
+four times the bicycle's own (a model that the data say barely steers would let MPPI saturate it)."""
+
+
+class CoupledFit(HarmonicFit):
+    """Per channel c, ``d_c = Θ_cᵀ φ(t) + κ_c g_c``: :class:`HarmonicFit`'s sinusoids plus a gain κ_c
+    on ``g = (F(x, u) − x) / dt``, the bicycle's own mean rate of change over the step (its yaw
+    rate, its acceleration: what a steering or an actuator gain scales). One recursive least
+    squares per channel on ``ψ_c = [φ(t), g_c]``, with the forgetting λ and the ridge prior
+    (Θ = 0, κ = 0: the bicycle) of :class:`HarmonicFit`; κ is then clipped to
+    :data:`GAIN_BOUNDS`. The drift over a predicted step is ``Θᵀφ(t) + κ ⊙ g`` at that sample's own
+    state and control (:class:`~controllers.models.CoupledDriftModel`)."""
+
+    def reset(self) -> None:
+        n = 2 + 2 * len(self.omega)
+        self.theta = torch.zeros(STATE_DIM, n, dtype=torch.float64)
+        self.xi = torch.zeros(STATE_DIM, n, dtype=torch.float64)
+        prior = (self.ridge + 1.0 / (1.0 - self.forgetting)) * torch.eye(n, dtype=torch.float64)
+        self.information = prior.expand(STATE_DIM, n, n).clone()
+        self.gain = torch.zeros(STATE_DIM, dtype=torch.float64)
+
+    def update(self, t: float, residual: torch.Tensor, change: torch.Tensor | None = None) -> None:
+        """One residual ``[5]`` over a step whose middle is ``t``, and the bicycle's ``change [5]`` over it."""
+        if change is None:
+            raise ValueError("the coupled fit needs the bicycle's change over each step")
+        lam, r = self.forgetting, residual.detach().double().cpu()
+        psi = torch.cat((self.features(t).expand(STATE_DIM, -1), change.detach().double().cpu()[:, None]), 1)
+        self.information.mul_(lam).add_(psi[:, :, None] * psi[:, None, :])
+        self.information.diagonal(dim1=1, dim2=2).add_((1.0 - lam) * self.ridge)
+        self.xi.mul_(lam).add_(psi * r[:, None])
+        self.theta = torch.linalg.solve(self.information, self.xi[..., None])[..., 0]
+        self.gain = self.theta[:, -1].clamp(*GAIN_BOUNDS)
+
+    def at(self, t: float) -> torch.Tensor:
+        """The sinusoids' part of the drift ``[5]`` at time t (κ's part depends on the state)."""
+        return self.theta[:, :-1] @ self.features(t)
 
 
 class DisturbanceObserverMPPI(MPPIWrapper):
@@ -196,7 +253,12 @@ class DisturbanceObserverMPPI(MPPIWrapper):
         self, vehicle: VehicleParams, cost: TrackingCost, config: MPPIConfig, seed: int, observer: ObserverConfig
     ):
         self.filter = DriftFilter(observer, vehicle.dt)
-        self.model = DriftModel(vehicle, self.filter.at)
+        coupled = observer.coupled
+        self.model = (
+            CoupledDriftModel(vehicle, self.filter.at, self.filter.gain)
+            if coupled
+            else DriftModel(vehicle, self.filter.at)
+        )
         self.mppi = MPPI(self.model, cost, config, vehicle, seed)
         self.filter.to(device=self.mppi.device, dtype=self.mppi.dtype)
         self.nominal = PredictiveModel(vehicle).to(device=self.mppi.device, dtype=self.mppi.dtype)
@@ -214,12 +276,14 @@ class DisturbanceObserverMPPI(MPPIWrapper):
         x = self.mppi.as_tensor(state)
         if self.previous is not None:
             x_prev, u_prev, t_prev = self.previous
-            residual = (x - self.nominal.step(x_prev[None], u_prev[None], t_prev)[0]) / self.dt
-            self.filter.update(residual, t_prev)
+            predicted = self.nominal.step(x_prev[None], u_prev[None], t_prev)[0]
+            self.filter.update((x - predicted) / self.dt, t_prev, (predicted - x_prev) / self.dt)
         u = self.mppi.act(state, t, reference)
         self.previous = (x, self.mppi.as_tensor(u), t)
         info = self.mppi.last_info
         info.extras["drift_estimate"] = self.filter.drift.double().cpu().numpy().copy()
+        if isinstance(self.model, CoupledDriftModel):
+            info.extras["gain_estimate"] = self.filter.gain().double().cpu().numpy().copy()
         self.last_info = info
         return u
 

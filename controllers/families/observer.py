@@ -38,3 +38,18 @@ def hdob_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
     predicts the drift at each step of the horizon (:class:`~controllers.observers.HarmonicFit`)."""
     observer = dataclasses.replace(settings.path_observer, harmonic=True)
     return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, observer)
+
+
+@CONTROLLERS.register(
+    "kdob-mppi",
+    "hdob-mppi with a gain per channel on the bicycle's own change (observer.coupled forced on): a "
+    "mismatch that scales with the state and the control, fitted online and predicted at each sample",
+)
+def kdob_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
+    """``hdob-mppi`` whose fit also holds, per channel, a gain κ on the bicycle's own rate of change
+    over each step (its yaw rate for the yaw; :class:`~controllers.observers.CoupledFit`): a
+    steering gain's mismatch, which a drift held or fitted in time only can follow only as fast as
+    the steering changes, is then predicted at each sampled control. The same λ, ridge and
+    harmonics as ``hdob-mppi``: the two differ by the coupling alone."""
+    observer = dataclasses.replace(settings.path_observer, harmonic=True, coupled=True)
+    return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, observer)

@@ -2,7 +2,7 @@
 read per step from its episodes' logs.
 
 For each episode (an ``episode.npz`` as ``run`` or a study writes it, of a controller that logs
-its ``drift_estimate``: ``dob-mppi``, ``dob-ab-mppi``, ``hdob-mppi``, ``KIND-dob-mppi``) it
+its ``drift_estimate``: ``dob-mppi``, ``dob-ab-mppi``, ``hdob-mppi``, ``kdob-mppi``, ``KIND-dob-mppi``) it
 measures, on the yaw channel:
 
 - what the observer is fed: the bicycle's residual r_θ(k) = (θ_{k+1} − F(x_k, u_k)_θ) / dt, from
@@ -55,7 +55,8 @@ def loop_row(file: FilePath, wheelbase: float, steer_rate: float, band: float = 
     (:func:`mjx_vehicle.metrics.lost` at ``band``)."""
     log = _log(file)
     if "extra_drift_estimate" not in log:
-        raise UsageError(f"{file} logs no drift estimate (an observer's episode: dob-mppi, hdob-mppi, KIND-dob-mppi)")
+        observers = "dob-mppi, hdob-mppi, kdob-mppi, KIND-dob-mppi"
+        raise UsageError(f"{file} logs no drift estimate (an observer's episode: {observers})")
     t, x, u, est = log["t"], log["state"], log["control"], log["extra_drift_estimate"][:, 2]
     n = len(u)
     meta = str(log.get("meta", ""))

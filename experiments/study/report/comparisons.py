@@ -23,9 +23,9 @@ ERROR = "rmse_position"
 
 
 def is_observer(controller: str) -> bool:
-    """An observer baseline: ``dob-mppi``, another ``dob-*`` or the harmonic ``hdob-mppi`` — a
-    controller without a learned model."""
-    return residual_kind(controller) is None and controller.split("-")[0] in ("dob", "hdob")
+    """An observer baseline: ``dob-mppi``, another ``dob-*``, the harmonic ``hdob-mppi`` or its
+    coupled twin ``kdob-mppi`` — a controller without a learned model."""
+    return residual_kind(controller) is None and controller.split("-")[0] in ("dob", "hdob", "kdob")
 
 
 def is_baseline(controller: str) -> bool:
