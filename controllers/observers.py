@@ -35,11 +35,6 @@ class ObserverConfig:
             least squares with forgetting ``forgetting`` (a ridge prior worth ``ridge``
             observations toward 0) and evaluated at each step of the horizon — δ(t)'s sinusoids
             predicted along it instead of held.
-        coupled: with ``harmonic``, the control-coupled harmonic observer (``kdob-mppi`` sets it):
-            each channel's drift also holds a gain κ on the bicycle's own change of that channel
-            over the step, fitted with the sinusoids (:class:`CoupledFit`) — a mismatch that scales
-            with the state and the control (a steering gain, an actuator's) is predicted along
-            the horizon at each sample's own state and control instead of held.
         harmonics: the angular frequencies (rad/s) of the harmonic observer: the task's δ(t)'s
             (the paper's 0.5 rad/s), given; their amplitudes and phases are estimated.
         forgetting: the harmonic fit's λ ∈ (0, 1) (its memory ≈ dt / (1 − λ) s).
@@ -56,7 +51,6 @@ class ObserverConfig:
     extrapolate: bool = False
     beta: float = 0.05
     harmonic: bool = False
-    coupled: bool = False
     harmonics: tuple[float, ...] = (0.5,)
     forgetting: float = 0.99
     ridge: float = 1.0
@@ -91,8 +85,7 @@ class ObserverConfig:
             raise UsageError(
                 f"observer.forgetting must be in (0, 1) and .ridge ≥ 0, got {self.forgetting}, {self.ridge}"
             )
-        bare = self.harmonic and not self.coupled and not self.harmonics  # the coupled fit has its gains
-        if any(not (w > 0 and np.isfinite(w)) for w in self.harmonics) or bare:
+        if any(not (w > 0 and np.isfinite(w)) for w in self.harmonics) or (self.harmonic and not self.harmonics):
             raise UsageError(f"observer.harmonics must be angular frequencies > 0 (rad/s), got {list(self.harmonics)}")
         unknown = [c for c in self.channels if c not in STATE_NAMES]
         if unknown or not self.channels or len(set(self.channels)) != len(self.channels):
@@ -110,11 +103,12 @@ class DriftFilter(torch.nn.Module):
     α-β filter: the prediction ``d + ḋ·dt`` is corrected by ``α e`` and the rate by ``β e / dt``
     (e = r − prediction), and the drift at a time τ after the last residual's step is
     ``d + ḋ·τ``. It follows a ramp with no lag once settled: a constant rate is its fixed point.
-    Only ``channels`` are estimated. A module, so that its estimate follows the model that holds
-    it to a device and dtype.
+    Only ``channels`` are estimated. With ``harmonic``, :class:`HarmonicFit`; with ``coupled``
+    (``kdob-mppi``), :class:`CoupledFit`, whose gains :meth:`gain` returns. A module, so that its
+    estimate follows the model that holds it to a device and dtype.
     """
 
-    def __init__(self, config: ObserverConfig, dt: float):
+    def __init__(self, config: ObserverConfig, dt: float, coupled: bool = False):
         super().__init__()
         self.alpha, self.beta, self.extrapolate, self.dt = config.alpha, config.beta, config.extrapolate, dt
         mask = torch.tensor([name in config.channels for name in STATE_NAMES], dtype=torch.float64)
@@ -122,7 +116,7 @@ class DriftFilter(torch.nn.Module):
         self.register_buffer("drift", torch.zeros(STATE_DIM, dtype=torch.float64))
         self.register_buffer("rate", torch.zeros(STATE_DIM, dtype=torch.float64))
         self.time = 0.0  # the middle of the last residual's step: where the estimate stands
-        self.harmonic = CoupledFit(config) if config.coupled else HarmonicFit(config) if config.harmonic else None
+        self.harmonic = CoupledFit(config) if coupled else HarmonicFit(config) if config.harmonic else None
 
     def reset(self) -> None:
         self.drift.zero_()
@@ -250,10 +244,15 @@ class DisturbanceObserverMPPI(MPPIWrapper):
     """
 
     def __init__(
-        self, vehicle: VehicleParams, cost: TrackingCost, config: MPPIConfig, seed: int, observer: ObserverConfig
+        self,
+        vehicle: VehicleParams,
+        cost: TrackingCost,
+        config: MPPIConfig,
+        seed: int,
+        observer: ObserverConfig,
+        coupled: bool = False,
     ):
-        self.filter = DriftFilter(observer, vehicle.dt)
-        coupled = observer.coupled
+        self.filter = DriftFilter(observer, vehicle.dt, coupled)
         self.model = (
             CoupledDriftModel(vehicle, self.filter.at, self.filter.gain)
             if coupled

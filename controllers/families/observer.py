@@ -42,7 +42,7 @@ def hdob_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
 
 @CONTROLLERS.register(
     "kdob-mppi",
-    "hdob-mppi with a gain per channel on the bicycle's own change (observer.coupled forced on): a "
+    "hdob-mppi with a gain per channel on the bicycle's own change over the step, fitted with the sinusoids: a "
     "mismatch that scales with the state and the control, fitted online and predicted at each sample",
 )
 def kdob_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
@@ -51,5 +51,5 @@ def kdob_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
     steering gain's mismatch, which a drift held or fitted in time only can follow only as fast as
     the steering changes, is then predicted at each sampled control. The same λ, ridge and
     harmonics as ``hdob-mppi``: the two differ by the coupling alone."""
-    observer = dataclasses.replace(settings.path_observer, harmonic=True, coupled=True)
-    return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, observer)
+    observer = dataclasses.replace(settings.path_observer, harmonic=True)
+    return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, observer, coupled=True)
