@@ -8,6 +8,7 @@ import dataclasses
 
 from controllers.observers import DisturbanceObserverMPPI
 from controllers.registry import CONTROLLERS
+from controllers.steering import SteeringObserverMPPI
 from controllers.task import Settings, Task
 
 
@@ -53,3 +54,16 @@ def kdob_mppi(task: Task, settings: Settings) -> DisturbanceObserverMPPI:
     harmonics as ``hdob-mppi``: the two differ by the coupling alone."""
     observer = dataclasses.replace(settings.path_observer, harmonic=True)
     return DisturbanceObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, observer, coupled=True)
+
+
+@CONTROLLERS.register(
+    "sdob-mppi",
+    "hdob-mppi with the bicycle's steering gain k estimated in the control channel (θ̇ = v tan(kδ)/L): a "
+    "steering mismatch predicted by tan's own curve at every sampled steering angle",
+)
+def sdob_mppi(task: Task, settings: Settings) -> SteeringObserverMPPI:
+    """The harmonic observer plus the steering gain k of a bicycle whose wheels turn by k·δ, fitted
+    online by a recursive prediction-error method beside δ(t)'s sinusoids
+    (:class:`~controllers.steering.SteeringGainFit`); MPPI rolls out that bicycle. The same λ,
+    ridge and harmonics as ``hdob-mppi``."""
+    return SteeringObserverMPPI(settings.vehicle, task.cost, task.mppi, settings.seed, settings.path_observer)
