@@ -82,7 +82,7 @@ def test_no_published_evaluation_condition_was_a_choice_condition(folder):
 
 
 def _observer(controller: str) -> bool:
-    return controller.split("-")[0] in ("dob", "hdob", "kdob")
+    return controller.split("-")[0].endswith("dob")
 
 
 @pytest.mark.parametrize("folder", PUBLISHED, ids=[p.name for p in PUBLISHED])

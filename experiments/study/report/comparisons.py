@@ -23,9 +23,10 @@ ERROR = "rmse_position"
 
 
 def is_observer(controller: str) -> bool:
-    """An observer baseline: ``dob-mppi``, another ``dob-*``, the harmonic ``hdob-mppi`` or its
-    coupled twin ``kdob-mppi`` — a controller without a learned model."""
-    return residual_kind(controller) is None and controller.split("-")[0] in ("dob", "hdob", "kdob")
+    """An observer baseline: ``dob-mppi``, another ``dob-*``, or any ``Xdob-*`` (the harmonic
+    ``hdob-mppi``, its coupled twin ``kdob-mppi``, the steering-gain ``sdob-mppi``) — a
+    controller without a learned model."""
+    return residual_kind(controller) is None and controller.split("-")[0].endswith("dob")
 
 
 def is_baseline(controller: str) -> bool:
