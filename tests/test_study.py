@@ -604,8 +604,8 @@ def test_every_named_study_resolves_and_plans(file):
     assert p.episodes and f"--config experiments/configs/study/{file.name}" in file.read_text()  # its command
     if file.stem == "where-learning-pays":  # the sizes its header states (3 training seeds per learned cell)
         assert set(cfg.study.keys) == {"mujoco-car@clock", "mujoco-car@car", "mujoco-car@both"}
-        assert len(p.trainings) == 27 and len(p.episodes) == 732
+        assert len(p.trainings) == 27 and len(p.episodes) == 792
         assert {e.trained_on for e in p.episodes.values() if e.path == "lane_change"} == {"", "figure8"}
     if file.stem == "where-learning-pays-kinematic":
         assert set(cfg.study.keys) == {"kinematic@steer", "kinematic@steer-clock"}
-        assert len(p.trainings) == 18 and len(p.episodes) == 560
+        assert len(p.trainings) == 18 and len(p.episodes) == 640
