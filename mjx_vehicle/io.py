@@ -71,3 +71,22 @@ def json_dumps(data) -> str:
         return value
 
     return json.dumps(clean(data), indent=2) + "\n"
+
+
+def numerics() -> dict[str, str]:
+    """The libraries and the CPU kernels that a training's floating-point rounding depends on:
+    the same config and seed give the same model on one machine and environment, and another
+    model where these differ (README, "Determinism"). Recorded in every ``training.json``."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    import torch
+
+    found = {"python": platform.python_version(), "machine": platform.machine()}
+    for package in ("torch", "numpy", "scipy", "mujoco", "scikit-learn"):
+        try:
+            found[package] = version(package)
+        except PackageNotFoundError:
+            found[package] = "absent"
+    found["torch_cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+    return found

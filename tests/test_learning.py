@@ -311,6 +311,8 @@ def test_train_then_run_end_to_end(cli, tmp_path, plant):
     report = json.loads((out / "training.json").read_text())
     assert [r["round"] for r in report["rounds"]] == [0, 1] and "D_rand" in report["held_out"]
     assert report["rounds"][1]["task_transitions"] == 60
+    environment = report["environment"]  # what its rounding depends on (README, "Determinism")
+    assert environment["torch"] == torch.__version__ and environment["torch_cpu_capability"]
     data, meta = Transitions.load(out / "dataset.npz")
     held = data.episode >= HELD_OUT  # the held-out laps, saved beside the training transitions
     assert meta["plant"] == plant and (~held).sum() == report["rounds"][1]["transitions"]

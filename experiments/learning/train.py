@@ -34,7 +34,7 @@ from experiments.learning.collect import (
 from experiments.learning.collection import protocol_of
 from experiments.runner import build_controller, build_world, check_out_dir
 from mjx_vehicle.errors import UsageError
-from mjx_vehicle.io import atomic_dir, json_dumps
+from mjx_vehicle.io import atomic_dir, json_dumps, numerics
 from mjx_vehicle.metrics import episode_metrics
 
 HISTORY_KEYS = (
@@ -264,7 +264,8 @@ def plot_curves(report: dict, file: FilePath) -> None:
 
 
 def write_training(cfg: Config, out: FilePath, progress: bool = True) -> dict:
-    """``train`` into a new directory: model.pt, dataset.npz, training.json, training.png, config.toml."""
+    """``train`` into a new directory: model.pt, dataset.npz, training.json (with the machine's
+    :func:`~mjx_vehicle.io.numerics`), training.png, config.toml."""
     check_out_dir(out)
     residual, data, report = train(cfg, progress)
     with atomic_dir(out) as tmp:
@@ -277,6 +278,6 @@ def write_training(cfg: Config, out: FilePath, progress: bool = True) -> dict:
             {"path": report["path"], "transitions": report["rounds"][-1]["transitions"]},
         )
         data.save(tmp / "dataset.npz", {"plant": cfg.plant.name, "path": report["path"], "config": dumps(cfg)})
-        (tmp / "training.json").write_text(json_dumps(report))
+        (tmp / "training.json").write_text(json_dumps({**report, "environment": numerics()}))
         plot_curves(report, tmp / "training.png")
     return report
