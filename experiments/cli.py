@@ -1,5 +1,5 @@
 """The mjx-vehicle command line: list, run, train, render, study, mismatch, bench, and the tools
-(summarize, tune-observer, observer-loop, learner-sweep, scenario-choice, scenario-sweep).
+(summarize, tune-observer, observer-loop, time-split, learner-sweep, scenario-choice, scenario-sweep).
 
 Exit codes: 0 done, 1 a failure while running, 2 bad usage or bad input (one line on stderr,
 nothing written).
@@ -122,6 +122,7 @@ TOOLS = {
         "experiments.analysis.observer_loop",
         "why an observer holds or diverges, from its logs",
     ),
+    "time-split": ("experiments.analysis.time_split", "a study's ratios over each lap's first seconds and the rest"),
     "learner-sweep": ("experiments.learning.sweep", "compare learner settings on laps no choice saw"),
     "scenario-choice": ("experiments.analysis.scenario_choice", "the sweep that chose a MuJoCo car scenario"),
     "scenario-sweep": ("experiments.analysis.scenario_sweep", "the sweep that chose the car's first scenario"),

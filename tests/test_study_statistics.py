@@ -182,12 +182,45 @@ def test_a_study_of_two_training_seeds_records_its_episodes_and_its_ratios_recom
         assert (c["ratio"] is None) == (expected is None)
         if expected is not None:
             assert abs(c["ratio"] - expected) < 1e-6 and c["ci"][0] <= c["ratio"] <= c["ci"][1]
+    _check_time_split(cli, out, episodes, compared)
     table2 = (out / "tables" / "table2.md").read_text()
     assert "2 training seeds × 2 seeds" in table2
     map_md = (out / "tables" / "map.md").read_text()
     assert "| icode-mppi |" in map_md and "| dob-mppi |" in map_md  # every method, no best-of
     models = sorted(p.name.rsplit("-", 1)[0] for p in (out / "models").iterdir() if p.is_dir())
     assert models == ["kinematic_sine_icode-transfer"] * 2
+
+
+def _check_time_split(cli, out, episodes: dict, compared: list[dict]) -> None:
+    """``time-split``: over the whole lap it gives the study's own comparisons; its two windows'
+    mean squares make up the lap's, episode by episode."""
+    from experiments.analysis.time_split import split_comparisons, window_rmse
+
+    entries = split_comparisons(out, 1.0, "dob-mppi")
+    study = [c for c in compared if c["baseline"] == "dob-mppi"]
+    assert [(e["controller"], e["pairs"], e["lost"]) for e in entries] == [
+        (c["controller"], 4, c["lost"]) for c in study
+    ]
+    assert entries[0]["whole"]["ratio"] == pytest.approx(study[0]["ratio"], rel=1e-9)
+    assert entries[0]["whole"]["ci"] == pytest.approx(study[0]["ci"], rel=1e-9)
+    assert entries[0]["before"]["ratio"] != entries[0]["after"]["ratio"]
+    for name, record in episodes.items():
+        log = out / "episodes" / f"{name}.npz"
+        t = np.load(log)["t"]
+        whole, before, after = (
+            window_rmse(log, a, b) for a, b in ((-math.inf, math.inf), (-math.inf, 1.0), (1.0, math.inf))
+        )
+        assert whole == pytest.approx(record["rmse_position"], rel=1e-9), name
+        n, first = len(t), int((t < 1.0).sum())
+        assert 0 < first < n and first * before**2 + (n - first) * after**2 == pytest.approx(n * whole**2, rel=1e-9)
+    code, text, err = cli("time-split", out, "--split", "1")
+    assert code == 0, err
+    assert (
+        text.startswith("Written by `mjx-vehicle time-split ")
+        and "| kinematic | paper | sine | unseen | icode-mppi | 4 (" in text
+    )
+    assert cli("time-split", out, "--split", "0")[0] == 2
+    assert cli("time-split", out, "--baseline", "oracle-mppi")[0] == 2  # it compared nothing with that
 
 
 def _entry(path, ratio, ci, controller="icode-mppi", baseline="mppi", lost=0, baseline_lost=0, trained_on=None):
