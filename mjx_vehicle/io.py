@@ -74,7 +74,7 @@ def json_dumps(data) -> str:
 
 
 def numerics() -> dict[str, str]:
-    """The libraries and the CPU kernels that a training's floating-point rounding depends on:
+    """The libraries and the CPU kernels that a run's floating-point rounding depends on:
     the same config and seed give the same model on one machine and environment, and another
     model where these differ (README, "Determinism"). Recorded in every ``training.json``."""
     import platform
@@ -89,4 +89,10 @@ def numerics() -> dict[str, str]:
         except PackageNotFoundError:
             found[package] = "absent"
     found["torch_cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+    try:  # numpy's own dispatch (its sin, exp, … differ in the last bits between these)
+        from numpy._core._multiarray_umath import __cpu_features__ as features
+
+        found["numpy_simd"] = " ".join(f for f in ("AVX2", "AVX512F", "AVX512_SKX") if features.get(f)) or "none"
+    except ImportError:
+        found["numpy_simd"] = "unknown"
     return found
