@@ -128,7 +128,9 @@ def publish(study: FilePath, dest: FilePath, command: str = "") -> list[str]:
         f"Written by `mjx-vehicle summarize STUDY_DIR --publish {dest}` at commit {git_commit()}"
         + (f", from the study of `{command}`" if command else "") + ".",
         "Every table here is recomputed from `summary.json` (a test checks it);",
-        "`findings.md` holds the report's first-screen findings, `map.png` its map; `cost/` what each unit",
+        "`findings.md` holds the report's first-screen findings"
+        + (", `map.png` its map" if (dest / "map.png").is_file() else "")
+        + "; `cost/` what each unit",
         "kind and each training took (timings, from `summary.json` `unit_seconds` and `trainings`).",
         cost + ".",
         "",
