@@ -1,5 +1,5 @@
 """The mjx-vehicle command line: list, run, train, render, study, mismatch, bench, and the tools
-(summarize, tune-observer, observer-loop, time-split, learner-sweep, scenario-choice, scenario-sweep).
+(summarize, tune-observer, observer-loop, time-split, compare-studies, learner-sweep, scenario-choice, scenario-sweep).
 
 Exit codes: 0 done, 1 a failure while running, 2 bad usage or bad input (one line on stderr,
 nothing written).
@@ -121,6 +121,10 @@ TOOLS = {
     "observer-loop": (
         "experiments.analysis.observer_loop",
         "why an observer holds or diverges, from its logs",
+    ),
+    "compare-studies": (
+        "experiments.analysis.study_diff",
+        "two runs of one study, episode by episode and verdict by verdict",
     ),
     "time-split": ("experiments.analysis.time_split", "a study's ratios over each lap's first seconds and the rest"),
     "learner-sweep": ("experiments.learning.sweep", "compare learner settings on laps no choice saw"),

@@ -2,6 +2,7 @@
 STUDY --publish docs/results/NAME``) holds exactly the tables and findings that the writers
 compute from its own summary.json, and no path outside the repository."""
 
+import json
 from pathlib import Path
 
 import pytest
@@ -128,3 +129,18 @@ def test_every_published_comparison_recomputes_from_its_episodes(folder):
         ratio = sum(r["rmse_position"] for r, _ in kept) / sum(b["rmse_position"] for _, b in kept)
         assert c["ratio"] == pytest.approx(ratio, rel=1e-6, abs=1e-9), c
         assert c["ci"][0] <= c["ratio"] <= c["ci"][1]
+
+
+def test_the_rerun_page_is_what_compare_studies_gives_and_a_study_against_itself_moves_nothing():
+    """docs/results/main-rerun/against-main.md is what ``compare-studies`` computes from the two
+    published summaries; a study compared with itself keeps every verdict and moves no episode."""
+    from experiments.analysis.study_diff import episode_moves, page, verdict_rows
+
+    results = REPO / "docs" / "results"
+    file = results / "main-rerun" / "against-main.md"
+    command = file.read_text().split("`")[1]
+    assert file.read_text() == page(results / "main", results / "main-rerun", command)
+    summary = json.loads((results / "main" / "summary.json").read_text())
+    assert all(hi == 0 and flips == 0 for *_, hi, _med, flips in episode_moves(summary, summary))
+    rows = verdict_rows(summary, summary)
+    assert len(rows) == len(summary["comparisons"]) and not any(r[-1] for r in rows)

@@ -194,7 +194,7 @@ def test_a_study_of_two_training_seeds_records_its_episodes_and_its_ratios_recom
 def _check_time_split(cli, out, episodes: dict, compared: list[dict]) -> None:
     """``time-split``: over the whole lap it gives the study's own comparisons; its two windows'
     mean squares make up the lap's, episode by episode."""
-    from experiments.analysis.time_split import split_comparisons, window_rmse
+    from experiments.analysis.time_split import position_errors, split_comparisons, window_rmse
 
     entries = split_comparisons(out, 1.0, "dob-mppi")
     study = [c for c in compared if c["baseline"] == "dob-mppi"]
@@ -205,8 +205,8 @@ def _check_time_split(cli, out, episodes: dict, compared: list[dict]) -> None:
     assert entries[0]["whole"]["ci"] == pytest.approx(study[0]["ci"], rel=1e-9)
     assert entries[0]["before"]["ratio"] != entries[0]["after"]["ratio"]
     for name, record in episodes.items():
-        log = out / "episodes" / f"{name}.npz"
-        t = np.load(log)["t"]
+        log = position_errors(out / "episodes" / f"{name}.npz")
+        t = log[0]
         whole, before, after = (
             window_rmse(log, a, b) for a, b in ((-math.inf, math.inf), (-math.inf, 1.0), (1.0, math.inf))
         )

@@ -31,19 +31,22 @@ WINDOWS = ("whole", "before", "after")
 HEAD = ("Plant", "Scenario", "Path", "Evaluation", "Controller", "Runs (lost)", "Whole lap", "t < S", "t ≥ S")
 
 
-def window_rmse(log_file: FilePath, start: float, stop: float) -> float:
-    """The position RMSE (m) of one episode log over the points with ``start ≤ t < stop`` (NaN
-    where the log has none: a lap lost before ``start``)."""
+def position_errors(log_file: FilePath) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, e)``: an episode log's times and position errors (m) against the reference."""
     try:
         with np.load(log_file, allow_pickle=False) as d:
             t, state, reference = d["t"], d["state"], d["reference"]
     except (OSError, ValueError, KeyError) as exc:
         raise UsageError(f"cannot read {log_file} as an episode log ({exc})") from None
+    return t, np.hypot(state[:, 0] - reference[:, 0], state[:, 1] - reference[:, 1])
+
+
+def window_rmse(errors: tuple[np.ndarray, np.ndarray], start: float, stop: float) -> float:
+    """The position RMSE (m) of :func:`position_errors` ``(t, e)`` over the points with
+    ``start ≤ t < stop`` (NaN where there are none: a lap lost before ``start``)."""
+    t, e = errors
     keep = (t >= start) & (t < stop)
-    if not keep.any():
-        return math.nan
-    err = np.hypot(state[keep, 0] - reference[keep, 0], state[keep, 1] - reference[keep, 1])
-    return float(np.sqrt(np.mean(err**2)))
+    return float(np.sqrt(np.mean(e[keep] ** 2))) if keep.any() else math.nan
 
 
 def records(study: FilePath) -> dict[str, dict]:
@@ -67,12 +70,11 @@ def split_comparisons(study: FilePath, split: float, baseline: str) -> list[dict
     """Each comparison against ``baseline`` (as :func:`comparisons` makes it) with its ratio and
     interval per window: ``whole``, ``before`` (``t < split``) and ``after``."""
     runs = records(study)
+    errors = {name: position_errors(study / "episodes" / f"{name}.npz") for name in runs}  # each log read once
     bounds = {"whole": (-math.inf, math.inf), "before": (-math.inf, split), "after": (split, math.inf)}
     per_window = {}
     for window, (start, stop) in bounds.items():
-        windowed = [
-            {**r, ERROR: window_rmse(study / "episodes" / f"{name}.npz", start, stop)} for name, r in runs.items()
-        ]
+        windowed = [{**r, ERROR: window_rmse(errors[name], start, stop)} for name, r in runs.items()]
         per_window[window] = [c for c in comparisons(windowed) if c["baseline"] == baseline]
     keyed = {w: {_cell(c): c for c in cs} for w, cs in per_window.items()}
     return [{**c, **{w: keyed[w][_cell(c)] for w in WINDOWS}} for c in per_window["whole"]]
