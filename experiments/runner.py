@@ -50,7 +50,13 @@ class EpisodeParts(World):
 
 def build_path(cfg: Config) -> Path:
     path = load_csv_path(cfg.path.file) if cfg.path.file else PATHS.get(cfg.path.name)()
-    return path.faster(cfg.path.speed_scale)
+    path = path.faster(cfg.path.speed_scale)
+    if path.t_end is not None and path.t_end < cfg.vehicle.dt:  # a lap ends where its path does
+        raise UsageError(
+            f"the path ends at {path.t_end:.3g} s (at path.speed_scale = {cfg.path.speed_scale:g}), before the first "
+            f"control step ({cfg.vehicle.dt:g} s): nothing to track; lower path.speed_scale"
+        )
+    return path
 
 
 def build_world(cfg: Config) -> World:
@@ -109,7 +115,8 @@ def run_config(cfg: Config, record_horizon: bool = False, parts: EpisodeParts | 
     parts = parts or build_parts(cfg)
     parts.controller.record_horizon = record_horizon
     meta = {"plant": cfg.plant.name, "controller": cfg.controller.name}
-    log = run_episode(parts.plant, parts.controller, parts.path, cfg.duration, cfg.seed, cfg.episode, meta, parts.start)
+    duration = parts.path.lap_time(cfg.duration)  # a lap ends where a finite path does
+    log = run_episode(parts.plant, parts.controller, parts.path, duration, cfg.seed, cfg.episode, meta, parts.start)
     metrics = episode_metrics(log, parts.path)
     metrics["lost"] = lost(metrics, cfg.episode.max_deviation)
     if parts.model_plant is not None:

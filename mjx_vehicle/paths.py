@@ -41,6 +41,13 @@ class Path:
         self._acceleration = acceleration
         self.t_end = t_end
 
+    def lap_time(self, duration: float) -> float:
+        """How long an evaluation lap of ``duration`` seconds tracks this path: ``duration``, or
+        ``t_end`` where the path ends sooner (a CSV path driven faster). A lap stops where its path
+        does: beyond ``t_end`` the reference stands still, a stop from full speed in one step that
+        no car can follow, and its error would outweigh the whole path's."""
+        return duration if self.t_end is None else min(duration, self.t_end)
+
     def _clip(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         t = np.asarray(t, dtype=float).reshape(-1)
         if self.t_end is None:

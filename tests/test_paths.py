@@ -1,7 +1,9 @@
 """Reference paths: geometry against finite differences, feasibility at the paper's limits,
 nearest-point projection, and CSV loading with its errors."""
 
+import json
 import math
+from pathlib import Path as FilePath
 
 import numpy as np
 import pytest
@@ -107,6 +109,21 @@ def test_csv_circle_derives_heading_and_speed(tmp_path):
     end = path.sample([50.0])[0]
     np.testing.assert_allclose(end[:2], [r * math.cos(3.0), r * math.sin(3.0)], atol=1e-3)
     assert end[3] == 0.0
+
+
+def test_a_lap_ends_where_a_finite_path_does(cli, tmp_path):
+    """A CSV path driven 3× faster ends at 10 s: its lap stops there, not 20 s later at a standstill
+    reference that no car can stop at; a path without an end keeps the lap's duration."""
+    lane = FilePath(__file__).parent.parent / "experiments" / "paths" / "lane_change.csv"
+    assert load_csv_path(lane).faster(3.0).lap_time(30.0) == pytest.approx(10.0)
+    assert load_csv_path(lane).lap_time(20.0) == 20.0 and PATHS.get("sine")().lap_time(30.0) == 30.0
+    fast = ("--set", "mppi.num_samples=32", "--set", "mppi.horizon=8", "--plant", "kinematic", "--duration", "30")
+    code, _, err = cli("run", *fast, "--path-file", lane, "--set", "path.speed_scale=3", "--out", tmp_path / "csv")
+    assert code == 0, err
+    metrics = json.loads((tmp_path / "csv" / "metrics.json").read_text())
+    assert metrics["sim_time"] == pytest.approx(10.0, abs=0.051) and metrics["steps"] == 200
+    code, _, err = cli("run", *fast, "--path-file", lane, "--set", "path.speed_scale=1e4", "--out", tmp_path / "no")
+    assert code == 2 and "before the first control step" in err and not (tmp_path / "no").exists()
 
 
 def test_csv_with_four_rows_and_extra_columns_loads(tmp_path):
