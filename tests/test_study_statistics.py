@@ -4,6 +4,7 @@ study whose every ``comparisons`` ratio recomputes from ``episodes/*.json`` by t
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from experiments.study.report.comparisons import comparisons, observer_comparisons, ratio_text
+from experiments.study.vocabulary import with_controller
 from mjx_vehicle.metrics import lost
 from mjx_vehicle.statistics import bootstrap_interval, paired_comparison, ratio_of_means, verdict
 
@@ -183,6 +185,7 @@ def test_a_study_of_two_training_seeds_records_its_episodes_and_its_ratios_recom
         if expected is not None:
             assert abs(c["ratio"] - expected) < 1e-6 and c["ci"][0] <= c["ratio"] <= c["ci"][1]
     _check_time_split(cli, out, episodes, compared)
+    _check_floor(cli, out, episodes)
     table2 = (out / "tables" / "table2.md").read_text()
     assert "2 training seeds × 2 seeds" in table2
     map_md = (out / "tables" / "map.md").read_text()
@@ -221,6 +224,46 @@ def _check_time_split(cli, out, episodes: dict, compared: list[dict]) -> None:
     )
     assert cli("time-split", out, "--split", "0")[0] == 2
     assert cli("time-split", out, "--baseline", "oracle-mppi")[0] == 2  # it compared nothing with that
+
+
+def _check_floor(cli, out, episodes: dict) -> None:
+    """``floor``: at each dob-mppi run's condition, nominal MPPI on a plant its model describes
+    exactly (one-step error at round-off) from the same start; the ratio is of their means."""
+    from experiments.analysis.floor import FLOOR, floor_comparisons
+
+    (entry,) = floor_comparisons(out, "dob-mppi", 1.0)
+    floors = {f.stem: json.loads(f.read_text()) for f in sorted((out / "floor").glob("*.json"))}
+    assert sorted(floors) == ["kinematic_sine_dob-mppi_s0", "kinematic_sine_dob-mppi_s1"]
+    for name, f in floors.items():
+        base = episodes[name]
+        assert f["controller"] == FLOOR and (f["condition"], f["seed"]) == (base["condition"], base["seed"])
+        assert max(f["one_step_rmse"]) < 1e-4 < max(base["one_step_rmse"])  # exact; δ(t) was the mismatch
+        start = [np.load(out / d / f"{name}.npz")["state"][0] for d in ("floor", "episodes")]
+        np.testing.assert_allclose(*start, atol=1e-9)  # the same drawn start offset
+    expected = np.mean([f["rmse_position"] for f in floors.values()]) / np.mean(
+        [episodes[n]["rmse_position"] for n in floors]
+    )
+    assert entry["pairs"] == 2 and entry["whole"]["ratio"] == pytest.approx(expected, rel=1e-9)
+    assert entry["whole"]["ratio"] < 1 and [c["controller"] for c in entry["learned"]] == ["icode-mppi"]
+    stamp = (out / "floor" / "kinematic_sine_dob-mppi_s0.json").stat().st_mtime_ns
+    code, text, err = cli("floor", out, "--split", "1")
+    assert code == 0, err
+    assert text.startswith("Written by `mjx-vehicle floor ") and "| kinematic | paper | sine | unseen | 2 (0) |" in text
+    assert (out / "floor" / "kinematic_sine_dob-mppi_s0.json").stat().st_mtime_ns == stamp  # reused, not rerun
+    assert cli("floor", out, "--baseline", "oracle-mppi")[0] == 2  # the study has no run of it
+
+
+def test_the_floor_is_the_task_on_the_kinematic_bicycle_without_its_mismatch():
+    from experiments.analysis.floor import floor_config
+    from experiments.configuration.config import PlantConfig, load_config
+
+    cfg = load_config("quick", flags={"plant": {"name": "mujoco-car"}, "scenario": "car"})
+    cfg = dataclasses.replace(cfg, disturbance=dataclasses.replace(cfg.disturbance, enabled=True))
+    exact = floor_config(with_controller(cfg, "icode-dob-mppi"))
+    assert exact.plant == PlantConfig() and not exact.disturbance.enabled and exact.controller.name == "mppi"
+    for section in ("path", "vehicle", "mppi", "cost", "condition", "episode"):
+        assert getattr(exact, section) == getattr(cfg, section), section
+    assert (exact.path.speed_scale, exact.seed, exact.duration) == (1.3, cfg.seed, cfg.duration)  # the car's task
 
 
 def _entry(path, ratio, ci, controller="icode-mppi", baseline="mppi", lost=0, baseline_lost=0, trained_on=None):

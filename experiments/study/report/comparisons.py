@@ -67,7 +67,7 @@ def _compare(runs: list[dict], baseline: dict[tuple, dict]) -> dict | None:
     return {**result, "training_seeds": [t for t in seeds if t is not None]}
 
 
-def _against(records: list[dict], subject, baselines) -> list[dict]:
+def against(records: list[dict], subject, baselines) -> list[dict]:
     """Every cell of ``subject`` against every controller ``baselines`` accepts that ran in its
     plant, scenario and path (nominal MPPI first), over the conditions they share."""
     runs_of: dict[tuple, dict[tuple, dict]] = {}
@@ -95,12 +95,12 @@ def comparisons(records: list[dict]) -> list[dict]:
     against nominal MPPI and each observer. Each entry: ``plant``, ``scenario``, ``path``,
     ``evaluation``, ``controller``, ``baseline``, ``trained_on``, ``model``, ``n``, ``pairs``,
     ``conditions``, ``lost``, ``baseline_lost``, ``ratio``, ``ci`` and ``training_seeds``."""
-    return _against(records, lambda r: r["training_seed"] is not None, is_baseline)
+    return against(records, lambda r: r["training_seed"] is not None, is_baseline)
 
 
 def observer_comparisons(records: list[dict]) -> list[dict]:
     """Each observer's cells against nominal MPPI, alike (the map's observer lines)."""
-    return _against(records, lambda r: is_observer(r["controller"]), lambda c: c == NOMINAL)
+    return against(records, lambda r: is_observer(r["controller"]), lambda c: c == NOMINAL)
 
 
 def find(entries: list[dict], key: str, **match) -> dict | None:
