@@ -131,16 +131,41 @@ def test_every_published_comparison_recomputes_from_its_episodes(folder):
         assert c["ci"][0] <= c["ratio"] <= c["ci"][1]
 
 
-def test_the_rerun_page_is_what_compare_studies_gives_and_a_study_against_itself_moves_nothing():
-    """docs/results/main-rerun/against-main.md is what ``compare-studies`` computes from the two
-    published summaries; a study compared with itself keeps every verdict and moves no episode."""
+AGAINST = sorted((REPO / "docs" / "results").glob("*/against-*.md"))
+
+
+def test_a_rerun_is_published_against_the_run_before_it():
+    assert {p.relative_to(REPO / "docs" / "results").as_posix() for p in AGAINST} >= {
+        "main-rerun/against-241f0d7.md",
+        "main/against-241f0d7.md",
+    }
+
+
+@pytest.mark.parametrize("file", AGAINST, ids=[f"{p.parent.name}/{p.name}" for p in AGAINST])
+def test_each_against_page_is_what_compare_studies_gives_from_the_two_published_summaries(file):
+    """Every docs/results/*/against-*.md is what ``compare-studies A B`` computes from the two
+    published studies its first line names; a study compared with itself keeps every verdict and
+    moves no episode."""
     from experiments.analysis.study_diff import episode_moves, page, verdict_rows
 
-    results = REPO / "docs" / "results"
-    file = results / "main-rerun" / "against-main.md"
     command = file.read_text().split("`")[1]
-    assert file.read_text() == page(results / "main", results / "main-rerun", command)
-    summary = json.loads((results / "main" / "summary.json").read_text())
+    a, b = command.split()[2:4]
+    assert a.startswith("docs/results/") and b.startswith("docs/results/"), command
+    assert file.read_text() == page(REPO / a, REPO / b, command)
+    summary = json.loads((REPO / a / "summary.json").read_text())
     assert all(hi == 0 and flips == 0 for *_, hi, _med, flips in episode_moves(summary, summary))
     rows = verdict_rows(summary, summary)
     assert len(rows) == len(summary["comparisons"]) and not any(r[-1] for r in rows)
+
+
+def test_the_finite_path_lap_changed_only_the_cars_held_out_lane_change():
+    """make study before and after 7ac2826 (a lap ends where a finite path does), on one machine:
+    every episode but the car's on its CSV path (which ends before the study's duration) is the
+    same to the last digit; the car's lane-change laps moved, save one that was lost before the
+    path's end."""
+    before, after = (json.loads((REPO / "docs" / "results" / n / "summary.json").read_text())["episodes"]
+                     for n in ("main-241f0d7", "main"))  # fmt: skip
+    assert before.keys() == after.keys()
+    moved = {k for k in after if before[k]["rmse_position"] != after[k]["rmse_position"]}
+    lane = {k for k, e in after.items() if (e["plant"], e["path"]) == ("mujoco-car", "lane_change")}
+    assert moved and moved <= lane and all(after[k]["lost"] for k in lane - moved)
