@@ -251,6 +251,30 @@ def _check_floor(cli, out, episodes: dict) -> None:
     assert text.startswith("Written by `mjx-vehicle floor ") and "| kinematic | paper | sine | unseen | 2 (0) |" in text
     assert (out / "floor" / "kinematic_sine_dob-mppi_s0.json").stat().st_mtime_ns == stamp  # reused, not rerun
     assert cli("floor", out, "--baseline", "oracle-mppi")[0] == 2  # the study has no run of it
+    _check_floor_variants(cli, out, episodes, entry)
+
+
+def _check_floor_variants(cli, out, episodes: dict, entry: dict) -> None:
+    """``floor --set / --seeds``: both sides driven again; a setting that changes nothing gives the
+    study's baseline runs to the last digit and the same ratio; other seeds give other conditions."""
+    from experiments.analysis.floor import floor_comparisons, variant_tag
+    from experiments.study.summarize import load_study
+
+    _, plan_, _, _ = load_study(out)
+    same = f"mppi.num_samples={plan_.episodes['kinematic_sine_dob-mppi_s0'].config.mppi.num_samples}"
+    (again,) = floor_comparisons(out, "dob-mppi", 1.0, settings=[same])
+    folder = out / "floor" / variant_tag(None, [same])
+    for name in ("kinematic_sine_dob-mppi_s0", "kinematic_sine_dob-mppi_s1"):
+        rerun = json.loads((folder / f"{name}.baseline.json").read_text())
+        assert rerun["rmse_position"] == episodes[name]["rmse_position"] and rerun["seed"] == episodes[name]["seed"]
+    assert again["whole"]["ratio"] == pytest.approx(entry["whole"]["ratio"], rel=1e-12) and again["learned"] == []
+    (other,) = floor_comparisons(out, "dob-mppi", 1.0, seeds=[5000001])
+    (run,) = [json.loads(f.read_text()) for f in (out / "floor" / variant_tag([5000001], [])).glob("*.baseline.json")]
+    assert run["seed"] == 5000001 and run["condition"] not in {e["condition"] for e in episodes.values()}
+    assert other["pairs"] == 1 and other["whole"]["ratio"] != entry["whole"]["ratio"]
+    code, text, err = cli("floor", out, "--seeds", "5000001", "--split", "1")
+    assert code == 0 and "Both sides driven here" in text, err
+    assert cli("floor", out, "--seeds", "1,x")[0] == 2 and cli("floor", out, "--set", "mppi.nope=1")[0] == 2
 
 
 def test_the_floor_is_the_task_on_the_kinematic_bicycle_without_its_mismatch():
