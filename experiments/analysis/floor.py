@@ -1,6 +1,7 @@
-"""``mjx-vehicle floor STUDY [--baseline dob-mppi] [--split S] [--workers N] [--out FILE.md]``: the
-error a study's controller makes with nothing to mismatch, against the baseline at each condition
-— how much of the baseline's error any prediction model could remove.
+"""``mjx-vehicle floor STUDY [--baseline dob-mppi] [--split S] [--workers N] [--out FILE.md]
+[--set SECTION.KEY=VALUE]… [--seeds S,…]``: the error a study's controller makes with nothing to
+mismatch, against the baseline at each condition — how much of the baseline's error any
+prediction model could remove.
 
 For every run of ``--baseline`` in the study, this drives its task — the same MPPI (samples,
 horizon, cost, bounds), path, speed, start offset, seed and duration — with nominal MPPI on a
