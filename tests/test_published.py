@@ -158,13 +158,14 @@ def test_each_against_page_is_what_compare_studies_gives_from_the_two_published_
     assert len(rows) == len(summary["comparisons"]) and not any(r[-1] for r in rows)
 
 
-def test_the_finite_path_lap_changed_only_the_cars_held_out_lane_change():
-    """make study before and after 7ac2826 (a lap ends where a finite path does), on one machine:
+@pytest.mark.parametrize("before_name, after_name", [("main-241f0d7", "main"), ("car-both-93cd963", "car-both")])
+def test_the_finite_path_lap_changed_only_the_cars_held_out_lane_change(before_name, after_name):
+    """A study before and after 7ac2826 (a lap ends where a finite path does), on one machine:
     every episode but the car's on its CSV path (which ends before the study's duration) is the
-    same to the last digit; the car's lane-change laps moved, save one that was lost before the
+    same to the last digit; the car's lane-change laps moved, save any that was lost before the
     path's end."""
     before, after = (json.loads((REPO / "docs" / "results" / n / "summary.json").read_text())["episodes"]
-                     for n in ("main-241f0d7", "main"))  # fmt: skip
+                     for n in (before_name, after_name))  # fmt: skip
     assert before.keys() == after.keys()
     moved = {k for k in after if before[k]["rmse_position"] != after[k]["rmse_position"]}
     lane = {k for k, e in after.items() if (e["plant"], e["path"]) == ("mujoco-car", "lane_change")}
