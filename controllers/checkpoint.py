@@ -37,9 +37,13 @@ def save_checkpoint(file: str | FilePath, residual: Residual, vehicle: VehiclePa
 
 
 def _read(file: FilePath) -> tuple[dict, dict]:
-    """``(header, state_dict)`` of a checkpoint file; one that is not ours raises UsageError."""
+    """``(header, state_dict)`` of a checkpoint file, or of the ``model.pt`` in a folder that
+    ``train`` wrote; one that is not ours raises UsageError."""
+    if file.is_dir() and (file / "model.pt").is_file():
+        file = file / "model.pt"
     if not file.is_file():
-        raise UsageError(f"checkpoint not found: {file}")
+        hint = " (no model.pt in that folder)" if file.is_dir() else ""
+        raise UsageError(f"checkpoint not found: {file}{hint}")
     try:
         with warnings.catch_warnings():  # torch's own (a damaged pickle header) would be a second line
             warnings.simplefilter("ignore")

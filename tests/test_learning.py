@@ -382,6 +382,22 @@ def test_learned_controllers_need_a_matching_model(cli, tmp_path):
         code, _, err = cli("run", "--controller", "icode-mppi", "--model", tmp_path / name, "--out", tmp_path / "c")
         assert code == 2 and len(err.strip().splitlines()) == 1 and not (tmp_path / "c").exists()
         assert "is not an mjx-vehicle checkpoint" in err and "weights_only" not in err and "Error" not in err
+    code, _, err = cli("run", "--controller", "icode-mppi", "--model", tmp_path, "--out", tmp_path / "d")
+    assert code == 2 and "no model.pt in that folder" in err and not (tmp_path / "d").exists()
+
+
+def test_a_folder_that_train_wrote_is_its_model(cli, tmp_path):
+    """``--model DIR`` (``train``'s output folder) reads ``DIR/model.pt``: the same episode."""
+    residual = make_residual("icode", RESIDUALS.get("icode").Options(hidden=(4,)))
+    (tmp_path / "m").mkdir()
+    save_checkpoint(tmp_path / "m" / "model.pt", residual, VehicleParams(), "kinematic", {})
+    runs = {}
+    for name, model in (("file", tmp_path / "m" / "model.pt"), ("folder", tmp_path / "m")):
+        args = ["--controller", "icode-mppi", "--model", model, "--duration", "0.5", "--out", tmp_path / name]
+        code, _, err = cli("run", *args)
+        assert code == 0, err
+        runs[name] = json.loads((tmp_path / name / "metrics.json").read_text())["rmse_position"]
+    assert runs["file"] == runs["folder"]
 
 
 def test_a_time_input_recovers_a_purely_time_varying_drift_that_autonomous_icode_cannot():
