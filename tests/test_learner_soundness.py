@@ -322,6 +322,24 @@ def test_the_observer_s_acceptance_makes_icode_dob_mppi_the_observer_where_it_tr
     assert float(load_checkpoint(tmp_path / "model.pt", vehicle)[0].observer_scale) == 0.0
 
 
+def test_icode_hdob_mppi_rides_on_the_harmonic_observer_and_is_it_where_its_model_is_scaled_away():
+    """``KIND-hdob-mppi``: the residual under ``hdob-mppi``'s harmonic observer. With a residual
+    that predicts a drift (ẏ_res = 2 m/s) it drives its own lap, unlike ``hdob-mppi``; with the
+    residual's ``observer_scale`` at 0 it drives exactly as ``hdob-mppi`` does."""
+    from experiments.learning.collect import closed_loop_laps
+
+    cfg, r = _observed_acceptance()
+    cfg = dataclasses.replace(cfg, disturbance=dataclasses.replace(cfg.disturbance, enabled=True))
+    with torch.no_grad():
+        r.f_net[-1].bias.copy_(torch.tensor([0.0, 2.0, 0.0, 0.0, 0.0]))
+    pair = ("icode-hdob-mppi", "hdob-mppi")
+    learned, harmonic = (closed_loop_laps(cfg, m, 700, 1, 0, pair)[0]["rmse_position"] for m in (r, None))
+    dob = closed_loop_laps(cfg, None, 700, 1, 0, ("icode-dob-mppi", "dob-mppi"))[0]["rmse_position"]
+    assert learned != harmonic and harmonic != dob  # the model is used, and the observer is the harmonic one
+    r.observer_scale.fill_(0.0)
+    assert closed_loop_laps(cfg, r, 700, 1, 0, pair)[0]["rmse_position"] == harmonic
+
+
 def test_the_head_s_acceptance_makes_icode_adapt_mppi_the_observer_where_it_tracks_worse(tmp_path):
     """``collection.accept_observed`` tests the online head too: ``icode-adapt-mppi`` against
     ``dob-mppi`` on the acceptance lap sets the residual's ``adapt_scale`` (1 or 0, β untouched);

@@ -1,10 +1,12 @@
 """Learned-model controllers: MPPI over f_nom + a trained residual, guarded by the nominal model.
 
-Three families, each a function of the task, the settings and a residual kind:
+Four families, each a function of the task, the settings and a residual kind:
 
 - ``KIND-mppi`` (:func:`learned_mppi`): the residual alone, e.g. ``icode-mppi``, ``node-mppi``;
 - ``KIND-dob-mppi`` (:func:`learned_dob_mppi`): the residual plus a disturbance observer on what
   it misses, e.g. ``icode-dob-mppi``;
+- ``KIND-hdob-mppi`` (:func:`learned_hdob_mppi`): the same with the harmonic observer of
+  ``hdob-mppi`` (δ(t)'s sinusoids fitted online), e.g. ``icode-hdob-mppi``;
 - ``KIND-adapt-mppi`` (:func:`learned_adapt_mppi`): the residual plus a linear head on its basis
   adapted online by recursive least squares (:mod:`controllers.adaptation`), e.g. ``icode-adapt-mppi``.
 
@@ -16,6 +18,7 @@ from a plugin package included — as a :class:`LearnedController` (family, kind
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -109,6 +112,11 @@ def observed_name(kind: str) -> str:
     return f"{kind}-dob-mppi"
 
 
+def harmonic_name(kind: str) -> str:
+    """The learned-model controller of a residual kind with the harmonic observer on top."""
+    return f"{kind}-hdob-mppi"
+
+
 def adapted_name(kind: str) -> str:
     """The learned-model controller of a residual kind with a head adapted online on its basis."""
     return f"{kind}-adapt-mppi"
@@ -194,6 +202,15 @@ def learned_dob_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI |
     return _guarded(task, settings, kind, observer=settings.path_observer)
 
 
+def learned_hdob_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI | DisturbanceObserverMPPI:
+    """``KIND-hdob-mppi``: :func:`learned_dob_mppi` with ``hdob-mppi``'s harmonic observer (δ(t)'s
+    sinusoids at ``observer.harmonics`` fitted online and predicted along the horizon) on what the
+    residual leaves over; the guard falls back to ``hdob-mppi``. β is scaled by the residual's
+    ``observer_scale`` as for ``KIND-dob-mppi`` — a scale the acceptance chose against the
+    low-pass ``dob-mppi``, not against ``hdob-mppi`` (docs/learning.md, "`both`")."""
+    return _guarded(task, settings, kind, observer=dataclasses.replace(settings.path_observer, harmonic=True))
+
+
 def learned_adapt_mppi(task: Task, settings: Settings, kind: str) -> GuardedMPPI | DisturbanceObserverMPPI:
     """``KIND-adapt-mppi``: :func:`learned_mppi` plus a linear head on the residual's basis, fitted
     online by RLS with forgetting on what the residual misses (``controller.basis``,
@@ -215,7 +232,8 @@ class LearnedController:
 
 
 def register_learned(kind: str) -> None:
-    """Register ``KIND-mppi``, ``KIND-dob-mppi`` and ``KIND-adapt-mppi`` for the residual kind ``kind``."""
+    """Register ``KIND-mppi``, ``KIND-dob-mppi``, ``KIND-hdob-mppi`` and ``KIND-adapt-mppi`` for the
+    residual kind ``kind``."""
     about = f"a residual of kind {kind} ({RESIDUALS.doc(kind)})"
     CONTROLLERS.add(
         learned_name(kind),
@@ -227,6 +245,13 @@ def register_learned(kind: str) -> None:
         observed_name(kind),
         LearnedController(learned_dob_mppi, kind),
         f"{learned_name(kind)} plus a disturbance observer on what the residual misses; guarded, needs --model",
+        options=LearnedOptions,
+    )
+    CONTROLLERS.add(
+        harmonic_name(kind),
+        LearnedController(learned_hdob_mppi, kind),
+        f"{observed_name(kind)} with hdob-mppi's harmonic observer (δ(t)'s sinusoids fitted online); guarded, "
+        "needs --model",
         options=LearnedOptions,
     )
     CONTROLLERS.add(
