@@ -2,7 +2,8 @@
 ``summary.json``'s ``comparisons`` (never written by hand).
 
 One sentence per plant (and scenario), evaluation and learned controller against nominal MPPI —
-and, for a learned model that rides on an observer (``KIND-dob-mppi``), against that observer —
+and, for a learned model that rides on an observer (``KIND-dob-mppi``, ``KIND-hdob-mppi``), against
+that observer —
 over every path it ran on with a model of its own path or of another (a held-out path). A path is
 "better" or "worse" only where the paired ratio's 95% interval excludes 1; each is quoted with its
 interval (and its lost runs, where some were), and the lost runs of both sides are counted. A path
@@ -12,9 +13,9 @@ where either side was lost in more than half its runs has no verdict: "without a
 
 from __future__ import annotations
 
-from controllers.registry import NOMINAL
-from experiments.study.report.comparisons import baseline_lost_most, lost_most
-from experiments.study.vocabulary import OBSERVER
+from controllers.families.learned import residual_kind
+from controllers.registry import CONTROLLERS, NOMINAL
+from experiments.study.report.comparisons import baseline_lost_most, is_observer, lost_most
 from mjx_vehicle.statistics import verdict
 
 EVALUATIONS = {
@@ -37,8 +38,11 @@ def _ratio(e: dict) -> str:
 
 
 def _baseline_of(controller: str) -> list[str]:
-    """Nominal MPPI, and the observer a learned model rides on (``KIND-dob-mppi`` → ``dob-mppi``)."""
-    return [NOMINAL, *([OBSERVER] if controller.endswith(f"-{OBSERVER}") else [])]
+    """Nominal MPPI, and the observer a learned model rides on (``KIND-dob-mppi`` → ``dob-mppi``,
+    ``KIND-hdob-mppi`` → ``hdob-mppi``: the name after its residual kind, where that is an observer)."""
+    kind = residual_kind(controller)
+    rest = controller[len(kind) + 1 :] if kind else ""
+    return [NOMINAL, *([rest] if rest in CONTROLLERS.names() and is_observer(rest) else [])]
 
 
 def _groups(comparisons: list[dict], transfer_phases: bool) -> dict[tuple, list[dict]]:
