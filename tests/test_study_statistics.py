@@ -381,3 +381,12 @@ def test_the_recommended_controller_is_the_lowest_acceptance_rmse_over_trainings
         "car": "node-mppi"
     }
     assert choose(two)[0] == {"car": "icode-dob-mppi"}  # node-mppi not studied
+
+
+def test_the_first_screen_compares_a_learned_model_with_the_observer_it_rides_on():
+    from experiments.study.report.headline import _baseline_of
+
+    assert _baseline_of("icode-dob-mppi") == ["mppi", "dob-mppi"]
+    assert _baseline_of("icode-time-dob-mppi") == ["mppi", "dob-mppi"]
+    assert _baseline_of("icode-hdob-mppi") == ["mppi", "hdob-mppi"]
+    assert _baseline_of("icode-adapt-mppi") == _baseline_of("icode-mppi") == ["mppi"]

@@ -13,7 +13,6 @@ where either side was lost in more than half its runs has no verdict: "without a
 
 from __future__ import annotations
 
-from controllers.families.learned import residual_kind
 from controllers.registry import CONTROLLERS, NOMINAL
 from experiments.study.report.comparisons import baseline_lost_most, is_observer, lost_most
 from mjx_vehicle.statistics import verdict
@@ -39,10 +38,9 @@ def _ratio(e: dict) -> str:
 
 def _baseline_of(controller: str) -> list[str]:
     """Nominal MPPI, and the observer a learned model rides on (``KIND-dob-mppi`` → ``dob-mppi``,
-    ``KIND-hdob-mppi`` → ``hdob-mppi``: the name after its residual kind, where that is an observer)."""
-    kind = residual_kind(controller)
-    rest = controller[len(kind) + 1 :] if kind else ""
-    return [NOMINAL, *([rest] if rest in CONTROLLERS.names() and is_observer(rest) else [])]
+    ``KIND-hdob-mppi`` → ``hdob-mppi``: the registered observer its name ends with)."""
+    rides = [o for o in CONTROLLERS.names() if is_observer(o) and controller.endswith(f"-{o}")]
+    return [NOMINAL, *rides]
 
 
 def _groups(comparisons: list[dict], transfer_phases: bool) -> dict[tuple, list[dict]]:
