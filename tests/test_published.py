@@ -158,7 +158,10 @@ def test_each_against_page_is_what_compare_studies_gives_from_the_two_published_
     assert len(rows) == len(summary["comparisons"]) and not any(r[-1] for r in rows)
 
 
-@pytest.mark.parametrize("before_name, after_name", [("main-241f0d7", "main"), ("car-both-93cd963", "car-both")])
+@pytest.mark.parametrize(
+    "before_name, after_name",
+    [("main-241f0d7", "main"), ("car-both-93cd963", "car-both"), ("car-inputs-map-bc9362c", "car-inputs-map")],
+)
 def test_the_finite_path_lap_changed_only_the_cars_held_out_lane_change(before_name, after_name):
     """A study before and after 7ac2826 (a lap ends where a finite path does), on one machine:
     every episode but the car's on its CSV path (which ends before the study's duration) is the
