@@ -117,7 +117,8 @@ def floor_runs(
     exact-model run of each by the same name (run into ``root/floor/`` where not there yet), all
     the study's finished records (none for a variant), and each name's two episode logs."""
     _, plan_, store, _ = load_study(root)
-    runs = {n: ep for n, ep in plan_.episodes.items() if ep.controller == baseline and store.metrics(n) is not None}
+    finished = {n: m for n, m in ((n, store.metrics(n)) for n in plan_.episodes) if m is not None}  # each read once
+    runs = {n: ep for n, ep in plan_.episodes.items() if ep.controller == baseline and n in finished}
     if not runs:
         raise UsageError(f"{root} has no finished run of {baseline!r}")
     variant = seeds is not None or bool(settings)
@@ -133,9 +134,8 @@ def floor_runs(
     _drive(folder, units, workers)
     floors = {n: json.loads((folder / f"{n}.json").read_text()) for n in tasks}
     if not variant:
-        every = [m for m in (store.metrics(n) for n in plan_.episodes) if m is not None]
         logs = {n: (root / "episodes" / f"{n}.npz", folder / f"{n}.npz") for n in tasks}
-        return {n: store.metrics(n) for n in runs}, floors, every, logs
+        return {n: finished[n] for n in runs}, floors, list(finished.values()), logs
     base = {n: json.loads((folder / f"{n}.baseline.json").read_text()) for n in tasks}
     return base, floors, [], {n: (folder / f"{n}.baseline.npz", folder / f"{n}.npz") for n in tasks}
 
