@@ -302,6 +302,7 @@ def test_each_video_is_queued_right_after_the_episodes_it_needs():
     assert sorted((u.kind, u.name) for u in units) == sorted(
         [("train", k) for k in plan_.trainings] + [("episode", k) for k in plan_.episodes]
         + [("video", k) for k in plan_.videos] + [("decomposition", k) for k in plan_.decompositions]
+        + [("floor", k) for k in plan_.floors]
     )  # fmt: skip
     index = {(u.kind, u.name): i for i, u in enumerate(units)}
     videos = [u for u in units if u.kind == "video"]
@@ -310,7 +311,8 @@ def test_each_video_is_queued_right_after_the_episodes_it_needs():
         last_need = max(index[n] for n in video.needs)
         between = units[last_need + 1 : index[video.kind, video.name]]
         assert all(u.kind == "video" for u in between)  # nothing but other videos queued before it
-    assert units[-1].kind == "episode"
+    first = next(i for i, u in enumerate(units) if u.kind == "floor")  # the floor last, as it matters least
+    assert all(u.kind == "floor" for u in units[first:]) and units[first - 1].kind == "episode"
 
 
 def test_table_ii_seeds_run_the_paper_models_and_other_seeds_every_other_cell_at_the_paper_s_phase():
@@ -431,6 +433,7 @@ def finished_units(out: Path) -> dict[str, tuple[int, int]]:
     markers = list((out / "models").glob("*/model.pt")) if (out / "models").is_dir() else []
     markers += [f for f in (out / "episodes").glob("*.json") if not f.name.endswith(".error.json")]
     markers += list((out / "videos").glob("*.mp4"))
+    markers += [f for f in (out / "floor").glob("*.json") if not f.name.endswith(".error.json")]
     markers += [f for f in (out / "decompositions").glob("*.json") if not f.name.endswith(".error.json")]
     found = {}
     for f in markers:

@@ -227,29 +227,49 @@ def _check_time_split(cli, out, episodes: dict, compared: list[dict]) -> None:
 
 
 def _check_floor(cli, out, episodes: dict) -> None:
-    """``floor``: at each dob-mppi run's condition, nominal MPPI on a plant its model describes
-    exactly (one-step error at round-off) from the same start; the ratio is of their means."""
+    """The study's floor, and ``floor``: at each condition, nominal MPPI on a plant its model
+    describes exactly (one-step error at round-off) from the same start, one run whichever
+    controller's task it was read from; the ratio is of their means; the study's summary, first
+    screen and floor table say it against each baseline; ``floor`` reuses the study's runs."""
     from experiments.analysis.floor import FLOOR, floor_comparisons
+    from experiments.configuration.config import dumps
+    from experiments.study.summarize import load_study
+    from experiments.study.vocabulary import floor_config, floor_name
 
-    (entry,) = floor_comparisons(out, "dob-mppi", 1.0)
     floors = {f.stem: json.loads(f.read_text()) for f in sorted((out / "floor").glob("*.json"))}
-    assert sorted(floors) == ["kinematic_sine_dob-mppi_s0", "kinematic_sine_dob-mppi_s1"]
+    assert sorted(floors) == ["kinematic_sine_exact-model_s0", "kinematic_sine_exact-model_s1"]  # the study's own
+    _, plan_, _, _ = load_study(out)
+    for ep in (e for e in plan_.episodes.values() if not e.training):  # mppi's task and dob-mppi's: one floor
+        assert dumps(floor_config(ep.config)) == dumps(plan_.floors[floor_name(ep)].config), ep.name
+    stamp = (out / "floor" / "kinematic_sine_exact-model_s0.json").stat().st_mtime_ns
+    (entry,) = floor_comparisons(out, "dob-mppi", 1.0)
+    summary = json.loads((out / "summary.json").read_text())
+    (line,) = summary["headline"]  # icode-mppi against mppi (it rides on no observer)
+    mppi = next(c for c in summary["floor_comparisons"] if c["baseline"] == "mppi")
+    assert line.endswith(
+        f"A perfect model (the exact model: MPPI's own error) would be sine {mppi['ratio']:.2f}× against mppi."
+    )
     for name, f in floors.items():
-        base = episodes[name]
+        base = episodes[name.replace(FLOOR, "dob-mppi")]
         assert f["controller"] == FLOOR and (f["condition"], f["seed"]) == (base["condition"], base["seed"])
         assert max(f["one_step_rmse"]) < 1e-4 < max(base["one_step_rmse"])  # exact; δ(t) was the mismatch
-        start = [np.load(out / d / f"{name}.npz")["state"][0] for d in ("floor", "episodes")]
+        pair = (("floor", name), ("episodes", name.replace(FLOOR, "dob-mppi")))
+        start = [np.load(out / d / f"{n}.npz")["state"][0] for d, n in pair]
         np.testing.assert_allclose(*start, atol=1e-9)  # the same drawn start offset
-    expected = np.mean([f["rmse_position"] for f in floors.values()]) / np.mean(
-        [episodes[n]["rmse_position"] for n in floors]
-    )
-    assert entry["pairs"] == 2 and entry["whole"]["ratio"] == pytest.approx(expected, rel=1e-9)
+    for baseline in ("mppi", "dob-mppi"):
+        expected = np.mean([f["rmse_position"] for f in floors.values()]) / np.mean(
+            [episodes[n.replace(FLOOR, baseline)]["rmse_position"] for n in floors]
+        )
+        (study,) = [c for c in summary["floor_comparisons"] if c["baseline"] == baseline]
+        assert study["pairs"] == 2 and study["ratio"] == pytest.approx(expected, rel=1e-9), baseline
+        assert f"| {baseline} | 2 (0) | {study['ratio']:.2f} [" in (out / "tables" / "floor.md").read_text()
+    assert "<h2>The floor: what a perfect model would reach</h2>" in (out / "report.html").read_text()
+    assert entry["pairs"] == 2 and entry["whole"]["ratio"] == pytest.approx(study["ratio"], rel=1e-9)
     assert entry["whole"]["ratio"] < 1 and [c["controller"] for c in entry["learned"]] == ["icode-mppi"]
-    stamp = (out / "floor" / "kinematic_sine_dob-mppi_s0.json").stat().st_mtime_ns
     code, text, err = cli("floor", out, "--split", "1")
     assert code == 0, err
     assert text.startswith("Written by `mjx-vehicle floor ") and "| kinematic | paper | sine | unseen | 2 (0) |" in text
-    assert (out / "floor" / "kinematic_sine_dob-mppi_s0.json").stat().st_mtime_ns == stamp  # reused, not rerun
+    assert (out / "floor" / "kinematic_sine_exact-model_s0.json").stat().st_mtime_ns == stamp  # reused, not rerun
     assert cli("floor", out, "--baseline", "oracle-mppi")[0] == 2  # the study has no run of it
     _check_floor_variants(cli, out, episodes, entry)
 

@@ -10,7 +10,8 @@ plant that its model describes exactly: the kinematic bicycle at its defaults, �
 its cost's trade-offs and the start offset's recovery. A learned model, however good, leaves it
 in place, and the car itself adds what no model removes (its steering's lag and rate, its grip,
 its hills), so the floor is an optimistic bound: a learned controller is not expected to go
-below it. The runs are kept in ``STUDY/floor/`` (a second call reuses them) and paired with the
+below it. The runs are kept in ``STUDY/floor/``, named by condition, where a study puts its own
+(:class:`~experiments.study.vocabulary.Floor`; a second call, or a study's own, is reused), and paired with the
 baseline's runs by condition, as the study's comparisons are, over the whole lap and over
 ``t ≥ S`` (past the start offset's recovery); beside them, the study's own learned ratios against
 the same baseline.
@@ -37,33 +38,19 @@ from pathlib import Path as FilePath
 
 import numpy as np
 
-from controllers.registry import NOMINAL
 from experiments.analysis.time_split import position_errors, window_rmse
 from experiments.configuration.conditions import condition_id
-from experiments.configuration.config import Config, PlantConfig, dumps, with_setting
+from experiments.configuration.config import Config, dumps, with_setting
 from experiments.study.executors import make_executor
 from experiments.study.report.comparisons import ERROR, against, comparisons, ratio_text
 from experiments.study.summarize import load_study
 from experiments.study.units import episode_unit
-from experiments.study.vocabulary import with_controller
+from experiments.study.vocabulary import FLOOR, Floor, floor_config, floor_name
 from mjx_vehicle.errors import UsageError
 from mjx_vehicle.io import atomic_path, atomic_write_text
 
-FLOOR = "exact-model"
-"""The floor's runs' controller label: nominal MPPI on the exact model."""
-
 HEAD = ("Plant", "Scenario", "Path", "Evaluation", "Runs (lost)", "{b} (m)", "Exact model (m)",
         "Exact ÷ {b}", "Exact ÷ {b}, t ≥ S", "Learned ÷ {b} (the study's)")  # fmt: skip
-
-
-def floor_config(cfg: Config) -> Config:
-    """An episode's task on the exact model: nominal MPPI (the episode's ``[mppi]``, cost and
-    vehicle), its path, condition, seed and duration, on the kinematic plant at its defaults
-    with δ(t) off."""
-    exact = with_controller(cfg, NOMINAL)
-    return dataclasses.replace(
-        exact, plant=PlantConfig(), disturbance=dataclasses.replace(cfg.disturbance, enabled=False)
-    )
 
 
 def variant_tag(seeds: list[int] | None, settings: list[str]) -> str:
@@ -121,21 +108,21 @@ def floor_runs(
     runs = {n: ep for n, ep in plan_.episodes.items() if ep.controller == baseline and n in finished}
     if not runs:
         raise UsageError(f"{root} has no finished run of {baseline!r}")
-    variant = seeds is not None or bool(settings)
-    folder = root / "floor" / variant_tag(seeds, settings) if variant else root / "floor"
-    if variant:
-        tasks = variant_tasks(runs, seeds, settings)
-    else:
-        tasks = {n: (ep.config, ep.record()) for n, ep in runs.items()}
+    if seeds is None and not settings:  # the study's own floor runs, where it made them (or made here)
+        names = {n: floor_name(ep) for n, ep in runs.items()}
+        folder = root / "floor"
+        folder.mkdir(parents=True, exist_ok=True)
+        _drive(folder, {names[n]: (Floor(ep).config, Floor(ep).record()) for n, ep in runs.items()}, workers)
+        floors = {n: json.loads((folder / f"{names[n]}.json").read_text()) for n in runs}
+        logs = {n: (root / "episodes" / f"{n}.npz", folder / f"{names[n]}.npz") for n in runs}
+        return {n: finished[n] for n in runs}, floors, list(finished.values()), logs
+    folder = root / "floor" / variant_tag(seeds, settings)
+    tasks = variant_tasks(runs, seeds, settings)
     units = {n: (floor_config(cfg), {**rec, "controller": FLOOR}) for n, (cfg, rec) in tasks.items()}
-    if variant:
-        units.update({f"{n}.baseline": task for n, task in tasks.items()})
+    units.update({f"{n}.baseline": task for n, task in tasks.items()})
     folder.mkdir(parents=True, exist_ok=True)
     _drive(folder, units, workers)
     floors = {n: json.loads((folder / f"{n}.json").read_text()) for n in tasks}
-    if not variant:
-        logs = {n: (root / "episodes" / f"{n}.npz", folder / f"{n}.npz") for n in tasks}
-        return {n: finished[n] for n in runs}, floors, list(finished.values()), logs
     base = {n: json.loads((folder / f"{n}.baseline.json").read_text()) for n in tasks}
     return base, floors, [], {n: (folder / f"{n}.baseline.npz", folder / f"{n}.npz") for n in tasks}
 

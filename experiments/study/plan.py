@@ -1,6 +1,6 @@
 """``[study]`` expanded into its units: one training per (plant, path, residual kind), the episodes
 of every evaluation (unseen phases, the paper's phase, other paths and CSV paths, plant variants),
-and the side-by-side videos."""
+the side-by-side videos, and the floor: each condition driven on the exact model."""
 
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from experiments.study.vocabulary import (
     TRANSFER_MODEL,
     Decomposition,
     Episode,
+    Floor,
     Plan,
     Training,
     Video,
@@ -255,6 +256,15 @@ def _decompositions(study, plant_configs, path_configs, learned) -> dict[str, De
     return decompositions
 
 
+def _floors(episodes: dict[str, Episode]) -> dict[str, Floor]:
+    """The exact model at every condition of the study's episodes that learn nothing
+    (:class:`~experiments.study.vocabulary.Floor`), each once, in episode order."""
+    floors: dict[str, Floor] = {}
+    for ep in (e for e in episodes.values() if not e.training):
+        floors.setdefault(Floor(ep).name, Floor(ep))
+    return floors
+
+
 def plan(cfg: Config, plant_configs: dict[str, Config], revision: int = TRAINING_REVISION) -> Plan:
     """Expand ``[study]`` into its units (validating it: a learned controller needs its kind in
     ``residuals``, a variant a plant of the study); the trainings keyed at the training code's
@@ -268,4 +278,5 @@ def plan(cfg: Config, plant_configs: dict[str, Config], revision: int = TRAINING
     episodes = _episodes(study, plant_configs, path_configs, needs, trainings)
     videos = _videos(study, episodes, learned)
     decompositions = _decompositions(study, plant_configs, path_configs, learned)
-    return Plan({t.key: t for t in trainings.values()}, episodes, videos, path_configs, decompositions, revision)
+    keyed = {t.key: t for t in trainings.values()}
+    return Plan(keyed, episodes, videos, path_configs, decompositions, revision, _floors(episodes))

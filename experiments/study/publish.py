@@ -33,8 +33,8 @@ class SummaryStore:
         self.summary = summary
         self.errors = summary.get("errors", {})
 
-    def metrics(self, name: str) -> dict | None:
-        return self.summary["episodes"].get(name)
+    def metrics(self, name: str, kind: str = "episode") -> dict | None:
+        return self.summary.get("floors" if kind == "floor" else "episodes", {}).get(name)
 
     def error(self, kind: str, name: str) -> str | None:
         return self.errors.get(f"{kind} {name}")
@@ -48,7 +48,7 @@ class SummaryStore:
     def done(self, kind: str, name: str) -> bool:
         if self.error(kind, name) is not None:
             return True
-        return self.training(name) is not None if kind == "train" else self.metrics(name) is not None
+        return self.training(name) is not None if kind == "train" else self.metrics(name, kind) is not None
 
 
 def findings_text(summary: dict, losses_md: str) -> str:
@@ -73,7 +73,10 @@ def regenerate(folder: FilePath) -> dict[str, str]:
     tables, findings, losses, compared, _, _ = study_tables(cfg, plan_, SummaryStore(summary))
     files = {f"tables/{k}": v for k, v in table_files(tables, findings, losses).items() if k.endswith(".md")}
     recommended, _ = recommendations(cfg.study, plan_, SummaryStore(summary))  # recomputed, as the tables are
-    lines = headline(compared["comparisons"], cfg.study.transfer_phases, recommended, compared["observer_comparisons"])
+    lines = headline(
+        compared["comparisons"], cfg.study.transfer_phases, recommended, compared["observer_comparisons"],
+        compared["floor_comparisons"],
+    )  # fmt: skip
     files["findings.md"] = findings_text({**summary, "headline": lines}, files["tables/where_icode_loses.md"])
     if summary.get("unit_seconds"):  # what the study cost: timings, so beside tables/, not in it
         files["cost/units.md"] = markdown(SECONDS_HEAD, seconds_body(summary["unit_seconds"]))

@@ -18,7 +18,7 @@ from mjx_vehicle.io import json_dumps
 
 @dataclass
 class Unit:
-    kind: str  # train | episode | video | decomposition
+    kind: str  # train | episode | floor | video | decomposition
     name: str
     needs: tuple[tuple[str, str], ...]  # (kind, name) of the units whose files it reads
     task: Callable[[], tuple[Callable, tuple]]  # → (function, arguments), called once its needs are done
@@ -41,6 +41,8 @@ def make_units(plan_: Plan, store: Store, plant_configs: dict[str, Config], epoc
             return episode_unit, (dumps(ep.config), model, ep.record())
 
         units.append(Unit("episode", name, needs, task))
+    for name, f in plan_.floors.items():  # need nothing; last, as they matter least
+        units.append(Unit("floor", name, (), lambda f=f: (episode_unit, (dumps(f.config), None, f.record()))))
     for name, v in plan_.videos.items():
 
         def vtask(v=v):
@@ -103,8 +105,8 @@ def _note(store: Store, unit: Unit) -> str:
     err = store.error(unit.kind, unit.name)
     if err is not None:
         return f"ERROR {err}"
-    if unit.kind == "episode":
-        m = store.metrics(unit.name)
+    if unit.kind in ("episode", "floor"):
+        m = store.metrics(unit.name, unit.kind)
         return f"x {m['rmse_x']:.3f} y {m['rmse_y']:.3f} yaw {m['rmse_yaw']:.3f}" + (
             f" FAILED ({m['failure_reason']})" if m["failed"] else ""
         )

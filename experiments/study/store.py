@@ -31,7 +31,7 @@ def prepare(cfg: Config, plant_configs: dict[str, Config], out: FilePath, force:
                 f"{out} holds a study with a different config; resume with the same options, "
                 "use --force to start over, or use a new --out"
             )
-    subs = ("episodes", "tables", "figures", "configs", "videos", "decompositions")
+    subs = ("episodes", "tables", "figures", "configs", "videos", "decompositions", "floor")
     blocked = [sub for sub in subs if (out / sub).exists() and not (out / sub).is_dir()]
     if blocked:  # checked before anything is written
         raise UsageError(f"{out} is damaged: {', '.join(blocked)} should be folders; use --force to start over")
@@ -62,6 +62,9 @@ def _json(file: FilePath) -> object | None:
 EPISODE_KEYS = ("failed", "failure_reason", "lost", "condition", "rmse_x", "rmse_y", "rmse_yaw", "rmse_position")
 """What a finished episode's metrics file must hold (the tables, the comparisons and the progress
 lines read them; the rest of its record: :meth:`~experiments.study.vocabulary.Episode.record`)."""
+RUNS = {"episode": "episodes", "floor": "floor"}
+"""The units that are closed-loop runs, and their folders: the study's episodes, and the floor
+(:class:`~experiments.study.vocabulary.Floor`, where ``mjx-vehicle floor`` finds them too)."""
 TRAINING_KEYS = ("rounds", "held_out", "wall_s")
 SECONDS = "seconds"
 """The key of a unit's own wall time (s) among the files it returns: logged, written as no file."""
@@ -92,9 +95,9 @@ class Store:
             report = _json(self.model_dir(name) / "training.json")
             whole = isinstance(report, dict) and all(k in report for k in TRAINING_KEYS)
             return whole and (self.model_dir(name) / "model.pt").is_file()
-        if kind == "episode":
-            npz = self.out / "episodes" / f"{name}.npz"
-            return self.metrics(name) is not None and npz.is_file() and zipfile.is_zipfile(npz)
+        if kind in RUNS:
+            npz = self.out / RUNS[kind] / f"{name}.npz"
+            return self.metrics(name, kind) is not None and npz.is_file() and zipfile.is_zipfile(npz)
         if kind == "decomposition":
             return self.decomposition(name) is not None
         video = self.out / "videos" / f"{name}.mp4"
@@ -104,6 +107,7 @@ class Store:
         folder = {
             "train": self.models,
             "episode": self.out / "episodes",
+            "floor": self.out / "floor",
             "video": self.out / "videos",
             "decomposition": self.out / "decompositions",
         }[kind]
@@ -130,8 +134,8 @@ class Store:
             with atomic_dir(self.model_dir(name)) as tmp:
                 for fname, data in files.items():
                     (tmp / fname).write_bytes(data)
-        elif kind == "episode":
-            folder = self.out / "episodes"
+        elif kind in RUNS:
+            folder = self.out / RUNS[kind]
             with atomic_path(folder / f"{name}.npz") as tmp:
                 tmp.write_bytes(files["episode.npz"])
             with atomic_path(folder / f"{name}.json") as tmp:  # last: marks the episode done
@@ -166,7 +170,8 @@ class Store:
         d = _json(self.out / "decompositions" / f"{name}.json")
         return d if isinstance(d, dict) and "state_share" in d and "clock_share" in d else None
 
-    def metrics(self, name: str) -> dict | None:
-        """A finished episode's metrics, or None when it has none (or they are damaged)."""
-        m = _json(self.out / "episodes" / f"{name}.json")
+    def metrics(self, name: str, kind: str = "episode") -> dict | None:
+        """A finished episode's metrics (``kind`` ``floor``: a floor run's), or None when it has
+        none (or they are damaged)."""
+        m = _json(self.out / RUNS[kind] / f"{name}.json")
         return m if isinstance(m, dict) and all(k in m for k in EPISODE_KEYS) else None

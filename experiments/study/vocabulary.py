@@ -7,8 +7,9 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from controllers.registry import NOMINAL
 from experiments.configuration.conditions import condition_id
-from experiments.configuration.config import Config, plant_of
+from experiments.configuration.config import Config, PlantConfig, plant_of
 
 PHASES = "phases"
 """Evaluation on unseen conditions: δ(t)'s phases, the terrain and the start offset drawn from the seed."""
@@ -146,6 +147,48 @@ class Episode:
         }
 
 
+FLOOR = "exact-model"
+"""The floor's runs' controller label: nominal MPPI on the exact model (:class:`Floor`)."""
+
+
+def floor_config(cfg: Config) -> Config:
+    """An episode's task on the exact model: nominal MPPI (the episode's ``[mppi]``, cost and
+    vehicle), its path, condition, seed and duration, on the kinematic plant at its defaults
+    with δ(t) off — the same config whatever controller the episode ran."""
+    exact = with_controller(cfg, NOMINAL)
+    return dataclasses.replace(
+        exact, plant=PlantConfig(), disturbance=dataclasses.replace(cfg.disturbance, enabled=False)
+    )
+
+
+@dataclass(frozen=True)
+class Floor:
+    """The task of a study's episode that learns nothing (its plant, path, condition, seed, MPPI),
+    driven by nominal MPPI on a plant its model describes exactly (:func:`floor_config`): MPPI's
+    own error there, which no prediction model removes. One per condition, whichever controller's
+    episode it was read from; recorded as that episode with the controller :data:`FLOOR`, so the
+    comparisons pair it with every baseline by condition."""
+
+    task: Episode = field(compare=False)
+
+    @property
+    def name(self) -> str:
+        return floor_name(self.task)
+
+    @property
+    def config(self) -> Config:
+        return floor_config(self.task.config)
+
+    def record(self) -> dict:
+        return {**self.task.record(), "controller": FLOOR}
+
+
+def floor_name(ep: Episode) -> str:
+    """The name of the floor run at ``ep``'s task (``floor/NAME.npz``), the same for every
+    controller that ran there."""
+    return episode_name(ep.plant, ep.path, FLOOR, ep.seed, ep.evaluation)
+
+
 @dataclass(frozen=True)
 class Video:
     """Nominal MPPI beside a learned controller, one plant and path, from the paper-phase episodes."""
@@ -185,6 +228,7 @@ class Plan:
     path_configs: dict[str, dict]  # path name → [path] fields (built-in names and CSV stems)
     decompositions: dict[str, Decomposition] = field(default_factory=dict)
     training_revision: int = 1  # the training code's revision its training keys hash (plan.TRAINING_REVISION)
+    floors: dict[str, Floor] = field(default_factory=dict)  # the exact model at each condition (Floor)
 
 
 def with_path(cfg: Config, fields: dict) -> Config:

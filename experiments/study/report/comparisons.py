@@ -15,7 +15,7 @@ import numpy as np
 from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
 from experiments.configuration.config import plant_of
-from experiments.study.vocabulary import evaluation_kind
+from experiments.study.vocabulary import FLOOR, evaluation_kind
 from mjx_vehicle.statistics import paired_comparison
 
 ERROR = "rmse_position"
@@ -101,6 +101,27 @@ def comparisons(records: list[dict]) -> list[dict]:
 def observer_comparisons(records: list[dict]) -> list[dict]:
     """Each observer's cells against nominal MPPI, alike (the map's observer lines)."""
     return against(records, lambda r: is_observer(r["controller"]), lambda c: c == NOMINAL)
+
+
+def floor_comparisons(records: list[dict], floors: list[dict]) -> list[dict]:
+    """``summary.json``'s ``floor_comparisons``: the exact model (``floors``, the floor runs'
+    records: :class:`~experiments.study.vocabulary.Floor`) at each cell against nominal MPPI and
+    each observer of ``records``, alike — the share of a baseline's error that MPPI makes itself,
+    with nothing to mismatch, which no prediction model removes."""
+    return against([*records, *floors], lambda r: r["controller"] == FLOOR, lambda c: c != FLOOR and is_baseline(c))
+
+
+def floor_for(entry: dict, floors: list[dict], transfer_phases: bool) -> dict | None:
+    """The exact model's comparison (``floors``: :func:`floor_comparisons`) against ``entry``'s
+    baseline at ``entry``'s cell: a model run on another path (``other-path``) at the floor's
+    ``unseen`` conditions with ``study.transfer_phases``, else at the paper's phase."""
+    evaluation = entry["evaluation"]
+    if evaluation == "other-path":
+        evaluation = "unseen" if transfer_phases else "paper"
+    for f in floors:
+        if all(f[k] == entry[k] for k in ("plant", "scenario", "path", "baseline")) and f["evaluation"] == evaluation:
+            return f
+    return None
 
 
 def find(entries: list[dict], key: str, **match) -> dict | None:

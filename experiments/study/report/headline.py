@@ -9,12 +9,15 @@ over every path it ran on with a model of its own path or of another (a held-out
 interval (and its lost runs, where some were), and the lost runs of both sides are counted. A path
 where either side was lost in more than half its runs has no verdict: "without a ratio (lost k/n)"
 — a ratio over the few runs that survived says nothing of the controller that lost the rest.
+Each line ends with what a perfect model would reach on the same paths against the same baseline
+(the exact model: nominal MPPI on a plant its model describes exactly, at the same conditions), so
+that every ratio reads beside the part of the baseline's error no model removes.
 """
 
 from __future__ import annotations
 
 from controllers.registry import CONTROLLERS, NOMINAL
-from experiments.study.report.comparisons import baseline_lost_most, is_observer, lost_most
+from experiments.study.report.comparisons import baseline_lost_most, floor_for, is_observer, lost_most
 from mjx_vehicle.statistics import verdict
 
 EVALUATIONS = {
@@ -60,9 +63,25 @@ def _groups(comparisons: list[dict], transfer_phases: bool) -> dict[tuple, list[
     return dict(sorted(groups.items(), key=lambda kv: (kv[0][0].startswith("kinematic"), kv[0][0])))
 
 
-def sentence(key: tuple, cells: list[dict], recommended: bool = False) -> str:
+def _floor(cells: list[dict], floors: list[dict], transfer_phases: bool) -> str:
+    """What a perfect model would reach on each of ``cells``' paths: the exact model's ratio
+    against the same baseline (:func:`~experiments.study.report.comparisons.floor_comparisons`),
+    ``—`` where it has none; empty for a study without floor runs."""
+    found = [floor_for(e, floors, transfer_phases) for e in cells]
+    if not any(found):
+        return ""
+    ratios = [f"{e['path']} " + ("—" if f is None or f["ratio"] is None or lost_most(f) or baseline_lost_most(f)
+              else f"{f['ratio']:.2f}×") for e, f in zip(cells, found, strict=True)]  # fmt: skip
+    baseline = cells[0]["baseline"]
+    return f" A perfect model (the exact model: MPPI's own error) would be {'; '.join(ratios)} against {baseline}."
+
+
+def sentence(
+    key: tuple, cells: list[dict], recommended: bool = False, floors: list[dict] = (), transfer_phases: bool = False
+) -> str:
     """One finding: how a controller fared against a baseline over the paths of one evaluation
-    (``recommended``: the controller ``summary.json`` recommends there, chosen on choice laps)."""
+    (``recommended``: the controller ``summary.json`` recommends there, chosen on choice laps),
+    and what the exact model reached there against the same baseline (``floors``)."""
     scope, evaluation, controller, model, baseline = key
     said = {"better": [], "worse": [], "undecided": []}
     no_ratio = []
@@ -92,6 +111,7 @@ def sentence(key: tuple, cells: list[dict], recommended: bool = False) -> str:
     return (
         f"{scope}, {EVALUATIONS[evaluation]}: {what} against {baseline} is " + ", ".join(parts)
         + f"; lost {lost} of {runs} runs ({baseline} {base_lost} of {base_runs})" + (f";{learned}" if learned else ".")
+        + _floor(cells, floors, transfer_phases)
     )  # fmt: skip
 
 
@@ -101,19 +121,25 @@ order (plant, evaluation, controller — never by their numbers), then how many 
 
 
 def headline(
-    comparisons: list[dict], transfer_phases: bool = False, recommended: dict | None = None, observers=()
+    comparisons: list[dict],
+    transfer_phases: bool = False,
+    recommended: dict | None = None,
+    observers=(),
+    floors: list[dict] = (),
 ) -> list[str]:
     """The findings of :mod:`this module <experiments.study.report.headline>`, one per group (the
     MuJoCo car's first), at most :data:`MOST` lines; ``transfer_phases``: ``study.transfer_phases``;
     ``recommended``: ``summary.json``'s, whose controllers' sentences say so. A study with no
     learned controller says the same of its ``observers`` (``observer_comparisons``: each observer
-    against nominal MPPI)."""
+    against nominal MPPI). Each line ends with the exact model's ratios on its paths (``floors``:
+    ``floor_comparisons``), where the study has them."""
     groups = _groups(comparisons, transfer_phases) or _groups(list(observers), transfer_phases)
     if not groups:
         return ["No learned controller or observer was compared with a baseline in this study."]
     recommended = recommended or {}
     lines = [
-        sentence(key, cells, key[1] == "unseen" and recommended.get(key[0]) == key[2]) for key, cells in groups.items()
+        sentence(key, cells, key[1] == "unseen" and recommended.get(key[0]) == key[2], floors, transfer_phases)
+        for key, cells in groups.items()
     ]
     if len(lines) <= MOST:
         return lines

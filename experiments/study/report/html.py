@@ -89,6 +89,37 @@ def _cost(seconds: dict[str, tuple] | None) -> list[str]:
     ]
 
 
+def _decomposition(tables: dict) -> list[str]:
+    """The decomposition's section, where the study has one."""
+    if "decomposition" not in tables:
+        return []
+    return [
+        "<h2>What a state-only model could learn (the mismatch decomposition)</h2>",
+        "<p>Of the bicycle's H-step position MSE on held-out laps: what knowing δ(t) removes (clock "
+        "share) and what a gradient-boosting regressor on the state and the control removes (state "
+        "share: the ceiling of a learned state-only residual), ± the standard deviation over its replicas "
+        "(draws of test worlds) and, where it was drawn at several seeds, over those (draws of fit laps, "
+        "regressor and worlds). The transfer table shows it beside every learned row.</p>",
+        _html_table(*tables["decomposition"]),
+    ]
+
+
+def _floor(tables: dict) -> list[str]:
+    """The floor's section, where the study has one (``tables/floor.md``)."""
+    if "floor" not in tables:
+        return []
+    return [
+        "<h2>The floor: what a perfect model would reach</h2>",
+        "<p>At each condition, nominal MPPI on a plant its model describes exactly (the kinematic bicycle "
+        "at its defaults, δ(t) off: the <em>exact model</em>), paired with each baseline by condition: the "
+        "share of the baseline's error that MPPI makes itself and no prediction model removes (the car "
+        "adds what no model removes besides, so it is an optimistic bound). Beside it, every learned "
+        "controller against the same baseline. <code>mjx-vehicle floor</code> asks it of other settings "
+        "and seeds.</p>",
+        _html_table(*tables["floor"]),
+    ]
+
+
 def report_html(
     cfg: Config,
     tables: dict[str, tuple],
@@ -123,19 +154,8 @@ def report_html(
         _html_table(*tables["map"]),
         "<h2>Transfer: every learned controller, against nominal MPPI and the observer</h2>",
         _html_table(*tables["transfer"]),
-        *(
-            [
-                "<h2>What a state-only model could learn (the mismatch decomposition)</h2>",
-                "<p>Of the bicycle's H-step position MSE on held-out laps: what knowing δ(t) removes (clock "
-                "share) and what a gradient-boosting regressor on the state and the control removes (state "
-                "share: the ceiling of a learned state-only residual), ± the standard deviation over its replicas "
-                "(draws of test worlds) and, where it was drawn at several seeds, over those (draws of fit laps, "
-                "regressor and worlds). The transfer table shows it beside every learned row.</p>",
-                _html_table(*tables["decomposition"]),
-            ]
-            if "decomposition" in tables
-            else []
-        ),
+        *_floor(tables),
+        *_decomposition(tables),
         "<h2>All controllers</h2>",
         _html_table(*tables["full"]),
         "<h2>Training</h2>",

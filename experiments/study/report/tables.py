@@ -1,6 +1,6 @@
 """The study's tables, each ``(head, body)`` of strings: Table II in the paper's layout, every
-controller (full), the transfer table, the training table and the map of who wins where; written
-as Markdown and CSV."""
+controller (full), the transfer table, the training table, the floor and the map of who wins
+where; written as Markdown and CSV."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from controllers.families.learned import residual_kind
 from controllers.registry import NOMINAL
 from experiments.configuration.config import Config
 from experiments.study.report.aggregate import TABLE_METRICS, evaluation_label, find_row, transfer_rows
-from experiments.study.report.comparisons import paired_with, ratio_text
+from experiments.study.report.comparisons import floor_for, paired_with, ratio_text
 from experiments.study.vocabulary import OBSERVER, PAPER, PAPER_MODEL, PHASES, TRANSFER_MODEL
 
 PAPER_TABLE_II = {
@@ -263,3 +263,25 @@ def training_table(plan_, store) -> tuple[list[str], list[list[str]]]:
             cells = ["—", "damaged training.json", *["—"] * 7]
         body.append([t.plant, t.path, t.kind, t.protocol, str(t.seed), *cells])
     return head, body
+
+
+FLOOR_HEAD = ["Plant", "Scenario", "Path", "Evaluation", "Baseline", "Conditions (baseline lost)",
+              "Exact model ÷ baseline", "Learned ÷ baseline (each learned controller, its model's path)"]  # fmt: skip
+
+
+def floor_table(floors: list[dict], comparisons: list[dict], transfer_phases: bool) -> tuple[list[str], list]:
+    """The exact model (nominal MPPI on a plant its model describes exactly, at each baseline
+    run's task: MPPI's own error) against each baseline, beside every learned controller against
+    the same baseline in the same cell — the share of the baseline's error that any model could
+    remove, then what the learned ones did remove."""
+    body = []
+    for f in floors:
+        learned = [c for c in comparisons if floor_for(c, [f], transfer_phases) is f]
+        text = "; ".join(
+            f"{c['controller']}" + (f" ({c['trained_on']}'s)" if c["trained_on"] not in ("", c["path"]) else "")
+            + (" (paper model)" if c["model"] == PAPER_MODEL else "") + f" {ratio_text(c)}" for c in learned
+        )  # fmt: skip
+        runs = f"{f['conditions']} ({f['baseline_lost']})"
+        cell_ = [f["plant"], f["scenario"], f["path"], f["evaluation"], f["baseline"]]
+        body.append([*cell_, runs, ratio_text(f), text or "—"])
+    return FLOOR_HEAD, body

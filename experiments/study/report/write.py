@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from experiments.configuration.config import Config
 from experiments.study.report.aggregate import aggregate
-from experiments.study.report.comparisons import comparisons, observer_comparisons
+from experiments.study.report.comparisons import comparisons, floor_comparisons, observer_comparisons
 from experiments.study.report.figures import write_figures
 from experiments.study.report.findings import LOSS_HEAD, where_icode_loses
 from experiments.study.report.headline import headline
@@ -15,6 +15,7 @@ from experiments.study.report.seconds import seconds_table, training_seconds, tr
 from experiments.study.report.tables import (
     csv_text,
     decomposition_table,
+    floor_table,
     full_table,
     markdown,
     table2,
@@ -37,6 +38,8 @@ def _tables(cfg: Config, plan_, store, rows: list[dict], decompositions: dict, c
     }
     if plan_.decompositions:
         tables["decomposition"] = decomposition_table(plan_, store)
+    if compared.get("floor_comparisons"):  # none in a study written before the floor was planned
+        tables["floor"] = floor_table(compared["floor_comparisons"], compared["comparisons"], cfg.study.transfer_phases)
     findings, losses = where_icode_loses(cfg, rows, compared["comparisons"])
     tables["losses"] = (LOSS_HEAD, losses)
     return tables, findings, losses
@@ -59,15 +62,18 @@ def _write_map(cfg: Config, out, rows: list[dict], decompositions: dict, compare
 def _summary(plan_, store, rows: list[dict], findings: list[str], compared: dict) -> dict:
     """``summary.json``: every episode's metrics, every unit's error, the table, the comparisons
     (each learned cell against nominal MPPI and each observer; each observer against nominal
-    MPPI), the decompositions, the findings and each training's wall time."""
+    MPPI; the exact model against both), the floor runs' records, the decompositions, the
+    findings and each training's wall time."""
     reports = {k: store.training(k) for k in plan_.trainings}
     return {
         "episodes": {n: store.metrics(n) for n in plan_.episodes},
+        "floors": {n: store.metrics(n, "floor") for n in plan_.floors},
         "errors": {
             f"{kind} {n}": store.error(kind, n)
             for kind, names in (
                 ("train", plan_.trainings),
                 ("episode", plan_.episodes),
+                ("floor", plan_.floors),
                 ("video", plan_.videos),
                 ("decomposition", plan_.decompositions),
             )
@@ -91,7 +97,12 @@ def study_tables(cfg: Config, plan_, store) -> tuple[dict, list[str], list, dict
     (:class:`~experiments.study.publish.SummaryStore`), alike."""
     rows = aggregate(plan_, store)
     records = [m for m in (store.metrics(n) for n in plan_.episodes) if m is not None]
-    compared = {"comparisons": comparisons(records), "observer_comparisons": observer_comparisons(records)}
+    floors = [m for m in (store.metrics(n, "floor") for n in plan_.floors) if m is not None]
+    compared = {
+        "comparisons": comparisons(records),
+        "observer_comparisons": observer_comparisons(records),
+        "floor_comparisons": floor_comparisons(records, floors),
+    }
     decompositions = {(d.plant, d.path): store.decomposition(n) for n, d in plan_.decompositions.items()}
     tables, findings, losses = _tables(cfg, plan_, store, rows, decompositions, compared)
     return tables, findings, losses, compared, rows, decompositions
@@ -131,8 +142,9 @@ def write_outputs(cfg: Config, plan_, store, plant_configs: dict[str, Config]) -
     summary["recommended"], summary["recommendation"] = recommendations(cfg.study, plan_, store)
     summary["recommendation_record"] = written_before(cfg.study, plan_, store, summary["recommended"])
     summary["headline"] = headline(
-        compared["comparisons"], cfg.study.transfer_phases, summary["recommended"], compared["observer_comparisons"]
-    )
+        compared["comparisons"], cfg.study.transfer_phases, summary["recommended"], compared["observer_comparisons"],
+        compared["floor_comparisons"],
+    )  # fmt: skip
     summary["unit_seconds"] = unit_seconds(plan_, store)
     atomic_write_text(out / "summary.json", json_dumps(summary))
     seconds = {"units": seconds_table(plan_, store), "trainings": training_seconds_table(plan_, store)}
