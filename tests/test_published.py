@@ -137,7 +137,8 @@ AGAINST = sorted((REPO / "docs" / "results").glob("*/against-*.md"))
 def test_a_rerun_is_published_against_the_run_before_it():
     assert {p.relative_to(REPO / "docs" / "results").as_posix() for p in AGAINST} >= {
         "main-rerun/against-241f0d7.md",
-        "main/against-241f0d7.md",
+        "main-82da6d5/against-241f0d7.md",
+        "main/against-82da6d5.md",
     }
 
 
@@ -160,7 +161,7 @@ def test_each_against_page_is_what_compare_studies_gives_from_the_two_published_
 
 @pytest.mark.parametrize(
     "before_name, after_name",
-    [("main-241f0d7", "main"), ("car-both-93cd963", "car-both"), ("car-inputs-map-bc9362c", "car-inputs-map")],
+    [("main-241f0d7", "main-82da6d5"), ("car-both-93cd963", "car-both"), ("car-inputs-map-bc9362c", "car-inputs-map")],
 )
 def test_the_finite_path_lap_changed_only_the_cars_held_out_lane_change(before_name, after_name):
     """A study before and after 7ac2826 (a lap ends where a finite path does), on one machine:
@@ -173,3 +174,29 @@ def test_the_finite_path_lap_changed_only_the_cars_held_out_lane_change(before_n
     moved = {k for k in after if before[k]["rmse_position"] != after[k]["rmse_position"]}
     lane = {k for k, e in after.items() if (e["plant"], e["path"]) == ("mujoco-car", "lane_change")}
     assert moved and moved <= lane and all(after[k]["lost"] for k in lane - moved)
+
+
+def test_the_floor_added_its_runs_and_moved_no_episode():
+    """``make study`` before and after e587b64 (the floor in every study), on one machine: the same
+    episodes to the last digit (every field but the control step's timings), and the floor's runs
+    beside them, one per condition of the untrained controllers, each paired in
+    ``floor_comparisons``; the observer's floor is what ``mjx-vehicle floor`` had published from
+    its own runs (``floor.md``, the same page)."""
+    results = REPO / "docs" / "results"
+    before, after = (json.loads((results / n / "summary.json").read_text()) for n in ("main-82da6d5", "main"))
+
+    def numbers(summary):  # each record but its control step's timings
+        episodes = summary["episodes"].items()
+        return {n: {k: v for k, v in e.items() if not k.startswith("control_ms")} for n, e in episodes}
+
+    assert numbers(before) == numbers(after) and "floors" not in before
+    tasks = {(e["plant"], e["scenario"], e["path"], e["evaluation"], e["seed"])
+             for e in after["episodes"].values() if e["training_seed"] is None}  # fmt: skip
+    floors = after["floors"].values()
+    assert len(after["floors"]) == len(tasks) == 27 and all(f["controller"] == "exact-model" for f in floors)
+    assert {(f["plant"], f["scenario"], f["path"], f["evaluation"], f["seed"]) for f in floors} == tasks
+    observer = {c["path"]: c for c in after["floor_comparisons"] if c["baseline"] == "dob-mppi"}
+    page = (results / "main-82da6d5" / "floor.md").read_text()
+    for path, c in observer.items():
+        assert f"| mujoco-car | car | {path} | unseen | 3 (0) |" in page and f"| {c['ratio']:.2f} [" in page
+    assert (results / "main" / "floor.md").read_text().split("\n")[1:] == page.split("\n")[1:]
