@@ -410,3 +410,15 @@ def test_the_first_screen_compares_a_learned_model_with_the_observer_it_rides_on
     assert _baseline_of("icode-time-dob-mppi") == ["mppi", "dob-mppi"]
     assert _baseline_of("icode-hdob-mppi") == ["mppi", "hdob-mppi"]
     assert _baseline_of("icode-adapt-mppi") == _baseline_of("icode-mppi") == ["mppi"]
+
+
+def test_the_floor_table_counts_the_baselines_lost_runs_beside_the_exact_models():
+    from experiments.analysis.floor import table
+
+    held, lost = _entry("sine", 0.34, [0.30, 0.38], baseline="dob-mppi"), _entry("figure8", None, None, baseline_lost=2)
+    entries = [{**c, "whole": c, "after": c, "floor_m": 0.06, "baseline_m": 0.18, "learned": []} for c in (held, lost)]
+    text = table(entries, 5.0, "dob-mppi", "mjx-vehicle floor runs/x")
+    assert "| mujoco-car | car | sine | unseen | 9 (0) | 0.180 | 0.060 | 0.34 [0.30, 0.38] |" in text
+    assert (
+        "| mujoco-car | car | figure8 | unseen | 9 (0; dob-mppi lost 2) | 0.180 | 0.060 | baseline lost 2/3 |" in text
+    )

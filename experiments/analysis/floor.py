@@ -194,7 +194,9 @@ def table(entries: list[dict], split: float, baseline: str, command: str, varian
     ]
     for e in entries:
         metres = ["—" if e[k] is None else f"{e[k]:.3f}" for k in ("baseline_m", "floor_m")]
-        cells = [*_cell(e), f"{e['pairs']} ({e['lost']})", *metres, ratio_text(e["whole"]), ratio_text(e["after"])]
+        theirs = f"; {baseline} lost {e['baseline_lost']}" if e["baseline_lost"] else ""
+        runs = f"{e['pairs']} ({e['lost']}{theirs})"
+        cells = [*_cell(e), runs, *metres, ratio_text(e["whole"]), ratio_text(e["after"])]
         cells.append("; ".join(_learned(c) for c in e["learned"]) or "—")
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
     return "\n".join(lines) + "\n"
