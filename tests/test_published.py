@@ -161,7 +161,12 @@ def test_each_against_page_is_what_compare_studies_gives_from_the_two_published_
 
 @pytest.mark.parametrize(
     "before_name, after_name",
-    [("main-241f0d7", "main-82da6d5"), ("car-both-93cd963", "car-both"), ("car-inputs-map-bc9362c", "car-inputs-map")],
+    [
+        ("main-241f0d7", "main-82da6d5"),
+        ("car-both-93cd963", "car-both"),
+        ("car-inputs-map-bc9362c", "car-inputs-map"),
+        ("car-inputs-hold-bc9362c", "car-inputs-hold"),
+    ],
 )
 def test_the_finite_path_lap_changed_only_the_cars_held_out_lane_change(before_name, after_name):
     """A study before and after 7ac2826 (a lap ends where a finite path does), on one machine:
@@ -200,3 +205,14 @@ def test_the_floor_added_its_runs_and_moved_no_episode():
     for path, c in observer.items():
         assert f"| mujoco-car | car | {path} | unseen | 3 (0) |" in page and f"| {c['ratio']:.2f} [" in page
     assert (results / "main" / "floor.md").read_text().split("\n")[1:] == page.split("\n")[1:]
+
+
+def test_the_car_inputs_hold_study_is_make_studys_car_half():
+    """car-inputs.toml names the residual's inputs that ``auto`` gives on the car (``car``, the
+    ground held): its trainings are keyed anew but its 144 episodes are ``make study``'s car half,
+    to the last digit."""
+    results = REPO / "docs" / "results"
+    hold, main = (
+        json.loads((results / n / "summary.json").read_text())["episodes"] for n in ("car-inputs-hold", "main")
+    )
+    assert len(hold) == 144 and all(hold[n]["rmse_position"] == main[n]["rmse_position"] for n in hold)
