@@ -247,7 +247,8 @@ def _check_floor(cli, out, episodes: dict) -> None:
     (line,) = summary["headline"]  # icode-mppi against mppi (it rides on no observer)
     mppi = next(c for c in summary["floor_comparisons"] if c["baseline"] == "mppi")
     assert line.endswith(
-        f"A perfect model (the exact model: MPPI's own error) would be sine {mppi['ratio']:.2f}× against mppi."
+        f"The floor, MPPI's own error with nothing to mismatch and δ(t) off (no prediction model is expected"
+        f" below it), is sine {mppi['ratio']:.2f}× mppi."
     )
     for name, f in floors.items():
         base = episodes[name.replace(FLOOR, "dob-mppi")]
@@ -263,7 +264,7 @@ def _check_floor(cli, out, episodes: dict) -> None:
         (study,) = [c for c in summary["floor_comparisons"] if c["baseline"] == baseline]
         assert study["pairs"] == 2 and study["ratio"] == pytest.approx(expected, rel=1e-9), baseline
         assert f"| {baseline} | 2 (0) | {study['ratio']:.2f} [" in (out / "tables" / "floor.md").read_text()
-    assert "<h2>The floor: what a perfect model would reach</h2>" in (out / "report.html").read_text()
+    assert "<h2>The floor: MPPI's own error, with nothing to mismatch</h2>" in (out / "report.html").read_text()
     assert entry["pairs"] == 2 and entry["whole"]["ratio"] == pytest.approx(study["ratio"], rel=1e-9)
     assert entry["whole"]["ratio"] < 1 and [c["controller"] for c in entry["learned"]] == ["icode-mppi"]
     code, text, err = cli("floor", out, "--split", "1")

@@ -9,9 +9,11 @@ over every path it ran on with a model of its own path or of another (a held-out
 interval (and its lost runs, where some were), and the lost runs of both sides are counted. A path
 where either side was lost in more than half its runs has no verdict: "without a ratio (lost k/n)"
 — a ratio over the few runs that survived says nothing of the controller that lost the rest.
-Each line ends with what a perfect model would reach on the same paths against the same baseline
-(the exact model: nominal MPPI on a plant its model describes exactly, at the same conditions), so
-that every ratio reads beside the part of the baseline's error no model removes.
+Each line ends with the floor on the same paths against the same baseline: the exact model,
+nominal MPPI on a plant its model describes exactly at the same conditions, with δ(t) off — MPPI's
+own error with nothing to mismatch, below which no prediction model is expected — so that every
+ratio reads beside the part of the baseline's error no model removes. (Where δ(t) is on, even a
+model that knew it would stay above the floor: the oracle's row says how far.)
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ def _groups(comparisons: list[dict], transfer_phases: bool) -> dict[tuple, list[
 
 
 def _floor(cells: list[dict], floors: list[dict], transfer_phases: bool) -> str:
-    """What a perfect model would reach on each of ``cells``' paths: the exact model's ratio
+    """The floor on each of ``cells``' paths: the exact model's ratio
     against the same baseline (:func:`~experiments.study.report.comparisons.floor_comparisons`),
     ``—`` where it has none; empty for a study without floor runs."""
     found = [floor_for(e, floors, transfer_phases) for e in cells]
@@ -73,7 +75,10 @@ def _floor(cells: list[dict], floors: list[dict], transfer_phases: bool) -> str:
     ratios = [f"{e['path']} " + ("—" if f is None or f["ratio"] is None or lost_most(f) or baseline_lost_most(f)
               else f"{f['ratio']:.2f}×") for e, f in zip(cells, found, strict=True)]  # fmt: skip
     baseline = cells[0]["baseline"]
-    return f" A perfect model (the exact model: MPPI's own error) would be {'; '.join(ratios)} against {baseline}."
+    return (
+        f" The floor, MPPI's own error with nothing to mismatch and δ(t) off (no prediction model is expected"
+        f" below it), is {'; '.join(ratios)} {baseline}."
+    )
 
 
 def sentence(

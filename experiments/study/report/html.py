@@ -109,7 +109,7 @@ def _floor(tables: dict) -> list[str]:
     if "floor" not in tables:
         return []
     return [
-        "<h2>The floor: what a perfect model would reach</h2>",
+        "<h2>The floor: MPPI's own error, with nothing to mismatch</h2>",
         "<p>At each condition, nominal MPPI on a plant its model describes exactly (the kinematic bicycle "
         "at its defaults, δ(t) off: the <em>exact model</em>), paired with each baseline by condition: the "
         "share of the baseline's error that MPPI makes itself and no prediction model removes (the car "
