@@ -1,6 +1,6 @@
 """The mjx-vehicle command line: list, run, train, render, study, mismatch, bench, and the tools
-(summarize, tune-observer, observer-loop, time-split, floor, compare-studies, learner-sweep, scenario-choice,
-scenario-sweep).
+(summarize, tune-observer, observer-loop, time-split, floor, anatomy, compare-studies, learner-sweep,
+scenario-choice, scenario-sweep).
 
 Exit codes: 0 done, 1 a failure while running, 2 bad usage or bad input (one line on stderr,
 nothing written).
@@ -129,6 +129,7 @@ TOOLS = {
     ),
     "time-split": ("experiments.analysis.time_split", "a study's ratios over each lap's first seconds and the rest"),
     "floor": ("experiments.analysis.floor", "the baseline against MPPI's own error on an exact model, per condition"),
+    "anatomy": ("experiments.analysis.anatomy", "a study's position errors along and across the path, per cell"),
     "learner-sweep": ("experiments.learning.sweep", "compare learner settings on laps no choice saw"),
     "scenario-choice": ("experiments.analysis.scenario_choice", "the sweep that chose a MuJoCo car scenario"),
     "scenario-sweep": ("experiments.analysis.scenario_sweep", "the sweep that chose the car's first scenario"),

@@ -407,6 +407,7 @@ TOOL_BAD_INPUTS = {
     "observer-loop": (["OUT"], "no episode log at"),
     "time-split": (["OUT"], "is not a study directory"),
     "floor": (["OUT"], "holds no study"),
+    "anatomy": (["OUT"], "holds no study"),
     "compare-studies": (["OUT", "OUT"], "holds no readable summary.json"),
     "learner-sweep": ([":training.lr=1"], "NAME:section.key=value"),
     "scenario-choice": (["--scenario", "car", "--candidate", ":x", "--out", "OUT"], "a candidate is NAME"),

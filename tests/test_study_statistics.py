@@ -186,6 +186,7 @@ def test_a_study_of_two_training_seeds_records_its_episodes_and_its_ratios_recom
             assert abs(c["ratio"] - expected) < 1e-6 and c["ci"][0] <= c["ratio"] <= c["ci"][1]
     _check_time_split(cli, out, episodes, compared)
     _check_floor(cli, out, episodes)
+    _check_anatomy(cli, out, episodes)
     table2 = (out / "tables" / "table2.md").read_text()
     assert "2 training seeds × 2 seeds" in table2
     map_md = (out / "tables" / "map.md").read_text()
@@ -273,6 +274,44 @@ def _check_floor(cli, out, episodes: dict) -> None:
     assert (out / "floor" / "kinematic_sine_exact-model_s0.json").stat().st_mtime_ns == stamp  # reused, not rerun
     assert cli("floor", out, "--baseline", "oracle-mppi")[0] == 2  # the study has no run of it
     _check_floor_variants(cli, out, episodes, entry)
+
+
+def _check_anatomy(cli, out, episodes: dict) -> None:
+    """``anatomy``: along- and cross-track parts that make up the position error past the split
+    (Pythagoras, point by point), the lap's RMSE as its record has it, the early share as the two
+    windows' squares give it; the floor's runs beside the study's; bad input exits 2."""
+    from experiments.analysis.anatomy import anatomy, lap_anatomy
+    from experiments.analysis.time_split import position_errors, window_rmse
+    from experiments.study.summarize import load_study
+
+    _, plan_, _, _ = load_study(out)
+    for name, record in episodes.items():
+        vehicle = plan_.episodes[name].config.vehicle
+        lap = lap_anatomy(out / "episodes" / f"{name}.npz", vehicle.u_min, vehicle.u_max, 1.0)
+        log = position_errors(out / "episodes" / f"{name}.npz")
+        after, before = window_rmse(log, 1.0, math.inf), window_rmse(log, -math.inf, 1.0)
+        assert lap["along"] ** 2 + lap["across"] ** 2 == pytest.approx(after**2, rel=1e-9), name
+        assert (
+            lap["rmse"] == pytest.approx(record["rmse_position"], rel=1e-9) and abs(lap["along_mean"]) <= lap["along"]
+        )
+        n, first = len(log[0]), int((log[0] < 1.0).sum())
+        assert lap["early"] == pytest.approx(first * before**2 / (n * lap["rmse"] ** 2), rel=1e-9)
+        assert 0 <= lap["bound_a"] <= 1 and 0 <= lap["bound_b"] <= 1
+    entries = anatomy(out, 1.0)
+    assert [(e["controller"], e["runs"]) for e in entries] == [
+        ("mppi", 2), ("dob-mppi", 2), ("icode-mppi", 4), ("exact-model", 2)
+    ]  # fmt: skip
+    exact = entries[-1]
+    assert exact["rmse"] == pytest.approx(np.mean([f["rmse_position"] for f in json.loads(
+        (out / "summary.json").read_text())["floors"].values()]), rel=1e-9)  # fmt: skip
+    code, text, err = cli("anatomy", out, "--split", "1", "--controllers", "dob-mppi,exact-model")
+    assert code == 0, err
+    assert (
+        text.startswith("Written by `mjx-vehicle anatomy ")
+        and "| kinematic | paper | sine | unseen | dob-mppi | 2 (0) |" in text
+    )
+    assert "icode-mppi" not in text.split("\n", 4)[-1]
+    assert cli("anatomy", out, "--split", "-1")[0] == 2 and cli("anatomy", out, "--controllers", "nope")[0] == 2
 
 
 def _check_floor_variants(cli, out, episodes: dict, entry: dict) -> None:
