@@ -54,7 +54,7 @@ def lap_anatomy(log_file: FilePath, u_min, u_max, split: float) -> dict[str, flo
         return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
 
     return {
-        "rmse": rms(np.sqrt(squared)),
+        "rmse": float(np.sqrt(squared.mean())),
         "along": rms(along[late]),
         "along_mean": float(along[late].mean()) if late.any() else math.nan,
         "across": rms(across[late]),

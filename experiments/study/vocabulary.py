@@ -169,7 +169,7 @@ class Floor:
     episode it was read from; recorded as that episode with the controller :data:`FLOOR`, so the
     comparisons pair it with every baseline by condition."""
 
-    task: Episode = field(compare=False)
+    task: Episode
 
     @property
     def name(self) -> str:

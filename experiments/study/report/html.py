@@ -89,35 +89,34 @@ def _cost(seconds: dict[str, tuple] | None) -> list[str]:
     ]
 
 
-def _decomposition(tables: dict) -> list[str]:
-    """The decomposition's section, where the study has one."""
-    if "decomposition" not in tables:
-        return []
-    return [
-        "<h2>What a state-only model could learn (the mismatch decomposition)</h2>",
-        "<p>Of the bicycle's H-step position MSE on held-out laps: what knowing δ(t) removes (clock "
-        "share) and what a gradient-boosting regressor on the state and the control removes (state "
-        "share: the ceiling of a learned state-only residual), ± the standard deviation over its replicas "
-        "(draws of test worlds) and, where it was drawn at several seeds, over those (draws of fit laps, "
-        "regressor and worlds). The transfer table shows it beside every learned row.</p>",
-        _html_table(*tables["decomposition"]),
-    ]
-
-
-def _floor(tables: dict) -> list[str]:
-    """The floor's section, where the study has one (``tables/floor.md``)."""
-    if "floor" not in tables:
-        return []
-    return [
-        "<h2>The floor: MPPI's own error, with nothing to mismatch</h2>",
-        "<p>At each condition, nominal MPPI on a plant its model describes exactly (the kinematic bicycle "
+SECTIONS = {
+    "floor": (
+        "The floor: MPPI's own error, with nothing to mismatch",
+        "At each condition, nominal MPPI on a plant its model describes exactly (the kinematic bicycle "
         "at its defaults, δ(t) off: the <em>exact model</em>), paired with each baseline by condition: the "
         "share of the baseline's error that MPPI makes itself and no prediction model removes (the car "
         "adds what no model removes besides, so it is an optimistic bound). Beside it, every learned "
         "controller against the same baseline. <code>mjx-vehicle floor</code> asks it of other settings "
-        "and seeds.</p>",
-        _html_table(*tables["floor"]),
-    ]
+        "and seeds.",
+    ),
+    "decomposition": (
+        "What a state-only model could learn (the mismatch decomposition)",
+        "Of the bicycle's H-step position MSE on held-out laps: what knowing δ(t) removes (clock "
+        "share) and what a gradient-boosting regressor on the state and the control removes (state "
+        "share: the ceiling of a learned state-only residual), ± the standard deviation over its replicas "
+        "(draws of test worlds) and, where it was drawn at several seeds, over those (draws of fit laps, "
+        "regressor and worlds). The transfer table shows it beside every learned row.",
+    ),
+}
+"""The tables a study has only sometimes: name → (heading, what it is)."""
+
+
+def _section(tables: dict, name: str) -> list[str]:
+    """The section of the table ``name`` (:data:`SECTIONS`), where the study has it."""
+    if name not in tables:
+        return []
+    title, text = SECTIONS[name]
+    return [f"<h2>{title}</h2>", f"<p>{text}</p>", _html_table(*tables[name])]
 
 
 def report_html(
@@ -154,8 +153,8 @@ def report_html(
         _html_table(*tables["map"]),
         "<h2>Transfer: every learned controller, against nominal MPPI and the observer</h2>",
         _html_table(*tables["transfer"]),
-        *_floor(tables),
-        *_decomposition(tables),
+        *_section(tables, "floor"),
+        *_section(tables, "decomposition"),
         "<h2>All controllers</h2>",
         _html_table(*tables["full"]),
         "<h2>Training</h2>",
